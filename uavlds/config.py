@@ -1,0 +1,230 @@
+"""World configuration: every number of the UAV-LDS world in one frozen dataclass.
+
+Defaults follow DESIGN §3 (LogisticsEnv / the paper's Table 2, scaled down to 10/10 boxes).
+Lengths are world units (u), times seconds. ``unit_m`` maps 1 u to metres for deployment.
+
+Load and save YAML with :func:`load_config` / :func:`save_config`. Unknown keys and bad values
+raise :class:`ConfigError` naming the field, so a typo never silently falls back to a default.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+
+class ConfigError(ValueError):
+    """A configuration file or value is invalid; the message names the field."""
+
+
+@dataclass(frozen=True)
+class RewardConfig:
+    """Reward terms of the reference (smallbox.cs, bigbox.cs, UAVAgent.cs)."""
+
+    small_pickup: float = 20.0
+    """Given to a UAV that attaches to a small box."""
+    small_deliver: float = 20.0
+    """Given to the holder when a small box reaches its pad."""
+    big_first_attach: float = 10.0
+    """Given to the first UAV that attaches to a waiting big box."""
+    big_second_attach_first: float = 10.0
+    """Given to the first holder again when a second UAV attaches (the box lifts)."""
+    big_second_attach_second: float = 20.0
+    """Given to the second UAV when it attaches."""
+    big_deliver: float = 30.0
+    """Given to each of the pair when a big box reaches its pad."""
+    pair_drop: float = -15.0
+    """Given to each of the pair when their separation exceeds ``pair_max_sep_u``."""
+    single_release: float = -8.0
+    """Given to a lone holder that strays more than ``single_release_dist_u`` from its box."""
+    travel_scale: float = 0.5
+    """Travel reward factor: ``travel_scale * (d_prev - d_curr)`` each step."""
+    collision: float = -10.0
+    """Given on entering contact with a building, a peer, the ground or a wall."""
+
+
+@dataclass(frozen=True)
+class WorldConfig:
+    """The UAV-LDS world. See DESIGN §3 for the reference of each default."""
+
+    n_uavs: int = 5
+    """Number of UAVs (agents). The observation holds 7 floats per peer."""
+    map_size: int = 13
+    """Cells per side; cell centres at integers -(map_size//2)..map_size//2. Must be odd."""
+    ceiling_u: float = 10.0
+    """Height of the map's ceiling (a wall)."""
+    n_buildings: int = 3
+    """Buildings, one cell each, on random free cells."""
+    building_height_min_u: float = 1.0
+    """Lowest building top."""
+    building_height_max_u: float = 2.0
+    """Highest building top."""
+    max_small: int = 10
+    """Small boxes that appear in an episode (the paper trained with 100)."""
+    max_big: int = 10
+    """Big boxes that appear in an episode (the paper trained with 100)."""
+    box_spawn_height_u: float = 5.0
+    """Height above its hub at which a waiting box hangs."""
+    episode_steps: int = 1000
+    """Steps before truncation; an episode ends early once every box is delivered."""
+    dt_s: float = 0.5
+    """Decision period: simulated seconds per env step."""
+    speed_u_per_s: float = 1.0
+    """Commanded speed of a move action."""
+    lag_tau_s: float = 0.25
+    """Time constant of the first-order lag from commanded to actual velocity."""
+    uav_radius_u: float = 0.25
+    """Collision radius of a UAV (contact with buildings, ground, walls; twice it between UAVs)."""
+    attach_radius_u: float = 0.6
+    """A free UAV attaches to a waiting box within this distance of it."""
+    tether_u: float = 0.5
+    """A held box hangs this far below its holder (below the pair's midpoint for big boxes)."""
+    min_hold_alt_u: float = 1.0
+    """A holding UAV cannot descend below this height."""
+    deliver_radius_u: float = 0.6
+    """Horizontal distance from the pad centre within which a box counts as on its pad."""
+    deliver_height_u: float = 0.6
+    """A box on its pad is delivered once its height is at most this."""
+    pair_max_sep_u: float = 5.0
+    """Big-box pair separation above which the box drops back to its hub."""
+    single_release_dist_u: float = 5.0
+    """A lone big-box holder farther than this from its waiting box lets go."""
+    ray_length_u: float = 2.5
+    """Length of each ray-cast sensor ray."""
+    box_visible_range_u: float = 15.0
+    """Waiting boxes farther than this are reported as zeros in the observation."""
+    spawn_xy_u: float = 2.0
+    """UAVs spawn at x, y ~ U(-spawn_xy_u, spawn_xy_u)."""
+    spawn_z_min_u: float = 3.0
+    """Lowest spawn height."""
+    spawn_z_max_u: float = 6.0
+    """Highest spawn height."""
+    unit_m: float = 2.0
+    """Metres per world unit for deployment (flightlink, sim_bridge)."""
+    rewards: RewardConfig = field(default_factory=RewardConfig)
+    """Reward terms."""
+
+    def __post_init__(self) -> None:
+        self.validate()
+
+    @property
+    def half_extent_u(self) -> float:
+        """Distance from the map centre to a wall (cells are 1 u)."""
+        return self.map_size / 2.0
+
+    @property
+    def n_cells(self) -> int:
+        """Cells on the ground."""
+        return self.map_size * self.map_size
+
+    def validate(self) -> None:
+        """Raise :class:`ConfigError` naming the first invalid field."""
+        positive_ints = ("n_uavs", "map_size", "episode_steps")
+        for name in positive_ints:
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value <= 0:
+                raise ConfigError(f"{name}: must be a positive integer, got {value!r}")
+        for name in ("n_buildings", "max_small", "max_big"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < 0:
+                raise ConfigError(f"{name}: must be a non-negative integer, got {value!r}")
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if f.name.endswith(("_u", "_s", "_m")) or f.name == "speed_u_per_s":
+                if not isinstance(value, (int, float)) or isinstance(value, bool):
+                    raise ConfigError(f"{f.name}: must be a number, got {value!r}")
+                if not value > 0 and f.name != "building_height_min_u":
+                    raise ConfigError(f"{f.name}: must be positive, got {value!r}")
+        if self.n_uavs < 2:
+            raise ConfigError(f"n_uavs: needs at least 2 UAVs (big boxes need a pair), got {self.n_uavs}")
+        if self.map_size % 2 == 0:
+            raise ConfigError(f"map_size: must be odd so that cell centres are integers, got {self.map_size}")
+        # Buildings, two hubs and at least one destination cell must fit on the ground.
+        if self.n_buildings + 3 > self.n_cells:
+            raise ConfigError(
+                f"n_buildings: {self.n_buildings} buildings leave no free cells for 2 hubs and a pad "
+                f"on a {self.map_size}x{self.map_size} map (at most {self.n_cells - 3})"
+            )
+        if not 0 < self.building_height_min_u <= self.building_height_max_u < self.ceiling_u:
+            raise ConfigError(
+                "building_height_min_u/building_height_max_u: need 0 < min <= max < ceiling_u, got "
+                f"{self.building_height_min_u}, {self.building_height_max_u} (ceiling {self.ceiling_u})"
+            )
+        if not self.spawn_z_min_u <= self.spawn_z_max_u < self.ceiling_u:
+            raise ConfigError(
+                f"spawn_z_min_u/spawn_z_max_u: need min <= max < ceiling_u, got "
+                f"{self.spawn_z_min_u}, {self.spawn_z_max_u}"
+            )
+        if self.spawn_xy_u >= self.half_extent_u:
+            raise ConfigError(f"spawn_xy_u: {self.spawn_xy_u} reaches the walls at {self.half_extent_u}")
+        if self.box_spawn_height_u >= self.ceiling_u:
+            raise ConfigError(f"box_spawn_height_u: {self.box_spawn_height_u} is above the ceiling")
+        if self.min_hold_alt_u - self.tether_u < 0:
+            raise ConfigError(
+                "min_hold_alt_u: a held box would hang below the ground (min_hold_alt_u < tether_u)"
+            )
+        if self.max_small + self.max_big == 0:
+            raise ConfigError("max_small/max_big: an episode needs at least one box")
+
+
+def _from_dict(cls: type, data: dict[str, Any], where: str) -> Any:
+    if not isinstance(data, dict):
+        raise ConfigError(f"{where or 'config'}: expected a mapping, got {type(data).__name__}")
+    known = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - set(known))
+    if unknown:
+        raise ConfigError(f"{where}{unknown[0]}: unknown field (known: {', '.join(sorted(known))})")
+    kwargs = {}
+    for name, value in data.items():
+        if name == "rewards":
+            value = _from_dict(RewardConfig, value, f"{where}rewards.")
+        elif (
+            isinstance(known[name].default, float) and isinstance(value, int) and not isinstance(value, bool)
+        ):
+            value = float(value)
+        kwargs[name] = value
+    try:
+        return cls(**kwargs)
+    except TypeError as exc:  # pragma: no cover - dataclass signature mismatch
+        raise ConfigError(f"{where}: {exc}") from None
+
+
+def config_from_dict(data: dict[str, Any]) -> WorldConfig:
+    """Build a validated :class:`WorldConfig` from a plain mapping (e.g. parsed YAML)."""
+    cfg = _from_dict(WorldConfig, data, "")
+    for f in dataclasses.fields(RewardConfig):
+        value = getattr(cfg.rewards, f.name)
+        if not isinstance(value, (int, float)) or isinstance(value, bool):
+            raise ConfigError(f"rewards.{f.name}: must be a number, got {value!r}")
+    return cfg
+
+
+def config_to_dict(cfg: WorldConfig) -> dict[str, Any]:
+    """Plain mapping of every field, nested rewards included (YAML- and JSON-safe)."""
+    return dataclasses.asdict(cfg)
+
+
+def load_config(path: str | Path) -> WorldConfig:
+    """Load a YAML world config; the file may hold the fields at top level or under ``world:``."""
+    path = Path(path)
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read config ({exc.strerror})") from None
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{path}: not valid YAML ({exc})") from None
+    if isinstance(data, dict) and "world" in data:
+        data = data["world"] or {}
+    try:
+        return config_from_dict(data)
+    except ConfigError as exc:
+        raise ConfigError(f"{path}: {exc}") from None
+
+
+def save_config(cfg: WorldConfig, path: str | Path) -> None:
+    """Write ``cfg`` as YAML (round-trips through :func:`load_config`)."""
+    Path(path).write_text(yaml.safe_dump(config_to_dict(cfg), sort_keys=False))
