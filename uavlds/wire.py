@@ -116,6 +116,9 @@ class WorldSnapshot:
 
     ``buildings`` are axis-aligned boxes ``(x_min, y_min, z_min, x_max, y_max, z_max)`` in u.
     ``hubs`` is ``(big hub, small hub)``. A waiting box is None when none of its kind waits.
+    ``phase`` is the episode's lifecycle on real vehicles: ``"staging"`` (vehicles fly to their
+    ``spawn`` positions, no rules run), ``"running"`` (the policy flies, rules run) and ``"done"``
+    (every box shipped or the step limit reached: hold).
     """
 
     time_s: float
@@ -126,7 +129,8 @@ class WorldSnapshot:
     small_box: Vec3 | None
     buildings: tuple[tuple[float, ...], ...]
     payloads: dict[int, Payload] = field(default_factory=dict)
-    done: bool = False
+    phase: str = "running"
+    spawn: dict[int, Vec3] = field(default_factory=dict)
 
     def encode(self) -> bytes:
         doc = {
@@ -142,7 +146,8 @@ class WorldSnapshot:
                 str(k): {"cargo": p.cargo, "dest": list(p.dest_enu_u) if p.dest_enu_u is not None else None}
                 for k, p in self.payloads.items()
             },
-            "done": self.done,
+            "phase": self.phase,
+            "spawn": {str(k): list(v) for k, v in self.spawn.items()},
         }
         return json.dumps(doc, separators=(",", ":")).encode()
 
@@ -177,12 +182,22 @@ class WorldSnapshot:
                 small_box=None if doc["small_box"] is None else _vec3(doc["small_box"], "small_box"),
                 buildings=buildings,
                 payloads=payloads,
-                done=bool(doc["done"]),
+                phase=_phase(doc["phase"]),
+                spawn={int(k): _vec3(v, "spawn") for k, v in doc["spawn"].items()},
             )
         except WireError:
             raise
         except (KeyError, TypeError, ValueError, AttributeError) as exc:
             raise WireError(f"world snapshot: malformed ({type(exc).__name__}: {exc})") from None
+
+
+PHASES = ("staging", "running", "done")
+
+
+def _phase(x: object) -> str:
+    if x not in PHASES:
+        raise WireError(f"world snapshot: phase {x!r} is not one of {PHASES}")
+    return x  # type: ignore[return-value]
 
 
 def _finite(x: object, name: str) -> float:
