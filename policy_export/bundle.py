@@ -1,0 +1,321 @@
+"""Load and verify a policy bundle, with ONNX Runtime only (no torch, no ``onnx`` package).
+
+A bundle is a directory with one ONNX actor per agent and a ``manifest.json`` that describes
+them (the format is in ``docs/export.md``). Onboard processes import this module, so it must
+stay light: numpy, onnxruntime and the numpy-only parts of ``uavlds``.
+
+Usage::
+
+    bundle = load_bundle("bundles/default")      # verifies hashes, format, layout, opset
+    policy = bundle.agent(2)                     # UAV 2's own actor (ONNX session made here)
+    actions = policy.act(obs)                    # obs (n, D) float32 -> (n,) int64
+    fleet_actions = bundle.act(fleet_obs)        # (E, N, D) -> (E, N): agent i's model on column i
+
+Every problem with a bundle raises :class:`BundleError`, whose message names the problem.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+from functools import cached_property
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import onnxruntime as ort
+
+from uavlds.layout import N_ACTIONS, ObservationLayout
+
+log = logging.getLogger(__name__)
+
+FORMAT_VERSION = 1
+"""Version of the bundle format this loader reads; bumped when the manifest's meaning changes."""
+MANIFEST = "manifest.json"
+VARIANTS = ("fp32", "fp16", "int8")
+"""Model variants: exact float32; float16 weights and arithmetic; int8 dynamic quantisation."""
+MIN_OPSET, MAX_OPSET = 17, 23
+"""ONNX (default domain) opsets the loader accepts: those tested with the pinned onnxruntime."""
+INPUT_NAME = "obs"
+OUTPUT_NAMES = ("logits", "action")
+"""Every model maps ``obs (batch, D) float32`` to ``logits (batch, 7) float32, action (batch,) int64``."""
+
+
+class BundleError(Exception):
+    """A policy bundle is missing, malformed, tampered with or incompatible; the message says which."""
+
+    user_error = True
+
+
+def sha256_file(path: Path) -> str:
+    """Hex sha256 of a file's bytes."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def _varint(blob: bytes, pos: int) -> tuple[int, int]:
+    """Decode a protobuf varint at ``pos``; returns (value, next position)."""
+    value = shift = 0
+    while True:
+        if pos >= len(blob):
+            raise ValueError("truncated varint")
+        byte = blob[pos]
+        value |= (byte & 0x7F) << shift
+        pos += 1
+        if byte < 0x80:
+            return value, pos
+        shift += 7
+
+
+def _fields(blob: bytes) -> list[tuple[int, int, Any]]:
+    """Top-level protobuf fields of ``blob``: (number, wire type, int or bytes)."""
+    out, pos = [], 0
+    while pos < len(blob):
+        key, pos = _varint(blob, pos)
+        number, wire = key >> 3, key & 7
+        if wire == 0:
+            value, pos = _varint(blob, pos)
+        elif wire == 2:
+            size, pos = _varint(blob, pos)
+            value, pos = blob[pos : pos + size], pos + size
+            if pos > len(blob):
+                raise ValueError("truncated field")
+        elif wire in (1, 5):
+            size = 8 if wire == 1 else 4
+            value, pos = blob[pos : pos + size], pos + size
+        else:
+            raise ValueError(f"unsupported wire type {wire}")
+        out.append((number, wire, value))
+    return out
+
+
+def model_opsets(path: Path) -> dict[str, int]:
+    """Opset of each operator domain an ONNX file imports (``""`` is the default domain).
+
+    Reads ``ModelProto.opset_import`` (field 8: ``domain`` = 1, ``version`` = 2) straight from
+    the protobuf wire format, so that checking a bundle needs neither ``onnx`` nor torch.
+    """
+    try:
+        opsets = {}
+        for number, wire, value in _fields(path.read_bytes()):
+            if number == 8 and wire == 2:
+                entry = {n: v for n, _, v in _fields(value)}
+                opsets[bytes(entry.get(1, b"")).decode()] = int(entry.get(2, 0))
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise BundleError(f"{path}: not a valid ONNX file ({exc})") from None
+    if "" not in opsets and "ai.onnx" not in opsets:
+        raise BundleError(f"{path}: not a valid ONNX file (it imports no ONNX opset)")
+    return opsets
+
+
+def _get(manifest: dict, key: str, kind: type | tuple[type, ...], where: str = "") -> Any:
+    """``manifest[key]`` checked for type; a missing or mistyped entry raises BundleError."""
+    if key not in manifest:
+        raise BundleError(f"malformed manifest: missing {where}{key!r}")
+    value = manifest[key]
+    if not isinstance(value, kind) or (isinstance(value, bool) and kind is int):
+        raise BundleError(f"malformed manifest: {where}{key!r} has the wrong type ({type(value).__name__})")
+    return value
+
+
+def read_manifest(path: str | Path) -> dict[str, Any]:
+    """Parse and check the manifest of the bundle at ``path`` (a directory) without opening models.
+
+    Checks the format version, the file hashes and sizes, the observation layout hash against
+    this ``uavlds``, and each model's opset against the manifest and the supported range.
+    """
+    root = Path(path)
+    if not root.is_dir():
+        raise BundleError(f"{root}: no such bundle directory")
+    manifest_path = root / MANIFEST
+    if not manifest_path.is_file():
+        raise BundleError(f"{root}: not a bundle (no {MANIFEST}); export one with `uavlds export`")
+    try:
+        manifest = json.loads(manifest_path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise BundleError(f"{manifest_path}: malformed manifest JSON ({exc})") from None
+    if not isinstance(manifest, dict):
+        raise BundleError(f"{manifest_path}: malformed manifest (expected a JSON object)")
+
+    version = _get(manifest, "format_version", int)
+    if version > FORMAT_VERSION:
+        raise BundleError(
+            f"{root}: bundle format {version} is newer than this loader reads ({FORMAT_VERSION}); "
+            "upgrade uavlds or re-export the bundle with this version"
+        )
+    if version < 1:
+        raise BundleError(f"{root}: malformed manifest: format_version {version}")
+
+    _check_files(root, _get(manifest, "files", dict))
+    _check_layout(root, _get(manifest, "layout", dict))
+    opset = _get(manifest, "opset", int)
+    if not MIN_OPSET <= opset <= MAX_OPSET:
+        raise BundleError(
+            f"{root}: opset {opset} is outside the range this loader supports ({MIN_OPSET}..{MAX_OPSET}); "
+            "re-export with `uavlds export`"
+        )
+    agents = _get(manifest, "agents", list)
+    n_agents = manifest["layout"]["n_agents"]
+    if len(agents) != n_agents:
+        raise BundleError(f"{root}: malformed manifest: {len(agents)} agents listed, layout has {n_agents}")
+    for i, entry in enumerate(agents):
+        models = _get(entry, "models", dict, f"agents[{i}].") if isinstance(entry, dict) else None
+        if not models or "fp32" not in models:
+            raise BundleError(f"{root}: malformed manifest: agents[{i}] has no fp32 model")
+        for variant, name in models.items():
+            if variant not in VARIANTS or name not in manifest["files"]:
+                raise BundleError(f"{root}: malformed manifest: agents[{i}].models.{variant} = {name!r}")
+            opsets = model_opsets(root / name)
+            file_opset = opsets.get("", opsets.get("ai.onnx"))
+            if file_opset != opset:
+                raise BundleError(f"{root / name}: opset {file_opset} in the file, the manifest says {opset}")
+    return manifest
+
+
+def _check_files(root: Path, files: dict) -> None:
+    """Every listed file exists with the recorded sha256 (the manifest cannot list itself)."""
+    for name, entry in files.items():
+        if not isinstance(entry, dict) or not isinstance(entry.get("sha256"), str):
+            raise BundleError(f"{root}: malformed manifest: files[{name!r}] has no sha256")
+        path = root / name
+        if Path(name).name != name:
+            raise BundleError(f"{root}: malformed manifest: file name {name!r} is not a plain name")
+        if not path.is_file():
+            raise BundleError(f"{path}: missing file listed in the manifest")
+        digest = sha256_file(path)
+        if digest != entry["sha256"]:
+            raise BundleError(
+                f"{path}: sha256 mismatch (the file changed after export: "
+                f"{digest[:12]}… vs {entry['sha256'][:12]}… in the manifest); restore or re-export it"
+            )
+
+
+def _check_layout(root: Path, layout: dict) -> None:
+    """The bundle's observation layout is the one this ``uavlds`` builds (same hash)."""
+    n_agents = _get(layout, "n_agents", int, "layout.")
+    recorded = _get(layout, "hash", str, "layout.")
+    if n_agents < 2:
+        raise BundleError(f"{root}: malformed manifest: layout.n_agents = {n_agents}")
+    ours = ObservationLayout(n_agents)
+    if recorded != ours.hash:
+        raise BundleError(
+            f"{root}: observation layout mismatch: the bundle was built for layout {recorded[:12]}…, "
+            f"this uavlds builds {ours.hash[:12]}… for {n_agents} UAVs; re-export it from a checkpoint "
+            "trained with this code"
+        )
+
+
+class AgentPolicy:
+    """One agent's ONNX actor: greedy actions (or logits) for a batch of its observations.
+
+    Not thread-safe: the single-observation fast path reuses preallocated buffers; use one
+    object per thread.
+    """
+
+    def __init__(self, path: Path, obs_size: int, threads: int = 1) -> None:
+        opts = ort.SessionOptions()
+        opts.intra_op_num_threads = threads
+        opts.inter_op_num_threads = 1
+        opts.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+        opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+        opts.log_severity_level = 3  # errors only: ORT's warnings would flood an onboard log
+        try:
+            self.session = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
+        except Exception as exc:  # onnxruntime raises its own (unexported) exception types
+            raise BundleError(f"{path}: onnxruntime cannot load the model ({exc})") from None
+        inputs, outputs = self.session.get_inputs(), self.session.get_outputs()
+        if [i.name for i in inputs] != [INPUT_NAME] or inputs[0].shape[1:] != [obs_size]:
+            raise BundleError(f"{path}: expected one input {INPUT_NAME!r} of shape (batch, {obs_size})")
+        if tuple(o.name for o in outputs) != OUTPUT_NAMES or outputs[0].shape[1:] != [N_ACTIONS]:
+            raise BundleError(
+                f"{path}: expected outputs logits (batch, {N_ACTIONS}) and action (batch,), "
+                f"got {[(o.name, o.shape) for o in outputs]}"
+            )
+        self.path, self.obs_size = path, obs_size
+        # Single observation: bind fixed buffers once; a call then only copies 84 floats in.
+        self._obs1 = np.zeros((1, obs_size), np.float32)
+        self._act1 = np.zeros((1,), np.int64)
+        self._binding = self.session.io_binding()
+        self._binding.bind_ortvalue_input(INPUT_NAME, ort.OrtValue.ortvalue_from_numpy(self._obs1))
+        self._binding.bind_output("action", "cpu", 0, np.int64, [1], self._act1.ctypes.data)
+
+    def _check(self, obs: np.ndarray) -> np.ndarray:
+        if obs.ndim != 2 or obs.shape[1] != self.obs_size:
+            raise ValueError(f"obs: expected shape (n, {self.obs_size}), got {obs.shape}")
+        return np.ascontiguousarray(obs, dtype=np.float32)
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """Greedy actions: obs (n, D) float32 -> (n,) int64 action indices (uavlds.layout.ACTIONS)."""
+        if obs.shape == self._obs1.shape:
+            self._obs1[...] = obs
+            self.session.run_with_iobinding(self._binding)
+            return self._act1.copy()
+        return self.session.run(["action"], {INPUT_NAME: self._check(obs)})[0]
+
+    def logits(self, obs: np.ndarray) -> np.ndarray:
+        """Action logits: obs (n, D) float32 -> (n, 7) float32."""
+        return self.session.run(["logits"], {INPUT_NAME: self._check(obs)})[0]
+
+
+class Bundle:
+    """A verified bundle: its manifest and, on demand, each agent's :class:`AgentPolicy`."""
+
+    def __init__(self, path: Path, manifest: dict[str, Any], variant: str, threads: int) -> None:
+        self.path, self.manifest, self.variant, self.threads = path, manifest, variant, threads
+        self.layout = ObservationLayout(manifest["layout"]["n_agents"])
+        self._agents: dict[int, AgentPolicy] = {}
+
+    @property
+    def n_agents(self) -> int:
+        return self.layout.n_agents
+
+    @cached_property
+    def model_files(self) -> list[Path]:
+        """Path of each agent's model of this bundle's variant, in agent order."""
+        return [self.path / entry["models"][self.variant] for entry in self.manifest["agents"]]
+
+    def agent(self, index: int) -> AgentPolicy:
+        """Agent ``index``'s actor; its ONNX Runtime session is created on first use and kept."""
+        if not 0 <= index < self.n_agents:
+            raise BundleError(f"{self.path}: no agent {index} (the bundle has agents 0..{self.n_agents - 1})")
+        if index not in self._agents:
+            self._agents[index] = AgentPolicy(self.model_files[index], self.layout.size, self.threads)
+        return self._agents[index]
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """Fleet greedy actions: obs (E, N, D) float32 -> (E, N) int64, agent i's model on ``obs[:, i]``."""
+        if obs.ndim != 3 or obs.shape[1:] != (self.n_agents, self.layout.size):
+            raise ValueError(f"obs: expected shape (E, {self.n_agents}, {self.layout.size}), got {obs.shape}")
+        actions = np.empty(obs.shape[:2], np.int64)
+        for i in range(self.n_agents):
+            actions[:, i] = self.agent(i).act(obs[:, i])
+        return actions
+
+
+def load_bundle(path: str | Path, threads: int = 1, variant: str = "fp32") -> Bundle:
+    """Verify the bundle at ``path`` (see :func:`read_manifest`) and return it.
+
+    Args:
+        path: the bundle directory.
+        threads: ONNX Runtime intra-op threads per session (1 suits one observation per call).
+        variant: which model files to run: "fp32", or "fp16"/"int8" where the bundle kept them.
+    """
+    if not isinstance(threads, int) or threads < 1:
+        raise BundleError(f"threads: must be a positive integer, got {threads!r}")
+    manifest = read_manifest(path)
+    missing = [i for i, a in enumerate(manifest["agents"]) if variant not in a["models"]]
+    if missing:
+        kept = sorted(set.intersection(*(set(a["models"]) for a in manifest["agents"])))
+        raise BundleError(f"{path}: no {variant!r} variant in this bundle (it has {', '.join(kept)})")
+    log.info(
+        "loaded bundle %s (%s, %d agents, layout %s)",
+        path,
+        variant,
+        len(manifest["agents"]),
+        manifest["layout"]["hash"][:12],
+    )
+    return Bundle(Path(path), manifest, variant, threads)

@@ -1,0 +1,193 @@
+"""``uavlds export``, ``uavlds bundle verify|info`` and ``uavlds bench policy``.
+
+Heavy imports (torch, onnx) stay inside the handlers: ``uavlds bundle ...`` runs without torch.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+from uavlds.cli import Commands, UserError
+
+DEFAULT_BUNDLE = Path(__file__).resolve().parent.parent / "bundles" / "default"
+"""The bundle shipped with the project (trained on the default world)."""
+
+
+def register(commands: Commands) -> None:
+    p = commands.add("export", "export a training checkpoint as an ONNX policy bundle", _export)
+    p.add_argument("--checkpoint", required=True, type=Path, help="checkpoint written by `uavlds train`")
+    p.add_argument("--out", required=True, type=Path, help="bundle directory to write, e.g. bundles/NAME")
+    p.add_argument("--fp16", action="store_true", help="also try a float16 variant (kept if greedy agrees)")
+    p.add_argument("--int8", action="store_true", help="also try an int8 dynamic-quantised variant (idem)")
+    p.add_argument("--force", action="store_true", help="replace an existing bundle at --out")
+    p.add_argument("--seed", type=int, default=0, help="seed of the parity rollouts (default 0)")
+    p.add_argument("--note", default=None, help="free text on how the policy was trained (manifest)")
+
+    bp = commands.add("bundle", "check or describe a policy bundle", lambda _a: bp.print_help() or 2)
+    sub = bp.add_subparsers(dest="bundle_command", metavar="ACTION")
+    v = sub.add_parser("verify", help="verify hashes, format, layout and opset; load every model")
+    v.add_argument("dir", type=Path, help="bundle directory")
+    v.set_defaults(func=_verify)
+    i = sub.add_parser("info", help="print the manifest in human-readable form (verifies it too)")
+    i.add_argument("dir", type=Path, help="bundle directory")
+    i.add_argument("--json", action="store_true", help="print the raw manifest JSON instead")
+    i.set_defaults(func=_info)
+
+    b = commands.add_bench(
+        "policy",
+        "ONNX Runtime inference latency (torch-free process) and throughput, and torch for comparison",
+        _bench,
+    )
+    b.add_argument("--bundle", type=Path, default=DEFAULT_BUNDLE, help="bundle to run (default: shipped)")
+    b.add_argument(
+        "--checkpoint",
+        type=Path,
+        default=None,
+        help="torch model for the comparison (default: an untrained actor of the same architecture)",
+    )
+    b.add_argument("--iters", type=int, default=20000, help="timed single-observation calls (default 20000)")
+    b.add_argument("--variant", default="fp32", help="bundle variant to run: fp32, fp16, int8")
+
+
+def _export(args: argparse.Namespace) -> int:
+    from policy_export.export import export_checkpoint
+
+    if not args.checkpoint.exists():
+        raise UserError(f"{args.checkpoint}: no such checkpoint")
+    variants = tuple(v for v in ("fp16", "int8") if getattr(args, v))
+    training = {"checkpoint": str(args.checkpoint)} | ({"note": args.note} if args.note else {})
+    manifest = export_checkpoint(
+        args.checkpoint, args.out, variants=variants, force=args.force, seed=args.seed, training=training
+    )
+    print(f"wrote {args.out}")
+    print(_variants_line(manifest))
+    return 0
+
+
+def _verify(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from policy_export.bundle import load_bundle
+
+    manifest = load_bundle(args.dir).manifest
+    kept = [v for v, s in manifest["variants"].items() if s["kept"]]
+    for variant in kept:
+        bundle = load_bundle(args.dir, variant=variant)
+        bundle.act(np.zeros((1, bundle.n_agents, bundle.layout.size), np.float32))
+    print(
+        f"OK {args.dir}: format {manifest['format_version']}, {len(manifest['agents'])} agents, "
+        f"variants {', '.join(kept)}, opset {manifest['opset']}, layout {manifest['layout']['hash'][:12]}, "
+        f"{len(manifest['files'])} files verified"
+    )
+    return 0
+
+
+def _variants_line(manifest: dict[str, Any]) -> str:
+    parts = []
+    for variant, s in manifest["variants"].items():
+        state = "kept" if s["kept"] else "dropped"
+        parts.append(
+            f"{variant} {state} (greedy {100 * s['min_greedy_agreement']:.2f}%, "
+            f"max |Δlogit| {s['max_abs_logit_diff']:.2g})"
+        )
+    return "variants    " + "; ".join(parts)
+
+
+def _info(args: argparse.Namespace) -> int:
+    from policy_export.bundle import BundleError, read_manifest
+
+    status, code = "verified", 0
+    try:
+        m = read_manifest(args.dir)
+    except BundleError as exc:
+        m = json.loads((args.dir / "manifest.json").read_text())  # re-raises if it is not even JSON
+        status, code = f"VERIFICATION FAILED: {exc}", 2
+    if args.json:
+        print(json.dumps(m, indent=2))
+        return code
+    w, layout = m["world"], m["layout"]
+    training = {k: v for k, v in m.get("training", {}).items() if k not in ("algo", "seed", "steps")}
+    lines = [
+        f"bundle      {args.dir} (format {m['format_version']}, {status})",
+        f"policy      {m['algorithm']}, seed {m['seed']}, {m['training_steps']} training steps, "
+        f"code {m['code_revision']}",
+        *(f"  {k:<10}{v}" for k, v in training.items()),
+        f"exported    {m.get('created_utc')} by code {m.get('export_code_revision')}, opset {m['opset']}, "
+        + ", ".join(f"{k} {v}" for k, v in m.get("exporter", {}).items()),
+        f"layout      {layout['size']} floats for {layout['n_agents']} UAVs, hash {layout['hash']}",
+        *(f"  {f['name']:<10}{f['start']}:{f['start'] + f['size']}" for f in layout["fields"]),
+        "actions     " + ", ".join(f"{a['index']} {a['name']}" for a in layout["actions"]),
+        f"world       {w['map_size']}x{w['map_size']} cells, {w['n_buildings']} buildings, "
+        f"{w['max_small']} small + {w['max_big']} big boxes, dt {w['dt_s']} s, "
+        f"speed {w['speed_u_per_s']} u/s, unit_m {m['unit_m']} m/u",
+        "io          "
+        + ", ".join(f"{i['name']} {i['dtype']} {tuple(i['shape'])}" for i in m["io"]["inputs"])
+        + " -> "
+        + ", ".join(f"{o['name']} {o['dtype']} {tuple(o['shape'])}" for o in m["io"]["outputs"]),
+        _variants_line(m),
+        f"parity      {m['parity']['n_observations']} observations "
+        f"({', '.join(f'{k} {v}' for k, v in m['parity']['sources'].items())}), fp32 logits within "
+        f"{m['parity']['logit_atol']} + {m['parity']['logit_rtol']}·|logit|",
+        "files",
+        *(
+            f"  {name:<20}{f['variant']:<6}{f['bytes'] / 1e3:8.1f} kB  sha256 {f['sha256'][:16]}…"
+            for name, f in m["files"].items()
+        ),
+    ]
+    print("\n".join(lines))
+    return code
+
+
+def _bench(args: argparse.Namespace) -> int:
+    from policy_export.bundle import read_manifest
+
+    manifest = read_manifest(args.bundle)  # a clear error before starting a subprocess
+    if args.iters < 100:
+        raise UserError(f"--iters: at least 100, got {args.iters}")
+    # ONNX Runtime first, in a fresh process that never imports torch (like flightlink).
+    proc = subprocess.run(
+        [sys.executable, "-m", "policy_export.bench", str(args.bundle), str(args.iters), args.variant],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    if proc.returncode != 0:
+        raise UserError(f"ONNX Runtime benchmark failed: {proc.stderr.strip().splitlines()[-1]}")
+    result = json.loads(proc.stdout.strip().splitlines()[-1])
+
+    from policy_export.bench import bench_torch
+
+    n, d = manifest["layout"]["n_agents"], manifest["layout"]["size"]
+    if args.checkpoint is not None:
+        from uavlds.learn.checkpoint import load_actor
+
+        module, torch_model = load_actor(args.checkpoint)[0].agent(0), str(args.checkpoint)
+    else:
+        from uavlds.layout import N_ACTIONS
+        from uavlds.learn.actors import FusionActor
+
+        module, torch_model = FusionActor(n, d, N_ACTIONS).agent(0), "untrained FusionActor (same shape)"
+    result |= bench_torch(module, d, args.iters)
+    result["torch_model"] = torch_model
+
+    lat = result["latency_us"]
+    rows = [
+        ("", "onnxruntime", "torch"),
+        ("1 obs, median µs", f"{lat['median']:.1f}", f"{result['torch_latency_us']:.1f}"),
+        ("1 obs, p99 µs", f"{lat['p99']:.1f}", f"{result['torch_p99_us']:.1f}"),
+        ("5 obs one call, median µs", f"{result['batch5_latency_us']:.1f}", ""),
+        ("fleet act (5 models), µs", f"{result['fleet_act_us']:.1f}", ""),
+        ("batch 1024, obs/s", f"{result['batch1024_per_s']:,.0f}", f"{result['torch_batch1024_per_s']:,.0f}"),
+    ]
+    print(f"policy inference, one thread: {args.bundle} ({args.variant}); torch: {torch_model}")
+    print(f"torch in sys.modules during the ONNX Runtime run: {result['torch_loaded']}")
+    for r in rows:
+        print(f"  {r[0]:<28}{r[1]:>12}{r[2]:>12}")
+    if args.json:
+        print(json.dumps(result))
+    return 0

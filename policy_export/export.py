@@ -1,0 +1,413 @@
+"""Checkpoint -> policy bundle: ONNX export of each agent's actor, parity checks, manifest.
+
+Each agent's actor ``(B, D) -> (B, 7)`` is wrapped to also output its greedy action and
+exported with the dynamo exporter (``torch.onnx.export(dynamo=True)``; the legacy TorchScript
+exporter is deprecated in torch 2.13) as one self-contained file with a dynamic batch
+dimension. ONNX Runtime must then reproduce torch on a parity set drawn from rollouts in the
+bundle's world and from the edges of the observation space: the same greedy action on every
+observation and logits within ``LOGIT_ATOL + LOGIT_RTOL * |logit|``. Optional fp16 / int8
+variants are kept only where their greedy action agrees on at least ``MIN_VARIANT_AGREEMENT``
+of the parity set. Everything is written to a temporary directory next to the output and moved
+into place only once every check passed, so a failed export leaves no bundle behind.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import datetime as dt
+import json
+import logging
+import os
+import shutil
+import subprocess
+import tempfile
+import warnings
+from collections.abc import Iterator
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import onnxruntime as ort
+import torch
+from torch import nn
+
+from policy_export.bundle import (
+    FORMAT_VERSION,
+    INPUT_NAME,
+    MANIFEST,
+    OUTPUT_NAMES,
+    AgentPolicy,
+    load_bundle,
+    sha256_file,
+)
+from uavlds.config import WorldConfig, config_from_dict, config_to_dict
+from uavlds.layout import N_ACTIONS, ObservationLayout
+
+log = logging.getLogger(__name__)
+
+EXPORT_OPSET = 18
+"""Opset written by the exporter (the dynamo exporter's native one)."""
+LOGIT_ATOL = 1e-4
+LOGIT_RTOL = 1e-4
+"""fp32 parity: |logit_onnx - logit_torch| <= LOGIT_ATOL + LOGIT_RTOL * |logit_torch| everywhere."""
+MIN_VARIANT_AGREEMENT = 0.999
+"""An fp16 / int8 variant is kept only if its greedy action agrees on this share of the parity set."""
+
+
+class ExportError(Exception):
+    """The export cannot proceed (bad checkpoint, existing output, layout skew); nothing was written."""
+
+    user_error = True
+
+
+class ParityError(ExportError):
+    """ONNX Runtime does not reproduce torch on the parity set; no bundle was written."""
+
+
+@dataclass(frozen=True)
+class Parity:
+    """How one ONNX model compares with torch on the parity set."""
+
+    n_observations: int
+    greedy_agreement: float
+    """Share of observations where ONNX's greedy action equals torch's argmax."""
+    max_abs_logit_diff: float
+    logits_within_tolerance: bool
+
+
+class _GreedyActor(nn.Module):
+    """Agent actor -> (logits, greedy action): the graph the bundle ships."""
+
+    def __init__(self, actor: nn.Module) -> None:
+        super().__init__()
+        self.actor = actor
+
+    def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        logits = self.actor(obs)
+        return logits, torch.argmax(logits, dim=-1)
+
+
+@contextlib.contextmanager
+def _quiet_exporter() -> Iterator[None]:
+    """Hide the exporter's chatter (deprecation warnings, missing-torchvision notices)."""
+    noisy = logging.getLogger("torch.onnx._internal.exporter._registration")
+    level = noisy.level
+    noisy.setLevel(logging.ERROR)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", FutureWarning)
+            warnings.simplefilter("ignore", DeprecationWarning)
+            yield
+    finally:
+        noisy.setLevel(level)
+
+
+def export_onnx(actor: nn.Module, path: Path, obs_size: int) -> None:
+    """Write ``actor`` ((B, D) -> (B, 7)) as one ONNX file with weights inside and a dynamic batch."""
+    model = _GreedyActor(actor).eval()
+    example = (torch.zeros(2, obs_size),)
+    with _quiet_exporter(), torch.no_grad():
+        torch.onnx.export(
+            model,
+            example,
+            str(path),
+            input_names=[INPUT_NAME],
+            output_names=list(OUTPUT_NAMES),
+            dynamic_shapes={"obs": {0: torch.export.Dim("batch")}},
+            opset_version=EXPORT_OPSET,
+            dynamo=True,
+            external_data=False,
+            verbose=False,
+        )
+    strays = [p.name for p in path.parent.iterdir() if p.name.startswith(path.name) and p != path]
+    if strays:  # an external-data file would not travel with the manifest's hashes
+        raise ExportError(
+            f"{path}: the exporter wrote extra files {strays}; expected one self-contained file"
+        )
+
+
+def fp16_variant(src: Path, dst: Path) -> None:
+    """float16 weights and arithmetic, float32 inputs and outputs (onnxruntime's converter)."""
+    import onnx
+    from onnxruntime.transformers.float16 import convert_float_to_float16
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # "the model is already fp16" notices
+        model = convert_float_to_float16(onnx.load(str(src)), keep_io_types=True)
+    onnx.save(model, str(dst))
+
+
+def int8_variant(src: Path, dst: Path) -> None:
+    """int8 weights, activations quantised per call (onnxruntime's dynamic quantisation)."""
+    from onnxruntime.quantization import QuantType, quantize_dynamic
+
+    root = logging.getLogger()  # quantize_dynamic warns on the root logger about pre-processing
+    level = root.level
+    root.setLevel(logging.ERROR)
+    try:
+        quantize_dynamic(str(src), str(dst), weight_type=QuantType.QInt8)
+    finally:
+        root.setLevel(level)
+
+
+VARIANT_WRITERS = {"fp16": fp16_variant, "int8": int8_variant}
+
+
+def parity_check(actor: nn.Module, model: Path, obs: np.ndarray) -> Parity:
+    """Compare ONNX Runtime (``model``) with torch (``actor``) on ``obs`` (M, D) float32."""
+    policy = AgentPolicy(model, obs.shape[1])
+    with torch.no_grad():
+        ref = actor(torch.from_numpy(obs)).numpy()
+    logits, greedy = policy.session.run(list(OUTPUT_NAMES), {INPUT_NAME: obs})
+    diff = np.abs(logits - ref)
+    return Parity(
+        n_observations=len(obs),
+        greedy_agreement=float(np.mean(greedy == ref.argmax(axis=1))),
+        max_abs_logit_diff=float(diff.max()),
+        logits_within_tolerance=bool(np.all(diff <= LOGIT_ATOL + LOGIT_RTOL * np.abs(ref))),
+    )
+
+
+def rollout_observations(
+    actor: nn.Module, cfg: WorldConfig, *, n_envs: int = 8, steps: int = 128, seed: int = 0
+) -> np.ndarray:
+    """Observations from rollouts in ``cfg``'s world: (n_envs * steps * N, D) float32.
+
+    Half the envs act uniformly at random, the other half follow the actor's greedy action
+    with 25% random moves, so the set covers both wide and on-policy states.
+    """
+    from uavlds.env import VectorEnv
+
+    rng = np.random.default_rng(seed)
+    env = VectorEnv(n_envs, config=cfg, seed=seed)
+    obs = env.reset()
+    out = np.empty((steps, *obs.shape), np.float32)
+    on_policy = np.arange(n_envs) >= n_envs // 2
+    for t in range(steps):
+        out[t] = obs
+        actions = rng.integers(0, N_ACTIONS, size=obs.shape[:2])
+        with torch.no_grad():
+            greedy = actor(torch.from_numpy(obs)).argmax(dim=-1).numpy()
+        follow = on_policy[:, None] & (rng.random(obs.shape[:2]) >= 0.25)
+        actions = np.where(follow, greedy, actions)
+        obs, *_ = env.step(actions)
+    return out.reshape(-1, obs.shape[-1])
+
+
+def edge_observations(low: np.ndarray, high: np.ndarray, base: np.ndarray, *, seed: int = 0) -> np.ndarray:
+    """Observations at and inside the edges of the box [low, high] (D,): (3 + 2D + 1536, D).
+
+    The two extreme corners and the centre; each feature alone at its low and its high end
+    (the others from ``base`` (M, D) rows); 512 random corners; 1024 uniform samples.
+    """
+    rng = np.random.default_rng(seed)
+    d = len(low)
+    rows = [low[None], high[None], ((low + high) / 2)[None]]
+    for bound in (low, high):
+        single = base[rng.integers(0, len(base), d)].copy()
+        single[np.arange(d), np.arange(d)] = bound
+        rows.append(single)
+    rows.append(np.where(rng.random((512, d)) < 0.5, low, high))
+    rows.append(rng.uniform(low, high, size=(1024, d)))
+    return np.concatenate(rows).astype(np.float32)
+
+
+def parity_set(actor: nn.Module, cfg: WorldConfig, *, seed: int = 0) -> dict[str, np.ndarray]:
+    """The parity observations by source: ``rollout`` and ``edges`` (each (M, D) float32)."""
+    from uavlds.env import observation_bounds
+
+    rollout = rollout_observations(actor, cfg, seed=seed)
+    low, high = observation_bounds(cfg)
+    return {"rollout": rollout, "edges": edge_observations(low, high, rollout, seed=seed)}
+
+
+def code_revision() -> str:
+    """``git describe`` of this checkout (``-dirty`` when it has local changes), or "unknown"."""
+    try:
+        out = subprocess.run(
+            ["git", "describe", "--always", "--dirty", "--abbrev=12"],
+            cwd=Path(__file__).parent,
+            capture_output=True,
+            text=True,
+            timeout=10,
+            check=True,
+        )
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    return out.stdout.strip()
+
+
+def _prepare_out(out: Path, force: bool) -> None:
+    if out.exists() and not force:
+        raise ExportError(f"{out}: already exists; pass --force to replace it")
+    if out.exists() and not (out / MANIFEST).is_file():
+        raise ExportError(f"{out}: exists and is not a bundle; refusing to replace it")
+    out.parent.mkdir(parents=True, exist_ok=True)
+
+
+def _move_into_place(tmp: Path, out: Path) -> None:
+    """Replace ``out`` by ``tmp`` (a directory); the old bundle is removed only after the move."""
+    old = None
+    if out.exists():
+        old = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.old-"))
+        os.replace(out, old / out.name)
+    os.replace(tmp, out)
+    if old is not None:
+        shutil.rmtree(old)
+
+
+def export_bundle(
+    actor: nn.Module,
+    meta: dict[str, Any],
+    out: str | Path,
+    *,
+    variants: tuple[str, ...] = (),
+    force: bool = False,
+    training: dict[str, Any] | None = None,
+    seed: int = 0,
+    parity_obs: dict[str, np.ndarray] | None = None,
+) -> dict[str, Any]:
+    """Export ``actor`` (with ``.agent(i)`` modules) and its checkpoint ``meta`` as a bundle at ``out``.
+
+    Args:
+        actor: fleet actor; ``actor.agent(i)`` maps (B, D) -> (B, 7) logits for agent i.
+        meta: checkpoint metadata: ``algo``, ``seed``, ``steps``, ``config`` (world config
+            dict), ``code_revision``, ``layout_hash``.
+        out: the bundle directory to write.
+        variants: extra variants to try, from "fp16", "int8".
+        force: replace an existing bundle at ``out``.
+        training: extra facts on how the policy was trained (recorded under "training").
+        seed: seed of the parity rollouts.
+        parity_obs: the parity set by source (default: :func:`parity_set` in the checkpoint's world).
+
+    Returns:
+        The manifest written. Raises :class:`ParityError` (nothing written) when fp32 parity fails.
+    """
+    out = Path(out)
+    unknown = sorted(set(variants) - set(VARIANT_WRITERS))
+    if unknown:
+        raise ExportError(f"variants: unknown {unknown} (choose from {sorted(VARIANT_WRITERS)})")
+    for key in ("algo", "seed", "steps", "config", "layout_hash"):
+        if key not in meta:
+            raise ExportError(f"checkpoint metadata has no {key!r}; re-save the checkpoint with uavlds train")
+    cfg = config_from_dict(meta["config"])
+    layout = ObservationLayout(cfg.n_uavs)
+    if meta["layout_hash"] != layout.hash:
+        raise ExportError(
+            f"the checkpoint was trained on observation layout {meta['layout_hash'][:12]}…, this uavlds "
+            f"builds {layout.hash[:12]}…; retrain with this code"
+        )
+    _prepare_out(out, force)
+    actor = actor.eval()
+    if parity_obs is None:
+        parity_obs = parity_set(actor, cfg, seed=seed)
+    obs = np.concatenate(list(parity_obs.values()))
+
+    tmp = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.tmp-"))
+    try:
+        agents, files, results = [], {}, {v: [] for v in ("fp32", *variants)}
+        for i in range(cfg.n_uavs):
+            module = actor.agent(i).eval()
+            models = {"fp32": f"agent_{i}.onnx"}
+            export_onnx(module, tmp / models["fp32"], layout.size)
+            fp32 = parity_check(module, tmp / models["fp32"], obs)
+            results["fp32"].append(fp32)
+            if fp32.greedy_agreement < 1.0 or not fp32.logits_within_tolerance:
+                raise ParityError(
+                    f"agent {i}: ONNX Runtime differs from torch on the parity set (greedy agreement "
+                    f"{fp32.greedy_agreement:.6f}, max |logit diff| {fp32.max_abs_logit_diff:.3g}, "
+                    f"tolerance {LOGIT_ATOL} + {LOGIT_RTOL}*|logit|); no bundle written"
+                )
+            for variant in variants:
+                models[variant] = f"agent_{i}.{variant}.onnx"
+                VARIANT_WRITERS[variant](tmp / models["fp32"], tmp / models[variant])
+                results[variant].append(parity_check(module, tmp / models[variant], obs))
+            agents.append({"index": i, "models": models})
+
+        summary = {}
+        for variant, per_agent in results.items():
+            worst = min(p.greedy_agreement for p in per_agent)
+            kept = variant == "fp32" or worst >= MIN_VARIANT_AGREEMENT
+            summary[variant] = {
+                "kept": kept,
+                "min_greedy_agreement": worst,
+                "max_abs_logit_diff": max(p.max_abs_logit_diff for p in per_agent),
+                "per_agent": [asdict(p) for p in per_agent],
+            }
+            if not kept:
+                log.warning(
+                    "dropping the %s variant: greedy agreement %.4f < %s",
+                    variant,
+                    worst,
+                    MIN_VARIANT_AGREEMENT,
+                )
+                for entry in agents:
+                    (tmp / entry["models"].pop(variant)).unlink()
+
+        for entry in agents:
+            for variant, name in entry["models"].items():
+                path = tmp / name
+                files[name] = {
+                    "sha256": sha256_file(path),
+                    "bytes": path.stat().st_size,
+                    "variant": variant,
+                    "agent": entry["index"],
+                }
+
+        manifest = {
+            "format_version": FORMAT_VERSION,
+            "kind": "uavlds-policy-bundle",
+            "created_utc": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
+            "algorithm": meta["algo"],
+            "seed": meta["seed"],
+            "training_steps": meta["steps"],
+            "code_revision": meta.get("code_revision", "unknown"),
+            "export_code_revision": code_revision(),
+            "training": {**{k: v for k, v in meta.items() if k != "config"}, **(training or {})},
+            "layout": layout.to_dict(),
+            "world": config_to_dict(cfg),
+            "unit_m": cfg.unit_m,
+            "opset": EXPORT_OPSET,
+            "io": {
+                "inputs": [{"name": INPUT_NAME, "dtype": "float32", "shape": ["batch", layout.size]}],
+                "outputs": [
+                    {"name": "logits", "dtype": "float32", "shape": ["batch", N_ACTIONS]},
+                    {
+                        "name": "action",
+                        "dtype": "int64",
+                        "shape": ["batch"],
+                        "meaning": "argmax of logits: index into layout.actions",
+                    },
+                ],
+            },
+            "exporter": {"torch": torch.__version__, "onnxruntime": ort.__version__, "dynamo": True},
+            "agents": agents,
+            "variants": summary,
+            "parity": {
+                "n_observations": len(obs),
+                "sources": {name: len(v) for name, v in parity_obs.items()},
+                "seed": seed,
+                "logit_atol": LOGIT_ATOL,
+                "logit_rtol": LOGIT_RTOL,
+                "min_variant_greedy_agreement": MIN_VARIANT_AGREEMENT,
+            },
+            "files": files,
+        }
+        (tmp / MANIFEST).write_text(json.dumps(manifest, indent=2) + "\n")
+        load_bundle(tmp)  # the loader accepts what we wrote
+        tmp.chmod(0o755)  # mkdtemp makes it private; a bundle is meant to be read by others
+        _move_into_place(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    log.info("wrote bundle %s (%s)", out, ", ".join(v for v, s in summary.items() if s["kept"]))
+    return manifest
+
+
+def export_checkpoint(checkpoint: str | Path, out: str | Path, **kwargs: Any) -> dict[str, Any]:
+    """Load a training checkpoint (``uavlds.learn.checkpoint.load_actor``) and export it; see export_bundle."""
+    from uavlds.learn.checkpoint import load_actor
+
+    actor, meta = load_actor(checkpoint)
+    return export_bundle(actor, meta, out, **kwargs)
