@@ -170,7 +170,7 @@ def parity_check(actor: nn.Module, model: Path, obs: np.ndarray) -> Parity:
 
 
 def rollout_observations(
-    actor: nn.Module, cfg: WorldConfig, *, n_envs: int = 8, steps: int = 128, seed: int = 0
+    actor: nn.Module, cfg: WorldConfig, *, n_envs: int = 16, steps: int = 64, seed: int = 0
 ) -> np.ndarray:
     """Observations from rollouts in ``cfg``'s world: (n_envs * steps * N, D) float32.
 
@@ -195,15 +195,26 @@ def rollout_observations(
     return out.reshape(-1, obs.shape[-1])
 
 
-def edge_observations(low: np.ndarray, high: np.ndarray, base: np.ndarray, *, seed: int = 0) -> np.ndarray:
-    """Observations at and inside the edges of the box [low, high] (D,): (3 + 2D + 1536, D).
+def observation_box(rollout: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-feature (low, high) (D,) float32: the rollouts' range, widened by a quarter on each side.
 
-    The two extreme corners and the centre; each feature alone at its low and its high end
-    (the others from ``base`` (M, D) rows); 512 random corners; 1024 uniform samples.
+    The widening (at least 1 for features constant in the rollouts, such as the slots of
+    cargo never seen) covers states a short rollout does not reach.
+    """
+    low, high = rollout.min(axis=0), rollout.max(axis=0)
+    margin = np.maximum(0.25 * (high - low), 1.0)
+    return (low - margin).astype(np.float32), (high + margin).astype(np.float32)
+
+
+def edge_observations(low: np.ndarray, high: np.ndarray, base: np.ndarray, *, seed: int = 0) -> np.ndarray:
+    """Observations at and inside the edges of the box [low, high] (D,): (4 + 2D + 1536, D).
+
+    The two extreme corners, the centre and zeros; each feature alone at its low and its high
+    end (the others from random ``base`` (M, D) rows); 512 random corners; 1024 uniform samples.
     """
     rng = np.random.default_rng(seed)
     d = len(low)
-    rows = [low[None], high[None], ((low + high) / 2)[None]]
+    rows = [low[None], high[None], ((low + high) / 2)[None], np.zeros((1, d))]
     for bound in (low, high):
         single = base[rng.integers(0, len(base), d)].copy()
         single[np.arange(d), np.arange(d)] = bound
@@ -215,10 +226,8 @@ def edge_observations(low: np.ndarray, high: np.ndarray, base: np.ndarray, *, se
 
 def parity_set(actor: nn.Module, cfg: WorldConfig, *, seed: int = 0) -> dict[str, np.ndarray]:
     """The parity observations by source: ``rollout`` and ``edges`` (each (M, D) float32)."""
-    from uavlds.env import observation_bounds
-
     rollout = rollout_observations(actor, cfg, seed=seed)
-    low, high = observation_bounds(cfg)
+    low, high = observation_box(rollout)
     return {"rollout": rollout, "edges": edge_observations(low, high, rollout, seed=seed)}
 
 

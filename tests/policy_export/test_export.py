@@ -1,0 +1,185 @@
+"""Export: ONNX files, parity with torch (rollouts, edges, random), variants, atomic writes."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import onnx
+import pytest
+import torch
+from pe_helpers import SMALL, make_actor, make_meta, random_obs
+from torch import nn
+
+from policy_export import export as export_mod
+from policy_export.bundle import load_bundle, sha256_file
+from policy_export.export import (
+    LOGIT_ATOL,
+    LOGIT_RTOL,
+    MIN_VARIANT_AGREEMENT,
+    ExportError,
+    ParityError,
+    export_bundle,
+    rollout_observations,
+)
+from uavlds.config import WorldConfig, config_to_dict
+from uavlds.layout import ObservationLayout
+
+
+def _assert_parity(actor: nn.Module, bundle_dir: Path, obs: np.ndarray) -> None:
+    bundle = load_bundle(bundle_dir)
+    for i in range(bundle.n_agents):
+        with torch.no_grad():
+            ref = actor.agent(i)(torch.from_numpy(obs)).numpy()
+        logits = bundle.agent(i).logits(obs)
+        np.testing.assert_allclose(logits, ref, rtol=LOGIT_RTOL, atol=LOGIT_ATOL)
+        np.testing.assert_array_equal(bundle.agent(i).act(obs), ref.argmax(axis=1))
+
+
+def test_parity_on_fresh_rollouts(small_actor, small_bundle_master: Path) -> None:
+    obs = rollout_observations(small_actor, SMALL, n_envs=4, steps=100, seed=123)
+    assert obs.shape == (4 * 100 * 2, ObservationLayout(2).size)
+    _assert_parity(small_actor, small_bundle_master, obs)
+
+
+def test_parity_on_random_observations(small_actor, small_bundle_master: Path) -> None:
+    _assert_parity(small_actor, small_bundle_master, random_obs(2, 3000, seed=7)["random"])
+
+
+def test_manifest_describes_the_bundle(small_bundle_master: Path) -> None:
+    m = json.loads((small_bundle_master / "manifest.json").read_text())
+    assert m["algorithm"] == "imahac" and m["seed"] == 0 and m["training_steps"] == 0
+    assert m["layout"] == ObservationLayout(2).to_dict()
+    assert m["world"] == config_to_dict(SMALL) and m["unit_m"] == SMALL.unit_m
+    assert m["opset"] == export_mod.EXPORT_OPSET
+    assert [o["name"] for o in m["io"]["outputs"]] == ["logits", "action"]
+    assert m["parity"]["sources"]["rollout"] >= 2000 and m["parity"]["sources"]["edges"] > 1000
+    assert m["variants"]["fp32"]["min_greedy_agreement"] == 1.0
+    # Exactly the listed files and the manifest: no external-data files.
+    assert {p.name for p in small_bundle_master.iterdir()} == {*m["files"], "manifest.json"}
+    for name, entry in m["files"].items():
+        assert entry["sha256"] == sha256_file(small_bundle_master / name)
+        model = onnx.load(str(small_bundle_master / name), load_external_data=False)
+        assert model.graph.input[0].type.tensor_type.shape.dim[0].dim_param  # dynamic batch
+        assert not any(t.external_data for t in model.graph.initializer)
+
+
+def test_variants_are_kept_only_above_the_agreement_threshold(small_bundle_master: Path) -> None:
+    m = json.loads((small_bundle_master / "manifest.json").read_text())
+    assert set(m["variants"]) == {"fp32", "fp16", "int8"}
+    for variant, summary in m["variants"].items():
+        assert summary["kept"] == (summary["min_greedy_agreement"] >= MIN_VARIANT_AGREEMENT)
+        listed = [a["models"].get(variant) for a in m["agents"]]
+        assert all(listed) == summary["kept"] and any(listed) == summary["kept"]
+        for name in filter(None, listed):
+            assert m["files"][name]["variant"] == variant
+
+
+@pytest.mark.parametrize(("threshold", "kept"), [(0.0, True), (1.01, False)])
+def test_variant_gate(tmp_path: Path, small_actor, monkeypatch, threshold: float, kept: bool) -> None:
+    monkeypatch.setattr(export_mod, "MIN_VARIANT_AGREEMENT", threshold)
+    m = export_bundle(
+        small_actor, make_meta(SMALL), tmp_path / "b", variants=("int8",), parity_obs=random_obs(2, 500)
+    )
+    assert m["variants"]["int8"]["kept"] is kept
+    assert (tmp_path / "b" / "agent_0.int8.onnx").exists() is kept
+
+
+def test_export_is_deterministic(tmp_path: Path, small_actor) -> None:
+    """Same weights, same bytes: a bundle's hashes identify its policy."""
+    obs = random_obs(2, 200)
+    a = export_bundle(small_actor, make_meta(SMALL), tmp_path / "a", parity_obs=obs)
+    b = export_bundle(small_actor, make_meta(SMALL), tmp_path / "b", parity_obs=obs)
+    assert a["files"] == b["files"]
+    c = export_bundle(make_actor(2, seed=1), make_meta(SMALL), tmp_path / "c", parity_obs=obs)
+    assert c["files"]["agent_0.onnx"]["sha256"] != a["files"]["agent_0.onnx"]["sha256"]
+
+
+class _ExportSkew(nn.Module):
+    """Eager torch and the exported graph disagree: the logits are reversed outside export."""
+
+    def __init__(self, inner: nn.Module) -> None:
+        super().__init__()
+        self.inner = inner
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        logits = self.inner(obs)
+        return logits if torch.compiler.is_exporting() else logits.flip(-1)
+
+
+class _SkewedActor(nn.Module):
+    def __init__(self, actor: nn.Module) -> None:
+        super().__init__()
+        self.actor = actor
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.actor(obs)
+
+    def agent(self, i: int) -> nn.Module:
+        return _ExportSkew(self.actor.agent(i))
+
+
+def test_failing_parity_writes_no_bundle(tmp_path: Path, small_actor, small_bundle_master: Path) -> None:
+    out = tmp_path / "bundles" / "skewed"
+    with pytest.raises(ParityError, match="agent 0: ONNX Runtime differs from torch"):
+        export_bundle(_SkewedActor(small_actor), make_meta(SMALL), out, parity_obs=random_obs(2, 300))
+    assert not out.exists()
+    assert list(out.parent.iterdir()) == []  # no temporary directory left behind
+
+
+def test_failing_parity_keeps_the_existing_bundle(tmp_path: Path, small_actor) -> None:
+    out = tmp_path / "b"
+    first = export_bundle(small_actor, make_meta(SMALL), out, parity_obs=random_obs(2, 300))
+    with pytest.raises(ParityError):
+        export_bundle(
+            _SkewedActor(small_actor), make_meta(SMALL), out, force=True, parity_obs=random_obs(2, 300)
+        )
+    assert load_bundle(out).manifest == first
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["b"]
+
+
+def test_force_replaces_an_existing_bundle(tmp_path: Path, small_actor) -> None:
+    out = tmp_path / "b"
+    export_bundle(small_actor, make_meta(SMALL), out, parity_obs=random_obs(2, 300))
+    with pytest.raises(ExportError, match="already exists; pass --force"):
+        export_bundle(small_actor, make_meta(SMALL), out, parity_obs=random_obs(2, 300))
+    second = export_bundle(
+        make_actor(2, seed=3),
+        make_meta(SMALL),
+        out,
+        force=True,
+        parity_obs=random_obs(2, 300),
+        training={"note": "second"},
+    )
+    assert load_bundle(out).manifest == second and second["training"]["note"] == "second"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["b"]
+
+
+def test_refuses_a_directory_that_is_not_a_bundle(tmp_path: Path, small_actor) -> None:
+    (tmp_path / "precious").mkdir()
+    (tmp_path / "precious" / "data.txt").write_text("keep me")
+    with pytest.raises(ExportError, match="not a bundle"):
+        export_bundle(small_actor, make_meta(SMALL), tmp_path / "precious", force=True)
+    assert (tmp_path / "precious" / "data.txt").read_text() == "keep me"
+
+
+def test_refuses_a_checkpoint_from_another_layout(tmp_path: Path, small_actor) -> None:
+    meta = make_meta(SMALL) | {"layout_hash": "f" * 64}
+    with pytest.raises(ExportError, match="trained on observation layout ffffffffffff"):
+        export_bundle(small_actor, meta, tmp_path / "b")
+    meta = make_meta(SMALL)
+    del meta["steps"]
+    with pytest.raises(ExportError, match="no 'steps'"):
+        export_bundle(small_actor, meta, tmp_path / "b")
+    with pytest.raises(ExportError, match="unknown \\['bf16'\\]"):
+        export_bundle(small_actor, make_meta(SMALL), tmp_path / "b", variants=("bf16",))
+    assert not (tmp_path / "b").exists()
+
+
+def test_rollouts_use_the_bundle_world(small_actor) -> None:
+    """The parity rollouts fly in the checkpoint's world: a different map gives other positions."""
+    wide = WorldConfig(n_uavs=2, map_size=31, spawn_xy_u=12.0)
+    obs = rollout_observations(small_actor, wide, n_envs=4, steps=30)
+    ins_x = obs[:, ObservationLayout(2).slices["ins_pos"]][:, 0]
+    assert np.abs(ins_x).max() > SMALL.half_extent_u
