@@ -1,0 +1,182 @@
+"""The ``sim-bridge`` command line: simulated vehicles, SITL launchers, the world server, benchmarks.
+
+Subcommands come from modules listed in ``_MODULES``; each defines
+``register(sub: argparse._SubParsersAction)`` that adds its parser(s) and keeps heavy imports
+inside its handlers (so ``sim-bridge --help`` stays fast). A module that is not there yet is
+skipped, so another package's command (``sim-bridge eval``) plugs in by adding a module name.
+A handler gets the parsed namespace and returns an exit code; user errors (exceptions with
+``user_error = True``) print one line and exit 2 (:func:`uavlds.cli.run`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import signal
+import sys
+
+from uavlds.cli import UserError, run
+
+_MODULES = ("sim_bridge.eval",)
+"""Other modules that add subcommands (this one adds ``vehicles``, ``sitl``, ``world``, ``bench``)."""
+
+
+def parse_vec3(text: str) -> tuple[float, float, float]:
+    """'N,E,D' -> three floats (argparse type)."""
+    try:
+        parts = tuple(float(p) for p in text.split(","))
+    except ValueError:
+        parts = ()
+    if len(parts) != 3:
+        raise argparse.ArgumentTypeError(f"expected three comma-separated numbers N,E,D, got {text!r}")
+    return parts  # type: ignore[return-value]
+
+
+def parse_speedup(text: str) -> float:
+    """A positive factor, or 0 / 'max' for as fast as possible."""
+    if text.lower() in ("max", "0", "inf"):
+        return 0.0
+    try:
+        value = float(text)
+    except ValueError:
+        value = -1.0
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"--speedup: a positive number or 'max', got {text!r}")
+    return value
+
+
+def add_fleet_arguments(p: argparse.ArgumentParser) -> None:
+    """Options shared by every command that runs JSBSim vehicles."""
+    p.add_argument("--n", type=int, default=5, help="number of vehicles (default 5)")
+    p.add_argument(
+        "--speedup",
+        type=parse_speedup,
+        default=1.0,
+        help="vehicle seconds per wall second; 'max' or 0 = as fast as possible (default 1)",
+    )
+    p.add_argument("--world", metavar="FILE", help="world config YAML (uavlds); default: built-in defaults")
+    p.add_argument(
+        "--seed", type=int, default=0, help="world seed: buildings of the first episode (default 0)"
+    )
+    p.add_argument(
+        "--base-port", type=int, default=5760, help="vehicle i listens on TCP BASE + 10 i (default 5760)"
+    )
+    p.add_argument(
+        "--bind", default="127.0.0.1", help="address the MAVLink ports listen on (default 127.0.0.1)"
+    )
+    p.add_argument(
+        "--signing-key",
+        metavar="FILE",
+        help="MAVLink 2 signing: 64 hex digits or a passphrase (SHA-256'd); unsigned input is dropped",
+    )
+    p.add_argument(
+        "--wind", type=parse_vec3, default=(0.0, 0.0, 0.0), metavar="N,E,D", help="steady wind, m/s"
+    )
+    p.add_argument("--gust", type=float, default=0.0, metavar="STD", help="gust standard deviation, m/s")
+    p.add_argument(
+        "--ekf-ready-s",
+        type=float,
+        default=5.0,
+        help="vehicle seconds until the EKF has a position and arming is allowed (default 5)",
+    )
+
+
+def fleet_from_args(args: argparse.Namespace, buildings=None):  # noqa: ANN201 - heavy types imported late
+    """Build a :class:`sim_bridge.vehicles.Fleet` from :func:`add_fleet_arguments`' options."""
+    from sim_bridge.mavlink_vehicle import load_signing_key
+    from sim_bridge.vehicles import Fleet, FleetConfig, Wind
+    from uavlds.config import WorldConfig, load_config
+
+    if args.n < 1:
+        raise UserError(f"--n: need at least one vehicle, got {args.n}")
+    world = load_config(args.world) if args.world else WorldConfig()
+    if buildings is None:
+        from uavlds.world import World
+
+        buildings = World(world, n_envs=1, seed=args.seed).buildings[0]
+    config = FleetConfig(
+        n=args.n,
+        speedup=args.speedup,
+        base_port=args.base_port,
+        bind=args.bind,
+        ekf_ready_s=args.ekf_ready_s,
+        signing_key=load_signing_key(args.signing_key) if args.signing_key else None,
+        wind=Wind(steady_ned_mps=args.wind, gust_std_mps=args.gust, seed=args.seed),
+    )
+    return Fleet(config, world, buildings)
+
+
+def install_stop_handlers() -> list[bool]:
+    """SIGTERM/SIGINT set a flag (so vehicles close their ports cleanly); returns the flag holder."""
+    stop = [False]
+
+    def handler(signum: int, frame: object) -> None:
+        stop[0] = True
+
+    signal.signal(signal.SIGTERM, handler)
+    signal.signal(signal.SIGINT, handler)
+    return stop
+
+
+def _vehicles(args: argparse.Namespace) -> int:
+    fleet = fleet_from_args(args)
+    stop = install_stop_handlers()
+    with fleet:
+        speed = "as fast as possible" if args.speedup == 0 else f"{args.speedup:g}x real time"
+        print(f"sim-bridge: {len(fleet.vehicles)} vehicles, {speed}, MAVLink 2 over TCP on {args.bind}")
+        for v in fleet.vehicles:
+            print(f"  vehicle {v.index}: sysid {v.sysid}  tcp:{args.bind}:{v.port}")
+        if args.bind not in ("127.0.0.1", "localhost"):
+            print(f"sim-bridge: warning: the ports listen on {args.bind}, reachable from other hosts")
+        sys.stdout.flush()
+        fleet.run(args.duration, should_stop=lambda: stop[0])
+    print(f"sim-bridge: stopped at vehicle time {fleet.time_s:.1f} s")
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "vehicles",
+        help="JSBSim quadrotors behind ArduPilot-Copter-like MAVLink endpoints",
+        description=(
+            "Run N JSBSim quadrotors in lock-step, each behind a MAVLink 2 TCP server that behaves "
+            "like ArduPilot Copter 4.7 SITL (port BASE + 10 i, sysid i + 1). Connect with "
+            "tcp:127.0.0.1:5760 (MAVProxy, pymavlink, flightlink). Ctrl-C or SIGTERM stops."
+        ),
+    )
+    add_fleet_arguments(p)
+    p.add_argument("--duration", type=float, default=None, help="stop after this many vehicle seconds")
+    p.set_defaults(func=_vehicles)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="sim-bridge",
+        description="Simulated vehicles for uavlds: JSBSim quadrotors behind MAVLink, SITL, world server.",
+    )
+    parser.add_argument("-v", "--verbose", action="store_true", help="log at INFO level")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    register(sub)
+    for name in _MODULES:
+        try:
+            module = importlib.import_module(name)
+        except ModuleNotFoundError as exc:
+            if exc.name != name:
+                raise
+            continue
+        module.register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    logging.basicConfig(
+        level=logging.INFO if ("-v" in argv or "--verbose" in argv) else logging.WARNING,
+        format="%(asctime)s %(name)s %(levelname)s %(message)s",
+    )
+    return run(argv, build_parser())
+
+
+if __name__ == "__main__":
+    sys.exit(main())
