@@ -1,0 +1,1 @@
+"""What the learners share: stacked per-agent layers, replay, the trainer loop, logging."""

@@ -1,0 +1,112 @@
+"""A training config file: the trainer's schedule, the algorithm's hyper-parameters, the world.
+
+```yaml
+train: {total_steps: 200000, n_envs: 1, steps_per_update: 250, ...}   # TrainConfig
+algo:  {batch_size: 1024, q_lr: 0.001, ...}   # the --algo's config (e.g. MAACConfig)
+world: {n_uavs: 5, ...}                       # uavlds.config.WorldConfig
+```
+
+Every section is optional (defaults apply); an unknown key anywhere raises
+:class:`uavlds.config.ConfigError` naming it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from uavlds.config import ConfigError, WorldConfig, config_from_dict
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """The trainer's schedule. Steps are env steps summed over the parallel envs."""
+
+    total_steps: int = 1_000_000
+    """Env steps to train for (``--steps`` overrides)."""
+    n_envs: int = 1
+    """Parallel worlds in the VectorEnv; each step adds n_envs transitions."""
+    steps_per_update: int = 250
+    """Env steps between update rounds (paper Table 2: steps per update)."""
+    buffer_size: int = 1_000_000
+    """Replay capacity in joint transitions (paper Table 2: buffer length)."""
+    eval_every: int = 20_000
+    """Env steps between deterministic evaluations (0: only at the end)."""
+    eval_episodes: int = 3
+    """Episodes per evaluation, on the fixed seeds eval_seed, eval_seed + 1, ..."""
+    eval_seed: int = 1_000_000
+    """First seed of the evaluation worlds (apart from training seeds)."""
+    checkpoint_every: int = 20_000
+    """Env steps between checkpoints (and one at the end)."""
+
+    def validate(self) -> None:
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if not isinstance(value, int) or isinstance(value, bool):
+                raise ConfigError(f"train.{f.name}: must be an integer, got {value!r}")
+            if value < 0 or (
+                value == 0 and f.name in ("total_steps", "n_envs", "steps_per_update", "buffer_size")
+            ):
+                raise ConfigError(f"train.{f.name}: must be positive, got {value!r}")
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """Everything a run is built from."""
+
+    algo: str
+    train: TrainConfig
+    algo_cfg: Any
+    world: WorldConfig
+
+    def to_dict(self) -> dict[str, Any]:
+        from uavlds.config import config_to_dict
+
+        return {
+            "algo_name": self.algo,
+            "train": dataclasses.asdict(self.train),
+            "algo": dataclasses.asdict(self.algo_cfg),
+            "world": config_to_dict(self.world),
+        }
+
+
+def run_config_from_dict(algo: str, data: dict[str, Any]) -> RunConfig:
+    """Build and validate a :class:`RunConfig` for ``algo`` from a parsed file."""
+    from uavlds.learn.registry import algo_config
+
+    if not isinstance(data, dict):
+        raise ConfigError(f"config: expected a mapping, got {type(data).__name__}")
+    unknown = sorted(set(data) - {"train", "algo", "world", "algo_name"})
+    if unknown:
+        raise ConfigError(f"{unknown[0]}: unknown section (known: algo, train, world)")
+    train_data = data.get("train") or {}
+    fields = {f.name for f in dataclasses.fields(TrainConfig)}
+    bad = sorted(set(train_data) - fields)
+    if bad:
+        raise ConfigError(f"train.{bad[0]}: unknown field (known: {', '.join(sorted(fields))})")
+    train = TrainConfig(**train_data)
+    train.validate()
+    world = config_from_dict(data.get("world") or {})
+    try:
+        algo_cfg = algo_config(algo, data.get("algo") or {})
+    except TypeError as exc:  # pragma: no cover - dataclass signature mismatch
+        raise ConfigError(f"algo: {exc}") from None
+    return RunConfig(algo, train, algo_cfg, world)
+
+
+def load_run_config(path: str | Path, algo: str) -> RunConfig:
+    path = Path(path)
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read config ({exc.strerror})") from None
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{path}: not valid YAML ({exc})") from None
+    try:
+        return run_config_from_dict(algo, data)
+    except ConfigError as exc:
+        raise ConfigError(f"{path}: {exc}") from None

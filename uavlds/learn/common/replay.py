@@ -1,0 +1,186 @@
+"""Replay of joint transitions: uniform (MAAC) or TT-PER (IMAHAC), with reward normalisation.
+
+One slot holds one joint transition of all N agents: ``obs (N, D)``, ``act (N,)``,
+``rew (N,)``, ``next_obs (N, D)``, ``done`` (the episode terminated: no bootstrap) and
+``trunc`` (it hit the step limit). Sampled rewards are normalised per agent by the mean and
+(population) std of all rewards in the buffer, as MAAC's buffer does; the sums behind them are
+kept incrementally, so this is O(1) per sample instead of a pass over 10^6 rows.
+
+TT-PER (paper eqs. 3-4): each slot has a priority ``p_i = δ_i² (1 - e^{-K T_i}) + ε`` and is
+sampled with probability ``p_i^σ / Σ_k p_k^σ`` from a :class:`SumTree`. ``T_i`` is the time
+at which the slot was written, ``1 + floor(env_steps_so_far / time_unit_steps)``: 1 for the
+first unit, growing during training, so that older experience weighs less (docs/learning.md
+on the choice of unit). New slots get the largest priority seen so far (standard PER), and the
+priorities of the sampled slots are refreshed after each update.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from uavlds.learn.common.sumtree import SumTree
+
+
+def tt_per_priority(td_sq: np.ndarray, time_t: np.ndarray, k: float, eps: float) -> np.ndarray:
+    """Paper eq. 4: ``p = δ² · (1 - exp(-K · T)) + ε`` (``td_sq`` is δ², shape (B,))."""
+    return td_sq * (1.0 - np.exp(-k * time_t)) + eps
+
+
+@dataclass(frozen=True)
+class PrioritySpec:
+    """TT-PER settings (the paper's K, ε, σ; the unit of T; importance sampling)."""
+
+    k: float = 0.95
+    eps: float = 1e-4
+    sigma: float = 0.6
+    time_unit_steps: float = 1000.0
+    importance_sampling: bool = False
+    is_beta: float = 0.4
+
+
+@dataclass
+class Batch:
+    """Sampled transitions, batch-major numpy arrays (B = batch size)."""
+
+    obs: np.ndarray  # (B, N, D) float32
+    act: np.ndarray  # (B, N) int64
+    rew: np.ndarray  # (B, N) float32, normalised if asked
+    next_obs: np.ndarray  # (B, N, D) float32
+    done: np.ndarray  # (B,) float32, 1 where the episode terminated
+    index: np.ndarray  # (B,) slot indices, for priority updates
+    weight: np.ndarray | None = None  # (B,) importance-sampling weights (TT-PER with IS only)
+
+
+class ReplayBuffer:
+    """Ring buffer of ``capacity`` joint transitions; prioritised when ``priority`` is given."""
+
+    def __init__(self, capacity: int, n_agents: int, obs_dim: int, priority: PrioritySpec | None = None):
+        self.capacity, self.n_agents, self.obs_dim = capacity, n_agents, obs_dim
+        self.obs = np.zeros((capacity, n_agents, obs_dim), np.float32)
+        self.next_obs = np.zeros((capacity, n_agents, obs_dim), np.float32)
+        self.act = np.zeros((capacity, n_agents), np.int8)
+        self.rew = np.zeros((capacity, n_agents), np.float32)
+        self.done = np.zeros(capacity, np.bool_)
+        self.trunc = np.zeros(capacity, np.bool_)
+        self.pushed = 0  # transitions ever pushed; the write position is pushed % capacity
+        self._rew_sum = np.zeros(n_agents, np.float64)
+        self._rew_sq = np.zeros(n_agents, np.float64)
+        self.priority = priority
+        if priority is not None:
+            self.time_t = np.zeros(capacity, np.float32)
+            self.tree = SumTree(capacity)
+            self.max_priority = 1.0
+
+    def __len__(self) -> int:
+        return min(self.pushed, self.capacity)
+
+    def push(self, obs, act, rew, next_obs, done, trunc) -> None:
+        """Append E transitions: obs/next_obs (E, N, D), act/rew (E, N), done/trunc (E,)."""
+        e = len(obs)
+        idx = (self.pushed + np.arange(e)) % self.capacity
+        if self.pushed + e > self.capacity:  # overwritten rows leave the reward statistics
+            old = idx[self.pushed + np.arange(e) >= self.capacity]
+            self._rew_sum -= self.rew[old].sum(0, dtype=np.float64)
+            self._rew_sq -= np.square(self.rew[old], dtype=np.float64).sum(0)
+        self.obs[idx], self.next_obs[idx], self.act[idx] = obs, next_obs, act
+        self.rew[idx], self.done[idx], self.trunc[idx] = rew, done, trunc
+        self._rew_sum += np.asarray(rew, np.float64).sum(0)
+        self._rew_sq += np.square(np.asarray(rew, np.float64)).sum(0)
+        if self.priority is not None:
+            self.time_t[idx] = 1.0 + np.floor(self.pushed / self.priority.time_unit_steps)
+            self.tree.update(idx, np.full(e, self.max_priority**self.priority.sigma))
+        self.pushed += e
+
+    def reward_stats(self) -> tuple[np.ndarray, np.ndarray]:
+        """Per-agent (mean, population std) of every reward in the buffer, (N,) each."""
+        n = len(self)
+        mean = self._rew_sum / n
+        var = np.maximum(self._rew_sq / n - mean**2, 0.0)
+        return mean, np.sqrt(var)
+
+    def sample(self, batch_size: int, rng: np.random.Generator, norm_rewards: bool = True) -> Batch:
+        """Uniform (with replacement, as MAAC) or, with priorities, proportional to p^σ."""
+        n = len(self)
+        weight = None
+        if self.priority is None:
+            idx = rng.integers(0, n, batch_size)
+        else:
+            idx = self.tree.sample(batch_size, rng)
+            if self.priority.importance_sampling:
+                prob = self.tree.leaves[idx] / self.tree.total
+                w = (n * prob) ** (-self.priority.is_beta)
+                weight = (w / w.max()).astype(np.float32)  # normalised by the batch's largest
+        rew = self.rew[idx]
+        if norm_rewards:
+            mean, std = self.reward_stats()
+            rew = ((rew - mean) / np.where(std > 0, std, 1.0)).astype(np.float32)
+        return Batch(
+            obs=self.obs[idx],
+            act=self.act[idx].astype(np.int64),
+            rew=rew,
+            next_obs=self.next_obs[idx],
+            done=self.done[idx].astype(np.float32),
+            index=idx,
+            weight=weight,
+        )
+
+    def update_priorities(self, idx: np.ndarray, td_sq: np.ndarray) -> None:
+        """Refresh the sampled slots' TT-PER priorities from their squared TD errors (B,)."""
+        spec = self.priority
+        p = tt_per_priority(np.asarray(td_sq, np.float64), self.time_t[idx], spec.k, spec.eps)
+        self.max_priority = max(self.max_priority, float(p.max()))
+        self.tree.update(idx, p**spec.sigma)
+
+    def last(self, n_steps: int, n_envs: int) -> dict[str, np.ndarray]:
+        """The latest ``n_steps`` vector-env steps in time order, shaped (T, E, ...).
+
+        For on-policy learners that use the buffer as rollout storage (capacity >= T·E).
+        """
+        count = n_steps * n_envs
+        if count > len(self):
+            raise ValueError(f"only {len(self)} transitions stored, {count} asked")
+        idx = (self.pushed - count + np.arange(count)) % self.capacity
+        shape = (n_steps, n_envs)
+        return {
+            name: getattr(self, name)[idx].reshape(shape + getattr(self, name).shape[1:])
+            for name in ("obs", "act", "rew", "next_obs", "done", "trunc")
+        }
+
+    # --- checkpointing: the bulk rows are saved incrementally by uavlds.learn.checkpoint ---
+
+    ROW_FIELDS = ("obs", "next_obs", "act", "rew", "done", "trunc")
+
+    def rows(self, start: int, stop: int) -> dict[str, np.ndarray]:
+        """Rows pushed as numbers ``start .. stop-1`` (must still be in the ring)."""
+        if start < self.pushed - self.capacity or stop > self.pushed:
+            raise ValueError(f"rows {start}..{stop} are not in the buffer")
+        idx = np.arange(start, stop) % self.capacity
+        out = {name: getattr(self, name)[idx] for name in self.ROW_FIELDS}
+        if self.priority is not None:
+            out["time_t"] = self.time_t[idx]
+        return out
+
+    def write_rows(self, start: int, rows: dict[str, np.ndarray]) -> None:
+        """Put back rows saved by :meth:`rows` (checkpoint load; no statistics touched)."""
+        n = len(rows["obs"])
+        idx = np.arange(start, start + n) % self.capacity
+        for name, value in rows.items():
+            getattr(self, name)[idx] = value
+
+    def small_state(self) -> dict:
+        """Everything but the rows: counters, reward sums, priorities."""
+        state = {"pushed": self.pushed, "rew_sum": self._rew_sum.copy(), "rew_sq": self._rew_sq.copy()}
+        if self.priority is not None:
+            state["tree"] = self.tree.tree.copy()
+            state["max_priority"] = self.max_priority
+        return state
+
+    def load_small_state(self, state: dict) -> None:
+        self.pushed = int(state["pushed"])
+        self._rew_sum[:] = state["rew_sum"]
+        self._rew_sq[:] = state["rew_sq"]
+        if self.priority is not None:
+            self.tree.tree[:] = state["tree"]
+            self.max_priority = float(state["max_priority"])

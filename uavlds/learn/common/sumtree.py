@@ -1,0 +1,65 @@
+"""A sum-tree over priorities: O(log n) update and proportional sampling, vectorised in numpy.
+
+Leaves hold non-negative values ``v_i``; every inner node holds the sum of its children, so
+the root is ``Σ v`` and a uniform draw ``u ∈ [0, Σ v)`` descends to leaf i with probability
+``v_i / Σ v``. Whole batches of indices are updated and sampled per call (one numpy pass per
+tree level), so a batch of 1024 costs ~20 vector operations, not 1024 Python loops.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+class SumTree:
+    """Sum-tree with ``capacity`` leaves (rounded up to a power of two internally)."""
+
+    def __init__(self, capacity: int) -> None:
+        if capacity <= 0:
+            raise ValueError(f"capacity must be positive, got {capacity}")
+        self.capacity = capacity
+        self._size = 1 << max(0, (capacity - 1).bit_length())
+        self.tree = np.zeros(2 * self._size, dtype=np.float64)
+        self._depth = self._size.bit_length() - 1
+
+    @property
+    def total(self) -> float:
+        """Σ of all leaves."""
+        return float(self.tree[1])
+
+    @property
+    def leaves(self) -> np.ndarray:
+        """(capacity,) view of the leaf values."""
+        return self.tree[self._size : self._size + self.capacity]
+
+    def update(self, idx: np.ndarray, values: np.ndarray) -> None:
+        """Set leaves ``idx`` to ``values`` (for a repeated index the last value wins)."""
+        idx = np.asarray(idx, dtype=np.int64)
+        values = np.asarray(values, dtype=np.float64)
+        if idx.size == 0:
+            return
+        if values.min() < 0:
+            raise ValueError("sum-tree values must be non-negative")
+        node = idx + self._size
+        self.tree[node] = values
+        for _ in range(self._depth):
+            node = np.unique(node >> 1)
+            self.tree[node] = self.tree[2 * node] + self.tree[2 * node + 1]
+
+    def find(self, u: np.ndarray) -> np.ndarray:
+        """Leaf index for each prefix-sum target ``u`` in ``[0, total)``: the i with
+        ``Σ_{k<i} v_k <= u < Σ_{k<=i} v_k``."""
+        u = np.array(u, dtype=np.float64)
+        node = np.ones(u.shape, dtype=np.int64)
+        for _ in range(self._depth):
+            left = 2 * node
+            left_sum = self.tree[left]
+            right = u >= left_sum
+            u -= np.where(right, left_sum, 0.0)
+            node = left + right
+        # float round-off may step onto an empty leaf right of the last one: step back.
+        return np.minimum(node - self._size, self.capacity - 1)
+
+    def sample(self, n: int, rng: np.random.Generator) -> np.ndarray:
+        """``n`` i.i.d. leaf indices, each with probability ``v_i / Σ v``."""
+        return self.find(rng.random(n) * self.total)

@@ -1,0 +1,382 @@
+"""MAAC (Iqbal & Sha, ICML 2019), ported from the authors' PyTorch code, and IMAHAC's switches.
+
+Reference: github.com/shariqiqbal2810/MAAC (algorithms/attention_sac.py, utils/critics.py,
+utils/policies.py, utils/buffer.py, main.py). Every difference from it is listed in
+docs/learning.md. All N agents' networks are stacked (see :mod:`uavlds.learn.common.nets`),
+so one update is a fixed number of batched kernels whatever N.
+
+In the paper's order: the config, the attention critic, the losses (pure functions), the
+update. IMAHAC = this with ``fusion_actor``, ``dissimilarity``, ``pre_ln`` and ``tt_per`` on.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from uavlds.learn.actors import FusionActor, MLPActor, StackedActor
+from uavlds.learn.common.nets import (
+    StackedBatchNorm,
+    StackedLayerNorm,
+    StackedLinear,
+    fp32_linear,
+    leaky_relu,
+    per_agent_clip_grad_norm_,
+    soft_update_,
+)
+from uavlds.learn.common.replay import Batch, PrioritySpec, ReplayBuffer
+from uavlds.learn.imahac import DissimilarityLayer
+
+
+@dataclass(frozen=True)
+class MAACConfig:
+    """Hyper-parameters. Defaults: the paper's Table 2 and the reference's main.py."""
+
+    batch_size: int = 1024
+    """Transitions per gradient step (Table 2)."""
+    num_updates: int = 4
+    """Gradient steps (critic, policies, targets) per update round (reference main.py)."""
+    critic_hidden: int = 128
+    """Width of the critic's encoders and Q head."""
+    pol_hidden: int = 128
+    """Width of the policies (Table 2: policy hidden dimension)."""
+    attend_heads: int = 4
+    """Attention heads; each is critic_hidden / attend_heads wide (32)."""
+    q_lr: float = 1e-3
+    """Critic learning rate (Table 2)."""
+    pi_lr: float = 1e-3
+    """Policy learning rate (Table 2)."""
+    gamma: float = 0.99
+    """Discount factor (Table 2)."""
+    tau: float = 1e-3
+    """Soft target update rate (reference main.py)."""
+    reward_scale: float = 100.0
+    """Inverse entropy temperature: the target subtracts log π / reward_scale (reference)."""
+    critic_weight_decay: float = 1e-3
+    """Adam L2 weight decay of the critic (reference)."""
+    attend_reg: float = 1e-3
+    """Weight of the attention-logit regulariser mean(logits²) (reference)."""
+    policy_reg: float = 1e-3
+    """Weight of the policy-logit regulariser mean(logits²) (reference)."""
+    critic_clip: float = 10.0
+    """Critic gradient-norm clip per agent; the clip is critic_clip * N (reference)."""
+    policy_clip: float = 0.5
+    """Gradient-norm clip of each policy (reference)."""
+    norm_rewards: bool = True
+    """Normalise sampled rewards by the buffer's per-agent mean and std (reference buffer)."""
+    precision: Literal["bf16", "fp32"] = "bf16"
+    """Matmul precision: bf16 (autocast, fp32 weights, fp32 output layers) or fp32."""
+    fusion_actor: bool = False
+    """IMAHAC: per-sensor encoders in the actor (paper eq. 1) instead of MAAC's MLP."""
+    sensor_hidden: int = 64
+    """IMAHAC: width of each sensor encoder of the fusion actor."""
+    dissimilarity: bool = False
+    """IMAHAC: relu(-cos) dissimilarity layer joined into the Q head input (paper eq. 2)."""
+    dissim_dim: int = 32
+    """IMAHAC: width of the dissimilarity layer's FC."""
+    pre_ln: bool = False
+    """IMAHAC: LayerNorm between the Q head's FC1 and FC2 (paper §4.4)."""
+    tt_per: bool = False
+    """IMAHAC: TT-PER replay (paper eqs. 3-4) instead of uniform replay."""
+    tt_per_k: float = 0.95
+    """TT-PER: K, the weight of time in the priority."""
+    tt_per_eps: float = 1e-4
+    """TT-PER: ε added to every priority."""
+    tt_per_sigma: float = 0.6
+    """TT-PER: σ, the sampling exponent (0 = uniform)."""
+    tt_per_time_unit_steps: float = 1000.0
+    """TT-PER: env steps (summed over envs) per unit of T; T = 1 + floor(steps / unit)."""
+    importance_sampling: bool = False
+    """TT-PER: weight the critic loss by importance-sampling weights (off: the paper has none)."""
+    is_beta: float = 0.4
+    """TT-PER: importance-sampling exponent β."""
+
+    def validate(self, n_agents: int) -> None:
+        from uavlds.config import ConfigError
+
+        if self.critic_hidden % self.attend_heads:
+            raise ConfigError(f"attend_heads: {self.attend_heads} does not divide critic_hidden")
+        if self.precision not in ("bf16", "fp32"):
+            raise ConfigError(f"precision: must be bf16 or fp32, got {self.precision!r}")
+        for name in ("batch_size", "num_updates", "critic_hidden", "pol_hidden", "sensor_hidden"):
+            if getattr(self, name) <= 0:
+                raise ConfigError(f"{name}: must be positive, got {getattr(self, name)}")
+        if not 0 < self.tau <= 1 or not 0 <= self.gamma <= 1:
+            raise ConfigError("tau/gamma: need 0 < tau <= 1 and 0 <= gamma <= 1")
+
+
+# ----------------------------------------------------------------------------- critic
+
+
+class AttentionCritic(nn.Module):
+    """MAAC's attention critic (utils/critics.py) for all agents at once.
+
+    Per agent i: a state-action encoder e_i = g(BN([o_i, a_i])) and a state encoder
+    s_i = g(BN(o_i)) (g = Linear + LeakyReLU). Shared across agents: per head a query
+    W_q s_i, a key W_k e_j and a value LeakyReLU(V e_j + c); agent i attends over the others
+    (j != i) with softmax(q·k / sqrt(d_k)). The Q head of agent i maps [s_i, x_i] (x_i the
+    heads' attention values, concatenated) to Q_i for every action of agent i, so Q_i never
+    sees a_i except through which output is read. IMAHAC: with ``dissimilarity`` the head's
+    input is [s_i, x_i, DV_i]; with ``pre_ln`` a LayerNorm sits between FC1 and FC2.
+    """
+
+    def __init__(self, n: int, obs_dim: int, n_actions: int, cfg: MAACConfig) -> None:
+        super().__init__()
+        h, heads = cfg.critic_hidden, cfg.attend_heads
+        self.n, self.heads, self.d_k = n, heads, h // heads
+        self.sa_norm = StackedBatchNorm(n, obs_dim + n_actions)
+        self.sa_enc = StackedLinear(n, obs_dim + n_actions, h)
+        self.s_norm = StackedBatchNorm(n, obs_dim)
+        self.s_enc = StackedLinear(n, obs_dim, h)
+        # One Linear per role holds every head's projection side by side (heads * d_k = h).
+        self.key = nn.Linear(h, h, bias=False)
+        self.query = nn.Linear(h, h, bias=False)
+        self.value = nn.Linear(h, h)
+        self.dissim = DissimilarityLayer(n, h, cfg.dissim_dim) if cfg.dissimilarity else None
+        head_in = 2 * h + (cfg.dissim_dim if cfg.dissimilarity else 0)
+        self.fc1 = StackedLinear(n, head_in, h)
+        self.ln = StackedLayerNorm(n, h) if cfg.pre_ln else None
+        self.fc2 = StackedLinear(n, h, n_actions)
+        self.register_buffer("self_mask", torch.eye(n, dtype=torch.bool), persistent=False)
+        # Parameters that every agent's loss reaches: their gradients are scaled by 1/N.
+        shared = [self.key, self.query, self.value, self.sa_enc]
+        if cfg.dissimilarity:
+            shared.append(self.s_enc)  # the others' state embeddings feed agent i's DV_i
+        self.shared = [p for m in shared for p in m.parameters()]
+
+    def forward(self, obs: torch.Tensor, act_onehot: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """obs (N, B, D), act_onehot (N, B, A) -> (Q for every action (N, B, A) fp32,
+        attention logits (N_i, N_j, B, heads), unscaled, self entries meaningless)."""
+        n, b, _ = obs.shape
+        sa = leaky_relu(self.sa_enc(self.sa_norm(torch.cat([obs, act_onehot], dim=-1))))
+        s = leaky_relu(self.s_enc(self.s_norm(obs)))
+        keys = self.key(sa).view(n, b, self.heads, self.d_k)
+        values = leaky_relu(self.value(sa)).view(n, b, self.heads, self.d_k)
+        queries = self.query(s).view(n, b, self.heads, self.d_k)
+        # Logits laid out (i, j, B, heads): the softmax over j then runs over a strided axis,
+        # which torch does ~20x faster than over a contiguous axis of length N - 1.
+        logits = torch.einsum("ibhd,jbhd->ijbh", queries, keys).float()
+        scaled = (logits / math.sqrt(self.d_k)).masked_fill(self.self_mask[:, :, None, None], float("-inf"))
+        weights = torch.softmax(scaled, dim=1)  # (N_i, N_j, B, heads), zero on j == i
+        attended = torch.einsum("ijbh,jbhd->ibhd", weights.to(values.dtype), values).reshape(n, b, -1)
+        parts = [s, attended]
+        if self.dissim is not None:
+            parts.append(self.dissim(s))
+        hid = leaky_relu(self.fc1(torch.cat(parts, dim=-1)))
+        if self.ln is not None:
+            hid = self.ln(hid)
+        return fp32_linear(self.fc2, hid), logits
+
+    def attention_penalty(self, logits: torch.Tensor) -> torch.Tensor:
+        """Σ_i Σ_heads mean_{batch, j != i}(logit²): the reference's per-agent regulariser, summed."""
+        n, _, b, _ = logits.shape
+        return logits.square().masked_fill(self.self_mask[:, :, None, None], 0.0).sum() / (b * (n - 1))
+
+
+# ----------------------------------------------------------------------------- losses
+
+
+def soft_q_target(
+    rew: torch.Tensor,
+    next_q: torch.Tensor,
+    next_log_pi: torch.Tensor,
+    done: torch.Tensor,
+    gamma: float,
+    reward_scale: float,
+) -> torch.Tensor:
+    """y = r + γ Q'(o', a') (1 - done) - log π'(a'|o') / reward_scale; all (N, B), done (B,)."""
+    return rew + gamma * next_q * (1.0 - done) - next_log_pi / reward_scale
+
+
+def counterfactual_baseline(all_q: torch.Tensor, probs: torch.Tensor) -> torch.Tensor:
+    """b_i = Σ_a π(a|o_i) Q_i(o, (a, a_-i)): (N, B, A) x (N, B, A) -> (N, B)."""
+    return (all_q * probs).sum(-1)
+
+
+def policy_loss(
+    log_pi: torch.Tensor, adv: torch.Tensor, logits: torch.Tensor, reward_scale: float, reg: float
+) -> torch.Tensor:
+    """Σ_i mean_B[log π (log π / reward_scale - A).detach()] + reg · mean(logits_i²), as the reference.
+
+    log_pi, adv: (N, B) for the sampled actions; logits (N, B, A).
+    """
+    per_agent = (log_pi * (log_pi / reward_scale - adv).detach()).mean(1)
+    return (per_agent + reg * logits.square().mean((1, 2))).sum()
+
+
+def sample_actions(logits: torch.Tensor, generator: torch.Generator | None) -> torch.Tensor:
+    """One categorical draw per row of (..., A) logits, via the Gumbel-max trick."""
+    u = torch.rand(logits.shape, generator=generator).clamp_(min=1e-20)
+    return torch.argmax(logits.detach().float() - torch.log(-torch.log(u)), dim=-1)
+
+
+# ----------------------------------------------------------------------------- algorithm
+
+
+class MAAC:
+    """MAAC / IMAHAC behind the trainer's :class:`uavlds.learn.common.trainer.Algorithm` interface."""
+
+    on_policy = False
+
+    def __init__(self, cfg: MAACConfig, n_agents: int, obs_dim: int, n_actions: int, seed: int) -> None:
+        cfg.validate(n_agents)
+        self.cfg, self.n = cfg, n_agents
+        torch.manual_seed(seed)
+        self.gen = torch.Generator().manual_seed(seed + 1)
+        self.rng = np.random.default_rng(seed + 2)  # replay sampling
+        actor_cls = FusionActor if cfg.fusion_actor else MLPActor
+        actor_kw = {"sensor_hidden": cfg.sensor_hidden} if cfg.fusion_actor else {}
+        self.actor: StackedActor = actor_cls(n_agents, obs_dim, n_actions, cfg.pol_hidden, **actor_kw)
+        self.target_actor = actor_cls(n_agents, obs_dim, n_actions, cfg.pol_hidden, **actor_kw)
+        self.critic = AttentionCritic(n_agents, obs_dim, n_actions, cfg)
+        self.target_critic = AttentionCritic(n_agents, obs_dim, n_actions, cfg)
+        self.target_actor.load_state_dict(self.actor.state_dict())
+        self.target_critic.load_state_dict(self.critic.state_dict())
+        for net in (self.actor, self.target_actor, self.critic, self.target_critic):
+            net.train()  # BatchNorm uses batch statistics in updates, as the reference
+        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.pi_lr)
+        self.critic_opt = torch.optim.Adam(
+            self.critic.parameters(), lr=cfg.q_lr, weight_decay=cfg.critic_weight_decay
+        )
+        self.n_actions = n_actions
+        self.updates = 0
+
+    # --- the trainer's interface
+
+    def make_buffer(self, capacity: int, n_agents: int, obs_dim: int) -> ReplayBuffer:
+        c = self.cfg
+        spec = None
+        if c.tt_per:
+            spec = PrioritySpec(
+                c.tt_per_k,
+                c.tt_per_eps,
+                c.tt_per_sigma,
+                c.tt_per_time_unit_steps,
+                c.importance_sampling,
+                c.is_beta,
+            )
+        return ReplayBuffer(capacity, n_agents, obs_dim, spec)
+
+    @torch.inference_mode()
+    def act(self, obs: np.ndarray, explore: bool) -> np.ndarray:
+        """(E, N, D) float32 -> (E, N) int64: a sample of π (explore) or its argmax."""
+        self.actor.eval()  # rollouts use the running BatchNorm statistics
+        logits = self.actor.forward_stacked(torch.from_numpy(obs).transpose(0, 1))
+        self.actor.train()
+        a = sample_actions(logits, self.gen) if explore else logits.argmax(-1)
+        return a.transpose(0, 1).numpy().astype(np.int64)
+
+    def update(self, buffer: ReplayBuffer) -> dict[str, float]:
+        """One update round: ``num_updates`` x (critic step, policy step, target update)."""
+        if len(buffer) < self.cfg.batch_size:
+            return {}
+        logs: dict[str, float] = {}
+        for _ in range(self.cfg.num_updates):
+            batch = buffer.sample(self.cfg.batch_size, self.rng, norm_rewards=self.cfg.norm_rewards)
+            logs, td_sq = self.update_step(batch)
+            if buffer.priority is not None:
+                buffer.update_priorities(batch.index, td_sq)
+        return logs
+
+    def state_dict(self) -> dict:
+        return {
+            "actor": self.actor.state_dict(),
+            "target_actor": self.target_actor.state_dict(),
+            "critic": self.critic.state_dict(),
+            "target_critic": self.target_critic.state_dict(),
+            "actor_opt": self.actor_opt.state_dict(),
+            "critic_opt": self.critic_opt.state_dict(),
+            "gen": self.gen.get_state(),
+            "rng": self.rng.bit_generator.state,
+            "updates": self.updates,
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        for name in ("actor", "target_actor", "critic", "target_critic", "actor_opt", "critic_opt"):
+            getattr(self, name).load_state_dict(state[name])
+        self.gen.set_state(state["gen"])
+        self.rng.bit_generator.state = state["rng"]
+        self.updates = int(state["updates"])
+
+    # --- one gradient step
+
+    def _autocast(self):
+        return torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.cfg.precision == "bf16")
+
+    def _onehot(self, a: torch.Tensor) -> torch.Tensor:
+        return F.one_hot(a, self.n_actions).float()
+
+    def update_step(self, batch: Batch) -> tuple[dict[str, float], np.ndarray]:
+        """Critic step, policy step, soft target update on one batch.
+
+        Returns the logs and each transition's squared TD error averaged over agents (B,),
+        which TT-PER turns into priorities.
+        """
+        c = self.cfg
+        obs = torch.from_numpy(batch.obs).transpose(0, 1).contiguous()  # (N, B, D)
+        next_obs = torch.from_numpy(batch.next_obs).transpose(0, 1).contiguous()
+        act = torch.from_numpy(batch.act).T  # (N, B)
+        rew = torch.from_numpy(batch.rew).T
+        done = torch.from_numpy(batch.done)
+
+        # Critic: y from the target policies' sampled next actions and the target critic.
+        with torch.no_grad(), self._autocast():
+            next_logits = self.target_actor.forward_stacked(next_obs)
+            next_a = sample_actions(next_logits, self.gen)
+            next_log_pi = torch.log_softmax(next_logits, -1).gather(-1, next_a.unsqueeze(-1)).squeeze(-1)
+            next_all_q, _ = self.target_critic(next_obs, self._onehot(next_a))
+            next_q = next_all_q.gather(-1, next_a.unsqueeze(-1)).squeeze(-1)
+            q_target = soft_q_target(rew, next_q, next_log_pi, done, c.gamma, c.reward_scale)
+        with self._autocast():
+            all_q, logits = self.critic(obs, self._onehot(act))
+        q = all_q.gather(-1, act.unsqueeze(-1)).squeeze(-1)
+        td = q - q_target
+        if batch.weight is not None:
+            mse = (torch.from_numpy(batch.weight) * td.square()).mean(1)
+        else:
+            mse = td.square().mean(1)
+        q_loss = mse.sum() + c.attend_reg * self.critic.attention_penalty(logits)
+        self.critic_opt.zero_grad(set_to_none=True)
+        q_loss.backward()
+        with torch.no_grad():
+            torch._foreach_mul_([p.grad for p in self.critic.shared if p.grad is not None], 1.0 / self.n)
+        q_grad = nn.utils.clip_grad_norm_(self.critic.parameters(), c.critic_clip * self.n)
+        self.critic_opt.step()
+
+        # Policies: advantage Q_i(o, a) - b_i against the critic just updated.
+        with self._autocast():
+            pi_logits = self.actor.forward_stacked(obs)
+        log_probs = torch.log_softmax(pi_logits, -1)
+        probs = log_probs.exp()
+        a = sample_actions(pi_logits, self.gen)
+        log_pi = log_probs.gather(-1, a.unsqueeze(-1)).squeeze(-1)
+        with torch.no_grad(), self._autocast():
+            cur_all_q, _ = self.critic(obs, self._onehot(a))
+        adv = cur_all_q.gather(-1, a.unsqueeze(-1)).squeeze(-1) - counterfactual_baseline(
+            cur_all_q, probs.detach()
+        )
+        pi_loss = policy_loss(log_pi, adv, pi_logits, c.reward_scale, c.policy_reg)
+        self.actor_opt.zero_grad(set_to_none=True)
+        pi_loss.backward()
+        pi_grad = per_agent_clip_grad_norm_(list(self.actor.parameters()), c.policy_clip)
+        self.actor_opt.step()
+
+        soft_update_(self.target_critic, self.critic, c.tau)
+        soft_update_(self.target_actor, self.actor, c.tau)
+        self.updates += 1
+        entropy = -(probs * log_probs).sum(-1).mean()
+        logs = {
+            "q_loss": float(q_loss.detach()),
+            "pol_loss": float(pi_loss.detach()) / self.n,
+            "q_grad_norm": float(q_grad),
+            "pi_grad_norm": float(pi_grad.mean()),
+            "entropy": float(entropy.detach()),
+            "q_mean": float(q.detach().mean()),
+        }
+        return logs, td.detach().square().mean(0).numpy()
