@@ -75,8 +75,9 @@ class WorldConfig:
     """Decision period: simulated seconds per env step."""
     speed_u_per_s: float = 1.0
     """Commanded speed of a move action."""
-    lag_tau_s: float = 0.25
-    """Time constant of the first-order lag from commanded to actual velocity."""
+    lag_tau_s: float = 0.5
+    """Time constant of the first-order lag from commanded to actual velocity (at ``unit_m`` 2 a
+    2 m/s step asks for at most 4 m/s² of a multirotor; see docs/environment.md)."""
     uav_radius_u: float = 0.25
     """Collision radius of a UAV (contact with buildings, ground, walls; twice it between UAVs)."""
     attach_radius_u: float = 0.6

@@ -1,0 +1,279 @@
+"""A scripted planner: the sanity baseline and the proof that the default world is solvable.
+
+It reads the world's true state (it is privileged: no learning, no partial observation) and
+decides every UAV's move each step, in numba over all worlds at once:
+
+1. **Assignment, greedy**: the waiting small box needs one free UAV, the waiting big box
+   two (one once a UAV holds it alone); free UAVs take the nearest open slot, closest pair
+   first. A lone big-box holder backs off 1 u from the box so that its partner can reach it.
+   Free UAVs without a slot park beside the small hub.
+2. **Flight**: each UAV cruises at its own altitude layer, above every building
+   (``building_height_max_u + 1`` and up, 0.7 u apart), so horizontal legs never meet a
+   building or a peer's horizontal leg: climb or descend to the layer, fly the longer
+   horizontal axis first, then descend (holders aim below ``min_hold_alt_u`` so that the
+   clamp puts the box on the pad). A lifted pair flies at the lower member's layer, 1 u apart
+   along an axis whose neighbour cells at the pad are free of buildings, so that the box at
+   the midpoint lands on the pad.
+3. **Avoidance**: in index order, a UAV whose move would end within ``2 r + 0.3`` of a peer
+   (a lower index's planned position, a higher index's current one) tries stay, up, down and
+   the sideways moves instead.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+from uavlds.layout import CARGO_BIG, CARGO_NONE, CARGO_SMALL
+from uavlds.world import World
+
+_njit = numba.njit(cache=True, nogil=True)
+
+_TOL = 0.25
+"""Per-axis distance within which a UAV counts as at its goal (a move covers about 0.45 u)."""
+_LAYER_GAP = 0.7
+_CLEARANCE = 0.15
+_HOLD_OFFSET = 1.5
+_PAIR_OFFSET = 0.6
+_PAIR_MIN_SEP = 0.75
+_LAYER_FIRST = 1.0
+"""Horizontal distance beyond which a UAV climbs or descends to its layer before flying there."""
+
+
+@_njit
+def _building_at(buildings, x, y):
+    for j in range(buildings.shape[0]):
+        b = buildings[j]
+        if b[0] < x < b[3] and b[1] < y < b[4]:
+            return True
+    return False
+
+
+@_njit
+def _move(dx, dy, dz, horizontal_first, tol):
+    """Action index towards (dx, dy, dz): the larger horizontal axis, or vertical."""
+    if horizontal_first and max(abs(dx), abs(dy)) > tol:
+        if abs(dx) >= abs(dy):
+            return 1 if dx > 0 else 2
+        return 3 if dy > 0 else 4
+    if abs(dz) > tol:
+        return 5 if dz > 0 else 6
+    if max(abs(dx), abs(dy)) > tol:
+        if abs(dx) >= abs(dy):
+            return 1 if dx > 0 else 2
+        return 3 if dy > 0 else 4
+    return 0
+
+
+@_njit
+def _clear(e, i, c, p, directions, pos, vel, cargo, actions):
+    """Whether move c of UAV i keeps it clear of its peers (or at least does not close in).
+
+    Positions one step ahead follow the env's kinematics exactly: a lower index with its
+    planned move, a higher index (not planned yet) as if it stayed.
+    """
+    for j in range(pos.shape[1]):
+        if j == i:
+            continue
+        d_now = 0.0
+        d_next = 0.0
+        for k in range(3):
+            vi = vel[e, i, k] + p.lag_alpha * (p.speed * directions[c, k] - vel[e, i, k])
+            cj = actions[e, j] if j < i else 0
+            vj = vel[e, j, k] + p.lag_alpha * (p.speed * directions[cj, k] - vel[e, j, k])
+            qi = pos[e, i, k] + p.dt * vi
+            qj = pos[e, j, k] + p.dt * vj
+            if k == 2 and cargo[e, i] != CARGO_NONE:
+                qi = max(qi, p.min_hold_alt)
+            if k == 2 and cargo[e, j] != CARGO_NONE:
+                qj = max(qj, p.min_hold_alt)
+            d_next += (qi - qj) ** 2
+            d_now += (pos[e, i, k] - pos[e, j, k]) ** 2
+        if d_next < (2.0 * p.radius + _CLEARANCE) ** 2 and (
+            d_next < d_now or d_next < (2.0 * p.radius + 0.05) ** 2
+        ):
+            return False
+    return True
+
+
+@_njit
+def _heuristic_kernel(
+    p,
+    directions,
+    layers,
+    steps,
+    buildings,
+    hubs,
+    big_dest,
+    small_wait,
+    big_wait,
+    big_first,
+    small_box,
+    big_box,
+    pos,
+    vel,
+    cargo,
+    held,
+    partner,
+    dest,
+    actions,
+    goals,
+):
+    n_envs, n = pos.shape[0], pos.shape[1]
+    goal = np.zeros((n, 3))
+    layer_of = np.zeros(n)
+    lim = p.half_extent - p.radius - 0.25  # the outermost cell centres; overshoot stays clear of walls
+    for e in range(n_envs):
+        # -- goals of the UAVs that hold something ---------------------------------------------
+        free = np.ones(n, np.bool_)
+        for i in range(n):
+            layer_of[i] = layers[i]
+            if cargo[e, i] == CARGO_SMALL:
+                goal[i, 0], goal[i, 1], goal[i, 2] = dest[e, i, 0], dest[e, i, 1], p.min_hold_alt - 0.5
+                free[i] = False
+            elif cargo[e, i] == CARGO_BIG and partner[e, i] >= 0:
+                j = partner[e, i]
+                pad = big_dest[e, held[e, i]]
+                # The pair straddles the pad along an axis whose neighbour cells are in the map
+                # and free of buildings (x if both axes are blocked: the rare case this misses).
+                axis = 0
+                edge = p.map_size // 2 - 1
+                if (
+                    abs(pad[0]) > edge
+                    or _building_at(buildings[e], pad[0] + 1.0, pad[1])
+                    or _building_at(buildings[e], pad[0] - 1.0, pad[1])
+                ) and not (
+                    abs(pad[1]) > edge
+                    or _building_at(buildings[e], pad[0], pad[1] + 1.0)
+                    or _building_at(buildings[e], pad[0], pad[1] - 1.0)
+                ):
+                    axis = 1
+                sign = (
+                    1.0
+                    if (pos[e, i, axis] > pos[e, j, axis] or (pos[e, i, axis] == pos[e, j, axis] and i < j))
+                    else -1.0
+                )
+                goal[i, 0], goal[i, 1], goal[i, 2] = pad[0], pad[1], p.min_hold_alt - 0.5
+                # Against a wall (a corner pad) both goals shift inwards, keeping the pair apart.
+                goal[i, axis] = min(max(pad[axis] + _PAIR_OFFSET * sign, -lim), lim)
+                if sign < 0.0:
+                    goal[i, axis] = min(goal[i, axis], min(pad[axis] + _PAIR_OFFSET, lim) - _PAIR_MIN_SEP)
+                else:
+                    goal[i, axis] = max(goal[i, axis], max(pad[axis] - _PAIR_OFFSET, -lim) + _PAIR_MIN_SEP)
+                layer_of[i] = layers[min(i, j)]
+                free[i] = False
+            elif cargo[e, i] == CARGO_BIG:
+                # Alone on the waiting big box: back off 1 u so that the partner can reach it.
+                side = _HOLD_OFFSET if big_box[e, 0] < 0.0 else -_HOLD_OFFSET
+                goal[i, 0], goal[i, 1], goal[i, 2] = big_box[e, 0] + side, big_box[e, 1], big_box[e, 2]
+                layer_of[i] = big_box[e, 2]
+                free[i] = False
+        # -- greedy assignment of free UAVs to the open slots ----------------------------------
+        n_slots = 0
+        slot_pos = np.zeros((3, 3))
+        if small_wait[e] >= 0:
+            slot_pos[n_slots] = small_box[e]
+            n_slots += 1
+        if big_wait[e] >= 0:
+            slot_pos[n_slots] = big_box[e]
+            n_slots += 1
+            if big_first[e] < 0:
+                slot_pos[n_slots] = big_box[e]
+                n_slots += 1
+        taken = np.zeros(3, np.bool_)
+        assigned = np.zeros(n, np.bool_)
+        for _round in range(n_slots):
+            best, bi, bs = 1e300, -1, -1
+            for i in range(n):
+                if not free[i] or assigned[i]:
+                    continue
+                for s in range(n_slots):
+                    if taken[s]:
+                        continue
+                    d = 0.0
+                    for k in range(3):
+                        d += (pos[e, i, k] - slot_pos[s, k]) ** 2
+                    if d < best:
+                        best, bi, bs = d, i, s
+            if bi < 0:
+                break
+            taken[bs] = True
+            assigned[bi] = True
+            goal[bi] = slot_pos[bs]
+        park_x = hubs[e, 1, 0]
+        park_y = hubs[e, 1, 1] + (2.0 if hubs[e, 1, 1] < 0.0 else -2.0)
+        for i in range(n):
+            if free[i] and not assigned[i]:
+                goal[i, 0], goal[i, 1], goal[i, 2] = park_x, park_y, layers[i]
+        # -- moves: to the layer, horizontal, vertical; then avoid peers -----------------------
+        for i in range(n):
+            for k in range(2):
+                goal[i, k] = min(max(goal[i, k], -lim), lim)
+            dx = goal[i, 0] - pos[e, i, 0]
+            dy = goal[i, 1] - pos[e, i, 1]
+            far = max(abs(dx), abs(dy)) > _LAYER_FIRST
+            if far and abs(layer_of[i] - pos[e, i, 2]) > _TOL:
+                a = 5 if layer_of[i] > pos[e, i, 2] else 6
+            else:
+                a = _move(dx, dy, goal[i, 2] - pos[e, i, 2], True, _TOL)
+            # Avoidance: the planned move, else the first clear one from a rotating start (so that
+            # two UAVs that block each other do not wait forever), else stay.
+            start = (steps[e] + i) % 6
+            for attempt in range(8):
+                c = a if attempt == 0 else (1 + (start + attempt - 1) % 6 if attempt < 7 else 0)
+                if _clear(e, i, c, p, directions, pos, vel, cargo, actions):
+                    break
+            actions[e, i] = c
+            goals[e, i] = goal[i]
+
+
+class HeuristicPolicy:
+    """The scripted planner, bound to a :class:`~uavlds.world.World` whose state it reads.
+
+    ``act(obs)`` follows the policy protocol (``(E, N, D) -> (E, N) int64``) but ignores
+    ``obs`` beyond its batch shape: the plan comes from the world's true state.
+    """
+
+    def __init__(self, world: World) -> None:
+        self.world = world
+        cfg = world.config
+        base = cfg.building_height_max_u + 1.0
+        top = cfg.ceiling_u - 2.0 * cfg.uav_radius_u
+        gap = min(_LAYER_GAP, (top - base) / max(cfg.n_uavs - 1, 1))
+        self.layers = base + gap * np.arange(cfg.n_uavs, dtype=np.float64)
+        self._directions = world._directions
+        self.goals = np.zeros((world.n_envs, world.n_agents, 3))
+        """(E, N, 3) the goal point of each UAV at the last :meth:`act` (for pictures)."""
+
+    def act(self, obs: np.ndarray | None = None) -> np.ndarray:
+        """(E, N) int64 actions for the bound world's current state."""
+        s = self.world.state
+        actions = np.zeros((self.world.n_envs, self.world.n_agents), np.int64)
+        if self.goals.shape[0] != self.world.n_envs:
+            self.goals = np.zeros((self.world.n_envs, self.world.n_agents, 3))
+        _heuristic_kernel(
+            self.world.params,
+            self._directions,
+            self.layers,
+            s.steps,
+            s.buildings,
+            s.hubs,
+            s.big_dest,
+            s.small_wait,
+            s.big_wait,
+            s.big_first,
+            s.small_box,
+            s.big_box,
+            s.pos,
+            s.vel,
+            s.cargo,
+            s.held,
+            s.partner,
+            s.dest,
+            actions,
+            self.goals,
+        )
+        return actions
+
+
+__all__ = ["HeuristicPolicy"]
