@@ -714,9 +714,16 @@ class World:
         rows = self._all if mask is None else np.flatnonzero(mask).astype(np.int64)
         self.reset_rows(rows)
 
-    def reset_rows(self, rows: np.ndarray) -> None:
-        """Start a new episode in the worlds ``rows`` (int64 indices)."""
+    def reset_rows(self, rows: np.ndarray, seeds: np.ndarray | None = None) -> None:
+        """Start a new episode in the worlds ``rows`` (int64 indices).
+
+        With ``seeds`` (one int per row), each of those worlds first gets a fresh stream from
+        ``SeedSequence(seed)``: the episode then depends on its seed alone, not on the batch.
+        """
         s = self.state
+        if seeds is not None:
+            for row, seed in zip(rows, seeds, strict=True):
+                s.rng[row] = np.random.SeedSequence(int(seed)).generate_state(1, dtype=np.uint64)[0]
         _reset_kernel(rows, s.rng, self.params, *s.world_arrays(), s.spawn)
 
     # -- the two halves of a step ---------------------------------------------------------------
