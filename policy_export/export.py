@@ -170,27 +170,30 @@ def parity_check(actor: nn.Module, model: Path, obs: np.ndarray) -> Parity:
 
 
 def rollout_observations(
-    actor: nn.Module, cfg: WorldConfig, *, n_envs: int = 16, steps: int = 64, seed: int = 0
+    actor: nn.Module, cfg: WorldConfig, *, n_envs: int = 24, steps: int = 96, seed: int = 0
 ) -> np.ndarray:
     """Observations from rollouts in ``cfg``'s world: (n_envs * steps * N, D) float32.
 
-    Half the envs act uniformly at random, the other half follow the actor's greedy action
-    with 25% random moves, so the set covers both wide and on-policy states.
+    A third of the worlds act uniformly at random, a third follow the actor's greedy action
+    and a third the scripted planner (``uavlds.heuristic``, which picks up and delivers
+    boxes), the last two with 25% random moves: wide, on-policy and cargo-carrying states.
     """
     from uavlds.env import VectorEnv
+    from uavlds.heuristic import HeuristicPolicy
 
     rng = np.random.default_rng(seed)
     env = VectorEnv(n_envs, config=cfg, seed=seed)
+    planner = HeuristicPolicy(env.world)
     obs = env.reset()
     out = np.empty((steps, *obs.shape), np.float32)
-    on_policy = np.arange(n_envs) >= n_envs // 2
+    group = np.arange(n_envs) % 3  # 0 random, 1 actor, 2 planner
     for t in range(steps):
         out[t] = obs
-        actions = rng.integers(0, N_ACTIONS, size=obs.shape[:2])
         with torch.no_grad():
             greedy = actor(torch.from_numpy(obs)).argmax(dim=-1).numpy()
-        follow = on_policy[:, None] & (rng.random(obs.shape[:2]) >= 0.25)
-        actions = np.where(follow, greedy, actions)
+        chosen = np.where(group[:, None] == 1, greedy, planner.act(obs))
+        explore = (group[:, None] == 0) | (rng.random(obs.shape[:2]) < 0.25)
+        actions = np.where(explore, rng.integers(0, N_ACTIONS, size=obs.shape[:2]), chosen)
         obs, *_ = env.step(actions)
     return out.reshape(-1, obs.shape[-1])
 
@@ -281,8 +284,8 @@ def export_bundle(
 
     Args:
         actor: fleet actor; ``actor.agent(i)`` maps (B, D) -> (B, 7) logits for agent i.
-        meta: checkpoint metadata: ``algo``, ``seed``, ``steps``, ``config`` (world config
-            dict), ``code_revision``, ``layout_hash``.
+        meta: checkpoint metadata (``uavlds.learn.checkpoint.make_meta``): ``algo``, ``seed``,
+            ``steps``, ``world`` (world config dict), ``code_revision``, ``layout_hash``.
         out: the bundle directory to write.
         variants: extra variants to try, from "fp16", "int8".
         force: replace an existing bundle at ``out``.
@@ -297,10 +300,10 @@ def export_bundle(
     unknown = sorted(set(variants) - set(VARIANT_WRITERS))
     if unknown:
         raise ExportError(f"variants: unknown {unknown} (choose from {sorted(VARIANT_WRITERS)})")
-    for key in ("algo", "seed", "steps", "config", "layout_hash"):
+    for key in ("algo", "seed", "steps", "world", "layout_hash"):
         if key not in meta:
             raise ExportError(f"checkpoint metadata has no {key!r}; re-save the checkpoint with uavlds train")
-    cfg = config_from_dict(meta["config"])
+    cfg = config_from_dict(meta["world"])
     layout = ObservationLayout(cfg.n_uavs)
     if meta["layout_hash"] != layout.hash:
         raise ExportError(
@@ -373,7 +376,7 @@ def export_bundle(
             "training_steps": meta["steps"],
             "code_revision": meta.get("code_revision", "unknown"),
             "export_code_revision": code_revision(),
-            "training": {**{k: v for k, v in meta.items() if k != "config"}, **(training or {})},
+            "training": {**{k: v for k, v in meta.items() if k != "world"}, **(training or {})},
             "layout": layout.to_dict(),
             "world": config_to_dict(cfg),
             "unit_m": cfg.unit_m,

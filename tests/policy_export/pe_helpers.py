@@ -1,42 +1,44 @@
-"""Helpers of the policy_export tests: the learners' real (untrained) IMAHAC fusion actor.
+"""Helpers of the policy_export tests: real (untrained) learner checkpoints, parity sets.
 
-``uavlds.learn.actors.FusionActor`` has the export contract of
-``uavlds.learn.checkpoint.load_actor``: ``forward(obs (B, N, D)) -> (B, N, 7)`` and
-``agent(i)`` a module ``(B, D) -> (B, 7)``.
+Actors come from checkpoints written by ``uavlds.learn.checkpoint`` and loaded with
+``load_actor``, the path ``uavlds export`` takes: ``actor(obs (B, N, D)) -> (B, N, 7)`` and
+``actor.agent(i)`` a module ``(B, D) -> (B, 7)``.
 """
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import torch
+from torch import nn
 
-from uavlds.config import WorldConfig, config_to_dict
-from uavlds.layout import N_ACTIONS, ObservationLayout
-from uavlds.learn.actors import FusionActor
+from uavlds.config import WorldConfig
+from uavlds.layout import ObservationLayout
+from uavlds.learn.checkpoint import load_actor, write_untrained_checkpoint
 
 SMALL = WorldConfig(n_uavs=2)
 """A two-UAV world keeps the number of exports (one per agent) small."""
 
 
-def make_actor(n_agents: int, seed: int = 0) -> FusionActor:
-    """An untrained fusion actor with non-trivial input statistics (as after some training)."""
-    torch.manual_seed(seed)
-    actor = FusionActor(n_agents, ObservationLayout(n_agents).size, N_ACTIONS)
+def untrained(
+    tmp_dir: Path, world: WorldConfig = SMALL, seed: int = 0, algo: str = "imahac"
+) -> tuple[nn.Module, dict]:
+    """(actor, meta) of a freshly initialised checkpoint, with non-trivial input statistics.
+
+    An untrained actor normalises with mean 0, variance 1; the statistics are drawn at random
+    (as after some training) so that the exported normalisation is exercised too.
+    """
+    path = write_untrained_checkpoint(tmp_dir / f"{algo}-{world.n_uavs}-{seed}", algo, world, seed)
+    actor, meta = load_actor(path)
+    gen = torch.Generator().manual_seed(seed)
     with torch.no_grad():
-        actor.norm.running_mean.uniform_(-1, 1)
-        actor.norm.running_var.uniform_(0.5, 4)
-    return actor.eval()
-
-
-def make_meta(cfg: WorldConfig, algo: str = "imahac") -> dict:
-    return {
-        "algo": algo,
-        "seed": 0,
-        "steps": 0,
-        "config": config_to_dict(cfg),
-        "code_revision": "test",
-        "layout_hash": ObservationLayout(cfg.n_uavs).hash,
-    }
+        for name, buf in actor.named_buffers():
+            if name.endswith("running_mean"):
+                buf.copy_(torch.rand(buf.shape, generator=gen) * 2 - 1)
+            elif name.endswith("running_var"):
+                buf.copy_(torch.rand(buf.shape, generator=gen) * 3.5 + 0.5)
+    return actor, meta
 
 
 def random_obs(n_agents: int, n: int = 2000, seed: int = 0) -> dict[str, np.ndarray]:

@@ -9,7 +9,7 @@ import numpy as np
 import onnx
 import pytest
 import torch
-from pe_helpers import SMALL, make_actor, make_meta, random_obs
+from pe_helpers import SMALL, random_obs, untrained
 from torch import nn
 
 from policy_export import export as export_mod
@@ -77,22 +77,25 @@ def test_variants_are_kept_only_above_the_agreement_threshold(small_bundle_maste
 
 
 @pytest.mark.parametrize(("threshold", "kept"), [(0.0, True), (1.01, False)])
-def test_variant_gate(tmp_path: Path, small_actor, monkeypatch, threshold: float, kept: bool) -> None:
+def test_variant_gate(
+    tmp_path: Path, small_actor, small_meta, monkeypatch, threshold: float, kept: bool
+) -> None:
     monkeypatch.setattr(export_mod, "MIN_VARIANT_AGREEMENT", threshold)
     m = export_bundle(
-        small_actor, make_meta(SMALL), tmp_path / "b", variants=("int8",), parity_obs=random_obs(2, 500)
+        small_actor, small_meta, tmp_path / "b", variants=("int8",), parity_obs=random_obs(2, 500)
     )
     assert m["variants"]["int8"]["kept"] is kept
     assert (tmp_path / "b" / "agent_0.int8.onnx").exists() is kept
 
 
-def test_export_is_deterministic(tmp_path: Path, small_actor) -> None:
+def test_export_is_deterministic(tmp_path: Path, small_actor, small_meta) -> None:
     """Same weights, same bytes: a bundle's hashes identify its policy."""
     obs = random_obs(2, 200)
-    a = export_bundle(small_actor, make_meta(SMALL), tmp_path / "a", parity_obs=obs)
-    b = export_bundle(small_actor, make_meta(SMALL), tmp_path / "b", parity_obs=obs)
+    a = export_bundle(small_actor, small_meta, tmp_path / "a", parity_obs=obs)
+    b = export_bundle(small_actor, small_meta, tmp_path / "b", parity_obs=obs)
     assert a["files"] == b["files"]
-    c = export_bundle(make_actor(2, seed=1), make_meta(SMALL), tmp_path / "c", parity_obs=obs)
+    other, other_meta = untrained(tmp_path, seed=1)
+    c = export_bundle(other, other_meta, tmp_path / "c", parity_obs=obs)
     assert c["files"]["agent_0.onnx"]["sha256"] != a["files"]["agent_0.onnx"]["sha256"]
 
 
@@ -120,60 +123,59 @@ class _SkewedActor(nn.Module):
         return _ExportSkew(self.actor.agent(i))
 
 
-def test_failing_parity_writes_no_bundle(tmp_path: Path, small_actor, small_bundle_master: Path) -> None:
+def test_failing_parity_writes_no_bundle(tmp_path: Path, small_actor, small_meta) -> None:
     out = tmp_path / "bundles" / "skewed"
     with pytest.raises(ParityError, match="agent 0: ONNX Runtime differs from torch"):
-        export_bundle(_SkewedActor(small_actor), make_meta(SMALL), out, parity_obs=random_obs(2, 300))
+        export_bundle(_SkewedActor(small_actor), small_meta, out, parity_obs=random_obs(2, 300))
     assert not out.exists()
     assert list(out.parent.iterdir()) == []  # no temporary directory left behind
 
 
-def test_failing_parity_keeps_the_existing_bundle(tmp_path: Path, small_actor) -> None:
+def test_failing_parity_keeps_the_existing_bundle(tmp_path: Path, small_actor, small_meta) -> None:
     out = tmp_path / "b"
-    first = export_bundle(small_actor, make_meta(SMALL), out, parity_obs=random_obs(2, 300))
+    first = export_bundle(small_actor, small_meta, out, parity_obs=random_obs(2, 300))
     with pytest.raises(ParityError):
-        export_bundle(
-            _SkewedActor(small_actor), make_meta(SMALL), out, force=True, parity_obs=random_obs(2, 300)
-        )
+        export_bundle(_SkewedActor(small_actor), small_meta, out, force=True, parity_obs=random_obs(2, 300))
     assert load_bundle(out).manifest == first
     assert sorted(p.name for p in tmp_path.iterdir()) == ["b"]
 
 
-def test_force_replaces_an_existing_bundle(tmp_path: Path, small_actor) -> None:
-    out = tmp_path / "b"
-    export_bundle(small_actor, make_meta(SMALL), out, parity_obs=random_obs(2, 300))
+def test_force_replaces_an_existing_bundle(tmp_path: Path, small_actor, small_meta) -> None:
+    out = tmp_path / "bundles" / "b"
+    export_bundle(small_actor, small_meta, out, parity_obs=random_obs(2, 300))
     with pytest.raises(ExportError, match="already exists; pass --force"):
-        export_bundle(small_actor, make_meta(SMALL), out, parity_obs=random_obs(2, 300))
+        export_bundle(small_actor, small_meta, out, parity_obs=random_obs(2, 300))
+    other, other_meta = untrained(tmp_path / "ckpt", seed=3)
     second = export_bundle(
-        make_actor(2, seed=3),
-        make_meta(SMALL),
+        other,
+        other_meta,
         out,
         force=True,
         parity_obs=random_obs(2, 300),
         training={"note": "second"},
     )
     assert load_bundle(out).manifest == second and second["training"]["note"] == "second"
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["b"]
+    assert sorted(p.name for p in out.parent.iterdir()) == ["b"]
 
 
-def test_refuses_a_directory_that_is_not_a_bundle(tmp_path: Path, small_actor) -> None:
+def test_refuses_a_directory_that_is_not_a_bundle(tmp_path: Path, small_actor, small_meta) -> None:
     (tmp_path / "precious").mkdir()
     (tmp_path / "precious" / "data.txt").write_text("keep me")
     with pytest.raises(ExportError, match="not a bundle"):
-        export_bundle(small_actor, make_meta(SMALL), tmp_path / "precious", force=True)
+        export_bundle(small_actor, small_meta, tmp_path / "precious", force=True)
     assert (tmp_path / "precious" / "data.txt").read_text() == "keep me"
 
 
-def test_refuses_a_checkpoint_from_another_layout(tmp_path: Path, small_actor) -> None:
-    meta = make_meta(SMALL) | {"layout_hash": "f" * 64}
+def test_refuses_a_checkpoint_from_another_layout(tmp_path: Path, small_actor, small_meta) -> None:
+    meta = small_meta | {"layout_hash": "f" * 64}
     with pytest.raises(ExportError, match="trained on observation layout ffffffffffff"):
         export_bundle(small_actor, meta, tmp_path / "b")
-    meta = make_meta(SMALL)
+    meta = dict(small_meta)
     del meta["steps"]
     with pytest.raises(ExportError, match="no 'steps'"):
         export_bundle(small_actor, meta, tmp_path / "b")
     with pytest.raises(ExportError, match="unknown \\['bf16'\\]"):
-        export_bundle(small_actor, make_meta(SMALL), tmp_path / "b", variants=("bf16",))
+        export_bundle(small_actor, small_meta, tmp_path / "b", variants=("bf16",))
     assert not (tmp_path / "b").exists()
 
 

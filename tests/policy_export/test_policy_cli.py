@@ -5,10 +5,11 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import pytest
+from pe_helpers import SMALL
 
 from uavlds.cli import main
 from uavlds.layout import ObservationLayout
+from uavlds.learn.checkpoint import write_untrained_checkpoint
 
 
 def test_verify_ok(small_bundle: Path, capsys) -> None:
@@ -65,10 +66,9 @@ def test_export_needs_an_existing_checkpoint(tmp_path: Path, capsys) -> None:
 
 def test_export_checkpoint(tmp_path: Path, capsys) -> None:
     """An untrained checkpoint saved by the learners exports, verifies and acts."""
-    checkpoint = pytest.importorskip("uavlds.learn.checkpoint")
-    path = checkpoint.save_untrained(tmp_path / "ckpt.pt", algo="imahac", n_uavs=2)
+    path = write_untrained_checkpoint(tmp_path / "run", "maac", SMALL)
     out = tmp_path / "bundles" / "untrained"
     assert main(["export", "--checkpoint", str(path), "--out", str(out), "--fp16", "--note", "test"]) == 0
     manifest = json.loads((out / "manifest.json").read_text())
-    assert manifest["algorithm"] == "imahac" and manifest["training"]["note"] == "test"
+    assert manifest["algorithm"] == "maac" and manifest["training"]["note"] == "test"
     assert main(["bundle", "verify", str(out)]) == 0
