@@ -48,7 +48,8 @@ def register(commands: Commands) -> None:
         "--checkpoint",
         type=Path,
         default=None,
-        help="torch model for the comparison (default: an untrained actor of the same architecture)",
+        help="torch checkpoint for the comparison (default: the bundle's own if present, else an "
+        "untrained one of the same algorithm)",
     )
     b.add_argument("--iters", type=int, default=20000, help="timed single-observation calls (default 20000)")
     b.add_argument("--variant", default="fp32", help="bundle variant to run: fp32, fp16, int8")
@@ -143,6 +144,28 @@ def _info(args: argparse.Namespace) -> int:
     return code
 
 
+def _torch_model(manifest: dict[str, Any], checkpoint: Path | None) -> tuple[Any, str]:
+    """Agent 0's torch actor for the comparison, and what it is.
+
+    ``--checkpoint``, else the checkpoint the bundle was exported from if it is still there,
+    else an untrained checkpoint of the bundle's algorithm and world (same architecture).
+    """
+    import tempfile
+
+    from uavlds.config import config_from_dict
+    from uavlds.learn.checkpoint import load_actor, write_untrained_checkpoint
+
+    if checkpoint is not None and not checkpoint.exists():
+        raise UserError(f"{checkpoint}: no such checkpoint")
+    source = checkpoint or Path(manifest.get("training", {}).get("checkpoint", "-"))
+    if source.exists():
+        return load_actor(source)[0].agent(0), str(source)
+    with tempfile.TemporaryDirectory() as tmp:
+        world = config_from_dict(manifest["world"])
+        path = write_untrained_checkpoint(Path(tmp) / "untrained", manifest["algorithm"], world)
+        return load_actor(path)[0].agent(0), f"untrained {manifest['algorithm']} actor (same architecture)"
+
+
 def _bench(args: argparse.Namespace) -> int:
     from policy_export.bundle import read_manifest
 
@@ -162,16 +185,8 @@ def _bench(args: argparse.Namespace) -> int:
 
     from policy_export.bench import bench_torch
 
+    module, torch_model = _torch_model(manifest, args.checkpoint)
     n, d = manifest["layout"]["n_agents"], manifest["layout"]["size"]
-    if args.checkpoint is not None:
-        from uavlds.learn.checkpoint import load_actor
-
-        module, torch_model = load_actor(args.checkpoint)[0].agent(0), str(args.checkpoint)
-    else:
-        from uavlds.layout import N_ACTIONS
-        from uavlds.learn.actors import FusionActor
-
-        module, torch_model = FusionActor(n, d, N_ACTIONS).agent(0), "untrained FusionActor (same shape)"
     result |= bench_torch(module, d, args.iters)
     result["torch_model"] = torch_model
 
@@ -181,7 +196,7 @@ def _bench(args: argparse.Namespace) -> int:
         ("1 obs, median µs", f"{lat['median']:.1f}", f"{result['torch_latency_us']:.1f}"),
         ("1 obs, p99 µs", f"{lat['p99']:.1f}", f"{result['torch_p99_us']:.1f}"),
         ("5 obs one call, median µs", f"{result['batch5_latency_us']:.1f}", ""),
-        ("fleet act (5 models), µs", f"{result['fleet_act_us']:.1f}", ""),
+        (f"fleet act ({n} models), µs", f"{result['fleet_act_us']:.1f}", ""),
         ("batch 1024, obs/s", f"{result['batch1024_per_s']:,.0f}", f"{result['torch_batch1024_per_s']:,.0f}"),
     ]
     print(f"policy inference, one thread: {args.bundle} ({args.variant}); torch: {torch_model}")

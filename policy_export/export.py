@@ -417,9 +417,16 @@ def export_bundle(
     return manifest
 
 
-def export_checkpoint(checkpoint: str | Path, out: str | Path, **kwargs: Any) -> dict[str, Any]:
-    """Load a training checkpoint (``uavlds.learn.checkpoint.load_actor``) and export it; see export_bundle."""
-    from uavlds.learn.checkpoint import load_actor
+def export_checkpoint(
+    checkpoint: str | Path, out: str | Path, *, training: dict[str, Any] | None = None, **kwargs: Any
+) -> dict[str, Any]:
+    """Export a training checkpoint (run directory or file); see :func:`export_bundle`.
+
+    The actor comes from ``uavlds.learn.checkpoint.load_actor``; the run's full config
+    (schedule, hyper-parameters, world) goes into the manifest's "training" entry.
+    """
+    from uavlds.learn.checkpoint import load_actor, load_checkpoint
 
     actor, meta = load_actor(checkpoint)
-    return export_bundle(actor, meta, out, **kwargs)
+    run_config = load_checkpoint(checkpoint).get("run_config")
+    return export_bundle(actor, meta, out, training={"run_config": run_config, **(training or {})}, **kwargs)

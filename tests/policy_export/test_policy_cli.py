@@ -71,4 +71,5 @@ def test_export_checkpoint(tmp_path: Path, capsys) -> None:
     assert main(["export", "--checkpoint", str(path), "--out", str(out), "--fp16", "--note", "test"]) == 0
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["algorithm"] == "maac" and manifest["training"]["note"] == "test"
+    assert manifest["training"]["run_config"]["algo_name"] == "maac"
     assert main(["bundle", "verify", str(out)]) == 0
