@@ -27,6 +27,7 @@ from uavlds.learn.common.nets import (
     StackedLinear,
     fp32_linear,
     leaky_relu,
+    one_thread,
     per_agent_clip_grad_norm_,
     soft_update_,
 )
@@ -267,9 +268,10 @@ class MAAC:
     def act(self, obs: np.ndarray, explore: bool) -> np.ndarray:
         """(E, N, D) float32 -> (E, N) int64: a sample of π (explore) or its argmax."""
         self.actor.eval()  # rollouts use the running BatchNorm statistics
-        logits = self.actor.forward_stacked(torch.from_numpy(obs).transpose(0, 1))
+        with one_thread():
+            logits = self.actor.forward_stacked(torch.from_numpy(obs).transpose(0, 1))
+            a = sample_actions(logits, self.gen) if explore else logits.argmax(-1)
         self.actor.train()
-        a = sample_actions(logits, self.gen) if explore else logits.argmax(-1)
         return a.transpose(0, 1).numpy().astype(np.int64)
 
     def update(self, buffer: ReplayBuffer) -> dict[str, float]:

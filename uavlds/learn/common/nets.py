@@ -11,6 +11,8 @@ built from standard layers only (Linear, LeakyReLU, arithmetic), for ONNX export
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
+from contextlib import contextmanager
 
 import torch
 import torch.nn.functional as F
@@ -139,3 +141,22 @@ def soft_update_(target: nn.Module, source: nn.Module, tau: float) -> None:
     with torch.no_grad():
         t_params = list(target.parameters())
         torch._foreach_lerp_(t_params, list(source.parameters()), tau)
+
+
+@contextmanager
+def one_thread() -> Iterator[None]:
+    """Run the block on one torch thread.
+
+    For per-step inference on a handful of rows: there a second thread saves nothing, and on
+    a loaded machine every parallel region waits for a descheduled thread (measured: a
+    (2, 4, 192) x (192, 128) bmm went from 8 µs to 0.4 ms at random).
+    """
+    prev = torch.get_num_threads()
+    if prev == 1:
+        yield
+        return
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(prev)

@@ -1,0 +1,27 @@
+# The paper's Table 2 and the reference MAAC schedule (docs/learning.md, "Schedule").
+# Use with --algo imahac or --algo maac: the algorithm's switches come from --algo.
+train:
+  total_steps: 20000000        # 20,000 episodes of 1000 steps (paper Fig. 5/6)
+  n_envs: 1
+  steps_per_update: 250        # Table 2: steps per update
+  buffer_size: 1000000         # Table 2: buffer length
+  eval_every: 50000
+  eval_episodes: 5
+  checkpoint_every: 50000
+algo:
+  batch_size: 1024             # Table 2
+  num_updates: 1               # one update round (critic, policies, targets) per 250 steps
+  critic_hidden: 128
+  pol_hidden: 128              # Table 2: policy hidden dimension
+  attend_heads: 4              # Table 2
+  q_lr: 0.001                  # Table 2
+  pi_lr: 0.001                 # Table 2
+  gamma: 0.99                  # Table 2
+  tau: 0.001                   # reference main.py
+  reward_scale: 100.0          # reference main.py
+world:
+  n_uavs: 5                    # Table 2
+  n_buildings: 3               # Table 2
+  max_small: 10                # Table 2 has 100; DESIGN §3 default 10 (see docs/learning.md)
+  max_big: 10
+  episode_steps: 1000

@@ -1,0 +1,92 @@
+"""``uavlds train``, ``uavlds plot`` and ``uavlds bench learn``.
+
+torch is imported inside the handlers only, so that ``uavlds eval --policy heuristic`` and
+``uavlds --help`` never load it.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from uavlds.learn.registry import ALGORITHMS
+
+
+def register(commands) -> None:
+    p = commands.add(
+        "train",
+        "train IMAHAC or MAAC on UAV-LDS (metrics CSV + TensorBoard + checkpoints in --out)",
+        _train,
+    )
+    p.add_argument("--algo", choices=ALGORITHMS, required=True, help="algorithm to train")
+    p.add_argument("--config", required=True, help="training config YAML (train:, algo:, world: sections)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the worlds, the networks and the sampling")
+    p.add_argument(
+        "--steps", type=int, default=None, help="env steps to train for (default: train.total_steps)"
+    )
+    p.add_argument("--out", required=True, help="run directory, e.g. runs/imahac_s0")
+    p.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
+    p.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar (for logs)")
+
+    p = commands.add("plot", "learning curves of runs: mean and band over seeds (paper Fig. 5/6)", _plot)
+    p.add_argument("runs", nargs="+", help="run directories; runs of the same algo are grouped as seeds")
+    p.add_argument("--out", default="curves.png", help="PNG to write")
+    p.add_argument(
+        "--metric",
+        action="append",
+        default=None,
+        help="eval.csv column(s) to plot (default: return_sum, score, building_collisions)",
+    )
+    p.add_argument(
+        "--source", choices=("eval", "train"), default="eval", help="greedy evaluations or training episodes"
+    )
+    p.add_argument("--smooth", type=int, default=1, help="moving-average window in points")
+
+    p = commands.add_bench(
+        "learn", "update rounds/s, rollout steps/s and seconds per 1000-step episode of a learner", _bench
+    )
+    p.add_argument("--algo", choices=ALGORITHMS, default="imahac")
+    p.add_argument("--config", default=None, help="training config (default: configs/paper.yaml's values)")
+    p.add_argument("--threads", type=int, default=2, help="torch threads")
+    p.add_argument("--rounds", type=int, default=30, help="update rounds to time")
+
+
+def _train(args: argparse.Namespace) -> int:
+    import logging
+
+    import torch
+
+    from uavlds.learn.common.config import load_run_config
+    from uavlds.learn.common.trainer import Trainer
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    run = load_run_config(args.config, args.algo)
+    trainer = Trainer(run, args.seed, args.out, resume=args.resume, progress=not args.no_progress)
+    try:
+        metrics = trainer.train(args.steps)
+    finally:
+        trainer.close()
+    if metrics:
+        print(
+            f"final evaluation at {trainer.env_step} steps: return {metrics['return_sum']:.1f}, "
+            f"score {metrics['score']:.2f}, deliveries {metrics['small_delivered']:.1f}+{metrics['big_delivered']:.1f}, "
+            f"collisions {metrics['building_collisions']:.1f} building / {metrics['uav_collisions']:.1f} UAV"
+        )
+    return 0
+
+
+def _plot(args: argparse.Namespace) -> int:
+    from uavlds.learn.plot import plot_runs
+
+    metrics = args.metric or ["return_sum", "score", "building_collisions"]
+    plot_runs(args.runs, args.out, metrics, source=args.source, smooth=args.smooth)
+    print(f"wrote {args.out}")
+    return 0
+
+
+def _bench(args: argparse.Namespace) -> int:
+    from uavlds.learn.bench import run_bench
+
+    return run_bench(args)

@@ -1,0 +1,291 @@
+"""The training loop every learner shares: rollouts, replay, updates, evaluation, checkpoints.
+
+The trainer needs this of an algorithm (:class:`Algorithm`), nothing more:
+
+* ``act(obs (E, N, D) float32, explore: bool) -> (E, N) int64``: batched inference for
+  every world and agent at once (explore: sample; else greedy);
+* ``make_buffer(capacity, n_agents, obs_dim) -> ReplayBuffer``: the replay it wants
+  (uniform, or prioritised with a :class:`~uavlds.learn.common.replay.PrioritySpec`);
+* ``update(buffer) -> dict[str, float]``: one update round, called every
+  ``train.steps_per_update`` env steps; it samples the buffer itself (off-policy learners) or
+  reads the latest rollout with ``buffer.last(T, E)`` (on-policy ones), and returns losses to
+  log (an empty dict when it did not update, e.g. too few samples yet);
+* ``state_dict() -> dict`` / ``load_state_dict(dict)``: everything needed to continue bit for
+  bit (networks, optimizers, its RNG states), but not the buffer;
+* ``actor``: an ``nn.Module``, ``actor(obs (B, N, D)) -> logits (B, N, 7)``, with
+  ``actor.agent(i)`` giving agent i's own ``(B, D) -> (B, 7)`` module (export, eval).
+
+One iteration steps the E worlds once with ``act(obs, explore=True)``, pushes the E
+transitions (``next_obs`` is the true last observation of a finished episode, ``done`` only
+for termination: a truncated episode is bootstrapped), and runs updates, evaluations and
+checkpoints when their step counters come due. A checkpoint holds the env itself (its worlds
+and RNG streams), the algorithm, the buffer and the trainer's counters, so ``--resume``
+continues as if never stopped; the CSV files are cut back to the checkpoint's rows and
+TensorBoard purges later events.
+"""
+
+from __future__ import annotations
+
+import csv
+import logging
+import pickle
+import time
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+import torch
+import yaml
+
+from uavlds.learn.checkpoint import (
+    FORMAT,
+    CheckpointError,
+    load_checkpoint,
+    make_meta,
+    restore_buffer,
+    save_checkpoint,
+)
+from uavlds.learn.common.config import RunConfig
+from uavlds.learn.common.episodes import EPISODE_FIELDS, EpisodeTracker, evaluate
+from uavlds.learn.common.replay import ReplayBuffer
+
+log = logging.getLogger(__name__)
+
+TRAIN_CSV, EVAL_CSV = "train.csv", "eval.csv"
+TRAIN_COLUMNS = ("env_step", "episode", *EPISODE_FIELDS, "collect_s", "update_s", "wall_s")
+EVAL_COLUMNS = ("env_step", "episode", *EPISODE_FIELDS)
+
+
+class Algorithm(Protocol):
+    """What the trainer calls (see the module docstring)."""
+
+    actor: torch.nn.Module
+
+    def act(self, obs: np.ndarray, explore: bool) -> np.ndarray: ...
+    def make_buffer(self, capacity: int, n_agents: int, obs_dim: int) -> ReplayBuffer: ...
+    def update(self, buffer: ReplayBuffer) -> dict[str, float]: ...
+    def state_dict(self) -> dict: ...
+    def load_state_dict(self, state: dict) -> None: ...
+
+
+class _Csv:
+    """Append-only CSV whose length can be cut back to a checkpoint's row count."""
+
+    def __init__(self, path: Path, columns: tuple[str, ...], keep_rows: int | None) -> None:
+        self.path, self.columns = path, columns
+        lines = path.read_text().splitlines(keepends=True) if path.exists() else []
+        if keep_rows is None or not lines:
+            lines = [",".join(columns) + "\n"]
+        else:
+            lines = lines[: keep_rows + 1]
+        path.write_text("".join(lines))
+        self.rows = len(lines) - 1
+        self._f = open(path, "a", newline="")  # noqa: SIM115 - open for the whole run
+        self._w = csv.DictWriter(self._f, fieldnames=columns, extrasaction="ignore")
+
+    def write(self, row: dict[str, Any]) -> None:
+        self._w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in row.items()})
+        self._f.flush()
+        self.rows += 1
+
+    def close(self) -> None:
+        self._f.close()
+
+
+class Trainer:
+    """Runs one training run into ``out`` (see the module docstring for what it needs)."""
+
+    def __init__(
+        self, run: RunConfig, seed: int, out: str | Path, resume: bool = False, progress: bool = True
+    ):
+        from uavlds.env import VectorEnv
+        from uavlds.learn.registry import build
+
+        self.run, self.seed, self.out, self.progress = run, seed, Path(out), progress
+        t = run.train
+        self.env = VectorEnv(t.n_envs, run.world, seed=seed)
+        n, d = self.env.n_agents, self.env.obs_size
+        self.algo: Algorithm = build(run.algo, run.algo_cfg, n, d, self.env.n_actions, seed)
+        self.buffer = self.algo.make_buffer(t.buffer_size, n, d)
+        self.tracker = EpisodeTracker(t.n_envs, n)
+        self.obs = self.env.reset()
+        self.env_step = self.episode = 0
+        self.next_update = t.steps_per_update
+        self.next_eval = t.eval_every or t.total_steps
+        self.next_ckpt = t.checkpoint_every or t.total_steps
+        self.collect_s = self.update_s = self.wall_s = 0.0
+        self.losses: dict[str, float] = {}
+        self.chunks: list = []
+        rows = {"train": None, "eval": None}
+        if resume and (self.out / "checkpoint.pt").exists():
+            rows = self._restore()
+        elif resume:
+            log.info("no checkpoint in %s: starting afresh", self.out)
+        elif (self.out / "checkpoint.pt").exists():
+            raise CheckpointError(
+                f"{self.out}: holds a run already; pass --resume to continue it or pick a new --out"
+            )
+        self.out.mkdir(parents=True, exist_ok=True)
+        (self.out / "config.yaml").write_text(
+            yaml.safe_dump({**run.to_dict(), "seed": seed}, sort_keys=False)
+        )
+        self.train_csv = _Csv(self.out / TRAIN_CSV, TRAIN_COLUMNS, rows["train"])
+        self.eval_csv = _Csv(self.out / EVAL_CSV, EVAL_COLUMNS, rows["eval"])
+        from torch.utils.tensorboard import SummaryWriter
+
+        self.tb = SummaryWriter(str(self.out / "tb"), purge_step=self.env_step if resume else None)
+
+    # --- checkpoints
+
+    def _payload(self) -> dict[str, Any]:
+        return {
+            "format": FORMAT,
+            "meta": make_meta(self.run.algo, self.seed, self.env_step, self.run.world),
+            "run_config": self.run.to_dict(),
+            "algo_state": self.algo.state_dict(),
+            "trainer": {
+                "env": pickle.dumps(self.env),
+                "obs": self.obs,
+                "tracker": self.tracker.state(),
+                "counters": {
+                    k: getattr(self, k)
+                    for k in (
+                        "env_step",
+                        "episode",
+                        "next_update",
+                        "next_eval",
+                        "next_ckpt",
+                        "collect_s",
+                        "update_s",
+                        "wall_s",
+                    )
+                },
+                "losses": dict(self.losses),
+                "torch_rng": torch.get_rng_state(),
+                "csv_rows": {"train": self.train_csv.rows, "eval": self.eval_csv.rows},
+            },
+        }
+
+    def save(self) -> None:
+        self.chunks = save_checkpoint(self.out, self._payload(), self.buffer, self.chunks)
+        log.info("checkpoint at %d steps", self.env_step)
+
+    def _restore(self) -> dict[str, int]:
+        payload = load_checkpoint(self.out)
+        if payload["run_config"] != self.run.to_dict():
+            raise CheckpointError(
+                f"{self.out}: the checkpoint was trained with another config; resume with the same one"
+            )
+        self.algo.load_state_dict(payload["algo_state"])
+        tr = payload["trainer"]
+        self.env = pickle.loads(tr["env"])
+        self.obs = tr["obs"]
+        self.tracker.load_state(tr["tracker"])
+        for k, v in tr["counters"].items():
+            setattr(self, k, v)
+        self.losses = tr["losses"]
+        torch.set_rng_state(tr["torch_rng"])
+        self.chunks = restore_buffer(self.out, payload, self.buffer)
+        log.info("resumed %s at %d steps", self.out, self.env_step)
+        return tr["csv_rows"]
+
+    # --- the loop
+
+    def train(self, total_steps: int | None = None) -> dict[str, float]:
+        """Train until ``total_steps`` env steps (default: the config's); returns the last evaluation."""
+        from tqdm import tqdm
+
+        total = total_steps or self.run.train.total_steps
+        t = self.run.train
+        bar = tqdm(
+            total=total, initial=self.env_step, unit="step", disable=not self.progress, dynamic_ncols=True
+        )
+        last_eval: dict[str, float] = {}
+        start = time.perf_counter() - self.wall_s
+        try:
+            while self.env_step < total:
+                t0 = time.perf_counter()
+                actions = self.algo.act(self.obs, explore=True)
+                next_obs, rew, term, trunc, info = self.env.step(actions)
+                self.buffer.push(self.obs, actions, rew, info["final_obs"], term, trunc)
+                self.obs = next_obs
+                self.env_step += t.n_envs
+                finished = self.tracker.step(rew, info, term, trunc)
+                t1 = time.perf_counter()
+                self.collect_s += t1 - t0
+                if self.env_step >= self.next_update:
+                    self.next_update += t.steps_per_update
+                    losses = self.algo.update(self.buffer)
+                    self.update_s += time.perf_counter() - t1
+                    if losses:
+                        self.losses = losses
+                        for k, v in losses.items():
+                            self.tb.add_scalar(f"losses/{k}", v, self.env_step)
+                self.wall_s = time.perf_counter() - start
+                for row in finished:
+                    self._log_episode(row, bar)
+                bar.update(t.n_envs)
+                if self.env_step >= self.next_eval or self.env_step >= total:
+                    self.next_eval += t.eval_every or total
+                    last_eval = self.evaluate()
+                if self.env_step >= self.next_ckpt or self.env_step >= total:
+                    self.next_ckpt += t.checkpoint_every or total
+                    self.save()
+        finally:
+            bar.close()
+            self.tb.flush()
+        return last_eval
+
+    def _log_episode(self, row: dict[str, float], bar) -> None:
+        self.episode += 1
+        full = {
+            "env_step": self.env_step,
+            "episode": self.episode,
+            **row,
+            "collect_s": self.collect_s,
+            "update_s": self.update_s,
+            "wall_s": self.wall_s,
+        }
+        self.train_csv.write(full)
+        for k in ("return_sum", "return_per_agent", "score"):
+            self.tb.add_scalar(f"charts/{k}", row[k], self.env_step)
+        for k in (
+            "small_delivered",
+            "big_delivered",
+            "building_collisions",
+            "uav_collisions",
+            "boundary_collisions",
+            "steps",
+        ):
+            self.tb.add_scalar(f"env/{k}", row[k], self.env_step)
+        self.tb.add_scalar("charts/steps_per_s", self.env_step / max(self.wall_s, 1e-9), self.env_step)
+        bar.set_postfix(
+            ret=f"{row['return_sum']:.1f}",
+            deliv=f"{row['small_delivered']}+{row['big_delivered']}",
+            coll=row["building_collisions"] + row["uav_collisions"],
+            refresh=False,
+        )
+
+    def evaluate(self) -> dict[str, float]:
+        """Deterministic episodes on the fixed evaluation worlds; logged to eval.csv and TB."""
+        t = self.run.train
+        if t.eval_episodes == 0:
+            return {}
+        metrics = evaluate(
+            lambda o: self.algo.act(o, explore=False), self.run.world, t.eval_episodes, t.eval_seed
+        )
+        self.eval_csv.write({"env_step": self.env_step, "episode": self.episode, **metrics})
+        for k, v in metrics.items():
+            self.tb.add_scalar(f"eval/{k}", v, self.env_step)
+        log.info(
+            "eval at %d steps: return %.1f, score %.1f",
+            self.env_step,
+            metrics["return_sum"],
+            metrics["score"],
+        )
+        return metrics
+
+    def close(self) -> None:
+        self.train_csv.close()
+        self.eval_csv.close()
+        self.tb.close()
