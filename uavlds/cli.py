@@ -16,6 +16,7 @@ from collections.abc import Callable
 _MODULES = (
     "uavlds.env_cli",
     "uavlds.learn.cli",
+    "uavlds.learn.study",
     "policy_export.cli",
     "uavlds.demo",
 )
