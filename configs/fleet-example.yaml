@@ -1,0 +1,42 @@
+# flightlink fleet config: three vehicles on one machine against `sim-bridge vehicles --n 3`.
+# Shared settings at top level; per-vehicle overrides under `vehicles:`.
+# Run one process per vehicle:
+#   flightlink run --bundle bundles/default --vehicle 0 --fleet demo --config configs/fleet-example.yaml
+fleet: demo
+takeoff_alt_u: 3.0
+origin_enu_u: [0.0, 0.0, 0.0]   # the simulated vehicles' LOCAL_NED origin is the world origin
+link:
+  autopilot: ardupilot
+  telemetry_rate_hz: 20
+  # signing_key: keys/fleet.key  # MAVLink 2 signing (64 hex digits or a passphrase)
+setpoints:
+  mode: velocity                # velocity: type_mask 3527; position: 3576
+  rate_wall_hz: 20
+safety:
+  fence_margin_u: 0.5
+  min_separation_u: 1.0
+  max_speed_u_per_s: 1.5
+  max_accel_u_per_s2: 4.0
+  keepout_margin_u: 0.5
+  peer_timeout_s: 1.5
+  on_exit: hold
+zenoh:
+  mode: peer
+  # Every process listens on its own endpoint and connects to the others (and to the world
+  # server). On a real network, list the vehicles' addresses, or use mode: client and a router.
+  connect: [tcp/127.0.0.1:7450, tcp/127.0.0.1:7451, tcp/127.0.0.1:7452, tcp/127.0.0.1:7460]
+  # user: uav                   # user-password authentication
+  # password_file: keys/zenoh.pw
+  # tls_root_ca: keys/ca.pem    # with tls/HOST:PORT endpoints
+  # tls_certificate: keys/uav.pem
+  # tls_private_key: keys/uav.key
+vehicles:
+  0:
+    link: {connect: "tcp:127.0.0.1:5760"}
+    zenoh: {listen: [tcp/127.0.0.1:7450], connect: [tcp/127.0.0.1:7451, tcp/127.0.0.1:7452, tcp/127.0.0.1:7460]}
+  1:
+    link: {connect: "tcp:127.0.0.1:5770"}
+    zenoh: {listen: [tcp/127.0.0.1:7451], connect: [tcp/127.0.0.1:7450, tcp/127.0.0.1:7452, tcp/127.0.0.1:7460]}
+  2:
+    link: {connect: "tcp:127.0.0.1:5780"}
+    zenoh: {listen: [tcp/127.0.0.1:7452], connect: [tcp/127.0.0.1:7450, tcp/127.0.0.1:7451, tcp/127.0.0.1:7460]}

@@ -1,0 +1,287 @@
+"""flightlink configuration: frozen dataclasses, loaded from a fleet YAML file.
+
+A fleet file holds the settings every vehicle shares at top level and per-vehicle overrides
+under ``vehicles: {ID: {...}}`` (the MAVLink URL, the vehicle's local origin, its Zenoh
+endpoints). Unknown keys and bad values raise :class:`FlightlinkConfigError` naming the
+field (``safety.min_separation_u: must be a number``), so a typo never falls back to a default.
+
+Lengths ending in ``_u`` are world units, ``_m`` metres, ``_s`` seconds of the *vehicle's*
+clock unless a name says ``wall``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+from flightlink.errors import FlightlinkConfigError
+
+
+@dataclass(frozen=True)
+class LinkConfig:
+    """The MAVLink session with the autopilot."""
+
+    connect: str = "tcp:127.0.0.1:5760"
+    """pymavlink-style URL: ``tcp:HOST:PORT``, ``udpin:HOST:PORT``, ``udpout:HOST:PORT`` or a serial device."""
+    autopilot: Literal["ardupilot", "px4"] = "ardupilot"
+    """Which flight stack: selects the mode numbers and the arm/takeoff sequence."""
+    system_id: int = 0
+    """Our MAVLink system id; 0 means the autopilot's own id (a companion computer shares it)."""
+    component_id: int = 191
+    """Our component id (191 = MAV_COMP_ID_ONBOARD_COMPUTER)."""
+    telemetry_rate_hz: float = 20.0
+    """Rate requested for LOCAL_POSITION_NED (and the others we read) by MAV_CMD_SET_MESSAGE_INTERVAL."""
+    heartbeat_timeout_wall_s: float = 15.0
+    """Wall seconds to wait for the autopilot's first HEARTBEAT."""
+    ready_timeout_wall_s: float = 60.0
+    """Wall seconds to wait for the EKF (estimator) to report a usable position."""
+    command_timeout_wall_s: float = 1.5
+    """Wall seconds to wait for one COMMAND_ACK before resending."""
+    command_retries: int = 4
+    """Tries per command (resend on timeout, back off on a temporary refusal)."""
+    takeoff_timeout_wall_s: float = 60.0
+    """Wall seconds for the climb to the takeoff altitude."""
+    link_lost_wall_s: float = 3.0
+    """No autopilot HEARTBEAT for this long (wall seconds) while flying: stop commanding."""
+    signing_key: str | None = None
+    """MAVLink 2 signing key file (64 hex digits, or a passphrase: its SHA-256); None: no signing."""
+    allow_unsigned: bool = False
+    """With a signing key: also accept unsigned messages (only for bench debugging)."""
+    tlog: bool = True
+    """Write the MAVLink telemetry log (``.tlog``, both directions) next to the decision log."""
+
+
+@dataclass(frozen=True)
+class SetpointConfig:
+    """How moves become SET_POSITION_TARGET_LOCAL_NED messages."""
+
+    mode: Literal["velocity", "position"] = "velocity"
+    """``velocity``: type_mask 3527 (vx, vy, vz); ``position``: type_mask 3576 (x, y, z)."""
+    rate_wall_hz: float = 20.0
+    """Stream rate of the setpoint loop (wall clock; 10-20 Hz), repeating the last command."""
+
+
+@dataclass(frozen=True)
+class SafetyConfig:
+    """The safety layer between the policy and the setpoints. Every rule can be triggered on purpose."""
+
+    fence_margin_u: float = 0.5
+    """Geofence = the world box (walls, ground, ceiling) shrunk by this margin; targets are clamped into it."""
+    min_separation_u: float = 1.0
+    """A move that brings the vehicle closer than this to a fresh peer becomes hover."""
+    max_speed_u_per_s: float = 1.5
+    """Commanded speed limit."""
+    max_accel_u_per_s2: float = 4.0
+    """Limit on the change of the commanded velocity (slew), per second."""
+    keepout_margin_u: float = 0.5
+    """Buildings of the known map, grown by this margin, are no-fly boxes: a move into one becomes hover."""
+    decision_deadline_wall_ms: float = 50.0
+    """A decision that takes longer than this (telemetry arrival to setpoint) is replaced by hover."""
+    peer_timeout_s: float = 1.5
+    """A peer's state older than this (vehicle seconds since it arrived) is absent."""
+    on_exit: Literal["hold", "land"] = "hold"
+    """On SIGINT/SIGTERM or when the episode ends for good: hold position or land."""
+
+
+@dataclass(frozen=True)
+class ZenohConfig:
+    """The Zenoh session. Peer mode with explicit endpoints; scouting off unless asked."""
+
+    mode: Literal["peer", "client"] = "peer"
+    """``peer``: connect to the listed peers directly; ``client``: through a router in ``connect``."""
+    listen: tuple[str, ...] = ()
+    """Endpoints this process listens on, e.g. ``tcp/127.0.0.1:7447``."""
+    connect: tuple[str, ...] = ()
+    """Endpoints of the other vehicles, the world server or a router."""
+    multicast_scouting: bool = False
+    """Multicast scouting (off: it listens on every interface)."""
+    user: str | None = None
+    """User name for Zenoh user-password authentication."""
+    password_file: str | None = None
+    """File holding the password (kept out of the fleet file)."""
+    tls_root_ca: str | None = None
+    """TLS: root CA certificate (``tls/`` endpoints)."""
+    tls_certificate: str | None = None
+    """TLS: this node's certificate (listen and, with mTLS, connect)."""
+    tls_private_key: str | None = None
+    """TLS: this node's private key."""
+    tls_mutual: bool = False
+    """TLS: require client certificates (mTLS)."""
+    options: dict[str, Any] = field(default_factory=dict)
+    """Any other Zenoh config entries, ``path: value`` (passed through with ``Config.insert_json5``)."""
+
+
+@dataclass(frozen=True)
+class FlightlinkConfig:
+    """Everything one flightlink process needs besides the bundle."""
+
+    vehicle_id: int = 0
+    """Index of this vehicle in the fleet (its observation slot; sysid is usually ID + 1)."""
+    fleet: str = "default"
+    """Fleet name: the Zenoh key prefix ``uavlds/<fleet>/...``."""
+    origin_enu_u: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """World ENU position (u) of the vehicle's LOCAL_NED origin (its EKF origin / home)."""
+    takeoff_alt_u: float = 3.0
+    """Takeoff height above the local origin; the staging phase then flies to the spawn position."""
+    log_dir: str = "runs/flightlink"
+    """Where the decision log and the tlog go (one subfolder per run)."""
+    link: LinkConfig = field(default_factory=LinkConfig)
+    setpoints: SetpointConfig = field(default_factory=SetpointConfig)
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
+    zenoh: ZenohConfig = field(default_factory=ZenohConfig)
+
+    def __post_init__(self) -> None:
+        _validate(self)
+
+
+def _validate(cfg: FlightlinkConfig) -> None:
+    """Range checks that types alone do not catch; raise naming the field."""
+    if cfg.vehicle_id < 0:
+        raise FlightlinkConfigError(f"vehicle_id: must be >= 0, got {cfg.vehicle_id}")
+    if not cfg.fleet or "/" in cfg.fleet or "*" in cfg.fleet:
+        raise FlightlinkConfigError(f"fleet: must be a non-empty name without '/' or '*', got {cfg.fleet!r}")
+    positive = {
+        "takeoff_alt_u": cfg.takeoff_alt_u,
+        "link.telemetry_rate_hz": cfg.link.telemetry_rate_hz,
+        "link.heartbeat_timeout_wall_s": cfg.link.heartbeat_timeout_wall_s,
+        "link.ready_timeout_wall_s": cfg.link.ready_timeout_wall_s,
+        "link.command_timeout_wall_s": cfg.link.command_timeout_wall_s,
+        "link.takeoff_timeout_wall_s": cfg.link.takeoff_timeout_wall_s,
+        "link.link_lost_wall_s": cfg.link.link_lost_wall_s,
+        "link.command_retries": cfg.link.command_retries,
+        "safety.max_speed_u_per_s": cfg.safety.max_speed_u_per_s,
+        "safety.max_accel_u_per_s2": cfg.safety.max_accel_u_per_s2,
+        "safety.decision_deadline_wall_ms": cfg.safety.decision_deadline_wall_ms,
+        "safety.peer_timeout_s": cfg.safety.peer_timeout_s,
+    }
+    for name, value in positive.items():
+        if not value > 0:
+            raise FlightlinkConfigError(f"{name}: must be positive, got {value!r}")
+    for name in ("fence_margin_u", "min_separation_u", "keepout_margin_u"):
+        if getattr(cfg.safety, name) < 0:
+            raise FlightlinkConfigError(f"safety.{name}: must be >= 0, got {getattr(cfg.safety, name)!r}")
+    if not 10.0 <= cfg.setpoints.rate_wall_hz <= 50.0:
+        raise FlightlinkConfigError(
+            f"setpoints.rate_wall_hz: must be within 10-50 Hz (autopilots time out below ~2 Hz), "
+            f"got {cfg.setpoints.rate_wall_hz}"
+        )
+    if not 1 <= cfg.link.component_id <= 255 or not 0 <= cfg.link.system_id <= 255:
+        raise FlightlinkConfigError("link.system_id/link.component_id: must fit MAVLink ids (0-255, 1-255)")
+
+
+# ---------------------------------------------------------------------------------------------
+# From plain mappings (YAML) to the dataclasses, naming the field on every error
+# ---------------------------------------------------------------------------------------------
+
+
+def _coerce(value: Any, hint: Any, where: str) -> Any:
+    """Check ``value`` against the type ``hint`` (the few kinds used above); convert lists to tuples."""
+    origin = typing.get_origin(hint)
+    if dataclasses.is_dataclass(hint):
+        return _build(hint, value, where + ".")
+    if origin is Literal:
+        if value not in typing.get_args(hint):
+            raise FlightlinkConfigError(
+                f"{where}: must be one of {list(typing.get_args(hint))}, got {value!r}"
+            )
+        return value
+    if origin in (typing.Union, types.UnionType):
+        args = typing.get_args(hint)
+        if value is None and type(None) in args:
+            return None
+        (inner,) = [a for a in args if a is not type(None)]
+        return _coerce(value, inner, where)
+    if origin is tuple:
+        args = typing.get_args(hint)
+        if not isinstance(value, (list, tuple)):
+            raise FlightlinkConfigError(f"{where}: must be a list, got {value!r}")
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_coerce(v, args[0], f"{where}[{i}]") for i, v in enumerate(value))
+        if len(value) != len(args):
+            raise FlightlinkConfigError(f"{where}: must hold {len(args)} values, got {len(value)}")
+        return tuple(_coerce(v, a, f"{where}[{i}]") for i, (v, a) in enumerate(zip(value, args)))
+    if origin is dict:
+        if not isinstance(value, dict):
+            raise FlightlinkConfigError(f"{where}: must be a mapping, got {value!r}")
+        return dict(value)
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise FlightlinkConfigError(f"{where}: must be a number, got {value!r}")
+        return float(value)
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise FlightlinkConfigError(f"{where}: must be an integer, got {value!r}")
+        return value
+    if hint in (bool, str):
+        if not isinstance(value, hint):
+            raise FlightlinkConfigError(f"{where}: must be a {hint.__name__}, got {value!r}")
+        return value
+    raise AssertionError(f"unhandled config type {hint!r} at {where}")  # pragma: no cover
+
+
+def _build(cls: type, data: Any, where: str = "") -> Any:
+    if not isinstance(data, dict):
+        raise FlightlinkConfigError(f"{where.rstrip('.') or 'config'}: must be a mapping, got {data!r}")
+    hints = typing.get_type_hints(cls)
+    names = [f.name for f in dataclasses.fields(cls)]
+    unknown = sorted(set(data) - set(names))
+    if unknown:
+        raise FlightlinkConfigError(f"{where}{unknown[0]}: unknown field (known: {', '.join(names)})")
+    kwargs = {k: _coerce(v, hints[k], f"{where}{k}") for k, v in data.items()}
+    return cls(**kwargs)
+
+
+def config_from_dict(data: dict[str, Any]) -> FlightlinkConfig:
+    """A validated config from a plain mapping (one vehicle's settings, no ``vehicles:`` section)."""
+    return _build(FlightlinkConfig, data)
+
+
+def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    """Deep merge of mappings: ``over`` wins; nested sections merge key by key."""
+    out = dict(base)
+    for key, value in over.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict) and key != "options":
+            out[key] = _merge(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
+def load_fleet_config(
+    path: str | Path | None, vehicle_id: int, overrides: dict[str, Any]
+) -> FlightlinkConfig:
+    """This vehicle's config: fleet file top level, then ``vehicles: {ID: ...}``, then ``overrides``.
+
+    ``overrides`` are nested mappings from the command line (e.g. ``{"link": {"connect": URL}}``).
+    """
+    import yaml
+
+    data: dict[str, Any] = {}
+    if path is not None:
+        path = Path(path)
+        try:
+            data = yaml.safe_load(path.read_text()) or {}
+        except OSError as exc:
+            raise FlightlinkConfigError(f"{path}: cannot read fleet config ({exc.strerror})") from None
+        except yaml.YAMLError as exc:
+            raise FlightlinkConfigError(f"{path}: not valid YAML ({exc})") from None
+        if not isinstance(data, dict):
+            raise FlightlinkConfigError(f"{path}: must hold a mapping at top level")
+    vehicles = data.pop("vehicles", None) or {}
+    if not isinstance(vehicles, dict):
+        raise FlightlinkConfigError(f"{path}: vehicles: must map vehicle ids to settings")
+    own = vehicles.get(vehicle_id, vehicles.get(str(vehicle_id), {})) or {}
+    merged = _merge(_merge(data, own), {**overrides, "vehicle_id": vehicle_id})
+    try:
+        return config_from_dict(merged)
+    except FlightlinkConfigError as exc:
+        raise FlightlinkConfigError(f"{path}: {exc}" if path else str(exc)) from None
+
+
+def config_to_dict(cfg: FlightlinkConfig) -> dict[str, Any]:
+    """Plain JSON-safe mapping of every field (written into the decision log's header)."""
+    return dataclasses.asdict(cfg)

@@ -1,0 +1,402 @@
+"""One vehicle's flight: the checklist, then the decision loop on the vehicle's clock.
+
+:func:`fly` reads like the checklist: bundle -> Zenoh -> connect -> heartbeat -> telemetry ->
+ready -> mode -> arm -> takeoff -> decision loop -> hold or land.
+
+The decision loop (:class:`DecisionLoop`) is driven by telemetry: each LOCAL_POSITION_NED
+carries the vehicle's ``time_boot_ms``, and a decision is taken when that clock reaches the
+next multiple of the world's decision period ``dt_s``. A simulator running 10x faster than real
+time thus gets decisions 10x faster in wall time, at exactly the same vehicle times.
+
+Per decision, by the world server's phase: ``staging`` flies to this vehicle's spawn position
+(position setpoint), ``running`` builds the observation, runs the policy, passes the move
+through the safety layer and commands it, ``done`` (or no world heard yet) holds position.
+The setpoint goes on the wire at once; the stream thread repeats it until the next decision.
+
+The loop stops commanding for good, says so and raises when the autopilot's heartbeat stops
+(:class:`LinkLost`) or the mode is taken away or the vehicle disarmed (:class:`ModeTakenAway`).
+SIGINT/SIGTERM end it cleanly with hold or land (``safety.on_exit``).
+"""
+
+from __future__ import annotations
+
+import collections
+import logging
+import signal
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from flightlink import mavlink_session as ms
+from flightlink.config import FlightlinkConfig, config_to_dict
+from flightlink.errors import LinkLost, ModeTakenAway
+from flightlink.frames import EnuU, Frames, NedM
+from flightlink.log import DECISIONS, TLOG, DecisionLog, run_dir
+from flightlink.observe import Observer, rays_from_distance_sensors
+from flightlink.peers import FleetLink
+from flightlink.policy import Policy
+from flightlink.safety import Fence, check_move
+from flightlink.setpoints import Setpoint, SetpointStreamer
+from uavlds.config import config_to_dict as world_to_dict
+from uavlds.wire import VehicleState
+
+log = logging.getLogger(__name__)
+
+
+class VehicleClock:
+    """The vehicle's clock (telemetry ``time_boot_ms``) and its rate against our wall clock.
+
+    The rate (vehicle seconds per wall second: 1 on a real vehicle, the speedup in a fast
+    simulator) turns wall-clock ages, such as a peer state's, into vehicle seconds.
+    """
+
+    def __init__(self, window_wall_s: float = 2.0) -> None:
+        self._samples: collections.deque[tuple[float, float]] = collections.deque()
+        self.window = window_wall_s
+        self.rate = 1.0
+
+    def update(self, vehicle_s: float, wall: float) -> None:
+        s = self._samples
+        if s and vehicle_s < s[-1][1]:  # the autopilot rebooted: its clock started again
+            s.clear()
+        s.append((wall, vehicle_s))
+        while len(s) > 2 and wall - s[0][0] > self.window:
+            s.popleft()
+        dw = s[-1][0] - s[0][0]
+        if dw > 0.2:
+            self.rate = max((s[-1][1] - s[0][1]) / dw, 1e-3)
+
+
+@dataclass(frozen=True)
+class Tick:
+    """A telemetry sample that triggers a decision."""
+
+    t_ms: int
+    wall: float
+    """Arrival of the LOCAL_POSITION_NED message (monotonic), the start of the latency budget."""
+    pos: np.ndarray
+    vel: np.ndarray
+
+
+class DecisionLoop:
+    """The decision loop of one flying vehicle (see the module docstring)."""
+
+    def __init__(
+        self,
+        cfg: FlightlinkConfig,
+        policy: Policy,
+        link: ms.Link,
+        fleet: FleetLink,
+        streamer: SetpointStreamer,
+        dlog: DecisionLog | None,
+    ) -> None:
+        self.cfg, self.policy, self.link, self.fleet, self.streamer, self.dlog = (
+            cfg,
+            policy,
+            link,
+            fleet,
+            streamer,
+            dlog,
+        )
+        w = policy.world
+        self.world = w
+        self.me = cfg.vehicle_id
+        self.frames = Frames(w.unit_m, cfg.origin_enu_u)
+        self.observer = Observer(w, policy.n_agents, self.me, cfg.safety.peer_timeout_s)
+        self.fence = Fence.from_world(w.half_extent_u, w.ceiling_u, cfg.safety.fence_margin_u)
+        self.dt_ms = round(w.dt_s * 1000)
+        self.clock = VehicleClock()
+        self.counters: collections.Counter[str] = collections.Counter()
+        """Decisions, each safety intervention, skipped ticks, phases."""
+        self.seq = 0
+        self._next_ms: int | None = None
+        self._last_ms = -1
+        self._prev_vel = np.zeros(3, np.float32)
+        self._prev_t_ms: int | None = None
+        self.latencies_ms: collections.deque[float] = collections.deque(maxlen=10000)
+
+    # -- the loop ------------------------------------------------------------------------------
+
+    def run(self, stop: threading.Event, max_decisions: int | None = None) -> str:
+        """Decide until ``stop`` is set (returns "signal") or ``max_decisions`` (returns "done").
+
+        Raises LinkLost / ModeTakenAway after stopping the setpoint stream.
+        """
+        t = self.link.telemetry
+        guided = self.link.autopilot.guided
+        while not stop.is_set():
+            msgs = self.link.pump(0.02)
+            if self.link.closed or self.link.heartbeat_age_wall_s() > self.cfg.link.link_lost_wall_s:
+                self._give_up(
+                    LinkLost(
+                        f"autopilot heartbeat lost for {self.link.cfg.link_lost_wall_s:g} s "
+                        f"({'link closed' if self.link.closed else 'no HEARTBEAT'}): stopped commanding"
+                    )
+                )
+            if t.custom_mode != guided:
+                self._give_up(
+                    ModeTakenAway(f"autopilot left mode {guided} (now {t.custom_mode}): stopped commanding")
+                )
+            if not t.armed:
+                self._give_up(
+                    ModeTakenAway("vehicle disarmed (by a pilot or its failsafe): stopped commanding")
+                )
+            tick = self._tick(msgs)
+            if tick is not None:
+                self.decide(tick)
+                if max_decisions is not None and self.counters["decisions"] >= max_decisions:
+                    return "done"
+        return "signal"
+
+    def _give_up(self, exc: Exception) -> None:
+        self.streamer.stop()
+        log.error("%s", exc)
+        if self.dlog is not None:
+            self.dlog.write({"kind": "event", "what": type(exc).__name__, "message": str(exc)})
+        raise exc
+
+    def _tick(self, msgs: list[Any]) -> Tick | None:
+        """The latest LOCAL_POSITION_NED of ``msgs`` if its time reached the next decision."""
+        lp = None
+        for m in msgs:
+            if m.get_type() == "LOCAL_POSITION_NED":
+                lp = m
+        if lp is None:
+            return None
+        t_ms, wall = lp.time_boot_ms, self.link.telemetry.local_position_wall
+        self.clock.update(t_ms / 1000.0, wall)
+        if t_ms < self._last_ms or self._next_ms is None:  # first sample, or the autopilot rebooted
+            self._next_ms = t_ms
+        self._last_ms = t_ms
+        if t_ms < self._next_ms:
+            return None
+        skipped = (t_ms - self._next_ms) // self.dt_ms
+        if skipped:
+            self.counters["skipped_ticks"] += skipped
+        self._next_ms += self.dt_ms * (skipped + 1)
+        pos = self.frames.pos_to_enu(NedM(lp.x, lp.y, lp.z)).array()
+        vel = self.frames.vel_to_enu(NedM(lp.vx, lp.vy, lp.vz)).array()
+        return Tick(t_ms, wall, pos, vel)
+
+    # -- one decision --------------------------------------------------------------------------
+
+    def decide(self, tick: Tick) -> None:
+        """Observe, decide, check, command; publish our state; log the record."""
+        heard = self.fleet.world()
+        snap = heard.value if heard is not None else None
+        phase = snap.phase if snap is not None else "no_world"
+        elapsed_s = (tick.t_ms - self._prev_t_ms) / 1000.0 if self._prev_t_ms is not None else self.world.dt_s
+        self._prev_t_ms = tick.t_ms
+        rec: dict[str, Any] = {"kind": "decision", "seq": self.seq, "t_s": tick.t_ms / 1000.0, "phase": phase}
+        overrides: list[str] = []
+        cargo = 0
+        if phase == "running":
+            vel, cargo = self._policy_move(tick, snap, elapsed_s, rec, overrides)
+            sp = self._move_setpoint(tick.pos, vel)
+        else:
+            target = tick.pos
+            if phase == "staging" and self.me in snap.spawn:
+                target = np.clip(np.array(snap.spawn[self.me]), self.fence.lo, self.fence.hi)
+            vel = np.zeros(3, np.float32)
+            sp = Setpoint.position(self.frames.pos_to_ned(EnuU.of(target)))
+        self.streamer.command(sp)
+        latency_ms = (time.monotonic() - tick.wall) * 1000.0
+        self.latencies_ms.append(latency_ms)
+        self._prev_vel = vel
+
+        self.fleet.publish(
+            VehicleState(
+                self.me,
+                self.seq,
+                tick.t_ms / 1000.0,
+                tuple(tick.pos.tolist()),
+                tuple(tick.vel.tolist()),
+                cargo,
+            )
+        )
+        self.counters["decisions"] += 1
+        self.counters[f"phase_{phase}"] += 1
+        for name in overrides:
+            self.counters[f"safety_{name}"] += 1
+        if self.dlog is not None:
+            rec.update(
+                overrides=overrides,
+                vel_enu=vel,
+                setpoint={"type_mask": sp.type_mask, "ned": sp.values()},
+                pos_enu=tick.pos,
+                latency_ms=round(latency_ms, 3),
+            )
+            self.dlog.write(rec)
+        self.seq += 1
+
+    def _policy_move(
+        self, tick: Tick, snap: Any, elapsed_s: float, rec: dict[str, Any], overrides: list[str]
+    ) -> tuple[np.ndarray, int]:
+        """Observation -> policy -> safety layer: the velocity to command (ENU u/s) and own cargo."""
+        wall = time.monotonic()
+        cargo = 0
+        vel = np.zeros(3, np.float32)
+        fresh = np.zeros((0, 3), np.float32)
+        try:
+            t = self.link.telemetry
+            sensor_rays = rays_from_distance_sensors(
+                t.distance,
+                t.attitude.yaw if t.attitude is not None else 0.0,
+                self.world.ray_length_u * self.world.unit_m,
+                tick.t_ms,
+                max_age_ms=2 * self.dt_ms,
+            )
+            seen = self.observer.observe(
+                tick.pos, tick.vel, snap, self.fleet.peers(), wall, self.clock.rate, sensor_rays
+            )
+            cargo, fresh = seen.cargo, seen.fresh_peers
+            rec.update(obs=seen.obs, peer_ages_s=seen.peer_ages_s, rays_from=seen.rays_from)
+            decision = self.policy.decide(seen.obs)
+            rec.update(logits=decision.logits, action=decision.action)
+            if not np.all(np.isfinite(decision.logits)):
+                overrides.append("nan")
+            elif (time.monotonic() - tick.wall) * 1000.0 > self.cfg.safety.decision_deadline_wall_ms:
+                overrides.append("deadline")
+            else:
+                vel = self.policy.velocity(decision.action)
+        except Exception as exc:  # a policy or observation failure never stops the vehicle: hover
+            log.warning("decision %d failed, hovering: %s: %s", self.seq, type(exc).__name__, exc)
+            rec.update(error=f"{type(exc).__name__}: {exc}")
+            overrides.append("policy_error")
+        buildings = np.array(snap.buildings, np.float64).reshape(-1, 6)
+        checked = check_move(
+            tick.pos,
+            vel,
+            self._prev_vel,
+            elapsed_s,
+            self.world.dt_s,
+            self.fence,
+            buildings,
+            fresh,
+            self.cfg.safety,
+        )
+        overrides.extend(checked.interventions)
+        if overrides:
+            log.debug("decision %d: safety %s", self.seq, overrides)
+        return checked.vel, cargo
+
+    def _move_setpoint(self, pos: np.ndarray, vel: np.ndarray) -> Setpoint:
+        """Velocity mode: the velocity; position mode: where the move ends after one decision period."""
+        if self.cfg.setpoints.mode == "velocity":
+            return Setpoint.velocity(self.frames.vel_to_ned(EnuU.of(vel)))
+        return Setpoint.position(self.frames.pos_to_ned(EnuU.of(pos + vel * self.world.dt_s)))
+
+    def hold_here(self) -> None:
+        """Position setpoint at the current position (ArduPilot GUIDED holds it indefinitely)."""
+        lp = self.link.telemetry.local_position
+        if lp is not None:
+            self.streamer.command(Setpoint.position(NedM(lp.x, lp.y, lp.z)))
+
+    def summary(self) -> dict[str, Any]:
+        lat = np.array(self.latencies_ms) if self.latencies_ms else np.zeros(1)
+        return {
+            "kind": "summary",
+            "decisions": dict(self.counters),
+            "link": dict(self.link.counters),
+            "setpoints": dict(self.streamer.counters),
+            "zenoh": dict(self.fleet.counters),
+            "latency_ms": {"median": float(np.median(lat)), "p99": float(np.percentile(lat, 99))},
+        }
+
+
+# ---------------------------------------------------------------------------------------------
+# The flight
+# ---------------------------------------------------------------------------------------------
+
+
+def install_stop_signals() -> threading.Event:
+    """SIGINT and SIGTERM set the returned event (the loop then holds or lands and exits)."""
+    stop = threading.Event()
+
+    def handler(signum: int, _frame: Any) -> None:
+        log.info("%s: ending the flight (%s)", signal.Signals(signum).name, "hold/land per safety.on_exit")
+        stop.set()
+
+    signal.signal(signal.SIGINT, handler)
+    signal.signal(signal.SIGTERM, handler)
+    return stop
+
+
+def fly(
+    cfg: FlightlinkConfig, bundle: str | Path, stop: threading.Event, max_decisions: int | None = None
+) -> dict:
+    """The whole flight of one vehicle; returns the summary (also the last line of the decision log)."""
+    policy = Policy(bundle, cfg.vehicle_id)  # refuse a wrong bundle before touching the vehicle
+    out = run_dir(cfg.log_dir, cfg.fleet, cfg.vehicle_id)
+    log.info("logs in %s", out)
+    dlog = DecisionLog(
+        out / DECISIONS,
+        {
+            "bundle": str(bundle),
+            "layout_hash": policy.layout_hash,
+            "vehicle_id": cfg.vehicle_id,
+            "n_agents": policy.n_agents,
+            "config": config_to_dict(cfg),
+            "world": world_to_dict(policy.world),
+        },
+    )
+    fleet = FleetLink(cfg.zenoh, cfg.fleet, cfg.vehicle_id)
+    link = heartbeat = streamer = loop = None
+    try:
+        link = ms.connect(cfg.link, out / TLOG if cfg.link.tlog else None)
+        ms.wait_heartbeat(link, cfg.link.heartbeat_timeout_wall_s)
+        heartbeat = ms.HeartbeatSender(link).start()
+        ms.request_telemetry(link, cfg.link.telemetry_rate_hz)
+        ms.wait_ready(link, cfg.link.ready_timeout_wall_s)
+        streamer = SetpointStreamer(link, cfg.setpoints.rate_wall_hz)
+        loop = DecisionLoop(cfg, policy, link, fleet, streamer, dlog)
+        takeoff_alt_m = cfg.takeoff_alt_u * policy.world.unit_m
+        if link.autopilot.takeoff_command:  # ArduPilot: GUIDED, arm, MAV_CMD_NAV_TAKEOFF, then stream
+            ms.set_mode(link, link.autopilot.guided)
+            ms.arm(link)
+            ms.takeoff(link, takeoff_alt_m, cfg.link.takeoff_timeout_wall_s)
+            loop.hold_here()
+            streamer.start()
+        else:  # PX4: stream the climb setpoint for over a second, then OFFBOARD, arm, climb
+            lp = link.telemetry.local_position
+            streamer.command(Setpoint.position(NedM(lp.x, lp.y, -takeoff_alt_m)))
+            streamer.start()
+            ms.drain(link, 1.2)
+            ms.set_mode(link, link.autopilot.guided)
+            ms.arm(link)
+            ms.wait_altitude(link, 0.9 * takeoff_alt_m, cfg.link.takeoff_timeout_wall_s)
+        dlog.write({"kind": "event", "what": "airborne"})
+        reason = loop.run(stop, max_decisions)
+        _finish(cfg, link, loop, reason)
+        return loop.summary()
+    finally:
+        if loop is not None:
+            dlog.write(loop.summary())
+        if streamer is not None:
+            streamer.stop()
+        if heartbeat is not None:
+            heartbeat.stop()
+        if link is not None:
+            link.close()
+        fleet.close()
+        dlog.close()
+
+
+def _finish(cfg: FlightlinkConfig, link: ms.Link, loop: DecisionLoop, reason: str) -> None:
+    """End of the flight on our terms: hold position or land (``safety.on_exit``), then stop streaming."""
+    loop.dlog.write({"kind": "event", "what": "exit", "reason": reason, "on_exit": cfg.safety.on_exit})
+    if cfg.safety.on_exit == "land":
+        loop.streamer.stop()
+        ms.land(link)
+    elif link.autopilot.name == "px4":  # PX4 leaves offboard when the stream stops: switch to hold first
+        ms.set_mode(link, link.autopilot.hold)
+        loop.streamer.stop()
+    else:  # ArduPilot GUIDED holds a position target indefinitely
+        loop.hold_here()
+        ms.drain(link, 0.3)
+        loop.streamer.stop()
+    log.info("flight ended (%s): %s", reason, cfg.safety.on_exit)

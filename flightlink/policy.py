@@ -1,0 +1,74 @@
+"""The onboard policy: this vehicle's ONNX actor from a verified bundle, and the move it picks.
+
+The bundle loader (``policy_export.bundle``, torch-free) verifies hashes, format, opset and
+that the bundle's observation layout is the one ``uavlds`` builds here; flightlink refuses to
+start on any mismatch. On top, this module checks that the bundle has an actor for this
+vehicle and reads the world the policy was trained in (decision period, speed, ``unit_m``).
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from flightlink.errors import BundleRefused
+from uavlds.config import ConfigError, WorldConfig, config_from_dict
+from uavlds.layout import ACTION_DIRECTIONS, N_ACTIONS
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class Decision:
+    """The policy's output for one observation."""
+
+    logits: np.ndarray
+    """(7,) float32."""
+    action: int
+    """Greedy action index (``uavlds.layout.ACTIONS``)."""
+
+
+class Policy:
+    """Agent ``vehicle_id``'s actor of the bundle at ``path``."""
+
+    def __init__(self, path: str | Path, vehicle_id: int, threads: int = 1) -> None:
+        from policy_export.bundle import load_bundle  # onnxruntime: imported when a policy is needed
+
+        self.bundle = load_bundle(path, threads=threads)
+        manifest = self.bundle.manifest
+        if not 0 <= vehicle_id < self.bundle.n_agents:
+            raise BundleRefused(
+                f"{path}: vehicle {vehicle_id} has no actor in this bundle (agents 0..{self.bundle.n_agents - 1})"
+            )
+        try:
+            self.world: WorldConfig = config_from_dict(manifest["world"])
+        except (KeyError, ConfigError) as exc:
+            raise BundleRefused(f"{path}: the manifest's world config is unusable ({exc})") from None
+        if self.world.n_uavs != self.bundle.n_agents:
+            raise BundleRefused(
+                f"{path}: world has {self.world.n_uavs} UAVs, the bundle {self.bundle.n_agents} actors"
+            )
+        self.path, self.vehicle_id = Path(path), vehicle_id
+        self.layout_hash: str = manifest["layout"]["hash"]
+        self._agent = self.bundle.agent(vehicle_id)
+        log.info(
+            "policy: %s agent %d (%s)", path, vehicle_id, manifest.get("algorithm", manifest.get("algo", "?"))
+        )
+
+    @property
+    def n_agents(self) -> int:
+        return self.bundle.n_agents
+
+    def decide(self, obs: np.ndarray) -> Decision:
+        """obs (D,) float32 -> logits and the greedy action (argmax, first on ties, as the model's own)."""
+        logits = self._agent.logits(obs[None, :])[0]
+        return Decision(logits, int(np.argmax(logits)))
+
+    def velocity(self, action: int) -> np.ndarray:
+        """The move's commanded velocity (3,) ENU u/s: ``speed * direction``, as in training."""
+        if not 0 <= action < N_ACTIONS:
+            raise ValueError(f"action {action} outside 0..{N_ACTIONS - 1}")
+        return ACTION_DIRECTIONS[action] * np.float32(self.world.speed_u_per_s)
