@@ -236,12 +236,20 @@ class AgentPolicy:
                 f"got {[(o.name, o.shape) for o in outputs]}"
             )
         self.path, self.obs_size = path, obs_size
-        # Single observation: bind fixed buffers once; a call then only copies 84 floats in.
+        # One observation (the onboard case): buffers bound once, so a call copies D floats in,
+        # runs, and copies the results out (faster than session.run with a fresh feed dict).
         self._obs1 = np.zeros((1, obs_size), np.float32)
+        self._logits1 = np.zeros((1, N_ACTIONS), np.float32)
         self._act1 = np.zeros((1,), np.int64)
+        self._obs1_ort = ort.OrtValue.ortvalue_from_numpy(self._obs1)  # shares _obs1's memory
         self._binding = self.session.io_binding()
-        self._binding.bind_ortvalue_input(INPUT_NAME, ort.OrtValue.ortvalue_from_numpy(self._obs1))
-        self._binding.bind_output("action", "cpu", 0, np.int64, [1], self._act1.ctypes.data)
+        self._binding.bind_ortvalue_input(INPUT_NAME, self._obs1_ort)
+        for name, buf in (("logits", self._logits1), ("action", self._act1)):
+            self._binding.bind_output(name, "cpu", 0, buf.dtype, list(buf.shape), buf.ctypes.data)
+
+    def _run_one(self, obs: np.ndarray) -> None:
+        self._obs1[...] = obs
+        self.session.run_with_iobinding(self._binding)
 
     def _check(self, obs: np.ndarray) -> np.ndarray:
         if obs.ndim != 2 or obs.shape[1] != self.obs_size:
@@ -251,14 +259,21 @@ class AgentPolicy:
     def act(self, obs: np.ndarray) -> np.ndarray:
         """Greedy actions: obs (n, D) float32 -> (n,) int64 action indices (uavlds.layout.ACTIONS)."""
         if obs.shape == self._obs1.shape:
-            self._obs1[...] = obs
-            self.session.run_with_iobinding(self._binding)
+            self._run_one(obs)
             return self._act1.copy()
         return self.session.run(["action"], {INPUT_NAME: self._check(obs)})[0]
 
     def logits(self, obs: np.ndarray) -> np.ndarray:
         """Action logits: obs (n, D) float32 -> (n, 7) float32."""
-        return self.session.run(["logits"], {INPUT_NAME: self._check(obs)})[0]
+        return self.infer(obs)[0]
+
+    def infer(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Both outputs of one run: obs (n, D) -> logits (n, 7) float32, greedy actions (n,) int64."""
+        if obs.shape == self._obs1.shape:
+            self._run_one(obs)
+            return self._logits1.copy(), self._act1.copy()
+        logits, actions = self.session.run(list(OUTPUT_NAMES), {INPUT_NAME: self._check(obs)})
+        return logits, actions
 
 
 class Bundle:

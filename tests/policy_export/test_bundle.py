@@ -64,6 +64,10 @@ def test_act_batch_equals_row_by_row(small_bundle: Path) -> None:
     assert batch.dtype == np.int64 and batch.shape == (300,)
     np.testing.assert_array_equal(batch, rows)
     np.testing.assert_array_equal(batch, policy.logits(obs).argmax(axis=1))
+    logits, actions = policy.infer(obs)
+    rows = [policy.infer(obs[k : k + 1]) for k in range(len(obs))]
+    np.testing.assert_array_equal(np.concatenate([r[1] for r in rows]), actions)
+    np.testing.assert_allclose(np.concatenate([r[0] for r in rows]), logits, rtol=1e-6, atol=1e-6)
     assert len(set(batch.tolist())) > 1  # a constant policy would make this test vacuous
 
 
@@ -72,6 +76,8 @@ def test_single_observation_result_is_not_aliased(small_bundle: Path) -> None:
     obs = np.random.default_rng(2).uniform(-8, 8, (50, policy.obs_size)).astype(np.float32)
     first = [policy.act(obs[k : k + 1]) for k in range(len(obs))]
     np.testing.assert_array_equal(np.concatenate(first), policy.act(obs))
+    logits = [policy.logits(obs[k : k + 1]) for k in range(len(obs))]
+    np.testing.assert_allclose(np.concatenate(logits), policy.logits(obs), rtol=1e-6, atol=1e-6)
 
 
 def test_fleet_act_runs_each_agents_model_on_its_column(small_bundle: Path) -> None:
