@@ -1,0 +1,135 @@
+"""MAAC's critic, losses and update: the reference's formulas, checked by brute force."""
+
+import numpy as np
+import pytest
+import torch
+import torch.nn.functional as F
+
+from uavlds.layout import ObservationLayout
+from uavlds.learn.imahac import IMAHAC_SWITCHES
+from uavlds.learn.maac import (
+    MAAC,
+    AttentionCritic,
+    MAACConfig,
+    counterfactual_baseline,
+    policy_loss,
+    soft_q_target,
+)
+
+N = 5
+D = ObservationLayout(N).size
+
+
+def _critic(**switches):
+    torch.manual_seed(0)
+    return AttentionCritic(N, D, 7, MAACConfig(**switches)).train()
+
+
+def _inputs(b=32, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    obs = torch.randn(N, b, D, generator=g)
+    act = torch.randint(0, 7, (N, b), generator=g)
+    return obs, act
+
+
+@pytest.mark.parametrize("switches", [{}, {"dissimilarity": True, "pre_ln": True}])
+def test_attention_never_attends_to_self(switches):
+    critic = _critic(**switches)
+    obs, act = _inputs()
+    onehot = F.one_hot(act, 7).float()
+    _, logits = critic(obs, onehot)
+    # Agent 0's own state-action encoding feeds only the others' keys and values: changing a_0
+    # changes nothing in Q_0 (its Q for every action), but does change the others' Q.
+    changed = onehot.clone()
+    changed[0] = F.one_hot((act[0] + 1) % 7, 7).float()
+    q_before, _ = critic(obs, onehot)
+    q_after, _ = critic(obs, changed)
+    torch.testing.assert_close(q_after[0], q_before[0])
+    assert (q_after[1:] - q_before[1:]).abs().max() > 1e-4
+    # The softmax puts exactly zero weight on j == i.
+    scaled = (logits / np.sqrt(critic.d_k)).masked_fill(critic.self_mask[:, :, None, None], float("-inf"))
+    weights = torch.softmax(scaled, dim=1)
+    assert torch.all(weights[torch.arange(N), torch.arange(N)] == 0)
+    torch.testing.assert_close(weights.sum(1), torch.ones(N, obs.shape[1], critic.heads))
+
+
+def test_baseline_equals_sum_over_counterfactual_passes():
+    critic = _critic(dissimilarity=True)
+    obs, act = _inputs()
+    probs = torch.softmax(torch.randn(N, obs.shape[1], 7), -1)
+    with torch.no_grad():
+        all_q, _ = critic(obs, F.one_hot(act, 7).float())
+        b = counterfactual_baseline(all_q, probs)
+        for i in range(N):
+            brute = torch.zeros(obs.shape[1])
+            for a in range(7):
+                cf = act.clone()
+                cf[i] = a
+                q_cf, _ = critic(obs, F.one_hot(cf, 7).float())
+                brute += probs[i, :, a] * q_cf[i, :, a]
+            torch.testing.assert_close(b[i], brute, rtol=1e-5, atol=1e-5)
+
+
+def test_soft_q_target_formula():
+    rew, nq, logp = torch.tensor([[1.0, 2.0]]), torch.tensor([[3.0, 4.0]]), torch.tensor([[-1.0, -2.0]])
+    done = torch.tensor([0.0, 1.0])
+    y = soft_q_target(rew, nq, logp, done, gamma=0.9, reward_scale=10.0)
+    torch.testing.assert_close(y, torch.tensor([[1 + 0.9 * 3 + 0.1, 2 + 0 + 0.2]]))
+
+
+def test_policy_loss_gradient_is_the_reference_one():
+    logits = torch.randn(2, 4, 7, requires_grad=True)
+    log_probs = torch.log_softmax(logits, -1)
+    a = torch.tensor([[0, 1, 2, 3], [4, 5, 6, 0]])
+    log_pi = log_probs.gather(-1, a.unsqueeze(-1)).squeeze(-1)
+    adv = torch.randn(2, 4)
+    loss = policy_loss(log_pi, adv, logits, reward_scale=100.0, reg=1e-3)
+    expected = sum(
+        (log_pi[i] * (log_pi[i] / 100.0 - adv[i]).detach()).mean() + 1e-3 * (logits[i] ** 2).mean()
+        for i in range(2)
+    )
+    torch.testing.assert_close(loss, expected)
+
+
+@pytest.mark.parametrize("switches", [{}, IMAHAC_SWITCHES])
+@pytest.mark.parametrize("precision", ["bf16", "fp32"])
+def test_update_round_moves_every_network(switches, precision):
+    cfg = MAACConfig(batch_size=64, num_updates=2, precision=precision, **switches)
+    algo = MAAC(cfg, N, D, 7, seed=0)
+    buf = algo.make_buffer(500, N, D)
+    rng = np.random.default_rng(0)
+    for _ in range(4):
+        buf.push(
+            rng.normal(size=(50, N, D)).astype(np.float32),
+            rng.integers(0, 7, (50, N)),
+            rng.normal(size=(50, N)).astype(np.float32),
+            rng.normal(size=(50, N, D)).astype(np.float32),
+            rng.random(50) < 0.1,
+            np.zeros(50, bool),
+        )
+    before = {
+        k: {n: p.clone() for n, p in getattr(algo, k).named_parameters()}
+        for k in ("actor", "critic", "target_critic", "target_actor")
+    }
+    logs = algo.update(buf)
+    assert np.isfinite(list(logs.values())).all()
+    assert algo.updates == 2
+    for k, params in before.items():
+        moved = [n for n, p in getattr(algo, k).named_parameters() if not torch.equal(p, params[n])]
+        assert moved, f"{k} did not change"
+    actions = algo.act(rng.normal(size=(3, N, D)).astype(np.float32), explore=True)
+    assert actions.shape == (3, N) and actions.dtype == np.int64 and actions.min() >= 0 and actions.max() < 7
+
+
+def test_update_waits_for_a_full_batch():
+    algo = MAAC(MAACConfig(batch_size=64), N, D, 7, seed=0)
+    buf = algo.make_buffer(100, N, D)
+    buf.push(
+        np.zeros((10, N, D), np.float32),
+        np.zeros((10, N)),
+        np.zeros((10, N), np.float32),
+        np.zeros((10, N, D), np.float32),
+        np.zeros(10, bool),
+        np.zeros(10, bool),
+    )
+    assert algo.update(buf) == {}
