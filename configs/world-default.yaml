@@ -1,0 +1,40 @@
+# The default UAV-LDS world (DESIGN §3), every field spelled out; docs/environment.md explains each.
+# Use: uavlds eval --policy heuristic --config configs/world-default.yaml
+n_uavs: 5
+map_size: 13
+ceiling_u: 10.0
+n_buildings: 3
+building_height_min_u: 1.0
+building_height_max_u: 2.0
+max_small: 10
+max_big: 10
+box_spawn_height_u: 5.0
+episode_steps: 1000
+dt_s: 0.5
+speed_u_per_s: 1.0
+lag_tau_s: 0.5
+uav_radius_u: 0.25
+attach_radius_u: 0.6
+tether_u: 0.5
+min_hold_alt_u: 1.0
+deliver_radius_u: 0.6
+deliver_height_u: 0.6
+pair_max_sep_u: 5.0
+single_release_dist_u: 5.0
+ray_length_u: 2.5
+box_visible_range_u: 15.0
+spawn_xy_u: 2.0
+spawn_z_min_u: 3.0
+spawn_z_max_u: 6.0
+unit_m: 2.0
+rewards:
+  small_pickup: 20.0
+  small_deliver: 20.0
+  big_first_attach: 10.0
+  big_second_attach_first: 10.0
+  big_second_attach_second: 20.0
+  big_deliver: 30.0
+  pair_drop: -15.0
+  single_release: -8.0
+  travel_scale: 0.5
+  collision: -10.0
