@@ -112,12 +112,17 @@ def _info(args: argparse.Namespace) -> int:
         print(json.dumps(m, indent=2))
         return code
     w, layout = m["world"], m["layout"]
-    training = {k: v for k, v in m.get("training", {}).items() if k not in ("algo", "seed", "steps")}
+    shown = ("algo", "seed", "steps", "code_revision", "world", "run_config")
+    training = {k: v for k, v in m.get("training", {}).items() if k not in shown}
+    run_config = m.get("training", {}).get("run_config") or {}
+    for section in ("train", "algo"):  # the world is printed below
+        if isinstance(run_config.get(section), dict):
+            training[section] = " ".join(f"{k}={v}" for k, v in run_config[section].items())
     lines = [
         f"bundle      {args.dir} (format {m['format_version']}, {status})",
         f"policy      {m['algorithm']}, seed {m['seed']}, {m['training_steps']} training steps, "
         f"code {m['code_revision']}",
-        *(f"  {k:<10}{v}" for k, v in training.items()),
+        *(f"  {k:<14}{v}" for k, v in training.items()),
         f"exported    {m.get('created_utc')} by code {m.get('export_code_revision')}, opset {m['opset']}, "
         + ", ".join(f"{k} {v}" for k, v in m.get("exporter", {}).items()),
         f"layout      {layout['size']} floats for {layout['n_agents']} UAVs, hash {layout['hash']}",
