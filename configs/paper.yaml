@@ -8,6 +8,7 @@ train:
   eval_every: 50000
   eval_episodes: 5
   checkpoint_every: 50000
+  buffer_obs_dtype: float16    # halves a full buffer (3.4 GB -> 1.7 GB); docs/learning.md
 algo:
   batch_size: 1024             # Table 2
   num_updates: 1               # one update round (critic, policies, targets) per 250 steps

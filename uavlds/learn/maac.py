@@ -250,7 +250,9 @@ class MAAC:
 
     # --- the trainer's interface
 
-    def make_buffer(self, capacity: int, n_agents: int, obs_dim: int) -> ReplayBuffer:
+    def make_buffer(
+        self, capacity: int, n_agents: int, obs_dim: int, obs_dtype: str = "float32"
+    ) -> ReplayBuffer:
         c = self.cfg
         spec = None
         if c.tt_per:
@@ -262,7 +264,7 @@ class MAAC:
                 c.importance_sampling,
                 c.is_beta,
             )
-        return ReplayBuffer(capacity, n_agents, obs_dim, spec)
+        return ReplayBuffer(capacity, n_agents, obs_dim, spec, obs_dtype)
 
     @torch.inference_mode()
     def act(self, obs: np.ndarray, explore: bool) -> np.ndarray:

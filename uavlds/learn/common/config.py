@@ -42,10 +42,18 @@ class TrainConfig:
     """First seed of the evaluation worlds (apart from training seeds)."""
     checkpoint_every: int = 20_000
     """Env steps between checkpoints (and one at the end)."""
+    buffer_obs_dtype: str = "float32"
+    """Storage type of observations in replay: float32, or float16 (half the memory)."""
 
     def validate(self) -> None:
+        if self.buffer_obs_dtype not in ("float32", "float16"):
+            raise ConfigError(
+                f"train.buffer_obs_dtype: must be float32 or float16, got {self.buffer_obs_dtype!r}"
+            )
         for f in dataclasses.fields(self):
             value = getattr(self, f.name)
+            if f.name == "buffer_obs_dtype":
+                continue
             if not isinstance(value, int) or isinstance(value, bool):
                 raise ConfigError(f"train.{f.name}: must be an integer, got {value!r}")
             if value < 0 or (

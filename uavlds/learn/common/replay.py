@@ -56,10 +56,19 @@ class Batch:
 class ReplayBuffer:
     """Ring buffer of ``capacity`` joint transitions; prioritised when ``priority`` is given."""
 
-    def __init__(self, capacity: int, n_agents: int, obs_dim: int, priority: PrioritySpec | None = None):
+    def __init__(
+        self,
+        capacity: int,
+        n_agents: int,
+        obs_dim: int,
+        priority: PrioritySpec | None = None,
+        obs_dtype: str = "float32",
+    ):
         self.capacity, self.n_agents, self.obs_dim = capacity, n_agents, obs_dim
-        self.obs = np.zeros((capacity, n_agents, obs_dim), np.float32)
-        self.next_obs = np.zeros((capacity, n_agents, obs_dim), np.float32)
+        # float16 halves the memory of a full 10^6 buffer of 5 UAVs (3.4 GB -> 1.7 GB); the
+        # rounding (relative 2^-11, 0.004 u at 8 u) is far below what the policies resolve.
+        self.obs = np.zeros((capacity, n_agents, obs_dim), obs_dtype)
+        self.next_obs = np.zeros((capacity, n_agents, obs_dim), obs_dtype)
         self.act = np.zeros((capacity, n_agents), np.int8)
         self.rew = np.zeros((capacity, n_agents), np.float32)
         self.done = np.zeros(capacity, np.bool_)
@@ -117,10 +126,10 @@ class ReplayBuffer:
             mean, std = self.reward_stats()
             rew = ((rew - mean) / np.where(std > 0, std, 1.0)).astype(np.float32)
         return Batch(
-            obs=self.obs[idx],
+            obs=self.obs[idx].astype(np.float32, copy=False),
             act=self.act[idx].astype(np.int64),
             rew=rew,
-            next_obs=self.next_obs[idx],
+            next_obs=self.next_obs[idx].astype(np.float32, copy=False),
             done=self.done[idx].astype(np.float32),
             index=idx,
             weight=weight,

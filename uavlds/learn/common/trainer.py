@@ -4,7 +4,7 @@ The trainer needs this of an algorithm (:class:`Algorithm`), nothing more:
 
 * ``act(obs (E, N, D) float32, explore: bool) -> (E, N) int64``: batched inference for
   every world and agent at once (explore: sample; else greedy);
-* ``make_buffer(capacity, n_agents, obs_dim) -> ReplayBuffer``: the replay it wants
+* ``make_buffer(capacity, n_agents, obs_dim, obs_dtype) -> ReplayBuffer``: the replay it wants
   (uniform, or prioritised with a :class:`~uavlds.learn.common.replay.PrioritySpec`);
 * ``update(buffer) -> dict[str, float]``: one update round, called every
   ``train.steps_per_update`` env steps; it samples the buffer itself (off-policy learners) or
@@ -62,7 +62,7 @@ class Algorithm(Protocol):
     actor: torch.nn.Module
 
     def act(self, obs: np.ndarray, explore: bool) -> np.ndarray: ...
-    def make_buffer(self, capacity: int, n_agents: int, obs_dim: int) -> ReplayBuffer: ...
+    def make_buffer(self, capacity: int, n_agents: int, obs_dim: int, obs_dtype: str) -> ReplayBuffer: ...
     def update(self, buffer: ReplayBuffer) -> dict[str, float]: ...
     def state_dict(self) -> dict: ...
     def load_state_dict(self, state: dict) -> None: ...
@@ -106,7 +106,7 @@ class Trainer:
         self.env = VectorEnv(t.n_envs, run.world, seed=seed)
         n, d = self.env.n_agents, self.env.obs_size
         self.algo: Algorithm = build(run.algo, run.algo_cfg, n, d, self.env.n_actions, seed)
-        self.buffer = self.algo.make_buffer(t.buffer_size, n, d)
+        self.buffer = self.algo.make_buffer(t.buffer_size, n, d, t.buffer_obs_dtype)
         self.tracker = EpisodeTracker(t.n_envs, n)
         self.obs = self.env.reset()
         self.env_step = self.episode = 0

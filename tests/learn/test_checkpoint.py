@@ -1,0 +1,122 @@
+"""Checkpoints: round trip, the loaders other parts use, and resume after SIGKILL."""
+
+import csv
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import torch
+
+from uavlds.config import WorldConfig
+from uavlds.layout import ObservationLayout
+from uavlds.learn.checkpoint import (
+    CheckpointError,
+    load_actor,
+    load_checkpoint,
+    load_policy,
+    write_untrained_checkpoint,
+)
+from uavlds.learn.common.config import load_run_config
+from uavlds.learn.common.trainer import Trainer
+
+PY = sys.executable
+
+
+def test_load_actor_and_policy_of_an_untrained_checkpoint(tmp_path):
+    world = WorldConfig(n_uavs=3, max_big=2)
+    path = write_untrained_checkpoint(tmp_path / "run", "imahac", world, seed=4)
+    actor, meta = load_actor(tmp_path / "run")
+    assert meta["algo"] == "imahac" and meta["seed"] == 4 and meta["steps"] == 0
+    assert meta["world"]["n_uavs"] == 3 and meta["layout_hash"] == ObservationLayout(3).hash
+    assert isinstance(meta["code_revision"], str) and meta["code_revision"]
+    obs = torch.randn(6, 3, ObservationLayout(3).size)
+    logits = actor(obs)
+    assert logits.shape == (6, 3, 7)
+    for i in range(3):
+        torch.testing.assert_close(actor.agent(i)(obs[:, i]), logits[:, i])
+    policy = load_policy(path)
+    actions = policy.act(obs.numpy())
+    assert actions.dtype == np.int64 and actions.shape == (6, 3)
+    np.testing.assert_array_equal(actions, logits.argmax(-1).numpy())
+    with pytest.raises(CheckpointError, match="does not fit"):
+        policy.act(np.zeros((2, 5, 84), np.float32))
+
+
+def test_missing_or_foreign_checkpoint_is_a_user_error(tmp_path):
+    with pytest.raises(CheckpointError, match="no checkpoint"):
+        load_actor(tmp_path)
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not a checkpoint")
+    with pytest.raises(CheckpointError, match="not a readable checkpoint"):
+        load_checkpoint(bad)
+
+
+def test_checkpoint_round_trip_restores_every_state(tiny_config, tmp_path):
+    run = load_run_config(tiny_config, "imahac")
+    a = Trainer(run, seed=1, out=tmp_path / "a", progress=False)
+    a.train(400)
+    a.close()
+    b = Trainer(run, seed=1, out=tmp_path / "a", resume=True, progress=False)
+    assert b.env_step == a.env_step == 400
+    for name in ("obs", "next_obs", "act", "rew", "done", "trunc", "time_t"):
+        np.testing.assert_array_equal(getattr(b.buffer, name), getattr(a.buffer, name))
+    np.testing.assert_array_equal(b.buffer.tree.tree, a.buffer.tree.tree)
+    sa, sb = a.algo.state_dict(), b.algo.state_dict()
+    for net in ("actor", "critic", "target_actor", "target_critic"):
+        for k in sa[net]:
+            torch.testing.assert_close(sb[net][k], sa[net][k], rtol=0, atol=0)
+    np.testing.assert_array_equal(b.obs, a.obs)
+    b.close()
+
+
+def _train_cmd(config, out, steps, resume=False):
+    cmd = [PY, "-m", "uavlds.cli", "train", "--algo", "imahac", "--config", str(config), "--seed", "3"]
+    cmd += ["--steps", str(steps), "--out", str(out), "--threads", "1", "--no-progress"]
+    return cmd + (["--resume"] if resume else [])
+
+
+def _rows(path):
+    with open(path) as f:
+        rows = list(csv.DictReader(f))
+    return [{k: v for k, v in r.items() if k not in ("collect_s", "update_s", "wall_s")} for r in rows]
+
+
+@pytest.mark.slow
+def test_resume_after_sigkill_equals_an_uninterrupted_run(tiny_config, tmp_path):
+    steps = 1200
+    full, killed = tmp_path / "full", tmp_path / "killed"
+    subprocess.run(_train_cmd(tiny_config, full, steps), check=True, capture_output=True, timeout=240)
+    proc = subprocess.Popen(
+        _train_cmd(tiny_config, killed, steps), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
+    )
+    try:
+        deadline = time.monotonic() + 180
+        while time.monotonic() < deadline and proc.poll() is None:
+            ckpt = killed / "checkpoint.pt"
+            if ckpt.exists() and load_checkpoint(ckpt)["meta"]["steps"] >= 400:
+                break
+            time.sleep(0.05)
+        assert proc.poll() is None, "the run ended before it could be killed"
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    killed_at = load_checkpoint(killed)["meta"]["steps"]
+    assert 400 <= killed_at < steps
+    subprocess.run(
+        _train_cmd(tiny_config, killed, steps, resume=True), check=True, capture_output=True, timeout=240
+    )
+    a, b = load_checkpoint(full), load_checkpoint(killed)
+    assert a["meta"]["steps"] == b["meta"]["steps"] == steps
+    for net, tensors in a["algo_state"].items():
+        if isinstance(tensors, dict) and net in ("actor", "critic", "target_actor", "target_critic"):
+            for k, v in tensors.items():
+                assert torch.equal(v, b["algo_state"][net][k]), f"{net}.{k} differs after resume"
+    assert _rows(full / "train.csv") == _rows(killed / "train.csv")
+    assert _rows(full / "eval.csv") == _rows(killed / "eval.csv")

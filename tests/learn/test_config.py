@@ -1,0 +1,50 @@
+"""Training config files: sections, presets, and errors that name the field."""
+
+import pytest
+import yaml
+
+from uavlds.config import ConfigError
+from uavlds.learn.common.config import load_run_config
+
+
+def _write(tmp_path, data):
+    path = tmp_path / "c.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+def test_shipped_configs_load(tmp_path):
+    for algo in ("imahac", "maac"):
+        for name in ("paper", "quick"):
+            run = load_run_config(f"configs/{name}.yaml", algo)
+            assert run.algo_cfg.fusion_actor == (algo == "imahac")
+            assert run.algo_cfg.tt_per == (algo == "imahac")
+    paper = load_run_config("configs/paper.yaml", "maac")
+    assert (paper.algo_cfg.batch_size, paper.train.buffer_size, paper.algo_cfg.attend_heads) == (
+        1024,
+        10**6,
+        4,
+    )
+    assert (paper.world.n_uavs, paper.world.episode_steps, paper.train.steps_per_update) == (5, 1000, 250)
+
+
+def test_a_switch_can_be_turned_off_for_an_ablation(tmp_path):
+    run = load_run_config(_write(tmp_path, {"algo": {"tt_per": False}}), "imahac")
+    assert not run.algo_cfg.tt_per and run.algo_cfg.dissimilarity
+
+
+@pytest.mark.parametrize(
+    ("data", "message"),
+    [
+        ({"algo": {"lr": 0.1}}, "algo.lr: unknown field"),
+        ({"train": {"stepz": 1}}, "train.stepz: unknown field"),
+        ({"world": {"n_uav": 3}}, "n_uav: unknown field"),
+        ({"trian": {}}, "trian: unknown section"),
+        ({"algo": {"tt_per": 1}}, "algo.tt_per: must be true or false"),
+        ({"algo": {"batch_size": 1.5}}, "algo.batch_size: must be an integer"),
+        ({"train": {"n_envs": 0}}, "train.n_envs: must be positive"),
+    ],
+)
+def test_bad_keys_and_values_name_the_field(tmp_path, data, message):
+    with pytest.raises(ConfigError, match=message):
+        load_run_config(_write(tmp_path, data), "imahac")
