@@ -170,7 +170,7 @@ class DecisionLoop:
         t_ms, wall = lp.time_boot_ms, self.link.telemetry.local_position_wall
         self.clock.update(t_ms / 1000.0, wall)
         if t_ms < self._last_ms or self._next_ms is None:  # first sample, or the autopilot rebooted
-            self._next_ms = t_ms
+            self._next_ms = -(-t_ms // self.dt_ms) * self.dt_ms  # decisions at multiples of dt
         self._last_ms = t_ms
         if t_ms < self._next_ms:
             return None
@@ -297,7 +297,11 @@ class DecisionLoop:
             self.streamer.command(Setpoint.position(NedM(lp.x, lp.y, lp.z)))
 
     def summary(self) -> dict[str, Any]:
+        """Every counter, the latency percentiles and the setpoint stream's jitter."""
         lat = np.array(self.latencies_ms) if self.latencies_ms else np.zeros(1)
+        period_ms = self.streamer.period * 1000.0
+        gaps = np.diff(np.array(self.streamer.send_walls)) * 1000.0
+        jitter = np.abs(gaps - period_ms) if len(gaps) else np.zeros(1)
         return {
             "kind": "summary",
             "decisions": dict(self.counters),
@@ -305,6 +309,11 @@ class DecisionLoop:
             "setpoints": dict(self.streamer.counters),
             "zenoh": dict(self.fleet.counters),
             "latency_ms": {"median": float(np.median(lat)), "p99": float(np.percentile(lat, 99))},
+            "stream": {
+                "period": period_ms,
+                "jitter_p50": float(np.median(jitter)),
+                "jitter_p99": float(np.percentile(jitter, 99)),
+            },
         }
 
 

@@ -578,27 +578,32 @@ def drain(link: Link, seconds: float) -> None:
         link.pump(min(end - time.monotonic(), 0.05))
 
 
-TELEMETRY = ("LOCAL_POSITION_NED", "ATTITUDE", "POSITION_TARGET_LOCAL_NED", "EXTENDED_SYS_STATE")
-"""Messages we stream at the telemetry rate; EKF_STATUS_REPORT, HOME_POSITION and DISTANCE_SENSOR too, below."""
+TELEMETRY = {
+    "LOCAL_POSITION_NED": None,  # at the telemetry rate: it clocks the decisions
+    "ATTITUDE": 4.0,  # yaw, for the DISTANCE_SENSOR orientations
+    "DISTANCE_SENSOR": 4.0,
+    "POSITION_TARGET_LOCAL_NED": 4.0,  # the setpoint echo
+    "EXTENDED_SYS_STATE": 2.0,
+    "HOME_POSITION": 1.0,
+}
+"""Messages we ask for and their rates (Hz of vehicle time; None: the configured telemetry rate)."""
 
 
 def request_telemetry(link: Link, rate_hz: float) -> None:
     """MAV_CMD_SET_MESSAGE_INTERVAL for each message we read (an autopilot sends only HEARTBEAT before).
 
-    LOCAL_POSITION_NED is required; a refusal of the others (e.g. no DISTANCE_SENSOR on this
-    vehicle, no EKF_STATUS_REPORT on PX4) is logged and flying goes on without them.
+    LOCAL_POSITION_NED (and EKF_STATUS_REPORT on ArduPilot) are required; a refusal of the
+    others (e.g. no DISTANCE_SENSOR on this vehicle) is logged and flying goes on without them.
     """
-    wanted = [(m, rate_hz, m == "LOCAL_POSITION_NED") for m in TELEMETRY]
-    wanted.append(("DISTANCE_SENSOR", rate_hz, False))
-    wanted.append(("HOME_POSITION", 1.0, False))
+    wanted = dict(TELEMETRY)
     if link.autopilot.uses_ekf_report:
-        wanted.append(("EKF_STATUS_REPORT", 2.0, True))
-    for name, hz, required in wanted:
+        wanted["EKF_STATUS_REPORT"] = 2.0
+    for name, hz in wanted.items():
         msg_id = getattr(mavlink, f"MAVLINK_MSG_ID_{name}")
         try:
-            command(link, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, (msg_id, 1e6 / hz))
+            command(link, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, (msg_id, 1e6 / (hz or rate_hz)))
         except CommandDenied as exc:
-            if required:
+            if name in ("LOCAL_POSITION_NED", "EKF_STATUS_REPORT"):
                 raise
             log.info("optional telemetry %s not available: %s", name, exc)
 

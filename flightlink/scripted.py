@@ -1,0 +1,148 @@
+"""A scripted MAVLink autopilot endpoint: for the benchmark and for protocol tests.
+
+Not a simulator (``sim-bridge vehicles`` is the simulated vehicle): it answers the checklist's
+commands as ArduPilot Copter does at the message level (COMMAND_ACK per command, mode and
+armed flag in HEARTBEAT, EKF_STATUS_REPORT flags, altitude after takeoff) and streams
+LOCAL_POSITION_NED with a vehicle clock that advances ``step_ms`` per message, so that a
+benchmark can run decisions back to back. Scripted answers (``script``) make it refuse,
+delay or ignore chosen commands, which the sim-bridge vehicles never do on purpose.
+
+It runs in its own process (:func:`serve` via multiprocessing "spawn") so that timing it
+does not compete for the measured process's interpreter lock.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import random
+import socket
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
+
+from flightlink.mavlink_session import EKF_REQUIRED, load_signing_key  # noqa: E402
+
+
+@dataclass
+class Script:
+    """How the scripted autopilot behaves."""
+
+    step_ms: int = 50
+    """Vehicle-clock advance per LOCAL_POSITION_NED."""
+    period_wall_s: float = 0.05
+    """Wall time between LOCAL_POSITION_NED messages."""
+    answers: dict[int, list[tuple[int, str]]] = field(default_factory=dict)
+    """MAV_CMD -> results to give the first tries, with a STATUSTEXT each ('' for none); then ACCEPTED.
+    A result of -1 means: send no ACK at all for that try."""
+    signing_key: str | None = None
+    """Require signed messages (and sign ours) with this key file."""
+    garbage_every: int = 0
+    """Inject this many random bytes before every 10th message (0: none)."""
+    duration_wall_s: float = 60.0
+    """Exit after this long."""
+
+
+def serve(port: int, script: Script, events: Any = None) -> None:
+    """Accept one client on 127.0.0.1:``port`` and play the autopilot until the client leaves.
+
+    ``events`` (a multiprocessing queue, optional) receives ``(name, time.time(), detail)``:
+    ``first_heartbeat`` when the client's first HEARTBEAT arrives, ``setpoint`` per
+    SET_POSITION_TARGET_LOCAL_NED (with its type mask and values), ``command`` per COMMAND_LONG.
+    """
+    server = socket.create_server(("127.0.0.1", port))
+    server.settimeout(script.duration_wall_s)
+    try:
+        conn, _ = server.accept()
+    except TimeoutError:
+        return
+    conn.setblocking(False)
+    conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+
+    class _Out:
+        def write(self, buf: bytes) -> None:
+            with contextlib.suppress(OSError):
+                conn.sendall(buf)
+
+    mav = mavlink.MAVLink(_Out(), srcSystem=1, srcComponent=1)
+    mav.robust_parsing = True
+    if script.signing_key:
+        mav.signing.secret_key = load_signing_key(script.signing_key)
+        mav.signing.sign_outgoing = True
+        mav.signing.timestamp = int((time.time() - 1420070400) * 100_000)  # 10 us units since 2015
+    state = {"mode": 0, "armed": False, "z": 0.0, "t_ms": 0}
+    tries: dict[int, int] = {}
+    seen_heartbeat = False
+    end = time.monotonic() + script.duration_wall_s
+    next_send = time.monotonic()
+    n_sent = 0
+    rng = random.Random(0)
+
+    def emit(name: str, detail: Any = None) -> None:
+        if events is not None:
+            events.put((name, time.time(), detail))
+
+    while time.monotonic() < end:
+        now = time.monotonic()
+        if now >= next_send:
+            next_send += script.period_wall_s
+            state["t_ms"] += script.step_ms
+            if script.garbage_every and n_sent % 10 == 0:
+                _Out().write(bytes(rng.randrange(256) for _ in range(script.garbage_every)))
+            if n_sent % 10 == 0:
+                base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (
+                    mavlink.MAV_MODE_FLAG_SAFETY_ARMED if state["armed"] else 0
+                )
+                mav.heartbeat_send(
+                    mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, base, state["mode"], 4
+                )
+                mav.ekf_status_report_send(EKF_REQUIRED, 0, 0, 0, 0, 0)
+            mav.local_position_ned_send(state["t_ms"], 0.0, 0.0, state["z"], 0.0, 0.0, 0.0)
+            n_sent += 1
+        try:
+            data = conn.recv(65536)
+            if not data:
+                break
+        except BlockingIOError:
+            time.sleep(min(max(next_send - time.monotonic(), 0.0), 0.001))
+            continue
+        except OSError:
+            break
+        for msg in mav.parse_buffer(data) or []:
+            kind = msg.get_type()
+            if kind == "HEARTBEAT" and not seen_heartbeat:
+                seen_heartbeat = True
+                emit("first_heartbeat")
+            elif kind == "SET_POSITION_TARGET_LOCAL_NED":
+                emit("setpoint", (msg.type_mask, msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz))
+            elif kind == "COMMAND_LONG":
+                emit("command", msg.command)
+                _answer(mav, msg, state, tries, script)
+    conn.close()
+    server.close()
+
+
+def _answer(mav: Any, msg: Any, state: dict, tries: dict[int, int], script: Script) -> None:
+    """COMMAND_LONG -> scripted result or ACCEPTED (with the state change it implies)."""
+    cmd = msg.command
+    n = tries.get(cmd, 0)
+    tries[cmd] = n + 1
+    planned = script.answers.get(cmd, [])
+    if n < len(planned):
+        result, text = planned[n]
+        if text:
+            mav.statustext_send(mavlink.MAV_SEVERITY_CRITICAL, text.encode())
+        if result >= 0:
+            mav.command_ack_send(cmd, result)
+        if result != mavlink.MAV_RESULT_IN_PROGRESS:
+            return
+    if cmd == mavlink.MAV_CMD_DO_SET_MODE:
+        state["mode"] = int(msg.param2)
+    elif cmd == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
+        state["armed"] = msg.param1 == 1
+    elif cmd == mavlink.MAV_CMD_NAV_TAKEOFF:
+        state["z"] = -msg.param7
+    mav.command_ack_send(cmd, mavlink.MAV_RESULT_ACCEPTED)
