@@ -78,7 +78,7 @@ class WorldConfig:
     lag_tau_s: float = 0.5
     """Time constant of the first-order lag from commanded to actual velocity (at ``unit_m`` 2 a
     2 m/s step asks for at most 4 m/s² of a multirotor; see docs/environment.md)."""
-    uav_radius_u: float = 0.25
+    uav_radius_u: float = 0.2
     """Collision radius of a UAV (contact with buildings, ground, walls; twice it between UAVs)."""
     attach_radius_u: float = 0.6
     """A free UAV attaches to a waiting box within this distance of it."""

@@ -35,7 +35,7 @@ _LAYER_GAP = 0.7
 _CLEARANCE = 0.15
 _HOLD_OFFSET = 1.5
 _PAIR_OFFSET = 0.6
-_PAIR_MIN_SEP = 0.75
+_CORNER_OFFSET = 0.5
 _LAYER_FIRST = 1.0
 """Horizontal distance beyond which a UAV climbs or descends to its layer before flying there."""
 
@@ -47,6 +47,41 @@ def _building_at(buildings, x, y):
         if b[0] < x < b[3] and b[1] < y < b[4]:
             return True
     return False
+
+
+@_njit
+def _side_free(buildings, pad, axis, side, p):
+    """Whether the cell next to ``pad`` on ``axis`` towards ``side`` (+1/-1) is in the map and free."""
+    x, y = pad[0], pad[1]
+    if axis == 0:
+        x += side
+    else:
+        y += side
+    edge = p.map_size // 2
+    return abs(x) <= edge and abs(y) <= edge and not _building_at(buildings, x, y)
+
+
+@_njit
+def _pair_goal(goal, pad, i, j, pos, buildings, p):
+    """Where member i of a lifted pair (partner j) hovers so that the box between them is on the pad.
+
+    Along an axis with both neighbour cells free: 0.6 u either side. Else, in a corner of walls
+    and buildings, one member 0.5 u towards a free x side and the other towards a free y side
+    (the box at the midpoint is then 0.35 u off the pad centre, inside the delivery radius).
+    """
+    goal[0], goal[1] = pad[0], pad[1]
+    for axis in range(2):
+        if _side_free(buildings, pad, axis, 1.0, p) and _side_free(buildings, pad, axis, -1.0, p):
+            mine, other = pos[i, axis], pos[j, axis]
+            sign = 1.0 if (mine > other or (mine == other and i < j)) else -1.0
+            goal[axis] += _PAIR_OFFSET * sign
+            return
+    sx = 1.0 if _side_free(buildings, pad, 0, 1.0, p) else -1.0
+    sy = 1.0 if _side_free(buildings, pad, 1, 1.0, p) else -1.0
+    if i < j:
+        goal[0] += _CORNER_OFFSET * sx
+    else:
+        goal[1] += _CORNER_OFFSET * sy
 
 
 @_njit
@@ -122,7 +157,7 @@ def _heuristic_kernel(
     n_envs, n = pos.shape[0], pos.shape[1]
     goal = np.zeros((n, 3))
     layer_of = np.zeros(n)
-    lim = p.half_extent - p.radius - 0.25  # the outermost cell centres; overshoot stays clear of walls
+    lim = p.half_extent - 0.5  # the outermost cell centres
     for e in range(n_envs):
         # -- goals of the UAVs that hold something ---------------------------------------------
         free = np.ones(n, np.bool_)
@@ -134,32 +169,8 @@ def _heuristic_kernel(
             elif cargo[e, i] == CARGO_BIG and partner[e, i] >= 0:
                 j = partner[e, i]
                 pad = big_dest[e, held[e, i]]
-                # The pair straddles the pad along an axis whose neighbour cells are in the map
-                # and free of buildings (x if both axes are blocked: the rare case this misses).
-                axis = 0
-                edge = p.map_size // 2 - 1
-                if (
-                    abs(pad[0]) > edge
-                    or _building_at(buildings[e], pad[0] + 1.0, pad[1])
-                    or _building_at(buildings[e], pad[0] - 1.0, pad[1])
-                ) and not (
-                    abs(pad[1]) > edge
-                    or _building_at(buildings[e], pad[0], pad[1] + 1.0)
-                    or _building_at(buildings[e], pad[0], pad[1] - 1.0)
-                ):
-                    axis = 1
-                sign = (
-                    1.0
-                    if (pos[e, i, axis] > pos[e, j, axis] or (pos[e, i, axis] == pos[e, j, axis] and i < j))
-                    else -1.0
-                )
-                goal[i, 0], goal[i, 1], goal[i, 2] = pad[0], pad[1], p.min_hold_alt - 0.5
-                # Against a wall (a corner pad) both goals shift inwards, keeping the pair apart.
-                goal[i, axis] = min(max(pad[axis] + _PAIR_OFFSET * sign, -lim), lim)
-                if sign < 0.0:
-                    goal[i, axis] = min(goal[i, axis], min(pad[axis] + _PAIR_OFFSET, lim) - _PAIR_MIN_SEP)
-                else:
-                    goal[i, axis] = max(goal[i, axis], max(pad[axis] - _PAIR_OFFSET, -lim) + _PAIR_MIN_SEP)
+                _pair_goal(goal[i], pad, i, j, pos[e], buildings[e], p)
+                goal[i, 2] = p.min_hold_alt - 0.5
                 layer_of[i] = layers[min(i, j)]
                 free[i] = False
             elif cargo[e, i] == CARGO_BIG:
@@ -211,7 +222,9 @@ def _heuristic_kernel(
                 goal[i, k] = min(max(goal[i, k], -lim), lim)
             dx = goal[i, 0] - pos[e, i, 0]
             dy = goal[i, 1] - pos[e, i, 1]
-            far = max(abs(dx), abs(dy)) > _LAYER_FIRST
+            # Climb to the layer first for a long leg, or for any real leg below the building tops.
+            low = pos[e, i, 2] < p.height_max + p.radius + 0.3
+            far = max(abs(dx), abs(dy)) > (0.5 if low else _LAYER_FIRST)
             if far and abs(layer_of[i] - pos[e, i, 2]) > _TOL:
                 a = 5 if layer_of[i] > pos[e, i, 2] else 6
             else:
