@@ -22,22 +22,25 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import NamedTuple
 
 import numba
 import numpy as np
 
+from uavlds._jit import compiled
 from uavlds.config import WorldConfig
 from uavlds.geometry import RAY_DIRECTIONS_F64, _ray_rows
 from uavlds.layout import ACTION_DIRECTIONS, CARGO_BIG, CARGO_NONE, CARGO_SMALL, N_ACTIONS, N_RAYS
 from uavlds.observation import _observation_rows
+from uavlds.wire import Payload, WorldSnapshot
 
 log = logging.getLogger(__name__)
 
 _njit = numba.njit(cache=True, nogil=True)
-_ray_kernel = _njit(_ray_rows)
-_obs_kernel = _njit(_observation_rows)
+_ray_kernel = compiled(_ray_rows)
+_obs_kernel = compiled(_observation_rows)
 
 REWARD_TERMS = (
     "travel",
@@ -857,6 +860,40 @@ class World:
     def spawn(self) -> np.ndarray:
         """(E, N, 3) spawn positions of this episode."""
         return self.state.spawn
+
+    def snapshot(
+        self,
+        env: int = 0,
+        time_s: float = 0.0,
+        episode: int = 0,
+        phase: str = "running",
+        vehicle_ids: Sequence[int] | None = None,
+    ) -> WorldSnapshot:
+        """World ``env`` as the world server publishes it (:class:`uavlds.wire.WorldSnapshot`).
+
+        ``vehicle_ids[i]`` is the vehicle id of UAV i (default: i).
+        """
+        s = self.state
+        ids = list(range(self.n_agents)) if vehicle_ids is None else list(vehicle_ids)
+
+        def vec(a: np.ndarray) -> tuple[float, float, float]:
+            return (float(a[0]), float(a[1]), float(a[2]))
+
+        return WorldSnapshot(
+            time_s=float(time_s),
+            episode=int(episode),
+            step=int(s.steps[env]),
+            hubs=(vec(s.hubs[env, 0]), vec(s.hubs[env, 1])),
+            big_box=vec(s.big_box[env]) if s.big_present[env] else None,
+            small_box=vec(s.small_box[env]) if s.small_present[env] else None,
+            buildings=tuple(tuple(float(v) for v in b) for b in s.buildings[env]),
+            payloads={
+                vid: Payload(int(s.cargo[env, i]), vec(s.dest[env, i]) if s.cargo[env, i] else None)
+                for i, vid in enumerate(ids)
+            },
+            phase=phase,
+            spawn={vid: vec(s.spawn[env, i]) for i, vid in enumerate(ids)},
+        )
 
     @property
     def delivered(self) -> np.ndarray:

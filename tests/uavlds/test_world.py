@@ -297,3 +297,17 @@ def test_reset_rows_with_seeds_does_not_depend_on_the_batch() -> None:
     many.reset_rows(np.array([3]), np.array([1234]))
     np.testing.assert_array_equal(one.state.pos[0], many.state.pos[3])
     np.testing.assert_array_equal(one.state.buildings[0], many.state.buildings[3])
+
+
+def test_snapshot_round_trips_through_the_wire(world: World) -> None:
+    from uavlds.wire import WorldSnapshot
+
+    hold(world, 2, CARGO_SMALL, 0)
+    snap = WorldSnapshot.decode(
+        world.snapshot(time_s=1.5, episode=3, vehicle_ids=[10, 11, 12, 13, 14]).encode()
+    )
+    assert snap.hubs == ((0.0, 0.0, 0.0), (2.0, 0.0, 0.0)) and snap.episode == 3
+    assert snap.big_box == (0.0, 0.0, 5.0) and snap.small_box == (2.0, 0.0, 5.0)
+    assert snap.payloads[12].cargo == CARGO_SMALL and snap.payloads[12].dest_enu_u == (-4.0, 2.0, 0.0)
+    assert snap.payloads[10].dest_enu_u is None and len(snap.buildings) == 3
+    assert snap.spawn[14] == tuple(world.spawn[0, 4])
