@@ -55,3 +55,61 @@ def bundle3(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def bundle3_copy(tmp_path: Path, bundle3: Path) -> Path:
     """A fresh copy of the three-agent bundle, free to tamper with."""
     return Path(shutil.copytree(bundle3, tmp_path / "bundle"))
+
+
+def steering_actor(n_agents: int):
+    """A test actor steered by the world snapshot: agent i takes action round(hub x).
+
+    Agent 0 reads the big hub's x, every other agent the small hub's x (so two vehicles can be
+    sent towards each other). Logits ``-(x - j)^2`` pick action j = round(x) for x in 0..6;
+    x above 7.5 makes every logit NaN (``0 * log(7.5 - x)``), to trigger the NaN rule.
+    """
+    import torch
+    from torch import nn
+
+    hub = ObservationLayout(n_agents).slices["hub_pos"].start
+
+    class Steer(nn.Module):
+        def __init__(self, feature: int) -> None:
+            super().__init__()
+            self.feature = feature
+            self.register_buffer("actions", torch.arange(7, dtype=torch.float32))
+
+        def forward(self, obs: torch.Tensor) -> torch.Tensor:
+            x = obs[:, self.feature : self.feature + 1]
+            return -((x - self.actions) ** 2) + 0.0 * torch.log(7.5 - x)
+
+    class Fleet(nn.Module):
+        def __init__(self) -> None:
+            super().__init__()
+            self.agents = nn.ModuleList(Steer(hub if i == 0 else hub + 3) for i in range(n_agents))
+
+        def agent(self, i: int) -> nn.Module:
+            return self.agents[i]
+
+        def forward(self, obs: torch.Tensor) -> torch.Tensor:
+            return torch.stack([a(obs[:, i]) for i, a in enumerate(self.agents)], dim=1)
+
+    return Fleet().eval()
+
+
+@pytest.fixture(scope="session")
+def steer3(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A three-agent steering bundle (see :func:`steering_actor`)."""
+    from policy_export.export import export_bundle
+
+    layout = ObservationLayout(WORLD3.n_uavs)
+    meta = {
+        "algo": "steering-test",
+        "seed": 0,
+        "steps": 0,
+        "world": config_to_dict(WORLD3),
+        "config": config_to_dict(WORLD3),
+        "code_revision": "test",
+        "layout_hash": layout.hash,
+    }
+    rng = np.random.default_rng(0)
+    obs = rng.uniform(-6, 6, size=(300, layout.size)).astype(np.float32)
+    out = tmp_path_factory.mktemp("bundles") / "steer3"
+    export_bundle(steering_actor(WORLD3.n_uavs), meta, out, parity_obs={"random": obs})
+    return out

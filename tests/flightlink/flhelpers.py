@@ -2,9 +2,17 @@
 
 from __future__ import annotations
 
+import contextlib
+import json
+import os
+import signal
 import socket
+import subprocess
+import sys
+import threading
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 
 def free_port() -> int:
@@ -22,3 +30,212 @@ def wait_for(cond: Callable[[], object], timeout_s: float = 10.0, step_s: float 
             return True
         time.sleep(step_s)
     return bool(cond())
+
+
+# ---------------------------------------------------------------------------------------------
+# Real processes: sim-bridge vehicles, flightlink runs, a stand-in world server
+# ---------------------------------------------------------------------------------------------
+
+BIN = Path(sys.executable).parent
+
+
+def free_port_block(n: int, stride: int = 10) -> int:
+    """A base port such that base + stride * i (i < n) are all free now."""
+    for _ in range(50):
+        base = free_port()
+        socks = []
+        try:
+            for i in range(n):
+                s = socket.socket()
+                socks.append(s)
+                s.bind(("127.0.0.1", base + stride * i))
+            return base
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise RuntimeError("no free port block")
+
+
+class Vehicles:
+    """``sim-bridge vehicles`` as a subprocess; ``port(i)`` is vehicle i's MAVLink TCP port."""
+
+    def __init__(
+        self, n: int, speedup: float, signing_key: Path | None = None, extra: list[str] | None = None
+    ):
+        self.n, self.base = n, free_port_block(n)
+        cmd = [str(BIN / "sim-bridge"), "vehicles", "--n", str(n), "--speedup", str(speedup)]
+        cmd += ["--base-port", str(self.base), "--ekf-ready-s", "2"] + (extra or [])
+        if signing_key is not None:
+            cmd += ["--signing-key", str(signing_key)]
+        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        lines = []
+        for line in self.proc.stdout:
+            lines.append(line)
+            if line.strip().startswith(f"vehicle {n - 1}:"):
+                break
+        else:
+            raise RuntimeError("sim-bridge vehicles did not start:\n" + "".join(lines))
+        threading.Thread(target=self.proc.stdout.read, daemon=True).start()  # keep the pipe drained
+
+    def port(self, i: int) -> int:
+        return self.base + 10 * i
+
+    def url(self, i: int) -> str:
+        return f"tcp:127.0.0.1:{self.port(i)}"
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            os.kill(self.proc.pid, signal.SIGCONT)
+            self.proc.terminate()
+            try:
+                self.proc.wait(10)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(5)
+
+
+class Flightlink:
+    """One ``flightlink run`` process; its stderr is kept for the assertions."""
+
+    def __init__(self, bundle: Path, url: str, vehicle: int, fleet: str, log_dir: Path, args: list[str] = ()):
+        cmd = [
+            str(BIN / "flightlink"),
+            "run",
+            "--bundle",
+            str(bundle),
+            "--connect",
+            url,
+            "--vehicle",
+            str(vehicle),
+        ]
+        cmd += ["--fleet", fleet, "--log-dir", str(log_dir / f"v{vehicle}"), *args]
+        self.log_dir = log_dir / f"v{vehicle}"
+        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+    def wait(self, timeout: float = 60) -> tuple[int, str, str]:
+        out, err = self.proc.communicate(timeout=timeout)
+        return self.proc.returncode, out, err
+
+    def signal(self, sig: int) -> None:
+        self.proc.send_signal(sig)
+
+    def records(self) -> list[dict]:
+        """Every record of this run's decision log so far (header first)."""
+        (run,) = self.log_dir.iterdir()
+        lines = (run / "decisions.jsonl").read_text().splitlines()
+        out = []
+        for line in lines:
+            with contextlib.suppress(json.JSONDecodeError):  # a line being written
+                out.append(json.loads(line))
+        return out
+
+    def decisions(self, phase: str | None = None) -> list[dict]:
+        recs = []
+        try:
+            recs = self.records()
+        except (FileNotFoundError, ValueError):
+            return []
+        return [r for r in recs if r.get("kind") == "decision" and (phase is None or r["phase"] == phase)]
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait(10)
+
+
+class StandInWorld:
+    """A stand-in for the world server: publishes a WorldSnapshot over Zenoh at ~20 Hz (wall).
+
+    The test sets ``phase``, ``spawn``, ``hubs``, ``buildings`` as it goes; vehicle states are
+    heard on the same session (``states``: latest per id).
+    """
+
+    def __init__(self, fleet: str, n_vehicles: int) -> None:
+        from flightlink.config import ZenohConfig
+        from flightlink.peers import open_session
+        from uavlds import wire
+
+        self.wire, self.fleet = wire, fleet
+        self.ports = [free_port() for _ in range(n_vehicles + 1)]
+        self.endpoint = f"tcp/127.0.0.1:{self.ports[-1]}"
+        self.session = open_session(ZenohConfig(listen=(self.endpoint,)))
+        self.phase = "staging"
+        self.spawn: dict[int, tuple[float, float, float]] = {}
+        self.hubs = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+        self.buildings: tuple = ()
+        self.states: dict[int, object] = {}
+        self._sub = self.session.declare_subscriber(wire.vehicle_state_wildcard(fleet), self._on_state)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def zenoh_args(self, vehicle: int) -> list[str]:
+        """flightlink options for vehicle i: listen on its own port, connect to the others and to us."""
+        args = ["--zenoh-listen", f"tcp/127.0.0.1:{self.ports[vehicle]}"]
+        for j, p in enumerate(self.ports):
+            if j != vehicle:
+                args += ["--zenoh-connect", f"tcp/127.0.0.1:{p}"]
+        return args
+
+    def _on_state(self, sample) -> None:
+        try:
+            s = self.wire.VehicleState.decode(sample.payload.to_bytes())
+            self.states[s.vehicle_id] = s
+        except Exception:
+            pass
+
+    def snapshot(self):
+        return self.wire.WorldSnapshot(
+            time_s=0.0, episode=0, step=0, hubs=self.hubs, big_box=None, small_box=None,
+            buildings=self.buildings, phase=self.phase, spawn=dict(self.spawn),
+        )  # fmt: skip
+
+    def put(self, key: str, payload: bytes) -> None:
+        self.session.put(key, payload)
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            self.session.put(self.wire.world_state_key(self.fleet), self.snapshot().encode())
+            self._stop.wait(0.05)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(2)
+        self._sub.undeclare()
+        self.session.close()
+
+
+class Observer:
+    """A second MAVLink client on a vehicle's port: ground truth for the tests (NED, m)."""
+
+    def __init__(self, port: int, signing_key: Path | None = None) -> None:
+        from flightlink import mavlink_session as ms
+        from flightlink.config import LinkConfig
+
+        self.ms = ms
+        self.link = ms.connect(
+            LinkConfig(
+                connect=f"tcp:127.0.0.1:{port}",
+                component_id=190,
+                signing_key=signing_key and str(signing_key),
+            ),
+        )
+        ms.wait_heartbeat(self.link, 10)
+
+    def pump(self, seconds: float) -> None:
+        self.ms.drain(self.link, seconds)
+
+    @property
+    def ned(self) -> tuple[float, float, float]:
+        lp = self.link.telemetry.local_position
+        return (lp.x, lp.y, lp.z)
+
+    @property
+    def vel(self) -> tuple[float, float, float]:
+        lp = self.link.telemetry.local_position
+        return (lp.vx, lp.vy, lp.vz)
+
+    def close(self) -> None:
+        self.link.close()
