@@ -39,10 +39,37 @@ def _specs() -> dict[str, Callable[[], AlgoSpec]]:
         "imahac": lambda: _maac_spec(
             dict(IMAHAC_SWITCHES), "IMAHAC: MAAC + fusion actor, dissimilarity, Pre-LN, TT-PER"
         ),
+        **_baseline_specs(),
     }
 
 
-ALGORITHMS = ("imahac", "maac")
+def _baseline_specs() -> dict[str, Callable[[], AlgoSpec]]:
+    """The paper's baselines (docs/baselines.md)."""
+
+    def ddpg() -> AlgoSpec:
+        from uavlds.learn.ddpg import DDPG, DDPGConfig
+
+        return AlgoSpec(DDPGConfig, {}, DDPG, "DDPG: independent learners, Gumbel-softmax actors")
+
+    def maddpg() -> AlgoSpec:
+        from uavlds.learn.maddpg import MADDPG, MADDPGConfig
+
+        return AlgoSpec(MADDPGConfig, {}, MADDPG, "MADDPG: centralised critics, Gumbel-softmax actors")
+
+    def mappo() -> AlgoSpec:
+        from uavlds.learn.mappo import MAPPO, MAPPOConfig
+
+        return AlgoSpec(MAPPOConfig, {}, MAPPO, "MAPPO: PPO with a shared centralised value function")
+
+    def masac() -> AlgoSpec:
+        from uavlds.learn.masac import MASAC, MASACConfig
+
+        return AlgoSpec(MASACConfig, {}, MASAC, "MASAC: discrete SAC, centralised twin critics, auto α")
+
+    return {"ddpg": ddpg, "maddpg": maddpg, "mappo": mappo, "masac": masac}
+
+
+ALGORITHMS = ("imahac", "maac", "masac", "mappo", "maddpg", "ddpg")
 """Names accepted by ``--algo`` (torch is imported only when one is built)."""
 
 

@@ -7,7 +7,9 @@ world: {n_uavs: 5, ...}                       # uavlds.config.WorldConfig
 ```
 
 Every section is optional (defaults apply); an unknown key anywhere raises
-:class:`uavlds.config.ConfigError` naming it.
+:class:`uavlds.config.ConfigError` naming it. A section named after an algorithm (``ddpg:``,
+``imahac:``, ...) overrides ``algo:`` for that algorithm only and is ignored by the others,
+so one file can configure every run of a comparison (``uavlds compare``).
 """
 
 from __future__ import annotations
@@ -84,13 +86,15 @@ class RunConfig:
 
 def run_config_from_dict(algo: str, data: dict[str, Any]) -> RunConfig:
     """Build and validate a :class:`RunConfig` for ``algo`` from a parsed file."""
-    from uavlds.learn.registry import algo_config
+    from uavlds.learn.registry import ALGORITHMS, algo_config
 
     if not isinstance(data, dict):
         raise ConfigError(f"config: expected a mapping, got {type(data).__name__}")
-    unknown = sorted(set(data) - {"train", "algo", "world", "algo_name"})
+    unknown = sorted(set(data) - {"train", "algo", "world", "algo_name", *ALGORITHMS})
     if unknown:
-        raise ConfigError(f"{unknown[0]}: unknown section (known: algo, train, world)")
+        raise ConfigError(
+            f"{unknown[0]}: unknown section (known: algo, train, world, or an algorithm's name)"
+        )
     train_data = data.get("train") or {}
     fields = {f.name for f in dataclasses.fields(TrainConfig)}
     bad = sorted(set(train_data) - fields)
@@ -100,7 +104,7 @@ def run_config_from_dict(algo: str, data: dict[str, Any]) -> RunConfig:
     train.validate()
     world = config_from_dict(data.get("world") or {})
     try:
-        algo_cfg = algo_config(algo, data.get("algo") or {})
+        algo_cfg = algo_config(algo, {**(data.get("algo") or {}), **(data.get(algo) or {})})
     except TypeError as exc:  # pragma: no cover - dataclass signature mismatch
         raise ConfigError(f"algo: {exc}") from None
     return RunConfig(algo, train, algo_cfg, world)
