@@ -437,24 +437,26 @@ def _reset_kernel(
 
 
 @_njit
-def _kinematics_kernel(rows, actions, directions, p, buildings, pos, vel, cargo, new_pos, hit):
-    """Lagged velocity, integration, blocked moves. Writes new_pos (E, N, 3), hit (E, N); updates vel."""
+def _kinematics_kernel(rows, actions, directions, p, buildings, pos, vel, cargo, prev_pos, hit):
+    """Lagged velocity, integration, blocked moves: pos (E, N, 3) moves (the old one kept in
+    prev_pos), vel updates, hit (E, N) gets each UAV's contact code."""
     n = pos.shape[1]
     for r in range(rows.shape[0]):
         e = rows[r]
+        prev_pos[e] = pos[e]
         for i in range(n):
             a = actions[e, i]
             for k in range(3):
                 vel[e, i, k] += p.lag_alpha * (p.speed * directions[a, k] - vel[e, i, k])
-                new_pos[e, i, k] = pos[e, i, k] + vel[e, i, k] * p.dt
-            if cargo[e, i] != CARGO_NONE and new_pos[e, i, 2] < p.min_hold_alt:
-                new_pos[e, i, 2] = p.min_hold_alt
-                vel[e, i, 2] = (new_pos[e, i, 2] - pos[e, i, 2]) / p.dt
-            code = _static_hit(new_pos[e, i, 0], new_pos[e, i, 1], new_pos[e, i, 2], buildings[e], p)
+                pos[e, i, k] = prev_pos[e, i, k] + vel[e, i, k] * p.dt
+            if cargo[e, i] != CARGO_NONE and pos[e, i, 2] < p.min_hold_alt:
+                pos[e, i, 2] = p.min_hold_alt
+                vel[e, i, 2] = (pos[e, i, 2] - prev_pos[e, i, 2]) / p.dt
+            code = _static_hit(pos[e, i, 0], pos[e, i, 1], pos[e, i, 2], buildings[e], p)
             hit[e, i] = code
             if code != HIT_NONE:
                 for k in range(3):
-                    new_pos[e, i, k] = pos[e, i, k]
+                    pos[e, i, k] = prev_pos[e, i, k]
                     vel[e, i, k] = 0.0
         # UAV-UAV: revert moves that end in contact until none is left (each pass reverts >= 1).
         limit = 4.0 * p.radius * p.radius
@@ -465,17 +467,17 @@ def _kinematics_kernel(rows, actions, directions, p, buildings, pos, vel, cargo,
                 for j in range(i + 1, n):
                     dd = 0.0
                     for k in range(3):
-                        dd += (new_pos[e, i, k] - new_pos[e, j, k]) ** 2
+                        dd += (pos[e, i, k] - pos[e, j, k]) ** 2
                     if dd >= limit:
                         continue
                     for q in (i, j):
                         moved = False
                         for k in range(3):
-                            if new_pos[e, q, k] != pos[e, q, k]:
+                            if pos[e, q, k] != prev_pos[e, q, k]:
                                 moved = True
                         if moved:
                             for k in range(3):
-                                new_pos[e, q, k] = pos[e, q, k]
+                                pos[e, q, k] = prev_pos[e, q, k]
                                 vel[e, q, k] = 0.0
                             hit[e, q] = HIT_UAV
                             changed = True
@@ -694,7 +696,6 @@ class World:
         self.params = Params.from_config(self.config)
         self.state = WorldState(self.config, n_envs)
         self._all = np.arange(n_envs, dtype=np.int64)
-        self._new_pos = np.zeros_like(self.state.pos)
         self._prev_pos = np.zeros_like(self.state.pos)
         self._hit = np.zeros((n_envs, self.n_agents), np.int64)
         self._directions = ACTION_DIRECTIONS.astype(np.float64)
@@ -752,11 +753,9 @@ class World:
             s.pos,
             s.vel,
             s.cargo,
-            self._new_pos,
+            self._prev_pos,
             self._hit,
         )
-        self._prev_pos[...] = s.pos
-        s.pos[...] = self._new_pos
         return self._rules()
 
     def step_positions(self, new_pos: np.ndarray, new_vel: np.ndarray | None = None) -> StepResult:
