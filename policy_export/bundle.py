@@ -125,7 +125,7 @@ def _get(manifest: dict, key: str, kind: type | tuple[type, ...], where: str = "
 def read_manifest(path: str | Path) -> dict[str, Any]:
     """Parse and check the manifest of the bundle at ``path`` (a directory) without opening models.
 
-    Checks the format version, the file hashes and sizes, the observation layout hash against
+    Checks the format version, every file's sha256, the observation layout hash against
     this ``uavlds``, and each model's opset against the manifest and the supported range.
     """
     root = Path(path)

@@ -31,6 +31,7 @@ import numpy as np
 import onnxruntime as ort
 import torch
 from torch import nn
+from tqdm import tqdm
 
 from policy_export.bundle import (
     FORMAT_VERSION,
@@ -269,6 +270,71 @@ def _move_into_place(tmp: Path, out: Path) -> None:
         shutil.rmtree(old)
 
 
+def _export_models(
+    actor: nn.Module, n_agents: int, obs_size: int, variants: tuple[str, ...], obs: np.ndarray, tmp: Path
+) -> tuple[list[dict[str, Any]], dict[str, list[Parity]]]:
+    """Write every agent's fp32 model (refusing on failed parity) and the variants tried.
+
+    Returns the manifest's ``agents`` entries and each variant's per-agent parity.
+    """
+    agents, results = [], {v: [] for v in ("fp32", *variants)}
+    for i in tqdm(range(n_agents), desc="export", unit="agent", disable=None):
+        module = actor.agent(i).eval()
+        models = {"fp32": f"agent_{i}.onnx"}
+        export_onnx(module, tmp / models["fp32"], obs_size)
+        fp32 = parity_check(module, tmp / models["fp32"], obs)
+        if fp32.greedy_agreement < 1.0 or not fp32.logits_within_tolerance:
+            raise ParityError(
+                f"agent {i}: ONNX Runtime differs from torch on the parity set (greedy agreement "
+                f"{fp32.greedy_agreement:.6f}, max |logit diff| {fp32.max_abs_logit_diff:.3g}, "
+                f"tolerance {LOGIT_ATOL} + {LOGIT_RTOL}*|logit|); no bundle written"
+            )
+        results["fp32"].append(fp32)
+        for variant in variants:
+            models[variant] = f"agent_{i}.{variant}.onnx"
+            VARIANT_WRITERS[variant](tmp / models["fp32"], tmp / models[variant])
+            results[variant].append(parity_check(module, tmp / models[variant], obs))
+        agents.append({"index": i, "models": models})
+    return agents, results
+
+
+def _gate_variants(
+    agents: list[dict[str, Any]], results: dict[str, list[Parity]], tmp: Path
+) -> dict[str, dict[str, Any]]:
+    """Keep a variant only if every agent's agrees on MIN_VARIANT_AGREEMENT; delete the others' files."""
+    summary = {}
+    for variant, per_agent in results.items():
+        worst = min(p.greedy_agreement for p in per_agent)
+        kept = variant == "fp32" or worst >= MIN_VARIANT_AGREEMENT
+        summary[variant] = {
+            "kept": kept,
+            "min_greedy_agreement": worst,
+            "max_abs_logit_diff": max(p.max_abs_logit_diff for p in per_agent),
+            "per_agent": [asdict(p) for p in per_agent],
+        }
+        if not kept:
+            log.warning(
+                "dropping the %s variant: greedy agreement %.4f < %s", variant, worst, MIN_VARIANT_AGREEMENT
+            )
+            for entry in agents:
+                (tmp / entry["models"].pop(variant)).unlink()
+    return summary
+
+
+def _file_entries(agents: list[dict[str, Any]], tmp: Path) -> dict[str, dict[str, Any]]:
+    files = {}
+    for entry in agents:
+        for variant, name in entry["models"].items():
+            path = tmp / name
+            files[name] = {
+                "sha256": sha256_file(path),
+                "bytes": path.stat().st_size,
+                "variant": variant,
+                "agent": entry["index"],
+            }
+    return files
+
+
 def export_bundle(
     actor: nn.Module,
     meta: dict[str, Any],
@@ -318,55 +384,8 @@ def export_bundle(
 
     tmp = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.tmp-"))
     try:
-        agents, files, results = [], {}, {v: [] for v in ("fp32", *variants)}
-        for i in range(cfg.n_uavs):
-            module = actor.agent(i).eval()
-            models = {"fp32": f"agent_{i}.onnx"}
-            export_onnx(module, tmp / models["fp32"], layout.size)
-            fp32 = parity_check(module, tmp / models["fp32"], obs)
-            results["fp32"].append(fp32)
-            if fp32.greedy_agreement < 1.0 or not fp32.logits_within_tolerance:
-                raise ParityError(
-                    f"agent {i}: ONNX Runtime differs from torch on the parity set (greedy agreement "
-                    f"{fp32.greedy_agreement:.6f}, max |logit diff| {fp32.max_abs_logit_diff:.3g}, "
-                    f"tolerance {LOGIT_ATOL} + {LOGIT_RTOL}*|logit|); no bundle written"
-                )
-            for variant in variants:
-                models[variant] = f"agent_{i}.{variant}.onnx"
-                VARIANT_WRITERS[variant](tmp / models["fp32"], tmp / models[variant])
-                results[variant].append(parity_check(module, tmp / models[variant], obs))
-            agents.append({"index": i, "models": models})
-
-        summary = {}
-        for variant, per_agent in results.items():
-            worst = min(p.greedy_agreement for p in per_agent)
-            kept = variant == "fp32" or worst >= MIN_VARIANT_AGREEMENT
-            summary[variant] = {
-                "kept": kept,
-                "min_greedy_agreement": worst,
-                "max_abs_logit_diff": max(p.max_abs_logit_diff for p in per_agent),
-                "per_agent": [asdict(p) for p in per_agent],
-            }
-            if not kept:
-                log.warning(
-                    "dropping the %s variant: greedy agreement %.4f < %s",
-                    variant,
-                    worst,
-                    MIN_VARIANT_AGREEMENT,
-                )
-                for entry in agents:
-                    (tmp / entry["models"].pop(variant)).unlink()
-
-        for entry in agents:
-            for variant, name in entry["models"].items():
-                path = tmp / name
-                files[name] = {
-                    "sha256": sha256_file(path),
-                    "bytes": path.stat().st_size,
-                    "variant": variant,
-                    "agent": entry["index"],
-                }
-
+        agents, results = _export_models(actor, cfg.n_uavs, layout.size, variants, obs, tmp)
+        summary = _gate_variants(agents, results, tmp)
         manifest = {
             "format_version": FORMAT_VERSION,
             "kind": "uavlds-policy-bundle",
@@ -389,7 +408,7 @@ def export_bundle(
                         "name": "action",
                         "dtype": "int64",
                         "shape": ["batch"],
-                        "meaning": "argmax of logits: index into layout.actions",
+                        "meaning": "argmax of logits (first on ties): index into layout.actions",
                     },
                 ],
             },
@@ -404,7 +423,7 @@ def export_bundle(
                 "logit_rtol": LOGIT_RTOL,
                 "min_variant_greedy_agreement": MIN_VARIANT_AGREEMENT,
             },
-            "files": files,
+            "files": _file_entries(agents, tmp),
         }
         (tmp / MANIFEST).write_text(json.dumps(manifest, indent=2) + "\n")
         load_bundle(tmp)  # the loader accepts what we wrote

@@ -76,27 +76,31 @@ def test_variants_are_kept_only_above_the_agreement_threshold(small_bundle_maste
             assert m["files"][name]["variant"] == variant
 
 
-@pytest.mark.parametrize(("threshold", "kept"), [(0.0, True), (1.01, False)])
-def test_variant_gate(
-    tmp_path: Path, small_actor, small_meta, monkeypatch, threshold: float, kept: bool
-) -> None:
-    monkeypatch.setattr(export_mod, "MIN_VARIANT_AGREEMENT", threshold)
-    m = export_bundle(
-        small_actor, small_meta, tmp_path / "b", variants=("int8",), parity_obs=random_obs(2, 500)
-    )
-    assert m["variants"]["int8"]["kept"] is kept
-    assert (tmp_path / "b" / "agent_0.int8.onnx").exists() is kept
+@pytest.mark.parametrize("agreement", [MIN_VARIANT_AGREEMENT, 0.99])
+def test_variant_gate(tmp_path: Path, agreement: float) -> None:
+    """A variant is kept only if every agent's model reaches the threshold; else its files go."""
+    agents = [
+        {"index": i, "models": {"fp32": f"agent_{i}.onnx", "int8": f"agent_{i}.int8.onnx"}} for i in range(2)
+    ]
+    for entry in agents:
+        for name in entry["models"].values():
+            (tmp_path / name).write_bytes(b"model")
+    good = export_mod.Parity(1000, 1.0, 0.0, True)
+    results = {"fp32": [good, good], "int8": [good, export_mod.Parity(1000, agreement, 0.1, False)]}
+    summary = export_mod._gate_variants(agents, results, tmp_path)
+    kept = agreement >= MIN_VARIANT_AGREEMENT
+    assert summary["fp32"]["kept"] and summary["int8"]["kept"] is kept
+    assert summary["int8"]["min_greedy_agreement"] == agreement
+    assert (tmp_path / "agent_1.int8.onnx").exists() is kept
+    assert ("int8" in agents[0]["models"]) is kept
 
 
-def test_export_is_deterministic(tmp_path: Path, small_actor, small_meta) -> None:
+def test_export_is_deterministic(tmp_path: Path, small_actor, small_meta, small_bundle_master) -> None:
     """Same weights, same bytes: a bundle's hashes identify its policy."""
-    obs = random_obs(2, 200)
-    a = export_bundle(small_actor, small_meta, tmp_path / "a", parity_obs=obs)
-    b = export_bundle(small_actor, small_meta, tmp_path / "b", parity_obs=obs)
-    assert a["files"] == b["files"]
-    other, other_meta = untrained(tmp_path, seed=1)
-    c = export_bundle(other, other_meta, tmp_path / "c", parity_obs=obs)
-    assert c["files"]["agent_0.onnx"]["sha256"] != a["files"]["agent_0.onnx"]["sha256"]
+    again = export_bundle(small_actor, small_meta, tmp_path / "again", parity_obs=random_obs(2, 200))
+    master = json.loads((small_bundle_master / "manifest.json").read_text())
+    for name, entry in again["files"].items():
+        assert entry == master["files"][name]
 
 
 class _ExportSkew(nn.Module):
@@ -142,7 +146,7 @@ def test_failing_parity_keeps_the_existing_bundle(tmp_path: Path, small_actor, s
 
 def test_force_replaces_an_existing_bundle(tmp_path: Path, small_actor, small_meta) -> None:
     out = tmp_path / "bundles" / "b"
-    export_bundle(small_actor, small_meta, out, parity_obs=random_obs(2, 300))
+    first = export_bundle(small_actor, small_meta, out, parity_obs=random_obs(2, 300))
     with pytest.raises(ExportError, match="already exists; pass --force"):
         export_bundle(small_actor, small_meta, out, parity_obs=random_obs(2, 300))
     other, other_meta = untrained(tmp_path / "ckpt", seed=3)
@@ -155,6 +159,8 @@ def test_force_replaces_an_existing_bundle(tmp_path: Path, small_actor, small_me
         training={"note": "second"},
     )
     assert load_bundle(out).manifest == second and second["training"]["note"] == "second"
+    for name in ("agent_0.onnx", "agent_1.onnx"):  # other weights, other hashes
+        assert second["files"][name]["sha256"] != first["files"][name]["sha256"]
     assert sorted(p.name for p in out.parent.iterdir()) == ["b"]
 
 
