@@ -12,9 +12,9 @@ The controller is ArduPilot Copter's cascade, with ArduPilot's default gains whe
 a physical meaning here:
 
     position --(sqrt controller, PSC_POSXY_P 1, PSC_POSZ_P 1)--> velocity
-    velocity --(PI, PSC_VELXY_P 2 / I 1, PSC_VELZ_P 5)--> acceleration (NED)
+    velocity --(ramped in at 5 m/s^2; PI, P 3 / I 0.5, PSC_VELZ_P 5)--> acceleration (NED)
     acceleration --> lean angles (ANGLE_MAX 30 deg) + collective thrust
-    attitude --(ATC_ANG_*_P 4.5 / yaw 4.5)--> body rates
+    attitude --(ATC_ANG_*_P 4.5 / yaw 4.5, plus rate feed-forward)--> body rates
     body rates --(P, in the model's XML, at the physics rate)--> rotor thrusts (mix) --> ESCs
 
 The outer loops run in Python at ``control_hz`` (50 Hz); the rate loop and the mix run inside
@@ -88,9 +88,9 @@ class ControllerGains:
     """PSC_POSXY_P: 1/s."""
     pos_z_p: float = 1.0
     """PSC_POSZ_P: 1/s."""
-    vel_xy_p: float = 2.0
-    """PSC_VELXY_P: 1/s."""
-    vel_xy_i: float = 1.0
+    vel_xy_p: float = 3.0
+    """Like PSC_VELXY_P (ArduPilot 2.0), raised to 3 to make up for the missing jerk-limited shaping."""
+    vel_xy_i: float = 0.5
     """PSC_VELXY_I: 1/s^2."""
     vel_z_p: float = 5.0
     """PSC_VELZ_P: 1/s."""
@@ -104,6 +104,8 @@ class ControllerGains:
     """Rate-loop bandwidth roll/pitch, 1/s (angular acceleration per rad/s of rate error)."""
     rate_yaw: float = 5.0
     """Rate-loop bandwidth yaw, 1/s."""
+    accel_shape_mss: float = 5.0
+    """How fast a commanded velocity is ramped in (ArduPilot shapes it with PSC_ACC_XY / jerk limits)."""
     accel_xy_max_mss: float = 5.0
     """Horizontal acceleration limit of the position loop (WPNAV_ACCEL 250 cm/s^2 .. PSC_ACC_XY)."""
     speed_xy_max_mps: float = 5.0
@@ -115,6 +117,8 @@ class ControllerGains:
     angle_max_rad: float = math.radians(30.0)
     """ANGLE_MAX 3000 cdeg."""
     yaw_rate_max_rps: float = math.radians(90.0)
+    rate_ff_max_rps: float = 3.0
+    """Limit of the attitude target's rate fed forward to the rate loop."""
     """ATC_RATE_Y_MAX-ish yaw slew."""
 
 
@@ -305,12 +309,31 @@ class Controller:
     gains: ControllerGains = field(default_factory=ControllerGains)
     mass_kg: float = MASS_KG
     _vel_i: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    _vel_ff: list[float] | None = None
     _yaw_target: float | None = None
+    _att_target: tuple[float, float] | None = None
 
-    def reset(self, yaw_rad: float) -> None:
-        """Forget integrators; hold ``yaw_rad``."""
+    def reset(self, yaw_rad: float, vel_ned_mps: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> None:
+        """Forget integrators; hold ``yaw_rad``; the shaped velocity target starts at ``vel_ned_mps``."""
         self._vel_i = [0.0, 0.0, 0.0]
+        self._vel_ff = list(vel_ned_mps)
         self._yaw_target = yaw_rad
+        self._att_target = None
+
+    def _shape(self, target: tuple[float, float, float], dt_s: float) -> tuple[list[float], list[float]]:
+        """Velocity target moved toward ``target`` at WPNAV_ACCEL (ArduPilot's input shaping).
+
+        Returns the shaped velocity and its rate of change (the acceleration feed-forward).
+        """
+        if self._vel_ff is None:
+            self._vel_ff = [0.0, 0.0, 0.0]
+        a_max = self.gains.accel_shape_mss
+        dv = [t - v for t, v in zip(target, self._vel_ff)]
+        norm = math.sqrt(sum(d * d for d in dv))
+        if norm > a_max * dt_s:
+            dv = [d * a_max * dt_s / norm for d in dv]
+        self._vel_ff = [v + d for v, d in zip(self._vel_ff, dv)]
+        return self._vel_ff, [d / dt_s for d in dv]
 
     def update(self, airframe: Airframe, sp: Setpoint, dt_s: float) -> tuple[float, float, float]:
         """One control tick; returns the commanded acceleration (NED m/s^2) for telemetry/tests."""
@@ -319,7 +342,8 @@ class Controller:
         pn, pe, pd = s.pos_ned_m
         vn, ve, vd = s.vel_ned_mps
         roll, pitch, yaw = s.euler_rad
-        tvn, tve, tvd = sp.vel_ned_mps
+        (tvn, tve, tvd), (afn, afe, afd) = self._shape(sp.vel_ned_mps, dt_s)
+        afn, afe, afd = afn + sp.accel_ned_mss[0], afe + sp.accel_ned_mss[1], afd + sp.accel_ned_mss[2]
         if sp.pos_ned_m is not None:
             en, ee, ed = sp.pos_ned_m[0] - pn, sp.pos_ned_m[1] - pe, sp.pos_ned_m[2] - pd
             dist = math.hypot(en, ee)
@@ -338,9 +362,9 @@ class Controller:
         ki = (g.vel_xy_i, g.vel_xy_i, g.vel_z_i)
         for k in range(3):
             self._vel_i[k] = min(3.0, max(-3.0, self._vel_i[k] + ki[k] * errs[k] * dt_s))
-        an = g.vel_xy_p * errs[0] + self._vel_i[0] + sp.accel_ned_mss[0]
-        ae = g.vel_xy_p * errs[1] + self._vel_i[1] + sp.accel_ned_mss[1]
-        ad = g.vel_z_p * errs[2] + self._vel_i[2] + sp.accel_ned_mss[2]
+        an = g.vel_xy_p * errs[0] + self._vel_i[0] + afn
+        ae = g.vel_xy_p * errs[1] + self._vel_i[1] + afe
+        ad = g.vel_z_p * errs[2] + self._vel_i[2] + afd
         a_xy_max = G * math.tan(g.angle_max_rad)
         a_xy = math.hypot(an, ae)
         if a_xy > a_xy_max:
@@ -365,9 +389,12 @@ class Controller:
             -g.yaw_rate_max_rps,
             min(g.yaw_rate_max_rps, g.yaw_p * wrap_pi(self._yaw_target - yaw)),
         )
-        # attitude P -> Euler rates -> body rates
-        droll = g.ang_p * (roll_t - roll)
-        dpitch = g.ang_p * (pitch_t - pitch)
+        # attitude P plus the target's own rate (ArduPilot's ATC_RATE_FF_ENAB) -> Euler rates -> body rates
+        prev = self._att_target or (roll_t, pitch_t)
+        self._att_target = (roll_t, pitch_t)
+        ff_max = g.rate_ff_max_rps
+        droll = g.ang_p * (roll_t - roll) + max(-ff_max, min(ff_max, (roll_t - prev[0]) / dt_s))
+        dpitch = g.ang_p * (pitch_t - pitch) + max(-ff_max, min(ff_max, (pitch_t - prev[1]) / dt_s))
         sr, cr = math.sin(roll), math.cos(roll)
         sp_, cp = math.sin(pitch), math.cos(pitch)
         p = droll - sp_ * yaw_rate_t

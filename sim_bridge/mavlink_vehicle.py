@@ -45,6 +45,7 @@ import logging
 import math
 import os
 import socket
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -89,6 +90,9 @@ ACC_IGNORE = 0b111 << 6
 FORCE_SET = 1 << 9
 YAW_IGNORE = 1 << 10
 YAW_RATE_IGNORE = 1 << 11
+HOLD_MASK = VEL_IGNORE | ACC_IGNORE | YAW_IGNORE | YAW_RATE_IGNORE
+"""3576: what POSITION_TARGET_LOCAL_NED reports while GUIDED holds a position."""
+BRAKE_ACCEL_MSS = 2.5
 SUPPORTED_FRAMES = {
     mavlink.MAV_FRAME_LOCAL_NED,
     mavlink.MAV_FRAME_LOCAL_OFFSET_NED,
@@ -152,10 +156,11 @@ def default_params(index: int) -> dict[str, float]:
         "RTL_ALT": 1500.0,
         "LAND_SPEED": 50.0,
         "ANGLE_MAX": 3000.0,
+        "ARMING_CHECK": 1.0,
     }
 
 
-_INT_PARAMS = {"SYSID_THISMAV", "DISARM_DELAY", "FENCE_ENABLE", "FENCE_TYPE", "FENCE_ACTION"}
+_INT_PARAMS = {"SYSID_THISMAV", "DISARM_DELAY", "FENCE_ENABLE", "FENCE_TYPE", "FENCE_ACTION", "ARMING_CHECK"}
 
 
 def load_signing_key(path: str | Path) -> bytes:
@@ -176,6 +181,11 @@ def load_signing_key(path: str | Path) -> bytes:
     except (UnicodeDecodeError, ValueError):
         pass
     return hashlib.sha256(text).digest()
+
+
+def signing_timestamp() -> int:
+    """MAVLink 2 signing timestamp now: 10 us units since 2015-01-01 (wall time, not vehicle time)."""
+    return int((time.time() - 1420070400) * 100_000)
 
 
 class SigningKeyError(ValueError):
@@ -248,6 +258,7 @@ class MavlinkVehicle:
         self._rtl_d = 0.0
         self.home_ned_m = airframe.state.pos_ned_m
         self.home_set = False
+        self.fence_breached = False
         self._landed_since: float | None = 0.0
         self._armed_landed_since: float | None = None
         self._intervals: dict[int, float] = {}
@@ -260,6 +271,8 @@ class MavlinkVehicle:
             self._tx.signing.secret_key = signing_key
             self._tx.signing.sign_outgoing = True
             self._tx.signing.link_id = 0
+            # signing timestamps are wall time (10 us units since 2015), as receivers require
+            self._tx.signing.timestamp = signing_timestamp()
         self._server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         self._server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         try:
@@ -304,6 +317,7 @@ class MavlinkVehicle:
             parser.robust_parsing = True
             if self.signing_key is not None:
                 parser.signing.secret_key = self.signing_key
+                parser.signing.timestamp = signing_timestamp()
                 parser.signing.allow_unsigned_callback = None  # unsigned -> "Invalid signature"
             self._clients.append(_Client(sock, parser, f"{addr[0]}:{addr[1]}"))
             self.stats["clients"] += 1
@@ -476,7 +490,8 @@ class MavlinkVehicle:
         if mode not in MODE_NAMES:
             self.text(M.MAV_SEVERITY_WARNING, f"No such mode {mode}")
             return False
-        if mode in POSITION_MODES and not self.ekf_ready:
+        # ArduPilot allows any mode while disarmed and relies on the arming checks.
+        if mode in POSITION_MODES and self.armed and not self.ekf_ready:
             self.text(M.MAV_SEVERITY_WARNING, f"Mode change to {MODE_NAMES[mode]} failed: requires position")
             return False
         if mode == self.mode:
@@ -542,8 +557,15 @@ class MavlinkVehicle:
         return True
 
     def _guided_hold(self, pos: tuple[float, float, float]) -> None:
-        """ArduPilot's ``mode_guided.init(true)``: stop and hold here."""
-        self.guided = GuidedTarget(kind="hold", pos=pos, updated_s=self.time_s)
+        """Hold ``pos`` (a position target, as POSITION_TARGET_LOCAL_NED then reports)."""
+        self.guided = GuidedTarget(kind="hold", pos=pos, type_mask=HOLD_MASK, updated_s=self.time_s)
+
+    def _stop(self) -> None:
+        """ArduPilot's ``mode_guided.init(true)``: brake at WPNAV_ACCEL and hold the stopping point."""
+        s = self.airframe.state
+        a = BRAKE_ACCEL_MSS
+        stop = tuple(p + v * abs(v) / (2 * a) for p, v in zip(s.pos_ned_m, s.vel_ned_mps))
+        self._guided_hold(stop)  # type: ignore[arg-type]
 
     # ------------------------------------------------------------------ setpoints
     def set_position_target(self, msg: mavlink.MAVLink_message) -> None:
@@ -554,12 +576,12 @@ class MavlinkVehicle:
         here = s.pos_ned_m
         mask, frame = msg.type_mask, msg.coordinate_frame
         if frame not in SUPPORTED_FRAMES:
-            self._guided_hold(here)
+            self._stop()
             return
         pos_ignore, vel_ignore = bool(mask & POS_IGNORE), bool(mask & VEL_IGNORE)
         acc_ignore = bool(mask & ACC_IGNORE)
         if mask & FORCE_SET and not acc_ignore:
-            self._guided_hold(here)
+            self._stop()
             return
         body = frame in (mavlink.MAV_FRAME_BODY_NED, mavlink.MAV_FRAME_BODY_OFFSET_NED)
         offset = frame != mavlink.MAV_FRAME_LOCAL_NED
@@ -578,7 +600,7 @@ class MavlinkVehicle:
         if not vel_ignore:
             v = (msg.vx, msg.vy, msg.vz)
             if not all(math.isfinite(c) and abs(c) <= 1000 for c in v):
-                self._guided_hold(here)
+                self._stop()
                 return
             vel = (*rotate(v[0], v[1]), v[2])
         accel = (0.0, 0.0, 0.0)
@@ -597,10 +619,10 @@ class MavlinkVehicle:
         elif not pos_ignore and vel_ignore and acc_ignore:
             kind = "pos"
         else:
-            self._guided_hold(here)
+            self._stop()
             return
         if pos is not None and not all(math.isfinite(c) for c in pos):
-            self._guided_hold(here)
+            self._stop()
             return
         self.guided = GuidedTarget(kind, pos, vel, accel, target_yaw, yaw_rate, mask, self.time_s)
 
@@ -680,7 +702,7 @@ class MavlinkVehicle:
         expired = self.time_s - g.updated_s > timeout
         speed_xy = self.params["WPNAV_SPEED"] / 100.0
         if g.kind == "takeoff":
-            if s.pos_ned_m[2] <= g.pos[2] + 0.1:
+            if s.pos_ned_m[2] <= g.pos[2] + 0.25:  # takeoff complete: hold the target
                 self.guided = GuidedTarget(kind="pos", pos=g.pos, updated_s=self.time_s)
             return Setpoint(pos_ned_m=g.pos, speed_xy_max_mps=speed_xy)
         if g.kind in ("pos", "hold"):
@@ -706,7 +728,6 @@ class MavlinkVehicle:
         # brake: stop, then hold where it stopped
         if math.hypot(*s.vel_ned_mps) < 0.2:
             self._guided_hold(s.pos_ned_m)
-            self.guided.type_mask = g.type_mask
             return Setpoint(pos_ned_m=self.guided.pos)
         return Setpoint(vel_ned_mps=(0.0, 0.0, 0.0))
 
@@ -720,6 +741,7 @@ class MavlinkVehicle:
         breach = (fence_type & 1 and alt > self.params["FENCE_ALT_MAX"]) or (
             fence_type & 2 and dist > self.params["FENCE_RADIUS"]
         )
+        self.fence_breached = bool(breach)
         if breach and self.params["FENCE_ACTION"]:
             self.text(M.MAV_SEVERITY_CRITICAL, "Fence breach: RTL")
             self.mode, self.rtl_stage = RTL, "climb"
@@ -787,7 +809,10 @@ def _send_sys_status(v: MavlinkVehicle) -> None:
         | M.MAV_SYS_STATUS_PREARM_CHECK
     )
     health = sensors if v.ekf_ready else sensors & ~(M.MAV_SYS_STATUS_AHRS | M.MAV_SYS_STATUS_PREARM_CHECK)
-    v.send(v._tx.sys_status_encode(sensors, sensors, health, 100, 12600, 0, 100, 0, 0, 0, 0, 0, 0))
+    fence = M.MAV_SYS_STATUS_GEOFENCE
+    enabled = sensors | (fence if v.params["FENCE_ENABLE"] else 0)
+    health |= 0 if v.fence_breached else fence
+    v.send(v._tx.sys_status_encode(sensors | fence, enabled, health, 100, 12600, 0, 100, 0, 0, 0, 0, 0, 0))
 
 
 def _geodetic(v: MavlinkVehicle) -> tuple[int, int, int]:
