@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -213,3 +214,22 @@ def test_not_an_onnx_file(small_bundle: Path) -> None:
     _rehash(small_bundle, "agent_0.onnx")
     with pytest.raises(BundleError, match="not a valid ONNX file"):
         load_bundle(small_bundle)
+
+
+def test_hashes_are_stable_across_processes(small_bundle: Path) -> None:
+    """The layout hash and file digests do not depend on the process (hash seed, import order)."""
+    code = (
+        "import sys; from pathlib import Path\n"
+        "from policy_export.bundle import sha256_file; from uavlds.layout import ObservationLayout\n"
+        "print(ObservationLayout(5).hash, sha256_file(Path(sys.argv[1])))"
+    )
+    path = small_bundle / "agent_0.onnx"
+    seen = set()
+    for seed in ("1", "2"):
+        env = {**os.environ, "PYTHONHASHSEED": seed}
+        out = subprocess.run(
+            [sys.executable, "-c", code, str(path)], capture_output=True, text=True, check=True, env=env
+        )
+        seen.add(tuple(out.stdout.split()))
+    expected = read_manifest(small_bundle)["files"]["agent_0.onnx"]["sha256"]
+    assert seen == {(ObservationLayout(5).hash, expected)}
