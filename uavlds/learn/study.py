@@ -1,0 +1,239 @@
+"""``uavlds compare``: the paper's comparison (Table 3, Figs. 5-8) as one resumable command.
+
+Every (algorithm, seed) pair is one training run of ``--budget`` env steps into
+``OUT/runs/LABEL_sSEED``, followed by a greedy evaluation of its final checkpoint on the
+same fixed evaluation worlds for every run (:func:`uavlds.evaluation.evaluate`, seed
+``--eval-seed``). Runs execute on a backend (:mod:`uavlds.learn.backends`: a local process
+pool, or a Ray cluster); a run that already has its result is not trained again, and an
+interrupted one resumes from its checkpoint, so re-running the same command continues the
+study. The report (:mod:`uavlds.learn.report`) is written to ``OUT/README.md`` at the end.
+
+``--ablation`` runs IMAHAC with each of its four switches off in turn instead.
+
+Counting: a run's budget is env steps summed over its parallel worlds, the same for on- and
+off-policy learners (docs/baselines.md, "Counting env steps").
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import shlex
+import sys
+from pathlib import Path
+from typing import Any
+
+log = logging.getLogger(__name__)
+
+DEFAULT_ALGOS = "imahac,maac,masac,mappo,maddpg,ddpg"
+ABLATION_SWITCHES = ("fusion_actor", "dissimilarity", "pre_ln", "tt_per")
+REFERENCE = "imahac"
+PLAN_NAME = "study.json"
+
+
+def register(commands) -> None:
+    p = commands.add(
+        "compare",
+        "train and evaluate several algorithms x seeds on one budget, write a report (paper Table 3, Figs. 5-8)",
+        _compare,
+    )
+    p.add_argument(
+        "--algos", default=DEFAULT_ALGOS, help=f"comma-separated algorithms (default {DEFAULT_ALGOS})"
+    )
+    p.add_argument(
+        "--ablation", action="store_true", help="IMAHAC with each of its four switches off in turn"
+    )
+    p.add_argument("--seeds", type=int, default=5, help="seeds per algorithm: 0 .. N-1")
+    p.add_argument("--budget", type=int, default=None, help="env steps per run (default: train.total_steps)")
+    p.add_argument("--out", required=True, help="study directory, e.g. reports/tiny (runs go to OUT/runs/)")
+    p.add_argument("--config", default=None, help="config YAML (train:, world:, and per-algorithm sections)")
+    p.add_argument("--backend", choices=("local", "ray"), default="local", help="where runs execute")
+    p.add_argument("--address", default=None, help="Ray cluster address HOST:PORT (default: start Ray here)")
+    p.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="runs at the same time")
+    p.add_argument("--threads", type=int, default=1, help="torch threads per run")
+    p.add_argument("--eval-episodes", type=int, default=10, help="final evaluation episodes per run")
+    p.add_argument("--eval-seed", type=int, default=20_250_521, help="seed of the fixed evaluation worlds")
+    p.add_argument("--title", default=None, help="report title (default: the --out name)")
+    p.add_argument("--report-only", action="store_true", help="only rebuild the report from saved results")
+
+
+# ----------------------------------------------------------------------------- the plan
+
+
+def variants(algos: list[str], ablation: bool) -> list[tuple[str, str, dict[str, Any]]]:
+    """(label, algorithm, algo overrides) of every row of the study."""
+    if ablation:
+        return [(REFERENCE, REFERENCE, {})] + [
+            (f"{REFERENCE}-no_{s}", REFERENCE, {s: False}) for s in ABLATION_SWITCHES
+        ]
+    return [(a, a, {}) for a in algos]
+
+
+def run_config_data(
+    file_data: dict[str, Any], algo: str, overrides: dict[str, Any], budget: int
+) -> dict[str, Any]:
+    """The config dict of one run: the file's sections, the budget as ``total_steps``, and
+    evaluation/checkpoint intervals (a tenth and a fifth of the budget) unless the file sets them."""
+    train = dict(file_data.get("train") or {})
+    train["total_steps"] = budget
+    train.setdefault("eval_every", max(budget // 10, 1))
+    train.setdefault("checkpoint_every", max(budget // 5, 1))
+    data = {k: v for k, v in file_data.items() if k != "train"}
+    data["train"] = train
+    if overrides:
+        data[algo] = {**(file_data.get(algo) or {}), **overrides}
+    return data
+
+
+def plan(args: argparse.Namespace) -> list:
+    """The study's jobs; every run config is validated here, before anything starts."""
+    import yaml
+
+    from uavlds.cli import UserError
+    from uavlds.config import ConfigError
+    from uavlds.learn.backends import Job
+    from uavlds.learn.common.config import TrainConfig, run_config_from_dict
+    from uavlds.learn.registry import ALGORITHMS
+
+    file_data: dict[str, Any] = {}
+    if args.config:
+        try:
+            file_data = yaml.safe_load(Path(args.config).read_text()) or {}
+        except OSError as exc:
+            raise UserError(f"{args.config}: cannot read config ({exc.strerror})") from None
+        except yaml.YAMLError as exc:
+            raise UserError(f"{args.config}: not valid YAML ({exc})") from None
+        if not isinstance(file_data, dict):
+            raise UserError(f"{args.config}: expected a mapping of sections")
+    algos = [a.strip() for a in args.algos.split(",") if a.strip()]
+    bad = [a for a in algos if a not in ALGORITHMS]
+    if bad:
+        raise UserError(f"--algos: unknown algorithm {bad[0]!r} (known: {', '.join(ALGORITHMS)})")
+    if args.seeds < 1 or args.eval_episodes < 1:
+        raise UserError("--seeds and --eval-episodes: must be at least 1")
+    budget = args.budget or (file_data.get("train") or {}).get("total_steps") or TrainConfig().total_steps
+    if budget < 1:
+        raise UserError(f"--budget: must be positive, got {budget}")
+    runs = Path(args.out).resolve() / "runs"
+    jobs = []
+    for label, algo, overrides in variants(algos, args.ablation):
+        data = run_config_data(file_data, algo, overrides, budget)
+        try:
+            run = run_config_from_dict(algo, data)
+        except ConfigError as exc:
+            where = f"{args.config}: " if args.config else ""
+            raise UserError(f"{where}{label}: {exc}") from None
+        for seed in range(args.seeds):
+            jobs.append(
+                Job(
+                    label=label,
+                    algo=algo,
+                    seed=seed,
+                    config=run.to_dict(),
+                    run_dir=str(runs / f"{label}_s{seed}"),
+                    eval_episodes=args.eval_episodes,
+                    eval_seed=args.eval_seed,
+                    threads=args.threads,
+                    extra={"overrides": overrides},
+                )
+            )
+    return jobs
+
+
+# ----------------------------------------------------------------------------- progress
+
+
+def _last_env_step(run_dir: Path) -> int:
+    """env_step of the last row of a run's train.csv (0 when none yet)."""
+    path = run_dir / "train.csv"
+    try:
+        with open(path, "rb") as f:
+            f.seek(max(0, path.stat().st_size - 400))
+            last = f.read().decode(errors="replace").strip().splitlines()[-1]
+        return int(last.split(",", 1)[0]) if last[:1].isdigit() else 0
+    except (OSError, ValueError, IndexError):
+        return 0
+
+
+class StudyProgress:
+    """One tqdm bar over every env step of the study, fed from the runs' train.csv files."""
+
+    def __init__(self, jobs: list, finished: set[str]) -> None:
+        from tqdm import tqdm
+
+        self.jobs, self.finished, self.failed = jobs, set(finished), 0
+        self.budget = {j.run_dir: j.config["train"]["total_steps"] for j in jobs}
+        self.bar = tqdm(total=sum(self.budget.values()), unit="step", dynamic_ncols=True, desc="study")
+        self.tick()
+
+    def tick(self) -> None:
+        steps = sum(
+            self.budget[j.run_dir]
+            if j.run_dir in self.finished
+            else min(_last_env_step(Path(j.run_dir)), self.budget[j.run_dir])
+            for j in self.jobs
+        )
+        self.bar.n = steps
+        self.bar.set_postfix(runs=f"{len(self.finished)}/{len(self.jobs)}", failed=self.failed, refresh=False)
+        self.bar.refresh()
+
+    def done(self, job, ok: bool) -> None:
+        if ok:
+            self.finished.add(job.run_dir)
+        else:
+            self.failed += 1
+        self.tick()
+
+    def close(self) -> None:
+        self.bar.close()
+
+
+# ----------------------------------------------------------------------------- the command
+
+
+def _compare(args: argparse.Namespace) -> int:
+    from uavlds.learn.backends import make_backend, read_result
+    from uavlds.learn.report import write_report
+
+    logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(name)s: %(message)s")
+    out = Path(args.out)
+    jobs = plan(args)
+    out.mkdir(parents=True, exist_ok=True)
+    study = {
+        "title": args.title or out.name,
+        "labels": list(dict.fromkeys(j.label for j in jobs)),
+        "seeds": args.seeds,
+        "budget": jobs[0].config["train"]["total_steps"],
+        "eval_episodes": args.eval_episodes,
+        "eval_seed": args.eval_seed,
+        "reference": REFERENCE,
+        "ablation": args.ablation,
+        "configs": {j.label: j.config for j in jobs},
+        "runs": [Path(j.run_dir).name for j in jobs],
+        "command": shlex.join(["uavlds", *sys.argv[1:]]),
+    }
+    (out / PLAN_NAME).write_text(json.dumps(study, indent=1))
+    failures: list[str] = []
+    if not args.report_only:
+        todo = [j for j in jobs if read_result(j) is None]
+        print(
+            f"{len(jobs)} runs, {len(jobs) - len(todo)} already finished; {len(todo)} to train on {args.backend}"
+        )
+        progress = StudyProgress(jobs, {j.run_dir for j in jobs if j not in todo})
+        try:
+            for job, result, error in make_backend(args.backend, args.workers, args.address).run(
+                todo, progress.tick
+            ):
+                progress.done(job, result is not None)
+                if error:
+                    failures.append(f"{job.name}: {error}")
+                    progress.bar.write(f"FAILED {job.name}: {error}")
+        finally:
+            progress.close()
+    readme = write_report(out)
+    print(f"wrote {readme}")
+    for line in failures:
+        print(f"failed: {line}")
+    return 1 if failures else 0
