@@ -75,3 +75,36 @@ def test_bench_env_json(capsys: pytest.CaptureFixture) -> None:
     doc = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert set(doc["agent_steps_per_s"]) == {"1", "8"} and doc["peak_rss_mb"] > 0
     assert all(v > 0 for v in doc["agent_steps_per_s"].values())
+
+
+def test_eval_checkpoint_and_its_bundle_side_by_side(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    """A learner checkpoint and the bundle exported from it act the same: same table rows."""
+    pytest.importorskip("torch")
+    pytest.importorskip("onnxruntime")
+    from policy_export.export import export_checkpoint
+    from uavlds.learn.checkpoint import write_untrained_checkpoint
+
+    ckpt = write_untrained_checkpoint(tmp_path / "ck.pt", algo="maac")
+    export_checkpoint(ckpt, tmp_path / "bundle")
+    argv = [
+        "eval",
+        "--checkpoint",
+        str(ckpt),
+        "--bundle",
+        str(tmp_path / "bundle"),
+        "--episodes",
+        "2",
+        "--json",
+    ]
+    assert main([*argv, "--config", str(_short_config(tmp_path))]) == 0
+    doc = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    ck, bd = (doc["results"][k]["metrics"] for k in ("checkpoint:ck.pt", "bundle:bundle"))
+    for key in ("return_sum", "score", "boundary_collisions"):
+        assert ck[key]["mean"] == pytest.approx(bd[key]["mean"], abs=1e-3)
+
+
+def _short_config(tmp_path: Path) -> Path:
+    from uavlds.config import save_config
+
+    save_config(SHORT, tmp_path / "short.yaml")
+    return tmp_path / "short.yaml"
