@@ -73,6 +73,8 @@ class SafetyConfig:
     """Geofence = the world box (walls, ground, ceiling) shrunk by this margin; targets are clamped into it."""
     min_separation_u: float = 1.0
     """A move that brings the vehicle closer than this to a fresh peer becomes hover."""
+    separation_lookahead_s: float = 0.5
+    """The separation rule looks this far past the decision period (reaction and braking time)."""
     max_speed_u_per_s: float = 1.5
     """Commanded speed limit."""
     max_accel_u_per_s2: float = 4.0
@@ -161,7 +163,7 @@ def _validate(cfg: FlightlinkConfig) -> None:
     for name, value in positive.items():
         if not value > 0:
             raise FlightlinkConfigError(f"{name}: must be positive, got {value!r}")
-    for name in ("fence_margin_u", "min_separation_u", "keepout_margin_u"):
+    for name in ("fence_margin_u", "min_separation_u", "keepout_margin_u", "separation_lookahead_s"):
         if getattr(cfg.safety, name) < 0:
             raise FlightlinkConfigError(f"safety.{name}: must be >= 0, got {getattr(cfg.safety, name)!r}")
     if not 10.0 <= cfg.setpoints.rate_wall_hz <= 50.0:

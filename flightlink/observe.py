@@ -57,7 +57,10 @@ class Observed:
     peer_ages_s: dict[int, float]
     """Vehicle seconds since each heard peer's state arrived."""
     fresh_peers: np.ndarray
-    """(K, 3) positions of the peers younger than the timeout, u (for the separation rule)."""
+    """(K, 3) positions of the peers younger than the timeout, extrapolated to now with their
+    velocity, u (for the separation rule; the observation itself holds what they reported)."""
+    fresh_peer_vel: np.ndarray
+    """(K, 3) their velocities, u/s."""
     rays_from: str
     """"sensor" or "map"."""
     cargo: int
@@ -100,7 +103,9 @@ class Observer:
                     s.cargo,
                     True,
                 )
-                fresh.append(s.pos_enu_u)
+                fresh.append(
+                    (*(np.add(s.pos_enu_u, np.multiply(s.vel_enu_u_per_s, age))), *s.vel_enu_u_per_s)
+                )
         all_pos[me], all_vel[me], present[me] = pos, vel, True
         own = snap.payloads.get(me)
         cargo[me] = own.cargo if own is not None else 0
@@ -134,4 +139,5 @@ class Observer:
             self.world.box_visible_range_u,
             peer_present=present,
         )[me]
-        return Observed(obs, ages, np.array(fresh, np.float32).reshape(-1, 3), rays_from, int(cargo[me]))
+        fresh_arr = np.array(fresh, np.float32).reshape(-1, 6)
+        return Observed(obs, ages, fresh_arr[:, :3], fresh_arr[:, 3:], rays_from, int(cargo[me]))

@@ -7,8 +7,9 @@ order, each named in the returned interventions when it changed the move:
 ``geofence``   the target is clamped into the world box shrunk by a margin (walls, ground, ceiling);
 ``keepout``    a move that ends inside a building of the known map grown by a margin, deeper
                than the vehicle already is, becomes hover;
-``separation`` a move that ends closer than the minimum separation to a fresh peer, and closer
-               than it is now, becomes hover;
+``separation`` a move that brings the vehicle closer than the minimum separation to a fresh
+               peer at any time within the decision period plus a look-ahead (the reaction
+               and braking time; the peer extrapolated with its own velocity) becomes hover;
 ``speed``      the commanded speed is scaled down to the limit;
 ``accel``      the change from the previous command is limited (slew rate).
 
@@ -58,6 +59,14 @@ def penetration(p: np.ndarray, boxes: np.ndarray) -> np.ndarray:
     return np.minimum(p - boxes[:, :3], boxes[:, 3:] - p).min(axis=1)
 
 
+def closest_approach(rel_pos: np.ndarray, rel_vel: np.ndarray, duration_s: float) -> np.ndarray:
+    """Smallest distance over ``[0, duration_s]`` of ``rel_pos + rel_vel * t``: (K, 3), (K, 3) -> (K,)."""
+    speed2 = np.einsum("ij,ij->i", rel_vel, rel_vel)
+    t = np.where(speed2 > 0, -np.einsum("ij,ij->i", rel_pos, rel_vel) / np.maximum(speed2, 1e-12), 0.0)
+    t = np.clip(t, 0.0, duration_s)
+    return np.linalg.norm(rel_pos + rel_vel * t[:, None], axis=1)
+
+
 def check_move(
     pos: np.ndarray,
     vel: np.ndarray,
@@ -68,6 +77,7 @@ def check_move(
     buildings: np.ndarray,
     peers: np.ndarray,
     cfg: SafetyConfig,
+    peer_vel: np.ndarray | None = None,
 ) -> Checked:
     """Apply the rules to one move.
 
@@ -79,8 +89,9 @@ def check_move(
         horizon_s: how long the move is held (the decision period), s.
         fence: the geofence.
         buildings: (M, 6) building boxes of the known map, u (the margin is added here).
-        peers: (K, 3) positions of the *fresh* peers only, u.
+        peers: (K, 3) positions of the *fresh* peers only, now (extrapolated from their last state), u.
         cfg: limits and margins.
+        peer_vel: (K, 3) their velocities, u/s (None: assume they hold still).
     """
     pos = np.asarray(pos, dtype=np.float64)
     vel = np.asarray(vel, dtype=np.float64).copy()
@@ -108,9 +119,10 @@ def check_move(
 
     if len(peers) and np.any(vel != 0.0):
         peers = np.asarray(peers, dtype=np.float64)
-        d_now = np.linalg.norm(peers - pos, axis=1)
-        d_next = np.linalg.norm(peers - target, axis=1)
-        if np.any((d_next < cfg.min_separation_u) & (d_next < d_now)):
+        pv = np.zeros_like(peers) if peer_vel is None else np.asarray(peer_vel, np.float64)
+        d_now = np.linalg.norm(pos - peers, axis=1)
+        d_min = closest_approach(pos - peers, vel - pv, horizon_s + cfg.separation_lookahead_s)
+        if np.any((d_min < cfg.min_separation_u) & (d_min < d_now - 1e-9)):
             hit.append("separation")
             vel[:] = 0.0
 

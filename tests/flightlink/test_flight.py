@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import signal
+import time
 from pathlib import Path
 
 import numpy as np
@@ -109,3 +110,148 @@ def test_fleet_of_three_flies_a_bundle(tmp_path: Path, bundle3: Path) -> None:
     (run,) = fls[0].log_dir.iterdir()
     report = replay(run, bundle3)
     assert report.decisions >= 12 and report.differ == [] and report.max_logit_diff == 0.0
+
+
+def enu(ned: tuple[float, float, float], unit_m: float = 2.0) -> np.ndarray:
+    """Ground truth NED metres -> world ENU units (the vehicles' origin is the world origin)."""
+    return np.array((ned[1], ned[0], -ned[2])) / unit_m
+
+
+def wait_decisions(
+    f: Flightlink, n: int, since_seq: int, cond=lambda d: True, timeout: float = 30
+) -> list[dict]:
+    """Wait for ``n`` running decisions after ``since_seq`` that satisfy ``cond``; return them."""
+    got: list[dict] = []
+
+    def enough() -> bool:
+        nonlocal got
+        got = [d for d in f.decisions("running") if d["seq"] > since_seq and cond(d)]
+        return len(got) >= n
+
+    assert wait_for(enough, timeout, 0.02), f"only {len(got)} decisions: {f.proc.poll()} {f.decisions()[-1:]}"
+    return got
+
+
+def last_seq(f: Flightlink) -> int:
+    ds = f.decisions()
+    return ds[-1]["seq"] if ds else -1
+
+
+def test_moves_go_the_right_way_and_safety_rules_fire(tmp_path: Path, steer3: Path) -> None:
+    """One vehicle steered through every move (world-frame direction from ground truth), then
+    NaN logits, the ceiling geofence, a building keep-out, and finally its flightlink killed
+    mid-move: the vehicle's own velocity timeout stops it."""
+    world = StandInWorld("fb", 1)
+    world.spawn = {0: (0.0, 0.0, 5.0)}
+    vehicles = Vehicles(1, SPEEDUP)
+    f = Flightlink(steer3, vehicles.url(0), 0, "fb", tmp_path, world.zenoh_args(0))
+    obs = None
+    try:
+        assert wait_for(lambda: near(world.states.get(0), world.spawn[0], 0.3), 90), world.states
+        obs = Observer(vehicles.port(0))
+
+        def steer(action: float) -> None:
+            world.hubs = ((float(action), 0.0, 0.0), (0.0, 0.0, 0.0))
+
+        steer(0)
+        world.phase = "running"
+        wait_decisions(f, 2, -1)
+        axes = {1: (0, 1), 2: (0, -1), 3: (1, 1), 4: (1, -1), 5: (2, 1), 6: (2, -1)}
+        for action, (axis, sign) in axes.items():
+            seq = last_seq(f)
+            steer(action)
+            first = wait_decisions(f, 1, seq, lambda d, a=action: d["action"] == a)[0]
+            obs.pump(0.05)
+            p0 = enu(obs.ned)
+            wait_decisions(f, 4, first["seq"] - 1, lambda d, a=action: d["action"] == a)
+            obs.pump(0.05)
+            d = enu(obs.ned) - p0
+            assert d[axis] * sign > 0.4, (action, d)
+            assert np.all(np.abs(np.delete(d, axis)) < 0.5 * abs(d[axis])), (action, d)
+            assert first["overrides"] == [] or first["overrides"] == ["accel"], first["overrides"]
+
+        seq = last_seq(f)
+        steer(8.0)  # NaN logits -> hover
+        nan = wait_decisions(f, 3, seq, lambda d: "nan" in d["overrides"])
+        assert all(d["vel_enu"] == [0.0, 0.0, 0.0] for d in nan)
+
+        seq = last_seq(f)
+        steer(5)  # up, into the ceiling's geofence (10 u - 0.5 u margin)
+        wait_decisions(f, 3, seq, lambda d: "geofence" in d["overrides"], timeout=60)
+        obs.pump(0.5)
+        assert enu(obs.ned)[2] < 9.5 + 0.3
+
+        steer(0)
+        obs.pump(0.3)
+        x, y, z = enu(obs.ned)
+        world.buildings = ((x + 0.9, y - 0.5, 0.0, x + 1.9, y + 0.5, 9.9),)  # 0.4 u ahead after the margin
+        seq = last_seq(f)
+        steer(1)  # forward into the building
+        wait_decisions(f, 4, seq, lambda d: "keepout" in d["overrides"])
+        obs.pump(0.3)
+        assert enu(obs.ned)[0] < x + 0.4 + 0.15
+
+        world.buildings = ()
+        steer(4)  # right (-y), then kill flightlink mid-move
+        assert wait_for(lambda: (obs.pump(0.02), obs.vel[0] < -1.2)[1], 30), obs.vel
+        f.proc.kill()
+        f.proc.wait(10)
+        killed_ms = obs.link.telemetry.local_position.time_boot_ms
+        assert wait_for(lambda: (obs.pump(0.02), math.hypot(*obs.vel) < 0.2)[1], 30), obs.vel
+        stopped_s = (obs.link.telemetry.local_position.time_boot_ms - killed_ms) / 1000
+        assert 2.0 < stopped_s < 3.0 + 3.0, stopped_s  # GUID_TIMEOUT 3 s, then braking
+    finally:
+        if obs is not None:
+            obs.close()
+        f.close()
+        vehicles.close()
+        world.close()
+
+
+def test_separation_mode_taken_away_and_link_loss(tmp_path: Path, steer3: Path) -> None:
+    """Two vehicles sent at each other hover at the separation limit; a pilot's mode change
+    ends one flightlink, a frozen autopilot (no heartbeat) the other; both stop commanding."""
+    world = StandInWorld("fc", 2)
+    world.spawn = {0: (-1.5, 0.0, 4.0), 1: (1.5, 0.0, 4.0)}
+    vehicles = Vehicles(2, SPEEDUP)
+    fls = [Flightlink(steer3, vehicles.url(i), i, "fc", tmp_path, world.zenoh_args(i)) for i in range(2)]
+    obs: list[Observer] = []
+    try:
+        assert wait_for(lambda: all(near(world.states.get(i), world.spawn[i], 0.3) for i in range(2)), 90)
+        obs = [Observer(vehicles.port(i)) for i in range(2)]
+        world.hubs = ((1.0, 0.0, 0.0), (2.0, 0.0, 0.0))  # vehicle 0 forward (+x), vehicle 1 backward (-x)
+        world.phase = "running"
+        closest = math.inf
+        for _ in range(60):  # ~6 vehicle seconds of closing in
+            for o in obs:
+                o.pump(0.005)
+            closest = min(closest, float(np.linalg.norm(enu(obs[0].ned) - enu(obs[1].ned))))
+        for f in fls:
+            assert any("separation" in d["overrides"] for d in f.decisions("running")), f.decisions()[-3:]
+        assert closest > 0.6, closest  # limit 1.0 u, contact at 0.5 u (twice the UAV radius)
+
+        # a pilot takes vehicle 0 away (LOITER): its flightlink stops commanding and says so
+        from flightlink import mavlink_session as ms
+
+        ms.command(obs[0].link, ms.mavlink.MAV_CMD_DO_SET_MODE, ms.ARDUPILOT.set_mode_params(5))
+        code, _, err = fls[0].wait(30)
+        assert code == 3 and "left mode 4 (now 5): stopped commanding" in err, err
+        assert err.strip().count("\n") == 0 or "Traceback" not in err
+
+        # the autopilot freezes (no heartbeat, the socket stays open): link loss
+        vehicles.proc.send_signal(signal.SIGSTOP)
+        t0 = time.monotonic()
+        code, _, err = fls[1].wait(30)
+        assert code == 3 and "heartbeat lost" in err, err
+        assert time.monotonic() - t0 < 3.0 + 5.0
+        assert "Traceback" not in err
+        events = [r for r in fls[1].records() if r.get("kind") == "event"]
+        assert events[-1]["what"] == "LinkLost"
+    finally:
+        vehicles.proc.send_signal(signal.SIGCONT)
+        for o in obs:
+            o.close()
+        for f in fls:
+            f.close()
+        vehicles.close()
+        world.close()

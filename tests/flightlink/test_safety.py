@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from flightlink.config import SafetyConfig
-from flightlink.safety import Fence, check_move, penetration
+from flightlink.safety import Fence, check_move, closest_approach, penetration
 
 CFG = SafetyConfig(max_speed_u_per_s=1.5, max_accel_u_per_s2=4.0, min_separation_u=1.0, keepout_margin_u=0.5)
 FENCE = Fence.from_world(half_extent_u=6.5, ceiling_u=10.0, margin_u=0.5)
@@ -57,8 +57,27 @@ def test_separation_turns_a_closing_move_into_hover() -> None:
     np.testing.assert_allclose(out.vel, 0)
     opening = check((0, 0, 4), (-1, 0, 0), prev=(-1, 0, 0), peers=[(0.5, 0, 4)])  # too close but opening
     assert opening.interventions == ()
-    far = check((0, 0, 4), (1, 0, 0), prev=(1, 0, 0), peers=[(3, 0, 4)])
+    far = check((0, 0, 4), (1, 0, 0), prev=(1, 0, 0), peers=[(2.1, 0, 4)])  # 1 s ahead: 1.1 u left
     assert far.interventions == ()
+    passing = check((0, 0, 4), (1, 0, 0), prev=(1, 0, 0), peers=[(0.5, 1.5, 4)])  # closest 1.5 u, sideways
+    assert passing.interventions == ()
+
+
+def test_separation_looks_ahead_and_accounts_for_the_peer_moving() -> None:
+    """1.8 u apart head-on, both at 1 u/s: the move ends 0.8 u apart: hover. The same gap with
+    a peer that holds still closes to 1.8 - 1.0 (period + look-ahead) = 0.8 u: hover too; with
+    no look-ahead it ends 1.3 u apart and passes."""
+    peer, fwd = np.array([[1.8, 0, 4.0]]), np.array([1.0, 0, 0])
+    args = (np.array([0, 0, 4.0]), fwd, fwd, 0.5, 0.5, FENCE, NO_BUILDINGS, peer)
+    assert check_move(*args, CFG, np.array([[-1.0, 0, 0]])).interventions == ("separation",)
+    assert check_move(*args, CFG).interventions == ("separation",)
+    no_lookahead = SafetyConfig(separation_lookahead_s=0.0, min_separation_u=1.0)
+    assert check_move(*args, no_lookahead).interventions == ()
+
+
+def test_closest_approach() -> None:
+    d = closest_approach(np.array([[2.0, 0, 0], [2.0, 1, 0]]), np.array([[-1.0, 0, 0], [1.0, 0, 0]]), 1.0)
+    np.testing.assert_allclose(d, [1.0, np.sqrt(5)])
 
 
 def test_speed_limit_scales_the_command() -> None:
