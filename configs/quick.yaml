@@ -3,10 +3,10 @@
 train:
   total_steps: 40000
   n_envs: 4
-  steps_per_update: 100
+  steps_per_update: 50
   buffer_size: 100000
-  eval_every: 10000
-  eval_episodes: 4
+  eval_every: 4000
+  eval_episodes: 8
   checkpoint_every: 10000
 algo:
   batch_size: 256
@@ -20,3 +20,6 @@ world:
   max_big: 0
   episode_steps: 200
   spawn_xy_u: 2.0
+  box_spawn_height_u: 1.0      # boxes hang just above their hub: the travel reward leads to them
+  spawn_z_min_u: 1.5
+  spawn_z_max_u: 3.0

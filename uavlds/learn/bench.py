@@ -1,0 +1,140 @@
+"""``uavlds bench learn``: how fast a learner trains on this machine.
+
+* update rounds/s: one round = critic step, the N policies' step and the soft target update
+  on a batch of ``batch_size`` (1024 in configs/paper.yaml) joint transitions;
+* rollout env steps/s: the trainer's collection loop (batched ``act`` with sampling,
+  ``VectorEnv.step``, replay push) without updates;
+* seconds per 1000-step episode of the config's schedule, collection and updates apart;
+* FLOPs of one round (torch's FlopCounterMode: matmuls forward and backward) and the
+  fraction of this machine's measured matmul peak (bf16 or fp32, as the config computes).
+
+The replay is filled with random transitions of the right shapes: an update costs the same
+whatever the numbers.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from uavlds.learn.common.config import load_run_config
+
+DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "configs" / "paper.yaml"
+
+
+def matmul_peak_flops(dtype: torch.dtype, n: int = 2048, reps: int = 5) -> float:
+    """Best FLOP/s of an n x n x n matmul over ``reps`` runs (after a warm-up)."""
+    a, b = torch.randn(n, n, dtype=dtype), torch.randn(n, n, dtype=dtype)
+    a @ b
+    best = float("inf")
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        a @ b
+        best = min(best, time.perf_counter() - t0)
+    return 2 * n**3 / best
+
+
+def _fill(buffer, n: int, rng: np.random.Generator) -> None:
+    na, d = buffer.n_agents, buffer.obs_dim
+    for _ in range(0, n, 1000):
+        buffer.push(
+            rng.normal(size=(1000, na, d)).astype(np.float32),
+            rng.integers(0, 7, (1000, na)),
+            rng.normal(size=(1000, na)).astype(np.float32),
+            rng.normal(size=(1000, na, d)).astype(np.float32),
+            rng.random(1000) < 0.01,
+            np.zeros(1000, bool),
+        )
+
+
+def bench_updates(algo, buffer, rounds: int) -> tuple[float, float]:
+    """(seconds per round, FLOPs per round) of ``algo.update_step`` on sampled batches."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    batch_size = algo.cfg.batch_size
+    for _ in range(3):  # warm-up: allocator, oneDNN kernels
+        algo.update_step(buffer.sample(batch_size, algo.rng))
+    counter = FlopCounterMode(display=False)
+    with counter:
+        algo.update_step(buffer.sample(batch_size, algo.rng))
+    times = []
+    for _ in range(rounds):
+        t0 = time.perf_counter()
+        batch = buffer.sample(batch_size, algo.rng)
+        _, td_sq = algo.update_step(batch)
+        if buffer.priority is not None:
+            buffer.update_priorities(batch.index, td_sq)
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times)), float(counter.get_total_flops())
+
+
+def bench_rollout(algo, run, steps: int) -> float:
+    """Env steps per second of the trainer's collection loop (no updates)."""
+    from uavlds.env import VectorEnv
+
+    t = run.train
+    env = VectorEnv(t.n_envs, run.world, seed=0)
+    buffer = algo.make_buffer(max(steps, 1000), env.n_agents, env.obs_size)
+    obs = env.reset()
+    for _ in range(20):  # warm-up (JIT, allocator)
+        obs, *_ = env.step(algo.act(obs, explore=True))
+    iters = max(1, steps // t.n_envs)
+    t0 = time.perf_counter()
+    for _ in range(iters):
+        actions = algo.act(obs, explore=True)
+        next_obs, rew, term, trunc, info = env.step(actions)
+        buffer.push(obs, actions, rew, info["final_obs"], term, trunc)
+        obs = next_obs
+    return iters * t.n_envs / (time.perf_counter() - t0)
+
+
+def run_bench(args: argparse.Namespace) -> int:
+    import os
+
+    from uavlds.learn.registry import build
+
+    torch.set_num_threads(args.threads)
+    run = load_run_config(args.config or DEFAULT_CONFIG, args.algo)
+    world = run.world
+    from uavlds.layout import ObservationLayout
+
+    d = ObservationLayout(world.n_uavs).size
+    algo = build(run.algo, run.algo_cfg, world.n_uavs, d, 7, seed=0)
+    buffer = algo.make_buffer(20_000, world.n_uavs, d, run.train.buffer_obs_dtype)
+    _fill(buffer, 20_000, np.random.default_rng(0))
+    round_s, flops = bench_updates(algo, buffer, args.rounds)
+    rollout = bench_rollout(algo, run, steps=2000)
+    per_episode_rounds = world.episode_steps / run.train.steps_per_update * run.algo_cfg.num_updates
+    episode = {"collect": world.episode_steps / rollout, "update": per_episode_rounds * round_s}
+    dtype = torch.bfloat16 if getattr(run.algo_cfg, "precision", "fp32") == "bf16" else torch.float32
+    peak = matmul_peak_flops(dtype)
+    result = {
+        "updates_per_s": 1.0 / round_s,
+        "rollout_env_steps_per_s": rollout,
+        "episode_s": episode,
+        "flops_per_update": flops,
+        "peak_fraction": flops / round_s / peak,
+    }
+    load = os.getloadavg()[0]
+    print(
+        f"uavlds bench learn: {args.algo}, {world.n_uavs} UAVs, batch {run.algo_cfg.batch_size}, {args.threads} threads"
+    )
+    print(f"  machine load (1 min): {load:.2f} on {os.cpu_count()} CPUs: shared machines give noisy numbers")
+    print(f"  update round          {round_s * 1e3:8.1f} ms   ({result['updates_per_s']:.1f} rounds/s)")
+    print(f"  FLOPs per round       {flops / 1e9:8.2f} GFLOP ({flops / round_s / 1e9:.0f} GFLOP/s achieved)")
+    print(
+        f"  matmul peak ({str(dtype).split('.')[-1]})   {peak / 1e9:8.0f} GFLOP/s  -> {result['peak_fraction']:.0%} of peak"
+    )
+    print(f"  rollout               {rollout:8.0f} env steps/s ({run.train.n_envs} envs, act + step + push)")
+    print(
+        f"  1000-step episode     {episode['collect']:8.3f} s collect + {episode['update']:.3f} s update "
+        f"({per_episode_rounds:g} rounds) = {episode['collect'] + episode['update']:.3f} s"
+    )
+    if args.json:
+        print(json.dumps(result))
+    return 0

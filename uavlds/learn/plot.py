@@ -1,0 +1,96 @@
+"""Learning curves of training runs, grouped by configuration: mean and band over seeds.
+
+Like the paper's Fig. 5 and 6: one line per algorithm (runs that differ only in the seed
+form one group), the band spanning the seeds' minimum to maximum, x in env steps.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from uavlds.cli import UserError
+
+LABELS = {
+    "return_sum": "episode return (sum over UAVs)",
+    "return_per_agent": "episode return per UAV",
+    "score": "Score = N_small + 1.5 N_big",
+    "small_delivered": "small boxes delivered",
+    "big_delivered": "big boxes delivered",
+    "building_collisions": "building collisions",
+    "uav_collisions": "UAV-UAV collisions",
+}
+
+
+def _read_run(run: Path, source: str) -> tuple[dict, dict[str, np.ndarray]]:
+    cfg_file, data_file = run / "config.yaml", run / f"{source}.csv"
+    if not cfg_file.is_file() or not data_file.is_file():
+        raise UserError(f"{run}: not a training run (needs config.yaml and {source}.csv)")
+    cfg = yaml.safe_load(cfg_file.read_text())
+    with open(data_file) as f:
+        rows = list(csv.DictReader(f))
+    if not rows:
+        raise UserError(f"{data_file}: no rows yet")
+    cols = {k: np.array([float(r[k]) for r in rows]) for k in rows[0]}
+    return cfg, cols
+
+
+def _label(cfg: dict) -> str:
+    """The algorithm's name, plus the settings where it differs from its preset (ablations)."""
+    from uavlds.learn.registry import algo_config
+
+    name = cfg["algo_name"]
+    preset = dataclasses.asdict(algo_config(name))
+    diff = [f"{k}={v}" for k, v in cfg["algo"].items() if preset.get(k) != v]
+    return f"{name} ({', '.join(diff)})" if diff else name
+
+
+def _smooth(y: np.ndarray, window: int) -> np.ndarray:
+    if window <= 1 or len(y) < 2:
+        return y
+    kernel = np.ones(min(window, len(y)))
+    return np.convolve(y, kernel, "same") / np.convolve(np.ones_like(y), kernel, "same")
+
+
+def plot_runs(runs: list[str], out: str, metrics: list[str], source: str = "eval", smooth: int = 1) -> None:
+    """Write a PNG with one panel per metric and one line (mean, min-max band) per group."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    groups: dict[str, list[dict[str, np.ndarray]]] = {}
+    labels: dict[str, str] = {}
+    for run in runs:
+        cfg, cols = _read_run(Path(run), source)
+        key = json.dumps({k: cfg[k] for k in ("algo_name", "algo", "world", "train")}, sort_keys=True)
+        groups.setdefault(key, []).append(cols)
+        labels[key] = _label(cfg)
+    for m in metrics:
+        for seeds in groups.values():
+            if m not in seeds[0]:
+                raise UserError(f"{m}: no such column (have: {', '.join(seeds[0])})")
+    fig, axes = plt.subplots(1, len(metrics), figsize=(5.2 * len(metrics), 4.0), squeeze=False)
+    for ax, m in zip(axes[0], metrics):
+        for key, seeds in groups.items():
+            # common x: the steps every seed has reached; each seed interpolated onto it
+            end = min(s["env_step"][-1] for s in seeds)
+            x = np.unique(np.concatenate([s["env_step"][s["env_step"] <= end] for s in seeds]))
+            ys = np.stack([_smooth(np.interp(x, s["env_step"], s[m]), smooth) for s in seeds])
+            line = ax.plot(x, ys.mean(0), label=f"{labels[key]} ({len(seeds)} seed{'s' * (len(seeds) > 1)})")
+            if len(seeds) > 1:
+                ax.fill_between(x, ys.min(0), ys.max(0), color=line[0].get_color(), alpha=0.2, linewidth=0)
+        ax.set_xlabel("env steps")
+        ax.set_ylabel(LABELS.get(m, m))
+        ax.grid(alpha=0.3)
+    axes[0][0].legend(fontsize=8)
+    kind = "greedy evaluation episodes" if source == "eval" else "training episodes"
+    fig.suptitle(f"Learning curves ({kind}; line: mean over seeds, band: min-max)", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
