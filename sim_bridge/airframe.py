@@ -47,6 +47,8 @@ ROTOR_MAX_THRUST_N = 7.5
 ROTOR_TORQUE_COEFF_M = 0.016
 SKID_HEIGHT_M = 0.12
 """Height of the centre of gravity above the skids."""
+SKID_STATIC_COMPRESSION_M = MASS_KG * G / (4 * 1500.0)
+"""How far the four skid springs (1500 N/m each, see the model) give under the vehicle's weight."""
 
 # WGS84, for the flat-earth mapping between geodetic coordinates and local NED.
 _WGS84_A = 6378137.0
@@ -164,7 +166,7 @@ class Airframe:
         fdm["ic/lat-geod-deg"] = lat
         fdm["ic/long-gc-deg"] = lon
         fdm["ic/terrain-elevation-ft"] = origin.alt_m / FT
-        fdm["ic/h-agl-ft"] = SKID_HEIGHT_M / FT
+        fdm["ic/h-agl-ft"] = (SKID_HEIGHT_M - SKID_STATIC_COMPRESSION_M) / FT  # resting on its skids
         fdm["ic/psi-true-deg"] = math.degrees(yaw_rad)
         if not fdm.run_ic():
             raise RuntimeError("JSBSim run_ic failed")

@@ -149,6 +149,96 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--duration", type=float, default=None, help="stop after this many vehicle seconds")
     p.set_defaults(func=_vehicles)
 
+    p = sub.add_parser(
+        "sitl",
+        help="launch ArduPilot / PX4 SITL instances (you provide the binaries)",
+        description=(
+            "Start N real SITL instances as children (own working dir each, home at the world origin, "
+            "sysid i + 1, parameters for unattended GUIDED / OFFBOARD flight) and stay their parent. "
+            "ArduPilot: MAVLink on TCP 5760 + 10 i, and by default our JSBSim airframe as its physics "
+            "over the JSON backend on UDP 9002 + 10 i. PX4: PX4's SIH quadrotor, offboard MAVLink on "
+            "UDP 14540 + i. Without a binary, says how to build one."
+        ),
+    )
+    p.add_argument("--autopilot", choices=("ardupilot", "px4"), required=True)
+    p.add_argument("--binary", help="arducopter or px4 executable (default: looked up on PATH)")
+    p.add_argument("--n", type=int, default=5, help="number of instances (default 5)")
+    p.add_argument(
+        "--physics",
+        choices=("jsbsim", "builtin"),
+        default="jsbsim",
+        help="ArduPilot: our JSBSim airframe over the JSON backend (default) or SITL's own quad model",
+    )
+    p.add_argument("--world", metavar="FILE", help="world config YAML (unit_m, map) for start positions")
+    p.add_argument("--workdir", help="root of the per-instance working directories (default: a temp dir)")
+    p.set_defaults(func=_sitl)
+
+
+def _sitl(args: argparse.Namespace) -> int:
+    import tempfile
+    from pathlib import Path
+
+    import numpy as np
+
+    from sim_bridge.airframe import GeoOrigin
+    from sim_bridge.sitl import (
+        JsonBackend,
+        Launcher,
+        ardupilot_instances,
+        find_binary,
+        px4_instances,
+        serve_backends,
+    )
+    from sim_bridge.vehicles import enu_u_to_ned_m, ground_positions
+    from uavlds.config import WorldConfig, load_config
+
+    if args.n < 1:
+        raise UserError(f"--n: need at least one instance, got {args.n}")
+    binary = find_binary(args.autopilot, args.binary)
+    world = load_config(args.world) if args.world else WorldConfig()
+    origin = GeoOrigin()
+    workroot = Path(args.workdir) if args.workdir else Path(tempfile.mkdtemp(prefix="uavlds-sitl-"))
+    backends: list[JsonBackend] = []
+    if args.autopilot == "ardupilot":
+        json_host = "127.0.0.1" if args.physics == "jsbsim" else None
+        instances = ardupilot_instances(binary, args.n, workroot, origin, json_host)
+        if json_host:
+            starts = ground_positions(args.n, np.zeros((0, 6)), world)
+            for inst, start in zip(instances, starts):
+                backends.append(JsonBackend(origin, enu_u_to_ned_m(start, world.unit_m), inst.json_port))
+    else:
+        instances = px4_instances(binary, args.n, workroot, origin)
+    launcher = Launcher(instances)
+    stop = install_stop_handlers()
+    launcher.start()
+    try:
+        print(
+            f"sim-bridge: {args.n} {args.autopilot} SITL instances from {binary}, working dirs under {workroot}"
+        )
+        for inst in instances:
+            extra = f"  JSON physics on udp:{inst.json_port}" if inst.json_port else ""
+            print(f"  instance {inst.index}: sysid {inst.index + 1}  {inst.mavlink}{extra}")
+        if args.autopilot == "ardupilot":
+            print(
+                "sim-bridge: warning: ArduPilot SITL binds its TCP ports on ALL interfaces; "
+                "firewall them on a shared network. The simulation starts when a client connects."
+            )
+        sys.stdout.flush()
+
+        def should_stop() -> bool:
+            if not all(launcher.alive()):
+                dead = [i for i, a in enumerate(launcher.alive()) if not a]
+                print(f"sim-bridge: SITL instance(s) {dead} exited; see sitl.log in their working dirs")
+                return True
+            return stop[0]
+
+        serve_backends(backends, should_stop)
+    finally:
+        launcher.stop()
+        for b in backends:
+            b.close()
+    return 0
+
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
