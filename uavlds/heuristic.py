@@ -5,18 +5,18 @@ decides every UAV's move each step, in numba over all worlds at once:
 
 1. **Assignment, greedy**: the waiting small box needs one free UAV, the waiting big box
    two (one once a UAV holds it alone); free UAVs take the nearest open slot, closest pair
-   first. A lone big-box holder backs off 1 u from the box so that its partner can reach it.
-   Free UAVs without a slot park beside the small hub.
+   first. A lone big-box holder backs off 1.5 u from the box so that its partner can reach
+   it. Free UAVs without a slot park beside the small hub.
 2. **Flight**: each UAV cruises at its own altitude layer, above every building
    (``building_height_max_u + 1`` and up, 0.7 u apart), so horizontal legs never meet a
-   building or a peer's horizontal leg: climb or descend to the layer, fly the longer
-   horizontal axis first, then descend (holders aim below ``min_hold_alt_u`` so that the
-   clamp puts the box on the pad). A lifted pair flies at the lower member's layer, 1 u apart
-   along an axis whose neighbour cells at the pad are free of buildings, so that the box at
-   the midpoint lands on the pad.
-3. **Avoidance**: in index order, a UAV whose move would end within ``2 r + 0.3`` of a peer
-   (a lower index's planned position, a higher index's current one) tries stay, up, down and
-   the sideways moves instead.
+   building or a peer's horizontal leg: climb or descend to the layer (also before any leg
+   that starts below the building tops), fly the longer horizontal axis first, then descend
+   (holders aim below ``min_hold_alt_u`` so that the clamp puts the box on the pad). A lifted
+   pair flies at the lower member's layer and hovers either side of the pad (see
+   :func:`_pair_goal`), so that the box at the midpoint lands on it.
+3. **Avoidance**: in index order, a move that would end within ``2 r + 0.15`` of a peer while
+   closing in (one-step prediction with the env's own kinematics) is replaced by the first
+   clear move from a rotating start, else stay.
 """
 
 from __future__ import annotations
@@ -30,10 +30,13 @@ from uavlds.world import World
 _njit = numba.njit(cache=True, nogil=True)
 
 _TOL = 0.25
-"""Per-axis distance within which a UAV counts as at its goal (a move covers about 0.45 u)."""
+"""Per-axis distance within which a UAV counts as at its goal (a move covers 0.3-0.5 u)."""
 _LAYER_GAP = 0.7
+"""Vertical gap between the cruise layers of consecutive UAVs."""
 _CLEARANCE = 0.15
+"""Margin over the contact distance 2 r that avoidance keeps."""
 _HOLD_OFFSET = 1.5
+"""How far a lone big-box holder backs off from the box."""
 _PAIR_OFFSET = 0.6
 _CORNER_OFFSET = 0.5
 _LAYER_FIRST = 1.0
@@ -85,18 +88,14 @@ def _pair_goal(goal, pad, i, j, pos, buildings, p):
 
 
 @_njit
-def _move(dx, dy, dz, horizontal_first, tol):
-    """Action index towards (dx, dy, dz): the larger horizontal axis, or vertical."""
-    if horizontal_first and max(abs(dx), abs(dy)) > tol:
+def _move(dx, dy, dz, tol):
+    """Action index towards (dx, dy, dz): the larger horizontal axis first, then vertical."""
+    if max(abs(dx), abs(dy)) > tol:
         if abs(dx) >= abs(dy):
             return 1 if dx > 0 else 2
         return 3 if dy > 0 else 4
     if abs(dz) > tol:
         return 5 if dz > 0 else 6
-    if max(abs(dx), abs(dy)) > tol:
-        if abs(dx) >= abs(dy):
-            return 1 if dx > 0 else 2
-        return 3 if dy > 0 else 4
     return 0
 
 
@@ -228,7 +227,7 @@ def _heuristic_kernel(
             if far and abs(layer_of[i] - pos[e, i, 2]) > _TOL:
                 a = 5 if layer_of[i] > pos[e, i, 2] else 6
             else:
-                a = _move(dx, dy, goal[i, 2] - pos[e, i, 2], True, _TOL)
+                a = _move(dx, dy, goal[i, 2] - pos[e, i, 2], _TOL)
             # Avoidance: the planned move, else the first clear one from a rotating start (so that
             # two UAVs that block each other do not wait forever), else stay.
             start = (steps[e] + i) % 6

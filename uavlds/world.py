@@ -901,11 +901,18 @@ class World:
 
 
 __all__ = [
+    "BOX_DELIVERED",
+    "BOX_HELD",
+    "BOX_SUPPLY",
+    "BOX_WAITING",
     "EVENTS",
+    "HIT_BOUNDARY",
+    "HIT_BUILDING",
+    "HIT_NONE",
+    "HIT_UAV",
     "REWARD_TERMS",
+    "Params",
     "StepResult",
     "World",
     "WorldState",
-    "CARGO_BIG",
-    "CARGO_SMALL",
 ]
