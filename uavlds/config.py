@@ -122,6 +122,13 @@ class WorldConfig:
         """Cells on the ground."""
         return self.map_size * self.map_size
 
+    def spawn_capacity(self) -> int:
+        """UAVs that can spawn clear of each other: a quarter of a 2 r lattice over the spawn box."""
+        step = 2.0 * self.uav_radius_u
+        across = int(2.0 * self.spawn_xy_u / step) + 1
+        up = int((self.spawn_z_max_u - self.spawn_z_min_u) / step) + 1
+        return max(2, across * across * up // 4)
+
     def validate(self) -> None:
         """Raise :class:`ConfigError` naming the first invalid field."""
         positive_ints = ("n_uavs", "map_size", "episode_steps")
@@ -167,6 +174,17 @@ class WorldConfig:
         if self.min_hold_alt_u - self.tether_u < 0:
             raise ConfigError(
                 "min_hold_alt_u: a held box would hang below the ground (min_hold_alt_u < tether_u)"
+            )
+        if self.deliver_height_u < self.min_hold_alt_u - self.tether_u:
+            raise ConfigError(
+                f"deliver_height_u: {self.deliver_height_u} is below the lowest a held box can get "
+                f"(min_hold_alt_u - tether_u = {self.min_hold_alt_u - self.tether_u}): no box could be delivered"
+            )
+        fit = self.spawn_capacity()
+        if self.n_uavs > fit:
+            raise ConfigError(
+                f"n_uavs: {self.n_uavs} UAVs of radius {self.uav_radius_u} do not fit in the spawn box "
+                f"(at most {fit}; widen spawn_xy_u or spawn_z_min_u..spawn_z_max_u)"
             )
         if self.max_small + self.max_big == 0:
             raise ConfigError("max_small/max_big: an episode needs at least one box")

@@ -33,6 +33,8 @@ def test_fields_under_world_key_and_ints_for_floats(tmp_path: Path) -> None:
         ("rewards:\n  colision: -10", "rewards.colision"),
         ("rewards:\n  collision: big", "rewards.collision"),
         ("building_height_max_u: 20", "building_height"),
+        ("n_uavs: 500", "n_uavs: 500 UAVs"),
+        ("deliver_height_u: 0.2", "deliver_height_u"),
     ],
 )
 def test_bad_values_name_the_field(tmp_path: Path, text: str, field: str) -> None:
