@@ -23,6 +23,10 @@ from uavlds.world import BOX_DELIVERED, World
 
 log = logging.getLogger(__name__)
 
+_LEGEND = (
+    "UAV: ▲ free, ● small box, ◆ big box; pads: ○ small, □ big (filled once delivered); "
+    "hubs: B big, S small; grey: buildings (top in u); red lines: big-box tethers"
+)
 _COLORS = (
     "tab:blue",
     "tab:orange",
@@ -245,7 +249,7 @@ def render_episode(
         anim.save(out, writer=PillowWriter(fps=fps))
     else:
         _draw(top, side, rec, t_end, tethers_every=10)
-        fig.suptitle(_summary(rec, t_end), fontsize=10)
+        fig.suptitle(f"{_summary(rec, t_end)}\n{_LEGEND}", fontsize=10)
         fig.tight_layout()
         fig.savefig(out, dpi=110)
     plt.close(fig)
