@@ -123,32 +123,38 @@ def _render(args: argparse.Namespace) -> int:
 
 
 def _bench(args: argparse.Namespace) -> int:
-    """Agent-steps per second with pre-drawn random actions, one thread, at each batch size."""
+    """Agent-steps per second with pre-drawn random actions, one thread, at each batch size.
+
+    The run at each size is cut into windows of at least 0.1 s; the table shows the median and
+    the best window, the JSON the best (the least disturbed by other jobs on a shared machine).
+    """
     import numpy as np
 
     from uavlds.env import VectorEnv
 
     os.environ.setdefault("NUMBA_NUM_THREADS", "1")
-    rates: dict[str, float] = {}
-    print(f"{'n_envs':>8}  {'agent-steps/s':>14}  {'steps':>7}")
+    best: dict[str, float] = {}
+    print(f"{'n_envs':>8}  {'median agent-steps/s':>21}  {'best':>12}  {'steps':>7}")
     for n_envs in args.n_envs:
         env = VectorEnv(n_envs, seed=0)
         n = env.n_agents
         table_len = max(2, min(256, 2_000_000 // (n_envs * n)))
         actions = np.random.default_rng(0).integers(0, 7, size=(table_len, n_envs, n), dtype=np.int64)
         env.step(actions[0])  # compile / warm caches
-        steps = 0
-        t0 = time.perf_counter()
-        while time.perf_counter() - t0 < args.seconds:
-            for k in range(min(table_len, 64)):
+        rates, steps = [], 0
+        t_start = time.perf_counter()
+        while time.perf_counter() - t_start < args.seconds or not rates:
+            t0, k = time.perf_counter(), 0
+            while time.perf_counter() - t0 < 0.1:
                 env.step(actions[(steps + k) % table_len])
-            steps += min(table_len, 64)
-        rate = steps * n_envs * n / (time.perf_counter() - t0)
-        rates[str(n_envs)] = rate
-        print(f"{n_envs:>8}  {rate:>14,.0f}  {steps:>7}")
+                k += 1
+            rates.append(k * n_envs * n / (time.perf_counter() - t0))
+            steps += k
+        best[str(n_envs)] = max(rates)
+        print(f"{n_envs:>8}  {float(np.median(rates)):>21,.0f}  {max(rates):>12,.0f}  {steps:>7}")
         del env, actions
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     print(f"peak RSS {peak:.0f} MB; load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
     if args.json:
-        print(json.dumps({"agent_steps_per_s": rates, "peak_rss_mb": round(peak, 1)}))
+        print(json.dumps({"agent_steps_per_s": best, "peak_rss_mb": round(peak, 1)}))
     return 0

@@ -125,3 +125,16 @@ def test_size_follows_the_layout(n: int) -> None:
         15.0,
     )
     assert o.shape == (n, ObservationLayout(n).size) == (n, 36 + 7 * (n - 1) + 20)
+
+
+def test_shared_modules_import_without_numba_gymnasium_or_torch() -> None:
+    """flightlink imports these and must start fast: numba only on a kernel's first call."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, uavlds.config, uavlds.layout, uavlds.observation, uavlds.geometry, uavlds.wire\n"
+        "heavy = [m for m in ('numba', 'gymnasium', 'pettingzoo', 'torch') if m in sys.modules]\n"
+        "assert not heavy, heavy\n"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True)

@@ -64,7 +64,7 @@ from uavlds.world import EVENTS, REWARD_TERMS, World
 class UAVLDSLogisticsEnv(ParallelEnv):
     """The UAV-LDS logistics env (see the module docstring)."""
 
-    metadata = {"name": "uavlds_logistics_v0", "render_modes": ["rgb_array"], "render_fps": 4}
+    metadata = {"name": "uavlds_logistics_v0", "render_modes": ["rgb_array"], "render_fps": 2}
 
     def __init__(
         self, config: WorldConfig | str | Path | None = None, render_mode: str | None = None
