@@ -173,6 +173,31 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--workdir", help="root of the per-instance working directories (default: a temp dir)")
     p.set_defaults(func=_sitl)
 
+    p = sub.add_parser(
+        "world",
+        help="world server: uavlds cargo rules and collisions on the vehicles' true positions, over Zenoh",
+        description=(
+            "Run the uavlds rules (attach, deliver, drop, collisions) on true vehicle positions and "
+            "publish a WorldSnapshot on uavlds/<fleet>/world/state every step, with the episode phase "
+            "(staging: fly to the spawn points; running; done) and the spawn positions. Positions come "
+            "from JSBSim vehicles run in this process (--source fleet, the vehicles' options apply) or "
+            "from the LOCAL_POSITION_NED telemetry of vehicles elsewhere (--source mavlink --connect URL "
+            "per vehicle). Prints the metric table after each episode."
+        ),
+    )
+    p.add_argument("--source", choices=("fleet", "mavlink"), default="fleet")
+    p.add_argument(
+        "--connect", nargs="+", metavar="URL", help="--source mavlink: tcp:127.0.0.1:5760 ... per vehicle"
+    )
+    p.add_argument("--fleet", default="sim", help="fleet name in the Zenoh keys (default 'sim')")
+    p.add_argument(
+        "--zenoh-listen", nargs="*", default=["tcp/127.0.0.1:7447"], help="Zenoh endpoints to listen on"
+    )
+    p.add_argument("--zenoh-connect", nargs="*", default=[], help="Zenoh endpoints to connect to")
+    p.add_argument("--episodes", type=int, default=1, help="episodes to run (default 1)")
+    add_fleet_arguments(p)
+    p.set_defaults(func=_world)
+
 
 def _sitl(args: argparse.Namespace) -> int:
     import tempfile
@@ -237,6 +262,66 @@ def _sitl(args: argparse.Namespace) -> int:
         launcher.stop()
         for b in backends:
             b.close()
+    return 0
+
+
+def _world(args: argparse.Namespace) -> int:
+    from sim_bridge.world_server import (
+        TelemetryPositions,
+        WorldServer,
+        run_with_fleet,
+        run_with_telemetry,
+        zenoh_session,
+    )
+    from uavlds import wire
+    from uavlds.config import WorldConfig, load_config
+
+    world = load_config(args.world) if args.world else WorldConfig()
+    if args.source == "fleet" and args.n != world.n_uavs:
+        raise UserError(f"--n {args.n}: the world has n_uavs = {world.n_uavs}; pass --n {world.n_uavs}")
+    if args.source == "mavlink" and len(args.connect or []) != world.n_uavs:
+        raise UserError(
+            f"--connect: give one MAVLink URL per vehicle ({world.n_uavs}), got {len(args.connect or [])}"
+        )
+    session = zenoh_session(args.zenoh_listen, args.zenoh_connect)
+    key = wire.world_state_key(args.fleet)
+    publisher = session.declare_publisher(key)
+    stop = install_stop_handlers()
+    fleet = None
+    server = WorldServer(
+        world,
+        episodes=args.episodes,
+        seed=args.seed,
+        publish=publisher.put,
+        on_episode=lambda b: fleet.set_buildings(b) if fleet is not None else None,
+        report=lambda table: print(f"\nepisode finished:\n{table}\n", flush=True),
+        name=args.source,
+    )
+    print(
+        f"sim-bridge world: fleet {args.fleet!r}, publishing {key} on {args.zenoh_listen or args.zenoh_connect}"
+    )
+    try:
+        if args.source == "fleet":
+            fleet = fleet_from_args(args, buildings=server.world.buildings[0])
+            for v in fleet.vehicles:
+                print(f"  vehicle {v.index}: sysid {v.sysid}  tcp:{args.bind}:{v.port}")
+            sys.stdout.flush()
+            with fleet:
+                run_with_fleet(fleet, server, lambda: stop[0])
+        else:
+            source = TelemetryPositions(args.connect, world.unit_m)
+            try:
+                run_with_telemetry(source, server, lambda: stop[0])
+            finally:
+                source.close()
+    finally:
+        publisher.undeclare()
+        session.close()
+    done = server.result()
+    if done.n_episodes:
+        from uavlds.evaluation import format_table
+
+        print(format_table({args.source: done}))
     return 0
 
 

@@ -131,11 +131,20 @@ RAY_ORIENTATIONS = (
     M.MAV_SENSOR_ROTATION_YAW_135,  # ray 7: south-east
     M.MAV_SENSOR_ROTATION_PITCH_270,  # ray 8: down
 )
-"""DISTANCE_SENSOR orientation of each observation ray (uavlds.layout.RAY_DIRECTIONS, ENU).
+"""DISTANCE_SENSOR orientation of each observation ray (uavlds.layout.RAY_DIRECTIONS, ENU) at yaw 0.
 
-The rays are world-aligned: orientation k is the rotation from a vehicle facing north (yaw 0),
-whatever the vehicle's actual yaw. Our vehicles take off facing north and GUIDED holds that yaw
-when the client ignores yaw, so then it is also the body-frame meaning. ``id`` = ray index."""
+The rays are world-aligned (as the policy's are). MAV_SENSOR_ROTATION is relative to the
+vehicle's nose, so each ray is labelled with the rotation nearest to its direction seen from
+the nose (:func:`ray_orientation`): exact while the yaw is a multiple of 45 degrees, as for our
+vehicles, which take off facing north and hold that yaw. ``id`` = ray index."""
+
+
+def ray_orientation(k: int, yaw_rad: float) -> int:
+    """MAV_SENSOR_ROTATION of world ray ``k`` for a vehicle heading ``yaw_rad`` (clockwise from north)."""
+    if k == len(RAY_ORIENTATIONS) - 1:
+        return M.MAV_SENSOR_ROTATION_PITCH_270
+    heading_deg = 90.0 - 45.0 * k  # ray k is 45 k degrees counter-clockwise from east
+    return round((heading_deg - math.degrees(yaw_rad)) / 45.0) % 8  # NONE=0, YAW_45=1, ... YAW_315=7
 
 
 def default_params(index: int) -> dict[str, float]:
@@ -908,6 +917,7 @@ def _send_distance_sensors(v: MavlinkVehicle) -> None:
     if dists is None:
         return
     max_cm = int(v.ray_max_m * 100)
+    yaw = v.airframe.state.euler_rad[2]
     for k, d in enumerate(dists):
         v.send(
             v._tx.distance_sensor_encode(
@@ -917,7 +927,7 @@ def _send_distance_sensors(v: MavlinkVehicle) -> None:
                 int(round(d * 100)),
                 M.MAV_DISTANCE_SENSOR_LASER,
                 k,
-                RAY_ORIENTATIONS[k],
+                ray_orientation(k, yaw),
                 0,
             )
         )

@@ -394,3 +394,13 @@ def test_client_reads_timestamps_in_vehicle_time(make_fleet, client_factory):
     b = c.wait("ATTITUDE", lambda m: m.time_boot_ms > a.time_boot_ms + 10000)
     assert time.monotonic() - w0 < 5.0  # 10 vehicle seconds took well under 10 wall seconds
     assert b.time_boot_ms > a.time_boot_ms
+
+
+def test_ray_orientation_is_nose_relative():
+    from sim_bridge.mavlink_vehicle import ray_orientation
+
+    assert [ray_orientation(k, 0.0) for k in range(9)] == list(RAY_ORIENTATIONS)
+    # facing east, the east ray (0) is straight ahead and the north ray (2) is to the left (270)
+    assert ray_orientation(0, math.pi / 2) == M.MAV_SENSOR_ROTATION_NONE
+    assert ray_orientation(2, math.pi / 2) == M.MAV_SENSOR_ROTATION_YAW_270
+    assert ray_orientation(8, 1.0) == M.MAV_SENSOR_ROTATION_PITCH_270

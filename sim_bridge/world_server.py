@@ -1,0 +1,299 @@
+"""The world server: uavlds's cargo rules and collision counting on real vehicles' true positions.
+
+:class:`WorldServer` owns one :class:`uavlds.world.World` (the rules live there, once) and an
+episode lifecycle for vehicles that fly for real:
+
+- ``staging``: the episode's world is drawn (episode k from ``SeedSequence([seed, k])``, the
+  seeds of ``uavlds eval``, so the kinematic and the simulated runs meet the same worlds); the
+  vehicles fly to their ``spawn`` positions (flightlink does that on this phase); no rule runs.
+  The episode starts once every vehicle is within ``staging_tol_u`` of its spawn point.
+- ``running``: every ``dt_s`` of vehicle time the rules run on the true positions
+  (``World.step_positions``): rewards, attach, deliver, drop, collisions.
+- ``done``: every box shipped or the step limit reached; the metric table is printed
+  (``uavlds.evaluation.format_table``), the vehicles hold, and after ``done_hold_s`` the next
+  episode stages, until ``episodes`` have run.
+
+Every update publishes a :class:`uavlds.wire.WorldSnapshot` on ``uavlds/<fleet>/world/state``
+(Zenoh, peer mode, explicit ``tcp/127.0.0.1`` endpoints, multicast and gossip scouting off).
+Vehicle id i = UAV index i = MAVLink sysid i + 1 = flightlink ``--vehicle i``.
+
+Where the true positions come from (``sim-bridge world --source``):
+
+- ``fleet``: JSBSim vehicles in this process (``--n``; their MAVLink ports as for
+  ``sim-bridge vehicles``), read directly each step; buildings of every episode are handed to
+  the vehicles' DISTANCE_SENSOR rays;
+- ``mavlink``: LOCAL_POSITION_NED telemetry of vehicles elsewhere (SITL, or a separate
+  ``sim-bridge vehicles``), one extra MAVLink client per vehicle (``--connect``), on the
+  vehicles' clock (``time_boot_ms``).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from uavlds import wire
+from uavlds.config import WorldConfig
+from uavlds.evaluation import METRICS, EvalResult, episode_seeds, format_table
+from uavlds.world import EVENTS, World
+
+log = logging.getLogger(__name__)
+
+_EVENT = {name: k for k, name in enumerate(EVENTS)}
+
+
+def zenoh_session(listen: Sequence[str] = (), connect: Sequence[str] = ()) -> Any:
+    """A Zenoh peer session on explicit endpoints (e.g. ``tcp/127.0.0.1:7447``), scouting off."""
+    import zenoh
+
+    conf = zenoh.Config()
+    for key, value in (
+        ("mode", "peer"),
+        ("listen/endpoints", list(listen)),
+        ("connect/endpoints", list(connect)),
+        ("scouting/multicast/enabled", False),
+        ("scouting/gossip/enabled", False),
+    ):
+        conf.insert_json5(key, json.dumps(value))
+    try:
+        return zenoh.open(conf)
+    except Exception as exc:  # zenoh.ZError: port taken, bad endpoint
+        raise WorldServerError(f"zenoh: cannot open a session (listen {list(listen)}): {exc}") from None
+
+
+class WorldServerError(Exception):
+    """The world server cannot run as asked."""
+
+    user_error = True
+
+
+@dataclass
+class _Episode:
+    """Sums over one running episode."""
+
+    returns: np.ndarray
+    events: np.ndarray
+    wall_start: float = field(default_factory=time.perf_counter)
+
+
+class WorldServer:
+    """Rules on externally given true positions, with the staging/running/done lifecycle.
+
+    ``publish(payload: bytes)`` gets every snapshot (None: nothing is published);
+    ``on_episode(buildings (M, 6))`` is called when an episode's world is drawn (to update
+    ray casting elsewhere); ``report(text)`` gets the metric table after each episode.
+    """
+
+    def __init__(
+        self,
+        config: WorldConfig,
+        episodes: int = 1,
+        seed: int = 0,
+        publish: Callable[[bytes], None] | None = None,
+        on_episode: Callable[[np.ndarray], None] | None = None,
+        report: Callable[[str], None] | None = None,
+        staging_tol_u: float = 0.3,
+        done_hold_s: float = 5.0,
+        name: str = "jsbsim",
+    ) -> None:
+        self.config = config
+        self.n = config.n_uavs
+        self.episodes = episodes
+        self.seeds = episode_seeds(seed, episodes)
+        self.seed = seed
+        self.publish = publish
+        self.on_episode = on_episode
+        self.report = report
+        self.staging_tol_u = staging_tol_u
+        self.done_hold_s = done_hold_s
+        self.name = name
+        self.world = World(config, n_envs=1, seed=int(self.seeds[0]))
+        self.episode = -1
+        self.phase = "staging"
+        self.finished = False
+        self.next_step_s: float | None = None
+        self.done_at_s = 0.0
+        self.metrics: dict[str, np.ndarray] = {k: np.full(episodes, np.nan) for k, _ in METRICS}
+        self._ep: _Episode | None = None
+        self.last_snapshot: wire.WorldSnapshot | None = None
+        self._published_key: tuple | None = None
+        self._next_publish_s = 0.0
+        self._begin_episode()
+
+    def _begin_episode(self) -> None:
+        self.episode += 1
+        self.world.reset_rows(np.array([0], np.int64), self.seeds[self.episode : self.episode + 1])
+        self.phase = "staging"
+        self.next_step_s = None
+        log.info("episode %d: staging (world seed %d)", self.episode, self.seeds[self.episode])
+        if self.on_episode is not None:
+            self.on_episode(self.world.buildings[0].copy())
+
+    @property
+    def spawn(self) -> np.ndarray:
+        """(N, 3) ENU spawn positions of the current episode."""
+        return self.world.spawn[0]
+
+    def update(self, time_s: float, pos_enu_u: np.ndarray, vel_enu_u: np.ndarray | None = None) -> None:
+        """Feed the vehicles' true state at vehicle time ``time_s``; runs due rule steps, publishes.
+
+        ``pos_enu_u`` (N, 3) world frame, u; ``vel_enu_u`` (N, 3) u/s (observation only).
+        """
+        if self.finished:
+            return
+        pos = np.asarray(pos_enu_u, dtype=np.float64).reshape(self.n, 3)
+        vel = None if vel_enu_u is None else np.asarray(vel_enu_u, dtype=np.float64).reshape(self.n, 3)
+        if self.phase == "staging":
+            if np.all(np.linalg.norm(pos - self.spawn, axis=1) <= self.staging_tol_u):
+                self._start_running(time_s, pos, vel)
+        elif self.phase == "running":
+            while self.next_step_s is not None and time_s + 1e-9 >= self.next_step_s:
+                self._rule_step(pos, vel)
+                self.next_step_s += self.config.dt_s
+                if self.phase != "running":
+                    self.done_at_s = time_s
+                    break
+        elif self.phase == "done" and time_s - self.done_at_s >= self.done_hold_s:
+            if self.episode + 1 < self.episodes:
+                self._begin_episode()
+            else:
+                self.finished = True
+        self._publish(time_s)
+
+    def _start_running(self, time_s: float, pos: np.ndarray, vel: np.ndarray | None) -> None:
+        s = self.world.state
+        s.pos[0] = pos  # the episode starts from where the vehicles really are
+        if vel is not None:
+            s.vel[0] = vel
+        self._ep = _Episode(np.zeros(self.n), np.zeros(len(EVENTS), np.int64))
+        self.phase = "running"
+        self.next_step_s = time_s + self.config.dt_s
+        log.info("episode %d: running at vehicle time %.1f s", self.episode, time_s)
+
+    def _rule_step(self, pos: np.ndarray, vel: np.ndarray | None) -> None:
+        res = self.world.step_positions(pos[None], None if vel is None else vel[None])
+        ep = self._ep
+        ep.returns += res.rewards[0]
+        ep.events += res.events[0]
+        if res.terminated[0] or res.truncated[0]:
+            self._finish_episode(bool(res.terminated[0]))
+
+    def _finish_episode(self, shipped_all: bool) -> None:
+        k, ep, m = self.episode, self._ep, self.metrics
+        steps = int(self.world.state.steps[0])
+        c = ep.events
+        m["return_per_agent"][k] = ep.returns.mean()
+        m["return_sum"][k] = ep.returns.sum()
+        m["small_delivered"][k] = c[_EVENT["small_delivered"]]
+        m["big_delivered"][k] = c[_EVENT["big_delivered"]]
+        m["score"][k] = m["small_delivered"][k] + 1.5 * m["big_delivered"][k]
+        m["all_shipped"][k] = float(shipped_all)
+        m["ship_time_s"][k] = steps * self.config.dt_s if shipped_all else math.nan
+        m["building_collisions"][k] = c[_EVENT["building_collision"]]
+        m["uav_collisions"][k] = c[_EVENT["uav_collision"]]
+        m["boundary_collisions"][k] = c[_EVENT["boundary_collision"]]
+        m["pair_drops"][k] = c[_EVENT["pair_drop"]]
+        m["episode_steps"][k] = steps
+        m["wall_s_per_episode"][k] = time.perf_counter() - ep.wall_start
+        self.phase = "done"
+        log.info("episode %d: done after %d steps (shipped all: %s)", k, steps, shipped_all)
+        if self.report is not None:
+            self.report(format_table({self.name: self.result()}))
+
+    def result(self) -> EvalResult:
+        """The finished episodes so far, as the kinematic evaluation reports them."""
+        done = int(np.isfinite(self.metrics["score"]).sum())
+        episodes = {k: v[:done] for k, v in self.metrics.items()}
+        return EvalResult(name=self.name, episodes=episodes, seed=self.seed, config=self.config)
+
+    def _publish(self, time_s: float) -> None:
+        """Publish after every rule step and phase change, else every ``dt_s`` of vehicle time."""
+        key = (self.phase, self.episode, int(self.world.state.steps[0]))
+        if key == self._published_key and time_s < self._next_publish_s:
+            return
+        self._published_key = key
+        self._next_publish_s = time_s + self.config.dt_s
+        snap = self.world.snapshot(time_s=time_s, episode=self.episode, phase=self.phase)
+        self.last_snapshot = snap
+        if self.publish is not None:
+            self.publish(snap.encode())
+
+
+def run_with_fleet(fleet: Any, server: WorldServer, should_stop: Callable[[], bool]) -> None:
+    """Step an in-process :class:`sim_bridge.vehicles.Fleet` and feed the server every tick."""
+
+    def on_tick(f: Any) -> None:
+        server.update(f.time_s, f.positions_enu_u(), f.velocities_enu_u())
+
+    fleet.run(should_stop=lambda: should_stop() or server.finished, on_tick=on_tick)
+
+
+class TelemetryPositions:
+    """True positions of vehicles elsewhere, from their LOCAL_POSITION_NED (one client each).
+
+    Vehicle i's NED origin must be the world origin (true for the bridge's vehicles and for SITL
+    started by ``sim-bridge sitl``). Time is the slowest vehicle's ``time_boot_ms``.
+    """
+
+    def __init__(self, urls: Sequence[str], unit_m: float, rate_hz: float = 20.0) -> None:
+        os.environ["MAVLINK20"] = "1"
+        from pymavlink import mavutil
+
+        mavutil.set_dialect("ardupilotmega")
+        self.unit_m = unit_m
+        self.conns = [mavutil.mavlink_connection(u, source_system=250, source_component=191) for u in urls]
+        self.pos = np.full((len(urls), 3), np.nan)
+        self.vel = np.zeros((len(urls), 3))
+        self.time_ms = np.zeros(len(urls))
+        self._rate_hz = rate_hz
+        self._requested = [False] * len(urls)
+
+    def poll(self) -> None:
+        """Read what arrived; (re)request the stream once a vehicle's heartbeat is heard."""
+        m = None
+        for i, c in enumerate(self.conns):
+            while (m := c.recv_match(blocking=False)) is not None:
+                t = m.get_type()
+                if t == "HEARTBEAT" and not self._requested[i] and m.get_srcComponent() == 1:
+                    c.target_system = m.get_srcSystem()
+                    c.mav.command_long_send(
+                        c.target_system, 1, 511, 0, 32, 1e6 / self._rate_hz, 0, 0, 0, 0, 0
+                    )  # MAV_CMD_SET_MESSAGE_INTERVAL LOCAL_POSITION_NED
+                    self._requested[i] = True
+                elif t == "LOCAL_POSITION_NED":
+                    self.pos[i] = (m.y / self.unit_m, m.x / self.unit_m, -m.z / self.unit_m)
+                    self.vel[i] = (m.vy / self.unit_m, m.vx / self.unit_m, -m.vz / self.unit_m)
+                    self.time_ms[i] = m.time_boot_ms
+
+    @property
+    def ready(self) -> bool:
+        return bool(np.isfinite(self.pos).all())
+
+    @property
+    def time_s(self) -> float:
+        return float(self.time_ms.min()) / 1000.0
+
+    def close(self) -> None:
+        for c in self.conns:
+            c.close()
+
+
+def run_with_telemetry(
+    source: TelemetryPositions, server: WorldServer, should_stop: Callable[[], bool]
+) -> None:
+    """Feed the server from telemetry until it finishes or ``should_stop()``."""
+    last = -1.0
+    while not should_stop() and not server.finished:
+        source.poll()
+        if source.ready and source.time_s > last:
+            last = source.time_s
+            server.update(last, source.pos, source.vel)
+        time.sleep(0.002)

@@ -1,0 +1,158 @@
+"""The world server on scripted true positions, published over a real Zenoh session."""
+
+from __future__ import annotations
+
+import socket
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from sim_bridge.world_server import WorldServer, zenoh_session
+from uavlds import wire
+from uavlds.config import WorldConfig
+
+
+def free_port() -> int:
+    s = socket.socket()
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+class Subscriber:
+    """A second Zenoh session (as flightlink would have) collecting world snapshots."""
+
+    def __init__(self, endpoint: str, fleet: str) -> None:
+        self.session = zenoh_session(connect=[endpoint])
+        self.snaps: list[wire.WorldSnapshot] = []
+        self.lock = threading.Lock()
+        self.sub = self.session.declare_subscriber(wire.world_state_key(fleet), self._on)
+
+    def _on(self, sample) -> None:
+        snap = wire.WorldSnapshot.decode(bytes(sample.payload))
+        with self.lock:
+            self.snaps.append(snap)
+
+    def wait(self, cond, timeout: float = 10.0) -> wire.WorldSnapshot:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            with self.lock:
+                for s in self.snaps:
+                    if cond(s):
+                        return s
+            time.sleep(0.02)
+        raise TimeoutError("no matching world snapshot")
+
+    def close(self) -> None:
+        self.sub.undeclare()
+        self.session.close()
+
+
+@pytest.fixture
+def zenoh_pair():
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    pub_session = zenoh_session(listen=[endpoint])
+    sub = Subscriber(endpoint, "test")
+    publisher = pub_session.declare_publisher(wire.world_state_key("test"))
+    time.sleep(0.5)  # let the two peers connect before the first put
+    try:
+        yield publisher, sub
+    finally:
+        sub.close()
+        publisher.undeclare()
+        pub_session.close()
+
+
+def test_attach_deliver_and_drop_on_scripted_positions(zenoh_pair):
+    publisher, sub = zenoh_pair
+    cfg = WorldConfig()
+    buildings_seen = []
+    tables = []
+    server = WorldServer(
+        cfg, episodes=1, seed=3, publish=publisher.put, on_episode=buildings_seen.append, report=tables.append
+    )
+    w = server.world.state
+    assert len(buildings_seen) == 1 and np.array_equal(buildings_seen[0], w.buildings[0])
+    spawn = server.spawn.copy()
+    t = 0.0
+
+    def tick(pos, steps=1):
+        nonlocal t
+        for _ in range(steps):
+            t += cfg.dt_s
+            server.update(t, pos)
+
+    # staging: away from the spawn points nothing starts; at them the episode runs
+    tick(spawn + np.array([0.0, 0.0, 1.0]), 3)
+    assert server.phase == "staging"
+    sub.wait(lambda s: s.phase == "staging" and s.spawn[0] == pytest.approx(tuple(spawn[0])))
+    pos = spawn.copy()
+    tick(pos)
+    assert server.phase == "running"
+    # UAV 0 flies to the waiting small box: it attaches
+    small_box = w.small_box[0].copy()
+    pos[0] = small_box
+    tick(pos)
+    assert w.cargo[0, 0] == 1
+    snap = sub.wait(lambda s: s.payloads[0].cargo == 1)
+    pad = np.array(snap.payloads[0].dest_enu_u)
+    # ... and lowers it onto its pad (holding UAVs stay at >= 1 u; the box hangs 0.5 u below)
+    pos[0] = (pad[0], pad[1], 1.0)
+    tick(pos)
+    assert w.delivered[0, 0] == 1 and w.cargo[0, 0] == 0
+    sub.wait(lambda s: s.payloads[0].cargo == 0 and s.step >= 2)
+    # UAVs 1 and 2 take the big box together (0.5 u apart: no UAV-UAV contact), then separate
+    big = w.big_box[0].copy()
+    pos[1], pos[2] = big + (0.25, 0, 0), big - (0.25, 0, 0)
+    tick(pos)
+    assert w.cargo[0, 1] == 2 and w.cargo[0, 2] == 2
+    sub.wait(lambda s: s.payloads[1].cargo == 2 and s.payloads[2].cargo == 2)
+    pos[1], pos[2] = big + (3.0, 0, 0), big - (3.0, 0, 0)  # 6 u apart > 5 u: the box drops
+    tick(pos)
+    assert w.cargo[0, 1] == 0 and w.cargo[0, 2] == 0
+    sub.wait(lambda s: s.payloads[1].cargo == 0 and s.big_box is not None)
+    # no collision was counted on the way; the episode ends at the step limit
+    ep = server._ep
+    assert ep.events.sum() > 0
+    from uavlds.world import EVENTS
+
+    counts = dict(zip(EVENTS, ep.events))
+    assert counts["small_delivered"] == 1 and counts["pair_drop"] == 1
+    assert counts["building_collision"] == 0 and counts["uav_collision"] == 0
+    while server.phase == "running":
+        tick(pos)
+    assert server.phase == "done"
+    sub.wait(lambda s: s.phase == "done")
+    assert tables and "small boxes delivered" in tables[0]
+    res = server.result()
+    assert res.n_episodes == 1 and res.episodes["small_delivered"][0] == 1
+    assert res.episodes["episode_steps"][0] == cfg.episode_steps
+    tick(pos, int(server.done_hold_s / cfg.dt_s) + 1)
+    assert server.finished
+
+
+def test_a_collision_is_counted_on_true_positions():
+    cfg = WorldConfig()
+    server = WorldServer(cfg, episodes=2, seed=1, done_hold_s=0.0)
+    w = server.world.state
+    pos = server.spawn.copy()
+    server.update(0.5, pos)
+    assert server.phase == "running"
+    b = w.buildings[0, 0]
+    pos[3] = ((b[0] + b[3]) / 2, (b[1] + b[4]) / 2, (b[2] + b[5]) / 2)  # into a building
+    server.update(1.0, pos)
+    from uavlds.world import EVENTS
+
+    assert server._ep.events[EVENTS.index("building_collision")] == 1
+    server.update(1.5, pos)  # staying inside is not a new contact
+    assert server._ep.events[EVENTS.index("building_collision")] == 1
+    # a second episode follows the first with a new world
+    first_buildings = w.buildings[0].copy()
+    t = 1.5
+    while server.episode == 0:
+        t += 0.5
+        server.update(t, pos)
+    assert server.phase == "staging" and not np.array_equal(first_buildings, w.buildings[0])
