@@ -160,27 +160,31 @@ class DecisionLoop:
         raise exc
 
     def _tick(self, msgs: list[Any]) -> Tick | None:
-        """The latest LOCAL_POSITION_NED of ``msgs`` if its time reached the next decision."""
-        lp = None
-        for m in msgs:
-            if m.get_type() == "LOCAL_POSITION_NED":
-                lp = m
-        if lp is None:
-            return None
-        t_ms, wall = lp.time_boot_ms, self.link.telemetry.local_position_wall
-        self.clock.update(t_ms / 1000.0, wall)
-        if t_ms < self._last_ms or self._next_ms is None:  # first sample, or the autopilot rebooted
-            self._next_ms = -(-t_ms // self.dt_ms) * self.dt_ms  # decisions at multiples of dt
-        self._last_ms = t_ms
-        if t_ms < self._next_ms:
-            return None
-        skipped = (t_ms - self._next_ms) // self.dt_ms
-        if skipped:
-            self.counters["skipped_ticks"] += skipped
-        self._next_ms += self.dt_ms * (skipped + 1)
-        pos = self.frames.pos_to_enu(NedM(lp.x, lp.y, lp.z)).array()
-        vel = self.frames.vel_to_enu(NedM(lp.vx, lp.vy, lp.vz)).array()
-        return Tick(t_ms, wall, pos, vel)
+        """The first LOCAL_POSITION_NED of ``msgs`` whose time reaches the next decision, if any.
+
+        Decisions fall on multiples of ``dt_s`` of the vehicle clock: the first sample at or
+        after each multiple triggers one (exactly on it when the telemetry rate divides it).
+        """
+        wall = self.link.telemetry.local_position_wall
+        tick = None
+        for lp in msgs:
+            if lp.get_type() != "LOCAL_POSITION_NED":
+                continue
+            t_ms = lp.time_boot_ms
+            self.clock.update(t_ms / 1000.0, wall)
+            if t_ms < self._last_ms or self._next_ms is None:  # first sample, or the autopilot rebooted
+                self._next_ms = -(-t_ms // self.dt_ms) * self.dt_ms
+            self._last_ms = t_ms
+            if tick is not None or t_ms < self._next_ms:
+                continue
+            skipped = (t_ms - self._next_ms) // self.dt_ms
+            if skipped:
+                self.counters["skipped_ticks"] += skipped
+            self._next_ms += self.dt_ms * (skipped + 1)
+            pos = self.frames.pos_to_enu(NedM(lp.x, lp.y, lp.z)).array()
+            vel = self.frames.vel_to_enu(NedM(lp.vx, lp.vy, lp.vz)).array()
+            tick = Tick(t_ms, wall, pos, vel)
+        return tick
 
     # -- one decision --------------------------------------------------------------------------
 

@@ -88,7 +88,7 @@ def serve(port: int, script: Script, events: Any = None) -> None:
     while time.monotonic() < end:
         now = time.monotonic()
         if now >= next_send:
-            next_send += script.period_wall_s
+            next_send = max(next_send + script.period_wall_s, now - 2 * script.period_wall_s)  # no bursts
             state["t_ms"] += script.step_ms
             if script.garbage_every and n_sent % 10 == 0:
                 _Out().write(bytes(rng.randrange(256) for _ in range(script.garbage_every)))

@@ -1,0 +1,183 @@
+"""The decision loop against the scripted autopilot (fast, no JSBSim): vehicle clock, policy
+failures -> hover, MAVLink garbage, the CLI's one-line errors, a wrong bundle refused."""
+
+from __future__ import annotations
+
+import json
+import math
+import multiprocessing as mp
+import subprocess
+import threading
+from pathlib import Path
+
+import pytest
+from flhelpers import BIN, StandInWorld, free_port
+
+from flightlink import loop
+from flightlink.config import load_fleet_config
+from flightlink.policy import Policy
+from flightlink.scripted import Script, serve
+
+CTX = mp.get_context("spawn")
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _compiled_kernels(bundle3: Path) -> None:
+    """Run the observation builder once, so a numba compile does not stall the first decision
+    (the ``flightlink`` CLI runs these kernels uncompiled; here they run in the test process)."""
+    import numpy as np
+
+    from flightlink.observe import Observer
+    from uavlds.wire import WorldSnapshot
+
+    policy = Policy(bundle3, 0)
+    snap = WorldSnapshot(0.0, 0, 0, ((0, 0, 0), (1, 1, 0)), None, None, ((2, 2, 0, 3, 3, 1),))
+    Observer(policy.world, 3, 0, 1.5).observe(np.zeros(3), np.zeros(3), snap, {}, 0.0, 1.0, None)
+
+
+def start_pilot(script: Script) -> tuple[int, mp.Process]:
+    port = free_port()
+    proc = CTX.Process(target=serve, args=(port, script, None), daemon=True)
+    proc.start()
+    return port, proc
+
+
+def fly_here(tmp_path: Path, bundle: Path, port: int, world: StandInWorld, n: int, **cfg) -> dict:
+    overrides = {
+        "fleet": world.fleet,
+        "log_dir": str(tmp_path / "logs"),
+        "link": {"connect": f"tcp:127.0.0.1:{port}"},
+        "zenoh": {"connect": [world.endpoint]},
+        **cfg,
+    }
+    return loop.fly(load_fleet_config(None, 0, overrides), bundle, threading.Event(), max_decisions=n)
+
+
+def records(tmp_path: Path) -> list[dict]:
+    (run,) = (tmp_path / "logs").iterdir()
+    return [json.loads(line) for line in (run / "decisions.jsonl").read_text().splitlines()]
+
+
+def test_decisions_follow_the_vehicle_clock(tmp_path: Path, bundle3: Path) -> None:
+    """The scripted clock runs 10x real time (50 ms of vehicle time per 5 ms): one decision per
+    multiple of dt_s = 0.5 s of vehicle time, on it unless the process stalled (then the first
+    sample after it, and wholly missed multiples are counted); MAVLink garbage is counted."""
+    port, pilot = start_pilot(Script(step_ms=50, period_wall_s=0.005, garbage_every=30))
+    world = StandInWorld("clock", 1)
+    world.phase = "running"
+    try:
+        summary = fly_here(tmp_path, bundle3, port, world, 30)
+    finally:
+        pilot.terminate()
+        world.close()
+    ts = [r["t_s"] for r in records(tmp_path) if r.get("kind") == "decision"]
+    assert len(ts) == 30
+    on_tick = [abs(t / 0.5 - round(t / 0.5)) < 1e-9 for t in ts]
+    assert sum(on_tick) >= 15, ts  # a loaded test machine stalls the process now and then
+    multiples = math.floor(ts[-1] / 0.5 + 1e-9) - math.ceil(ts[0] / 0.5 - 1e-9) + 1
+    assert len(ts) + summary["decisions"].get("skipped_ticks", 0) == multiples, ts
+    assert summary["link"]["bad_data"] > 0
+    assert summary["decisions"]["phase_running"] == 30
+
+
+def test_policy_failure_and_missed_deadline_become_hover(tmp_path: Path, bundle3: Path, monkeypatch) -> None:
+    """A policy that raises every third call (the one stand-in here: an ONNX model cannot be
+    made to raise on cue) and a deadline no decision can meet: hover, counted, flying on."""
+    real = Policy.decide
+    calls = {"n": 0}
+
+    def flaky(self, obs):
+        calls["n"] += 1
+        if calls["n"] % 3 == 0:
+            raise RuntimeError("inference failed")
+        return real(self, obs)
+
+    monkeypatch.setattr(Policy, "decide", flaky)
+    port, pilot = start_pilot(Script(step_ms=50, period_wall_s=0.005))
+    world = StandInWorld("fail", 1)
+    world.phase = "running"
+    try:
+        summary = fly_here(tmp_path, bundle3, port, world, 12, safety={"decision_deadline_wall_ms": 1e-6})
+    finally:
+        pilot.terminate()
+        world.close()
+    d = summary["decisions"]
+    assert d["safety_policy_error"] == 4
+    assert d["safety_deadline"] == 8  # every decision whose policy ran was too late
+    recs = [r for r in records(tmp_path) if r.get("kind") == "decision"]
+    assert all(r["vel_enu"] == [0.0, 0.0, 0.0] for r in recs)
+    assert sum("inference failed" in r.get("error", "") for r in recs) == 4
+
+
+def test_wrong_layout_bundle_is_refused_at_start(tmp_path: Path, bundle3_copy: Path) -> None:
+    manifest = bundle3_copy / "manifest.json"
+    m = json.loads(manifest.read_text())
+    m["layout"]["hash"] = "0" * 64
+    manifest.write_text(json.dumps(m))
+    port = free_port()  # nothing listens: the bundle must be refused before any connection
+    out = subprocess.run(
+        [str(BIN / "flightlink"), "run", "--bundle", str(bundle3_copy), "--connect", f"tcp:127.0.0.1:{port}",
+         "--vehicle", "0", "--fleet", "x", "--log-dir", str(tmp_path)],
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert out.returncode == 2
+    assert "observation layout mismatch" in out.stderr and "Traceback" not in out.stderr
+    assert out.stderr.count("\n") == 1
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--vehicle", "7"], "vehicle 7 has no actor in this bundle"),
+        (["--vehicle", "0", "--connect", "serial:/dev/ttyS0"], "link.connect: 'serial:/dev/ttyS0' is not"),
+        (["--vehicle", "0", "--config", "/nonexistent.yaml"], "cannot read fleet config"),
+    ],
+)
+def test_user_errors_are_one_line(tmp_path: Path, bundle3: Path, args: list[str], message: str) -> None:
+    cmd = [
+        str(BIN / "flightlink"),
+        "run",
+        "--bundle",
+        str(bundle3),
+        "--fleet",
+        "x",
+        "--log-dir",
+        str(tmp_path),
+    ]
+    out = subprocess.run(cmd + args, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2, out.stderr
+    assert message in out.stderr and "Traceback" not in out.stderr
+
+
+def test_replay_cli_reports_differences(tmp_path: Path, bundle3: Path, steer3: Path) -> None:
+    """Replaying with the bundle flown: identical (exit 0); with another bundle: the differences (exit 1)."""
+    port, pilot = start_pilot(Script(step_ms=50, period_wall_s=0.005))
+    world = StandInWorld("replay", 1)
+    world.phase = "running"
+    world.hubs = ((3.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    try:
+        fly_here(tmp_path, bundle3, port, world, 10)
+    finally:
+        pilot.terminate()
+        world.close()
+    (run,) = (tmp_path / "logs").iterdir()
+    same = subprocess.run(
+        [str(BIN / "flightlink"), "replay", str(run), "--bundle", str(bundle3)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert (
+        same.returncode == 0
+        and "replayed 10 decisions" in same.stdout
+        and "every decision is the same" in same.stdout
+    )
+    other = subprocess.run(
+        [str(BIN / "flightlink"), "replay", str(run), "--bundle", str(steer3)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    logged = {r["action"] for r in records(tmp_path) if r.get("kind") == "decision"}
+    if logged != {3}:  # the steering bundle takes action 3 (hub x = 3) everywhere
+        assert other.returncode == 1 and "decisions differ" in other.stdout, other.stdout
