@@ -68,23 +68,35 @@ def _side_free(buildings, pad, axis, side, p):
 def _pair_goal(goal, pad, i, j, pos, buildings, p):
     """Where member i of a lifted pair (partner j) hovers so that the box between them is on the pad.
 
-    Along an axis with both neighbour cells free: 0.6 u either side. Else, in a corner of walls
-    and buildings, one member 0.5 u towards a free x side and the other towards a free y side
-    (the box at the midpoint is then 0.35 u off the pad centre, inside the delivery radius).
+    Along an axis with both neighbour cells free: 0.6 u either side. Else with a free x side and
+    a free y side: one member 0.5 u towards each (the box is then 0.35 u off the pad centre,
+    inside the delivery radius). Else with one free side: one member 0.6 u towards it, the
+    other 0.1 u the other way (0.25 u off). A pad boxed in on every side is treated as the last.
     """
     goal[0], goal[1] = pad[0], pad[1]
+    first = i < j
     for axis in range(2):
         if _side_free(buildings, pad, axis, 1.0, p) and _side_free(buildings, pad, axis, -1.0, p):
             mine, other = pos[i, axis], pos[j, axis]
-            sign = 1.0 if (mine > other or (mine == other and i < j)) else -1.0
+            sign = 1.0 if (mine > other or (mine == other and first)) else -1.0
             goal[axis] += _PAIR_OFFSET * sign
             return
-    sx = 1.0 if _side_free(buildings, pad, 0, 1.0, p) else -1.0
-    sy = 1.0 if _side_free(buildings, pad, 1, 1.0, p) else -1.0
-    if i < j:
-        goal[0] += _CORNER_OFFSET * sx
-    else:
-        goal[1] += _CORNER_OFFSET * sy
+    free_x = 0.0
+    free_y = 0.0
+    for side in (1.0, -1.0):
+        if _side_free(buildings, pad, 0, side, p):
+            free_x = side
+        if _side_free(buildings, pad, 1, side, p):
+            free_y = side
+    if free_x != 0.0 and free_y != 0.0:
+        if first:
+            goal[0] += _CORNER_OFFSET * free_x
+        else:
+            goal[1] += _CORNER_OFFSET * free_y
+        return
+    axis = 1 if free_x == 0.0 and free_y != 0.0 else 0
+    side = free_y if axis == 1 else (free_x if free_x != 0.0 else 1.0)
+    goal[axis] += side * (_PAIR_OFFSET if first else -0.1)
 
 
 @_njit
