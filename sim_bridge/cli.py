@@ -198,6 +198,24 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_fleet_arguments(p)
     p.set_defaults(func=_world)
 
+    p = sub.add_parser(
+        "bench",
+        help="real-time factor, step response, heuristic-trajectory tracking (--json: one JSON line last)",
+        description=(
+            "Real-time factor of 1, 5 and 20 hovering vehicles streaming telemetry to a client (one "
+            "process), the step response to a 1 u position step, and the deviation from the heuristic "
+            "policy's kinematic trajectory replayed as setpoints."
+        ),
+    )
+    p.add_argument("--json", action="store_true", help="print one JSON object as the last line")
+    p.add_argument(
+        "--vehicles", default="1,5,20", help="fleet sizes for the real-time factor (default 1,5,20)"
+    )
+    p.add_argument(
+        "--seconds", type=float, default=20.0, help="vehicle seconds timed per fleet size (default 20)"
+    )
+    p.set_defaults(func=_bench)
+
 
 def _sitl(args: argparse.Namespace) -> int:
     import tempfile
@@ -323,6 +341,16 @@ def _world(args: argparse.Namespace) -> int:
 
         print(format_table({args.source: done}))
     return 0
+
+
+def _bench(args: argparse.Namespace) -> int:
+    from sim_bridge.bench import main_bench
+
+    try:
+        counts = tuple(int(c) for c in args.vehicles.split(","))
+    except ValueError:
+        raise UserError(f"--vehicles: comma-separated vehicle counts, got {args.vehicles!r}") from None
+    return main_bench(args.json, counts, args.seconds)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -44,10 +44,11 @@ import hashlib
 import logging
 import math
 import os
+import selectors
 import socket
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 os.environ["MAVLINK20"] = "1"
@@ -208,6 +209,12 @@ class _Client:
     sock: socket.socket
     parser: mavlink.MAVLink
     addr: str
+    pending: bytearray = field(default_factory=bytearray)
+    dropped: int = 0
+
+
+MAX_PENDING_BYTES = 1 << 18
+"""Per-client output queue limit (256 KiB, ~10 s of a full telemetry set); beyond it messages drop."""
 
 
 @dataclass
@@ -295,24 +302,46 @@ class MavlinkVehicle:
         self._server.setblocking(False)
         self.port = self._server.getsockname()[1]
         self._clients: list[_Client] = []
+        self._sel = selectors.DefaultSelector()
+        self._sel.register(self._server, selectors.EVENT_READ, None)
         self.controller.reset(airframe.state.euler_rad[2])
 
     # ------------------------------------------------------------------ sockets
     def write(self, buf: bytes) -> None:
-        """pymavlink's output file: send to every client; a slow or dead client is dropped."""
+        """pymavlink's output file: queue for every client; :meth:`flush` sends (one syscall a tick)."""
+        for c in self._clients:
+            if len(c.pending) < MAX_PENDING_BYTES:
+                c.pending += buf
+            else:
+                c.dropped += 1  # a client that does not read loses messages, as over a UART
+
+    def flush(self) -> None:
+        """Send what is queued; keep what the kernel did not take; drop a dead client."""
         for c in list(self._clients):
+            if not c.pending:
+                continue
             try:
-                c.sock.send(buf)
+                sent = c.sock.send(c.pending)
             except BlockingIOError:
-                pass  # kernel buffer full: drop this message for this client, as a UART would
+                continue
             except OSError:
                 self._drop(c)
-
-    def sockets(self) -> list[socket.socket]:
-        return [self._server] + [c.sock for c in self._clients]
+                continue
+            del c.pending[:sent]
 
     def poll(self) -> None:
-        """Accept new clients and handle whatever arrived (non-blocking)."""
+        """Accept new clients and handle whatever arrived (non-blocking; one epoll call when idle)."""
+        ready = {key.fileobj for key, _ in self._sel.select(0)}
+        if not ready:
+            return
+        if self._server in ready:
+            self._accept()
+        for c in list(self._clients):
+            if c.sock in ready:
+                self._receive(c)
+        self.flush()  # ACKs and replies go out at once
+
+    def _accept(self) -> None:
         while True:
             try:
                 sock, addr = self._server.accept()
@@ -328,47 +357,52 @@ class MavlinkVehicle:
                 parser.signing.secret_key = self.signing_key
                 parser.signing.timestamp = signing_timestamp()
                 parser.signing.allow_unsigned_callback = None  # unsigned -> "Invalid signature"
-            self._clients.append(_Client(sock, parser, f"{addr[0]}:{addr[1]}"))
+            client = _Client(sock, parser, f"{addr[0]}:{addr[1]}")
+            self._clients.append(client)
+            self._sel.register(sock, selectors.EVENT_READ, client)
             self.stats["clients"] += 1
             log.info("vehicle %d: client %s connected on port %d", self.index, addr, self.port)
-        for c in list(self._clients):
-            try:
-                data = c.sock.recv(65536)
-            except (BlockingIOError, InterruptedError):
-                continue
-            except OSError:
-                self._drop(c)
-                continue
-            if not data:
-                self._drop(c)
-                continue
-            try:
-                msgs = c.parser.parse_buffer(data) or []
-            except Exception as exc:  # pymavlink can raise on pathological input; never stop
-                log.debug("vehicle %d: parser error %s", self.index, exc)
+
+    def _receive(self, c: _Client) -> None:
+        try:
+            data = c.sock.recv(65536)
+        except (BlockingIOError, InterruptedError):
+            return
+        except OSError:
+            self._drop(c)
+            return
+        if not data:
+            self._drop(c)
+            return
+        try:
+            msgs = c.parser.parse_buffer(data) or []
+        except Exception as exc:  # pymavlink can raise on pathological input; never stop
+            log.debug("vehicle %d: parser error %s", self.index, exc)
+            self.stats["bad"] += 1
+            c.parser.buf = bytearray()
+            c.parser.buf_index = 0
+            return
+        for msg in msgs:
+            if msg.get_type() == "BAD_DATA":
                 self.stats["bad"] += 1
-                c.parser.buf = bytearray()
-                c.parser.buf_index = 0
                 continue
-            for msg in msgs:
-                if msg.get_type() == "BAD_DATA":
-                    self.stats["bad"] += 1
-                    continue
-                self.stats["rx"] += 1
-                try:
-                    self.handle(msg)
-                except Exception:  # a handler bug must not ground the fleet
-                    log.exception("vehicle %d: error handling %s", self.index, msg.get_type())
+            self.stats["rx"] += 1
+            try:
+                self.handle(msg)
+            except Exception:  # a handler bug must not ground the fleet
+                log.exception("vehicle %d: error handling %s", self.index, msg.get_type())
 
     def _drop(self, c: _Client) -> None:
         if c in self._clients:
             self._clients.remove(c)
+            self._sel.unregister(c.sock)
         c.sock.close()
         log.info("vehicle %d: client %s gone", self.index, c.addr)
 
     def close(self) -> None:
         for c in list(self._clients):
             self._drop(c)
+        self._sel.close()
         self._server.close()
 
     # ------------------------------------------------------------------ helpers
@@ -650,6 +684,7 @@ class MavlinkVehicle:
             self.controller.update(af, sp, dt_s)
         self._check_fence(s)
         self._telemetry()
+        self.flush()
 
     def _land_detector(self, s) -> None:
         """ArduPilot's land_complete: on the skids and still for 1 s (except while taking off)."""

@@ -1,0 +1,768 @@
+"""SITL-in-the-loop evaluation: ``sim-bridge eval`` flies a policy bundle on simulated airframes.
+
+One command runs the whole deployment chain and the kinematic evaluation of the same bundle on
+the same seeds, and puts them side by side:
+
+    world server + N vehicles  <-- MAVLink (TCP) -->  N x ``flightlink run`` processes
+                (this process)  <----- Zenoh ----->   (one per vehicle, own process group)
+
+- **Vehicles**: ``--airframe jsbsim`` runs the bridge's JSBSim quadrotors in this process
+  (:class:`sim_bridge.vehicles.Fleet`, each behind its own MAVLink TCP port); ``ardupilot``,
+  ``ardupilot-json`` (ArduPilot flying our JSBSim airframe over the JSON backend) and ``px4``
+  launch real SITL instances (:mod:`sim_bridge.sitl`) when their binaries are present.
+- **World server**: :class:`sim_bridge.world_server.WorldServer` runs the uavlds rules on the
+  vehicles' true positions and publishes the world over Zenoh; its episodes are seeded as
+  ``uavlds eval``'s (``episode_seeds``), so both sides meet the same worlds.
+- **flightlink**: one ``flightlink run`` per vehicle, started as a process with only MAVLink
+  and Zenoh between it and the rest (this module never imports flightlink or torch).
+
+The kinematic side is :func:`uavlds.evaluation.evaluate` of the bundle (ONNX Runtime, via the
+torch-free bundle loader of ``policy_export``). Written under ``--out``: ``table.txt`` (both
+metric tables side by side plus flightlink's safety interventions), ``metrics.json``
+(summaries, per-episode values, process events), ``top_view.png`` and ``trajectory_3d.png``
+(episode 0, simulated tracks solid, kinematic tracks dashed), ``tracks.npz`` and ``logs/``
+(each flightlink's decision log, MAVLink tlog and console output).
+
+Robustness: every wait has a deadline (start-up, staging, each episode, the whole run); a
+process that dies is reported with the tail of its output and ends the run (exit code 1,
+finished episodes are still written); SIGINT/SIGTERM end it cleanly (exit 130); every process
+started here is stopped (SIGTERM to its process group, then SIGKILL), also on exceptions and
+at interpreter exit.
+"""
+
+from __future__ import annotations
+
+import argparse
+import atexit
+import contextlib
+import json
+import logging
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from uavlds.config import WorldConfig, config_from_dict, config_to_dict, load_config
+from uavlds.evaluation import EvalResult, format_table
+
+log = logging.getLogger(__name__)
+
+AIRFRAMES = ("jsbsim", "ardupilot", "ardupilot-json", "px4")
+FIRST_STAGING_SPEEDUP = 2.0
+"""Vehicle clock rate (x real time) until every vehicle first reaches its spawn point: the
+flightlink processes start, connect, arm and take off on the wall clock, and a vehicle that
+is armed but not flying disarms after 10 s of vehicle time (DISARM_DELAY)."""
+STARTUP_TIMEOUT_WALL_S = 180.0
+"""Wall seconds for start-up: processes up, vehicles armed, airborne and at their spawn points."""
+STAGING_TIMEOUT_S = 90.0
+"""Vehicle seconds for the vehicles to reach the spawn points of a later episode."""
+STOP_GRACE_WALL_S = 10.0
+"""Wall seconds a process gets to exit after SIGTERM before it is killed."""
+TRACK_HZ = 10.0
+"""Rate (vehicle time) at which true positions are recorded for the figures."""
+
+
+class EvalError(Exception):
+    """The evaluation cannot run as asked (bad bundle, options, missing SITL binary)."""
+
+    user_error = True
+
+
+# ---------------------------------------------------------------------------------------------
+# Processes: started in their own process group, always stopped
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass
+class Child:
+    """A process this harness started; its console output goes to ``log_path``."""
+
+    name: str
+    popen: subprocess.Popen
+    log_path: Path
+
+    def tail(self, lines: int = 5) -> str:
+        """The last lines of its output (for a death report)."""
+        try:
+            text = self.log_path.read_text(errors="replace").strip().splitlines()
+        except OSError:
+            return ""
+        return "\n".join(f"    | {line}" for line in text[-lines:])
+
+
+class Children:
+    """Every process the harness starts. :meth:`stop` ends them all; it also runs at exit."""
+
+    def __init__(self) -> None:
+        self.items: list[Child] = []
+        atexit.register(self.kill)
+
+    def start(self, name: str, argv: list[str], log_path: Path, env: dict[str, str] | None = None) -> Child:
+        log_path.parent.mkdir(parents=True, exist_ok=True)
+        with open(log_path, "wb") as out:
+            popen = subprocess.Popen(
+                argv,
+                stdin=subprocess.DEVNULL,
+                stdout=out,
+                stderr=subprocess.STDOUT,
+                env={**os.environ, **(env or {})},
+                start_new_session=True,  # own process group: Ctrl-C reaches the harness only
+            )
+        child = Child(name, popen, log_path)
+        self.items.append(child)
+        log.info("started %s (pid %d): %s", name, popen.pid, " ".join(argv))
+        return child
+
+    def dead(self) -> list[Child]:
+        return [c for c in self.items if c.popen.poll() is not None]
+
+    def stop(self, keep_alive: Callable[[], None] = lambda: None) -> None:
+        """SIGTERM every group, call ``keep_alive`` (step the vehicles) while they exit, then SIGKILL."""
+        for c in self.items:
+            _signal_group(c.popen, signal.SIGTERM)
+        deadline = time.monotonic() + STOP_GRACE_WALL_S
+        while time.monotonic() < deadline and any(c.popen.poll() is None for c in self.items):
+            keep_alive()
+        self.kill()
+
+    def kill(self) -> None:
+        for c in self.items:
+            _signal_group(c.popen, signal.SIGKILL)
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                c.popen.wait(5)
+
+
+def _signal_group(popen: subprocess.Popen, sig: int) -> None:
+    """Signal the child's process group (the child and anything it started)."""
+    with contextlib.suppress(ProcessLookupError, PermissionError):
+        os.killpg(popen.pid, sig)
+
+
+def free_port() -> int:
+    """A TCP port that is free on loopback now."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def free_port_block(n: int, stride: int = 10) -> int:
+    """A base port with ``base + stride * i`` (i < n) all free now (the vehicles' convention)."""
+    for _ in range(100):
+        base = free_port()
+        if base + stride * n > 65535:
+            continue
+        socks = []
+        try:
+            for i in range(n):
+                s = socket.socket()
+                socks.append(s)
+                s.bind(("127.0.0.1", base + stride * i))
+            return base
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise EvalError(f"no block of {n} free TCP ports on 127.0.0.1")
+
+
+def _bin(name: str) -> str:
+    """A console script of this installation (next to the running interpreter), else from PATH."""
+    here = Path(sys.executable).parent / name
+    return str(here) if here.exists() else name
+
+
+# ---------------------------------------------------------------------------------------------
+# The simulated flight
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass
+class Flight:
+    """What the flown episodes left behind."""
+
+    result: EvalResult
+    windows: list[tuple[float, float]] = field(default_factory=list)
+    """Per finished episode: vehicle time (s) when it started running and when it was done."""
+    tracks: list[np.ndarray] = field(default_factory=list)
+    """Per finished episode: (T, N, 3) true positions (ENU, u) at ``TRACK_HZ`` while running."""
+    events: list[str] = field(default_factory=list)
+    """What went wrong, one line each (dead processes, missed deadlines, interruption)."""
+    interrupted: bool = False
+    wall_s: float = 0.0
+
+
+class Pacer:
+    """Keeps vehicle time at ``speedup`` x the wall clock (0: as fast as possible); re-anchors on change."""
+
+    def __init__(self) -> None:
+        self._anchor: tuple[float, float, float] | None = None  # (speedup, wall, vehicle time)
+
+    def pace(self, time_s: float, speedup: float) -> None:
+        now = time.monotonic()
+        if self._anchor is None or self._anchor[0] != speedup:
+            self._anchor = (speedup, now, time_s)
+        if speedup <= 0:
+            return
+        _, wall0, sim0 = self._anchor
+        ahead = (time_s - sim0) / speedup - (now - wall0)
+        if ahead > 0:
+            time.sleep(ahead)
+        elif ahead < -1.0:  # fell behind (a loaded machine): carry on from here, no burst
+            self._anchor = (speedup, now, time_s)
+
+
+class HarnessRun:
+    """World server, vehicles and flightlink processes for one ``sim-bridge eval`` run."""
+
+    def __init__(self, args: argparse.Namespace, bundle: Path, world: WorldConfig, out: Path) -> None:
+        self.args, self.bundle, self.world, self.out = args, bundle, world, out
+        self.n = world.n_uavs
+        self.fleet_name = f"eval{os.getpid()}"
+        self.children = Children()
+        self.stop_requested = False
+        self.flightlinks: list[Child] = []
+
+    # -- signals --------------------------------------------------------------------------------
+
+    def _install_signals(self) -> dict[int, Any]:
+        def handler(signum: int, _frame: Any) -> None:
+            self.stop_requested = True
+
+        return {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+
+    # -- flightlink processes ---------------------------------------------------------------------
+
+    def start_flightlinks(self, urls: list[str], world_endpoint: str, autopilot: str) -> None:
+        ports = [free_port() for _ in range(self.n)]
+        for i, url in enumerate(urls):
+            argv = [_bin("flightlink"), "run", "--bundle", str(self.bundle), "--connect", url]
+            argv += ["--vehicle", str(i), "--fleet", self.fleet_name, "--autopilot", autopilot]
+            argv += ["--log-dir", str(self.out / "logs"), "--zenoh-listen", f"tcp/127.0.0.1:{ports[i]}"]
+            argv += ["--zenoh-connect", world_endpoint]
+            for j, p in enumerate(ports):
+                if j != i:
+                    argv += ["--zenoh-connect", f"tcp/127.0.0.1:{p}"]
+            self.flightlinks.append(
+                self.children.start(
+                    f"flightlink vehicle {i}", argv, self.out / "logs" / f"flightlink-v{i}.out"
+                )
+            )
+
+    # -- the run --------------------------------------------------------------------------------
+
+    def fly(self) -> Flight:
+        """Fly every episode (or until a process dies, a deadline passes or a signal arrives)."""
+        from sim_bridge.world_server import WorldServer, zenoh_session
+        from uavlds import wire
+
+        endpoint = f"tcp/127.0.0.1:{free_port()}"
+        session = zenoh_session([endpoint])
+        publisher = session.declare_publisher(wire.world_state_key(self.fleet_name))
+        self.fleet = None
+        server = WorldServer(
+            self.world,
+            episodes=self.args.episodes,
+            seed=self.args.seed,
+            publish=publisher.put,
+            on_episode=lambda b: self.fleet.set_buildings(b) if self.fleet is not None else None,
+            name=self.args.airframe,
+        )
+        old_handlers = self._install_signals()
+        flight = Flight(server.result())
+        t0 = time.monotonic()
+        try:
+            if self.args.airframe == "jsbsim":
+                source = _JsbsimSource(self, server)
+            else:
+                source = _SitlSource(self, server)
+            with source:
+                self.start_flightlinks(source.urls, endpoint, source.autopilot)
+                self._loop(source, server, flight)
+                self.children.stop(keep_alive=source.step)
+        finally:
+            self.children.kill()
+            publisher.undeclare()
+            session.close()
+            for s, h in old_handlers.items():
+                signal.signal(s, h)
+        flight.result = server.result()
+        flight.wall_s = time.monotonic() - t0
+        return flight
+
+    def _loop(self, source: _Source, server: Any, flight: Flight) -> None:
+        """Step the vehicles and the rules; watch processes and deadlines; record tracks."""
+        args = self.args
+        pacer = Pacer()
+        wall0 = time.monotonic()
+        next_check = 0.0
+        phase, episode = server.phase, server.episode
+        phase_since_s = source.time_s
+        started_once = False
+        track: list[np.ndarray] = []
+        next_track_s = 0.0
+        run_start_s = 0.0
+        episode_limit_s = self.world.episode_steps * self.world.dt_s + 30.0
+        while not server.finished:
+            source.step()
+            pos, vel = source.state()
+            if pos is not None:
+                server.update(source.time_s, pos, vel)
+            t = source.time_s
+            if (server.phase, server.episode) != (phase, episode):  # a phase change
+                if phase == "running":
+                    flight.windows.append((run_start_s, t))
+                    flight.tracks.append(np.array(track))
+                    self._report_episode(server, len(flight.windows) - 1, time.monotonic() - wall0)
+                if server.phase == "running":
+                    started_once = True
+                    run_start_s, track, next_track_s = t, [], t
+                    print(f"episode {server.episode}: running at vehicle time {t:.1f} s", flush=True)
+                phase, episode, phase_since_s = server.phase, server.episode, t
+            if phase == "running" and t >= next_track_s and pos is not None:
+                track.append(np.array(pos, np.float32))
+                next_track_s += 1.0 / TRACK_HZ
+            now = time.monotonic()
+            if now >= next_check:  # processes, deadlines, signals: a few times a wall second
+                next_check = now + 0.2
+                problem = self._check(source, phase, t - phase_since_s, started_once, now - wall0)
+                if episode_limit_s and phase == "running" and t - phase_since_s > episode_limit_s:
+                    problem = (
+                        f"episode {episode} ran {t - phase_since_s:.0f} s of vehicle time without ending"
+                    )
+                if problem:
+                    flight.events.append(problem)
+                    flight.interrupted = self.stop_requested
+                    print(f"sim-bridge eval: {problem}", file=sys.stderr, flush=True)
+                    return
+            pacer.pace(t, args.speedup if started_once else min_speedup(args.speedup))
+
+    def _check(
+        self, source: _Source, phase: str, phase_age_s: float, started_once: bool, wall_s: float
+    ) -> str | None:
+        """A line saying why the run must end now, or None."""
+        if self.stop_requested:
+            return "interrupted (SIGINT/SIGTERM): stopping every process"
+        for c in self.children.dead():
+            code = c.popen.returncode
+            how = f"was killed by {signal.Signals(-code).name}" if code < 0 else f"exited with code {code}"
+            return (
+                f"{c.name} (pid {c.popen.pid}) {how} at vehicle time {source.time_s:.1f} s "
+                f"({phase}); its last output ({c.log_path}):\n{c.tail()}"
+            )
+        problem = source.check()
+        if problem:
+            return problem
+        if not started_once and wall_s > STARTUP_TIMEOUT_WALL_S:
+            return (
+                f"start-up took over {STARTUP_TIMEOUT_WALL_S:.0f} wall seconds: the vehicles did not all "
+                f"reach their spawn points (see {self.out / 'logs'})"
+            )
+        if started_once and phase == "staging" and phase_age_s > STAGING_TIMEOUT_S:
+            return f"staging took over {STAGING_TIMEOUT_S:.0f} s of vehicle time (see {self.out / 'logs'})"
+        if self.args.timeout_s and wall_s > self.args.timeout_s:
+            return f"the run took over --timeout-s {self.args.timeout_s:g} wall seconds"
+        return None
+
+    def _report_episode(self, server: Any, k: int, wall_s: float) -> None:
+        m = server.metrics
+        ship = m["ship_time_s"][k]
+        print(
+            f"episode {k}: done: score {m['score'][k]:.1f} (small {m['small_delivered'][k]:.0f}, "
+            f"big {m['big_delivered'][k]:.0f}), collisions building {m['building_collisions'][k]:.0f} / "
+            f"UAV {m['uav_collisions'][k]:.0f}, {m['episode_steps'][k]:.0f} steps"
+            + (f", shipped all in {ship:.0f} s" if math.isfinite(ship) else "")
+            + f"  [{wall_s:.0f} s wall so far]",
+            flush=True,
+        )
+
+
+def min_speedup(speedup: float) -> float:
+    """The clock rate of the first staging: at most :data:`FIRST_STAGING_SPEEDUP`."""
+    return FIRST_STAGING_SPEEDUP if speedup <= 0 else min(speedup, FIRST_STAGING_SPEEDUP)
+
+
+class _Source:
+    """Where the vehicles are: MAVLink URLs for flightlink, the clock and the true state."""
+
+    urls: list[str]
+    autopilot: str = "ardupilot"
+
+    @property
+    def time_s(self) -> float:
+        raise NotImplementedError
+
+    def step(self) -> None:
+        raise NotImplementedError
+
+    def state(self) -> tuple[np.ndarray | None, np.ndarray | None]:
+        raise NotImplementedError
+
+    def check(self) -> str | None:
+        return None
+
+    def __enter__(self) -> _Source:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        pass
+
+
+class _JsbsimSource(_Source):
+    """The bridge's JSBSim vehicles in this process, stepped in lock-step (50 Hz control ticks)."""
+
+    def __init__(self, run: HarnessRun, server: Any) -> None:
+        from sim_bridge.vehicles import Fleet, FleetConfig
+
+        base = free_port_block(run.n)
+        config = FleetConfig(n=run.n, speedup=0.0, base_port=base)  # paced by the harness
+        self.fleet = Fleet(config, run.world, server.world.buildings[0])
+        run.fleet = self.fleet
+        self.urls = [f"tcp:127.0.0.1:{p}" for p in self.fleet.ports]
+
+    @property
+    def time_s(self) -> float:
+        return self.fleet.time_s
+
+    def step(self) -> None:
+        self.fleet.step()
+
+    def state(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.fleet.positions_enu_u(), self.fleet.velocities_enu_u()
+
+    def __exit__(self, *exc: object) -> None:
+        self.fleet.close()
+
+
+class _SitlSource(_Source):
+    """Real SITL instances (ArduPilot, ArduPilot over the JSON backend with our airframe, PX4).
+
+    Positions come from each instance's telemetry on a second MAVLink link (ArduPilot: SERIAL1,
+    TCP 5762 + 10 i; PX4: its GCS link, UDP 18570 + i); the clock is the slowest instance's.
+    """
+
+    def __init__(self, run: HarnessRun, server: Any) -> None:
+        import tempfile
+
+        from sim_bridge.airframe import GeoOrigin
+        from sim_bridge.sitl import JsonBackend, Launcher, ardupilot_instances, find_binary, px4_instances
+        from sim_bridge.vehicles import enu_u_to_ned_m, ground_positions
+        from sim_bridge.world_server import TelemetryPositions
+
+        autopilot = "px4" if run.args.airframe == "px4" else "ardupilot"
+        binary = find_binary(autopilot, run.args.binary)  # SitlError (a user error) says how to build one
+        origin = GeoOrigin()
+        workroot = Path(tempfile.mkdtemp(prefix="uavlds-eval-sitl-", dir=run.out))
+        self.backends: list[Any] = []
+        if autopilot == "ardupilot":
+            json_host = "127.0.0.1" if run.args.airframe == "ardupilot-json" else None
+            instances = ardupilot_instances(binary, run.n, workroot, origin, json_host)
+            if json_host:
+                starts = ground_positions(run.n, server.world.buildings[0], run.world)
+                for inst, start in zip(instances, starts):
+                    self.backends.append(
+                        JsonBackend(origin, enu_u_to_ned_m(start, run.world.unit_m), inst.json_port)
+                    )
+            truth = [f"tcp:127.0.0.1:{5762 + 10 * inst.index}" for inst in instances]
+        else:
+            instances = px4_instances(binary, run.n, workroot, origin)
+            truth = [f"udpout:127.0.0.1:{18570 + inst.index}" for inst in instances]
+        if run.args.speedup > 0:
+            for inst in instances:
+                inst.argv += ["--speedup", f"{run.args.speedup:g}"] if autopilot == "ardupilot" else []
+        self.autopilot = autopilot
+        self.urls = [inst.mavlink for inst in instances]
+        self.launcher = Launcher(instances)
+        self.launcher.start()
+        self.truth = TelemetryPositions(truth, run.world.unit_m)
+        self._last = -1.0
+
+    @property
+    def time_s(self) -> float:
+        return self.truth.time_s
+
+    def step(self) -> None:
+        for b in self.backends:
+            b.poll()
+        self.truth.poll()
+        time.sleep(0.001)
+
+    def state(self) -> tuple[np.ndarray | None, np.ndarray | None]:
+        if not self.truth.ready or self.truth.time_s <= self._last:
+            return None, None
+        self._last = self.truth.time_s
+        return self.truth.pos.copy(), self.truth.vel.copy()
+
+    def check(self) -> str | None:
+        dead = [i for i, alive in enumerate(self.launcher.alive()) if not alive]
+        if dead:
+            return f"SITL instance(s) {dead} exited; see sitl.log in their working directories"
+        return None
+
+    def __exit__(self, *exc: object) -> None:
+        self.truth.close()
+        self.launcher.stop()
+        for b in self.backends:
+            b.close()
+
+
+# ---------------------------------------------------------------------------------------------
+# Safety interventions from the decision logs
+# ---------------------------------------------------------------------------------------------
+
+
+def interventions(log_root: Path, windows: list[tuple[float, float]]) -> dict[str, np.ndarray]:
+    """Safety-layer overrides per episode, by rule: name -> (K,) counts summed over vehicles.
+
+    A decision counts for episode k when its phase was ``running`` and its vehicle time lies in
+    episode k's window. ``total`` sums the rules.
+    """
+    counts: dict[str, np.ndarray] = {"total": np.zeros(len(windows))}
+    if not windows:
+        return counts
+    starts = np.array([w[0] for w in windows])
+    ends = np.array([w[1] for w in windows])
+    for path in sorted(log_root.glob("*/decisions.jsonl")):
+        for line in path.read_text().splitlines():
+            if '"kind":"decision"' not in line or '"phase":"running"' not in line:
+                continue
+            try:
+                rec = json.loads(line)
+            except json.JSONDecodeError:  # the last line of a killed process
+                continue
+            k = int(np.searchsorted(starts, rec["t_s"], side="right")) - 1
+            if k < 0 or rec["t_s"] > ends[k] or not rec.get("overrides"):
+                continue
+            for name in rec["overrides"]:
+                counts.setdefault(name, np.zeros(len(windows)))[k] += 1
+                counts["total"][k] += 1
+    return counts
+
+
+def interventions_table(counts: dict[str, np.ndarray]) -> str:
+    """Lines under the metric table: mean overrides per episode, by rule."""
+    k = len(counts["total"])
+    if not k:
+        return "safety interventions (flightlink): no finished episode"
+    parts = [f"{name} {v.mean():.1f}" for name, v in sorted(counts.items()) if name != "total"]
+    return (
+        f"safety interventions (flightlink, per episode, all vehicles): {counts['total'].mean():.1f}"
+        + (f"  ({', '.join(parts)})" if parts else "")
+        + "; kinematic: none (no safety layer)"
+    )
+
+
+# ---------------------------------------------------------------------------------------------
+# Figures
+# ---------------------------------------------------------------------------------------------
+
+
+def plot_episode(rec: Any, track: np.ndarray, name: str, out: Path) -> tuple[Path, Path]:
+    """Top view and 3-D view of episode 0: ``track`` (T, N, 3) solid, the kinematic ``rec`` dashed."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Rectangle
+
+    cfg = rec.config
+    h = cfg.half_extent_u
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    n = rec.pos.shape[1]
+    top_path, path_3d = out / "top_view.png", out / "trajectory_3d.png"
+
+    fig, ax = plt.subplots(figsize=(7.5, 7))
+    ax.set(xlim=(-h, h), ylim=(-h, h), aspect="equal", xlabel="x east (u)", ylabel="y north (u)")
+    ax.set_title(f"episode 0: {name} (solid) vs kinematic (dashed)")
+    for b in rec.buildings:
+        ax.add_patch(Rectangle((b[0], b[1]), b[3] - b[0], b[4] - b[1], color="0.6", zorder=1))
+    for k, (label, color) in enumerate((("B", "darkred"), ("S", "darkgreen"))):
+        x, y = rec.hubs[k, :2]
+        ax.add_patch(Rectangle((x - 0.5, y - 0.5), 1, 1, fill=False, ec=color, lw=2, zorder=2))
+        ax.text(x, y, label, ha="center", va="center", color=color, fontweight="bold")
+    for pads, marker, color in ((rec.small_pads, "o", "darkgreen"), (rec.big_pads, "s", "darkred")):
+        if len(pads):
+            ax.scatter(pads[:, 0], pads[:, 1], marker=marker, s=30, facecolor="none", ec=color, zorder=2)
+    for i in range(n):
+        c = colors[i % len(colors)]
+        ax.plot(rec.pos[:, i, 0], rec.pos[:, i, 1], "--", color=c, lw=0.8, alpha=0.6)
+        if len(track):
+            ax.plot(track[:, i, 0], track[:, i, 1], color=c, lw=1.2, label=f"UAV {i}")
+            ax.scatter(*track[0, i, :2], color=c, marker="^", s=40, ec="k", zorder=5)
+    ax.legend(loc="upper right", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(top_path, dpi=110)
+    plt.close(fig)
+
+    fig = plt.figure(figsize=(8, 7))
+    ax3 = fig.add_subplot(projection="3d")
+    ax3.set(xlim=(-h, h), ylim=(-h, h), zlim=(0, cfg.ceiling_u))
+    ax3.set(xlabel="x east (u)", ylabel="y north (u)", zlabel="z up (u)")
+    ax3.set_title(f"episode 0: {name} (solid) vs kinematic (dashed)")
+    for b in rec.buildings:
+        ax3.bar3d(b[0], b[1], b[2], b[3] - b[0], b[4] - b[1], b[5] - b[2], color="0.6", alpha=0.5)
+    for i in range(n):
+        c = colors[i % len(colors)]
+        ax3.plot(rec.pos[:, i, 0], rec.pos[:, i, 1], rec.pos[:, i, 2], "--", color=c, lw=0.8, alpha=0.6)
+        if len(track):
+            ax3.plot(track[:, i, 0], track[:, i, 1], track[:, i, 2], color=c, lw=1.2, label=f"UAV {i}")
+    ax3.legend(loc="upper right", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path_3d, dpi=110)
+    plt.close(fig)
+    return top_path, path_3d
+
+
+# ---------------------------------------------------------------------------------------------
+# The command
+# ---------------------------------------------------------------------------------------------
+
+
+def bundle_world(bundle: Path, config: Path | None, n_vehicles: int | None) -> WorldConfig:
+    """The world to fly: the bundle's own, or ``config`` checked against what the bundle fixes."""
+    from policy_export.bundle import read_manifest  # torch-free: checks hashes and layout
+
+    manifest = read_manifest(bundle)
+    own = config_from_dict(manifest["world"])
+    world = load_config(config) if config else own
+    fixed = ("n_uavs", "dt_s", "speed_u_per_s", "unit_m")
+    for name in fixed:
+        if getattr(world, name) != getattr(own, name):
+            raise EvalError(
+                f"--config {config}: {name} = {getattr(world, name)}, but the bundle was trained with "
+                f"{getattr(own, name)} (flightlink flies the bundle's); change only the other fields"
+            )
+    if n_vehicles is not None and n_vehicles != world.n_uavs:
+        raise EvalError(
+            f"--n-vehicles {n_vehicles}: the bundle has {world.n_uavs} actors (one per vehicle); "
+            f"pass --n-vehicles {world.n_uavs} or a bundle trained for {n_vehicles} UAVs"
+        )
+    return world
+
+
+def run_eval(args: argparse.Namespace) -> int:
+    """``sim-bridge eval``: kinematic evaluation, the simulated flight, the table and the figures."""
+    from policy_export.bundle import load_bundle
+    from uavlds.evaluation import evaluate
+    from uavlds.render import record_episode
+
+    if args.episodes < 1:
+        raise EvalError(f"--episodes: must be at least 1, got {args.episodes}")
+    bundle = Path(args.bundle)
+    world = bundle_world(bundle, args.config, args.n_vehicles)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    speed = "as fast as possible" if args.speedup == 0 else f"{args.speedup:g}x real time"
+    print(
+        f"sim-bridge eval: {bundle} on {world.n_uavs} {args.airframe} vehicles, {args.episodes} episode(s) "
+        f"from seed {args.seed}, {world.episode_steps} steps of {world.dt_s:g} s, {speed}; output in {out}",
+        flush=True,
+    )
+    policy = load_bundle(bundle)
+    kinematic = evaluate(policy, world, args.episodes, args.seed, name="kinematic")
+    recording = record_episode(policy, world, seed=args.seed)
+
+    flight = HarnessRun(args, bundle, world, out).fly()
+    counts = interventions(out / "logs", flight.windows)
+    results = {"kinematic": kinematic}
+    if flight.result.n_episodes:
+        results[args.airframe] = flight.result
+    lines = [
+        f"{bundle}: seed {args.seed}, mean ± 95 % CI over episodes "
+        f"({flight.result.n_episodes} of {args.episodes} flown)",
+        format_table(results),
+        interventions_table(counts),
+    ]
+    lines += [f"problem: {e}" for e in flight.events]
+    table = "\n".join(lines)
+    (out / "table.txt").write_text(table + "\n")
+    figures: list[Path] = []
+    if flight.tracks:
+        figures = list(plot_episode(recording, flight.tracks[0], args.airframe, out))
+        np.savez_compressed(
+            out / "tracks.npz",
+            kinematic_episode0=recording.pos,
+            **{f"{args.airframe}_episode{k}": t for k, t in enumerate(flight.tracks)},
+        )
+    doc = {
+        "bundle": str(bundle),
+        "airframe": args.airframe,
+        "seed": args.seed,
+        "episodes_asked": args.episodes,
+        "speedup": args.speedup,
+        "world": config_to_dict(world),
+        "wall_s": round(flight.wall_s, 1),
+        "results": {n: r.to_dict() for n, r in results.items()},
+        "per_episode": {n: {k: v.tolist() for k, v in r.episodes.items()} for n, r in results.items()},
+        "safety_interventions": {k: v.tolist() for k, v in counts.items()},
+        "windows_s": flight.windows,
+        "problems": flight.events,
+    }
+    (out / "metrics.json").write_text(json.dumps(doc, indent=1, allow_nan=False, default=_json_nan) + "\n")
+    print()
+    print(table)
+    print(f"\nwritten: {out / 'table.txt'}, {out / 'metrics.json'}, logs in {out / 'logs'}")
+    for f in figures:
+        print(f"picture: {f}")
+    if args.json:
+        print(json.dumps({k: doc[k] for k in ("airframe", "seed", "wall_s", "results", "problems")}))
+    if flight.interrupted:
+        return 130
+    return 1 if flight.events else 0
+
+
+def _json_nan(x: Any) -> Any:
+    raise TypeError(f"not JSON-serialisable: {type(x).__name__}")
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add ``sim-bridge eval`` (called by :mod:`sim_bridge.cli`)."""
+    from sim_bridge.cli import parse_speedup
+
+    p = sub.add_parser(
+        "eval",
+        help="SITL-in-the-loop evaluation: fly a bundle through flightlink, side by side with the kinematic run",
+        description=(
+            "Start the world server, N simulated vehicles and one flightlink process per vehicle (only "
+            "MAVLink and Zenoh between them), fly K episodes from the same seeds as a kinematic "
+            "evaluation of the same bundle, and write both metric tables side by side, a top-view and "
+            "a 3-D figure of episode 0 with the kinematic tracks overlaid, and every vehicle's logs."
+        ),
+    )
+    p.add_argument("--bundle", required=True, help="policy bundle directory (uavlds export)")
+    p.add_argument(
+        "--airframe",
+        choices=AIRFRAMES,
+        default="jsbsim",
+        help="jsbsim: the bridge's JSBSim quadrotors (default); ardupilot: ArduCopter SITL; "
+        "ardupilot-json: ArduCopter flying our JSBSim airframe; px4: PX4 SITL (SIH)",
+    )
+    p.add_argument("--episodes", type=int, default=1, help="episodes on each side (default 1)")
+    p.add_argument(
+        "--speedup",
+        type=parse_speedup,
+        default=10.0,
+        help="vehicle seconds per wall second; 'max' = as fast as possible (default 10)",
+    )
+    p.add_argument("--out", default="out/eval", help="output directory (default out/eval)")
+    p.add_argument("--n-vehicles", type=int, help="vehicles (default and only choice: the bundle's UAVs)")
+    p.add_argument(
+        "--config",
+        type=Path,
+        help="world YAML (default: the bundle's world); e.g. fewer episode_steps. n_uavs, dt_s, "
+        "speed_u_per_s and unit_m must stay the bundle's",
+    )
+    p.add_argument("--seed", type=int, default=0, help="seed of the episodes (as uavlds eval --seed)")
+    p.add_argument("--binary", help="SITL executable for ardupilot/px4 (default: looked up on PATH)")
+    p.add_argument("--timeout-s", type=float, default=None, help="end the run after this many wall seconds")
+    p.add_argument("--json", action="store_true", help="print one JSON object as the last line")
+    p.set_defaults(func=run_eval)
