@@ -17,7 +17,9 @@ from uavlds.config import WorldConfig, config_to_dict
 from uavlds.layout import ObservationLayout
 
 WORLD3 = WorldConfig(n_uavs=3)
-"""The world of the integration tests: three vehicles."""
+"""The world of the fleet tests: three vehicles."""
+WORLD2 = WorldConfig(n_uavs=2)
+"""The world of the steered tests: two vehicles (each agent's export costs seconds)."""
 
 
 def export_untrained(out: Path, world: WorldConfig, seed: int = 0) -> Path:
@@ -94,22 +96,22 @@ def steering_actor(n_agents: int):
 
 
 @pytest.fixture(scope="session")
-def steer3(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A three-agent steering bundle (see :func:`steering_actor`)."""
+def steer2(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A two-agent steering bundle (see :func:`steering_actor`)."""
     from policy_export.export import export_bundle
 
-    layout = ObservationLayout(WORLD3.n_uavs)
+    layout = ObservationLayout(WORLD2.n_uavs)
     meta = {
         "algo": "steering-test",
         "seed": 0,
         "steps": 0,
-        "world": config_to_dict(WORLD3),
-        "config": config_to_dict(WORLD3),
+        "world": config_to_dict(WORLD2),
+        "config": config_to_dict(WORLD2),
         "code_revision": "test",
         "layout_hash": layout.hash,
     }
     rng = np.random.default_rng(0)
     obs = rng.uniform(-6, 6, size=(300, layout.size)).astype(np.float32)
-    out = tmp_path_factory.mktemp("bundles") / "steer3"
-    export_bundle(steering_actor(WORLD3.n_uavs), meta, out, parity_obs={"random": obs})
+    out = tmp_path_factory.mktemp("bundles") / "steer2"
+    export_bundle(steering_actor(WORLD2.n_uavs), meta, out, parity_obs={"random": obs})
     return out

@@ -137,14 +137,14 @@ def last_seq(f: Flightlink) -> int:
     return ds[-1]["seq"] if ds else -1
 
 
-def test_moves_go_the_right_way_and_safety_rules_fire(tmp_path: Path, steer3: Path) -> None:
+def test_moves_go_the_right_way_and_safety_rules_fire(tmp_path: Path, steer2: Path) -> None:
     """One vehicle steered through every move (world-frame direction from ground truth), then
     NaN logits, the ceiling geofence, a building keep-out, and finally its flightlink killed
     mid-move: the vehicle's own velocity timeout stops it."""
     world = StandInWorld("fb", 1)
     world.spawn = {0: (0.0, 0.0, 5.0)}
     vehicles = Vehicles(1, SPEEDUP)
-    f = Flightlink(steer3, vehicles.url(0), 0, "fb", tmp_path, world.zenoh_args(0))
+    f = Flightlink(steer2, vehicles.url(0), 0, "fb", tmp_path, world.zenoh_args(0))
     obs = None
     try:
         assert wait_for(lambda: near(world.states.get(0), world.spawn[0], 0.3), 90), world.states
@@ -208,13 +208,13 @@ def test_moves_go_the_right_way_and_safety_rules_fire(tmp_path: Path, steer3: Pa
         world.close()
 
 
-def test_separation_mode_taken_away_and_link_loss(tmp_path: Path, steer3: Path) -> None:
+def test_separation_mode_taken_away_and_link_loss(tmp_path: Path, steer2: Path) -> None:
     """Two vehicles sent at each other hover at the separation limit; a pilot's mode change
     ends one flightlink, a frozen autopilot (no heartbeat) the other; both stop commanding."""
     world = StandInWorld("fc", 2)
     world.spawn = {0: (-1.5, 0.0, 4.0), 1: (1.5, 0.0, 4.0)}
     vehicles = Vehicles(2, SPEEDUP)
-    fls = [Flightlink(steer3, vehicles.url(i), i, "fc", tmp_path, world.zenoh_args(i)) for i in range(2)]
+    fls = [Flightlink(steer2, vehicles.url(i), i, "fc", tmp_path, world.zenoh_args(i)) for i in range(2)]
     obs: list[Observer] = []
     try:
         assert wait_for(lambda: all(near(world.states.get(i), world.spawn[i], 0.3) for i in range(2)), 90)
@@ -255,3 +255,27 @@ def test_separation_mode_taken_away_and_link_loss(tmp_path: Path, steer3: Path) 
             f.close()
         vehicles.close()
         world.close()
+
+
+def test_signing_on_both_sides_and_an_unsigned_sender_ignored(tmp_path: Path, steer2: Path) -> None:
+    """Signed vehicle + signed flightlink fly; an unsigned flightlink is ignored by the vehicle."""
+    key = tmp_path / "fleet.key"
+    key.write_text("ab12" * 16 + "\n")
+    vehicles = Vehicles(1, SPEEDUP, signing_key=key)
+    fast = tmp_path / "fast.yaml"
+    fast.write_text("link: {command_timeout_wall_s: 0.3, command_retries: 2}\n")
+    try:
+        signed = Flightlink(
+            steer2, vehicles.url(0), 0, "fe", tmp_path, ["--signing-key", str(key), "--max-decisions", "4"]
+        )
+        code, out, err = signed.wait(90)
+        assert code == 0, err
+        assert "4 decisions" in out
+        summary = signed.records()[-1]
+        assert summary["link"].get("bad_signature", 0) == 0
+
+        unsigned = Flightlink(steer2, vehicles.url(0), 0, "fe", tmp_path / "u", ["--config", str(fast)])
+        code, _, err = unsigned.wait(60)
+        assert code == 2 and "no COMMAND_ACK" in err and "Traceback" not in err, err
+    finally:
+        vehicles.close()

@@ -149,35 +149,32 @@ def test_user_errors_are_one_line(tmp_path: Path, bundle3: Path, args: list[str]
     assert message in out.stderr and "Traceback" not in out.stderr
 
 
-def test_replay_cli_reports_differences(tmp_path: Path, bundle3: Path, steer3: Path) -> None:
-    """Replaying with the bundle flown: identical (exit 0); with another bundle: the differences (exit 1)."""
+def test_replay_cli_reports_differences(tmp_path: Path, bundle3: Path) -> None:
+    """Replaying the log of a flight: identical (exit 0); a log whose recorded actions were
+    changed: the differing decisions listed (exit 1)."""
     port, pilot = start_pilot(Script(step_ms=50, period_wall_s=0.005))
     world = StandInWorld("replay", 1)
     world.phase = "running"
-    world.hubs = ((3.0, 0.0, 0.0), (0.0, 0.0, 0.0))
     try:
         fly_here(tmp_path, bundle3, port, world, 10)
     finally:
         pilot.terminate()
         world.close()
     (run,) = (tmp_path / "logs").iterdir()
-    same = subprocess.run(
-        [str(BIN / "flightlink"), "replay", str(run), "--bundle", str(bundle3)],
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
-    assert (
-        same.returncode == 0
-        and "replayed 10 decisions" in same.stdout
-        and "every decision is the same" in same.stdout
-    )
-    other = subprocess.run(
-        [str(BIN / "flightlink"), "replay", str(run), "--bundle", str(steer3)],
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
-    logged = {r["action"] for r in records(tmp_path) if r.get("kind") == "decision"}
-    if logged != {3}:  # the steering bundle takes action 3 (hub x = 3) everywhere
-        assert other.returncode == 1 and "decisions differ" in other.stdout, other.stdout
+    replay = [str(BIN / "flightlink"), "replay", str(run), "--bundle", str(bundle3)]
+    same = subprocess.run(replay, capture_output=True, text=True, timeout=60)
+    assert same.returncode == 0, same.stderr
+    assert "replayed 10 decisions" in same.stdout and "every decision is the same" in same.stdout
+
+    lines = (run / "decisions.jsonl").read_text().splitlines()
+    tampered = []
+    for line in lines:
+        r = json.loads(line)
+        if r.get("kind") == "decision" and r["seq"] in (3, 7):
+            r["action"] = (r["action"] + 1) % 7
+        tampered.append(json.dumps(r))
+    (run / "decisions.jsonl").write_text("\n".join(tampered) + "\n")
+    other = subprocess.run(replay, capture_output=True, text=True, timeout=60)
+    assert other.returncode == 1 and "2 decisions differ" in other.stdout, other.stdout
+    rows = [r for r in (line.split() for line in other.stdout.splitlines()) if len(r) == 4 and r[0].isdigit()]
+    assert [int(r[0]) for r in rows] == [3, 7]
