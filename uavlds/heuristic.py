@@ -144,7 +144,7 @@ def _clear(e, i, c, p, directions, pos, vel, cargo, actions):
 
 @_njit
 def _heuristic_kernel(
-    p,
+    params,
     directions,
     layers,
     steps,
@@ -165,6 +165,7 @@ def _heuristic_kernel(
     actions,
     goals,
 ):
+    p = params[0]
     n_envs, n = pos.shape[0], pos.shape[1]
     goal = np.zeros((n, 3))
     layer_of = np.zeros(n)
@@ -276,7 +277,7 @@ class HeuristicPolicy:
         if self.goals.shape[0] != self.world.n_envs:
             self.goals = np.zeros((self.world.n_envs, self.world.n_agents, 3))
         _heuristic_kernel(
-            self.world.params,
+            self.world._p,
             self._directions,
             self.layers,
             s.steps,

@@ -135,6 +135,14 @@ class Params(NamedTuple):
     r_travel_scale: float
     r_collision: float
 
+    def record(self) -> np.ndarray:
+        """The same numbers as a 1-element structured array: what the kernels take (numba
+        dispatches an array in well under a microsecond, a 31-field tuple in several)."""
+        dtype = np.dtype(
+            [(name, np.int64 if isinstance(v, int) else np.float64) for name, v in self._asdict().items()]
+        )
+        return np.array([tuple(self)], dtype=dtype)
+
     @classmethod
     def from_config(cls, c: WorldConfig) -> Params:
         r = c.rewards
@@ -353,7 +361,7 @@ def _place_boxes(e, hubs, p, small_wait, big_wait, small_box, big_box, small_pre
 def _reset_kernel(
     rows,
     rng,
-    p,
+    params,
     steps,
     buildings,
     hubs,
@@ -379,6 +387,7 @@ def _reset_kernel(
     dest,
     spawn,
 ):
+    p = params[0]
     n_cells = p.map_size * p.map_size
     m, n = buildings.shape[1], pos.shape[1]
     cells = np.empty(n_cells, np.int64)
@@ -437,9 +446,10 @@ def _reset_kernel(
 
 
 @_njit
-def _kinematics_kernel(rows, actions, directions, p, buildings, pos, vel, cargo, prev_pos, hit):
+def _kinematics_kernel(rows, actions, directions, params, buildings, pos, vel, cargo, prev_pos, hit):
     """Lagged velocity, integration, blocked moves: pos (E, N, 3) moves (the old one kept in
     prev_pos), vel updates, hit (E, N) gets each UAV's contact code."""
+    p = params[0]
     n = pos.shape[1]
     for r in range(rows.shape[0]):
         e = rows[r]
@@ -484,8 +494,9 @@ def _kinematics_kernel(rows, actions, directions, p, buildings, pos, vel, cargo,
 
 
 @_njit
-def _contact_kernel(rows, p, buildings, prev_pos, new_pos, hit):
+def _contact_kernel(rows, params, buildings, prev_pos, new_pos, hit):
     """Collisions on given positions: a contact at new_pos that was not there at prev_pos."""
+    p = params[0]
     n = new_pos.shape[1]
     limit = 4.0 * p.radius * p.radius
     for r in range(rows.shape[0]):
@@ -524,7 +535,7 @@ def _free(e, i, cargo, held, partner, dest):
 @_njit
 def _rules_kernel(
     rows,
-    p,
+    params,
     prev_pos,
     hit,
     terms,
@@ -557,6 +568,7 @@ def _rules_kernel(
     dest,
 ):
     """Cargo rules and rewards of one step; ``pos`` already holds the new positions."""
+    p = params[0]
     n, nt = pos.shape[1], terms.shape[2]
     for r in range(rows.shape[0]):
         e = rows[r]
@@ -694,6 +706,7 @@ class World:
         self.n_envs = n_envs
         self.n_agents = self.config.n_uavs
         self.params = Params.from_config(self.config)
+        self._p = self.params.record()
         self.state = WorldState(self.config, n_envs)
         self._all = np.arange(n_envs, dtype=np.int64)
         self._prev_pos = np.zeros_like(self.state.pos)
@@ -728,7 +741,7 @@ class World:
         if seeds is not None:
             for row, seed in zip(rows, seeds, strict=True):
                 s.rng[row] = np.random.SeedSequence(int(seed)).generate_state(1, dtype=np.uint64)[0]
-        _reset_kernel(rows, s.rng, self.params, *s.world_arrays(), s.spawn)
+        _reset_kernel(rows, s.rng, self._p, *s.world_arrays(), s.spawn)
 
     # -- the two halves of a step ---------------------------------------------------------------
 
@@ -748,7 +761,7 @@ class World:
             self._all,
             actions,
             self._directions,
-            self.params,
+            self._p,
             s.buildings,
             s.pos,
             s.vel,
@@ -767,7 +780,7 @@ class World:
         new_pos = np.asarray(new_pos, dtype=np.float64).reshape(self.state.pos.shape)
         s = self.state
         self._prev_pos[...] = s.pos
-        _contact_kernel(self._all, self.params, s.buildings, self._prev_pos, new_pos, self._hit)
+        _contact_kernel(self._all, self._p, s.buildings, self._prev_pos, new_pos, self._hit)
         s.pos[...] = new_pos
         if new_vel is not None:
             s.vel[...] = np.asarray(new_vel, dtype=np.float64).reshape(s.vel.shape)
@@ -784,7 +797,7 @@ class World:
         )
         _rules_kernel(
             self._all,
-            self.params,
+            self._p,
             self._prev_pos,
             self._hit,
             res.terms,
