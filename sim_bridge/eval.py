@@ -344,7 +344,8 @@ class HarnessRun:
                     flight.interrupted = self.stop_requested
                     print(f"sim-bridge eval: {problem}", file=sys.stderr, flush=True)
                     return
-            pacer.pace(t, args.speedup if started_once else min_speedup(args.speedup))
+            if source.paced:
+                pacer.pace(t, args.speedup if started_once else min_speedup(args.speedup))
 
     def _check(
         self, source: _Source, phase: str, phase_age_s: float, started_once: bool, wall_s: float
@@ -396,6 +397,8 @@ class _Source:
 
     urls: list[str]
     autopilot: str = "ardupilot"
+    paced: bool = True
+    """Whether the harness paces the clock (SITL keeps its own, set by its ``--speedup``)."""
 
     @property
     def time_s(self) -> float:
@@ -450,6 +453,8 @@ class _SitlSource(_Source):
     TCP 5762 + 10 i; PX4: its GCS link, UDP 18570 + i); the clock is the slowest instance's.
     """
 
+    paced = False
+
     def __init__(self, run: HarnessRun, server: Any) -> None:
         import tempfile
 
@@ -459,7 +464,7 @@ class _SitlSource(_Source):
         from sim_bridge.world_server import TelemetryPositions
 
         autopilot = "px4" if run.args.airframe == "px4" else "ardupilot"
-        binary = find_binary(autopilot, run.args.binary)  # SitlError (a user error) says how to build one
+        binary = find_binary(autopilot, run.args.binary)  # checked by run_eval already
         origin = GeoOrigin()
         workroot = Path(tempfile.mkdtemp(prefix="uavlds-eval-sitl-", dir=run.out))
         self.backends: list[Any] = []
@@ -659,6 +664,10 @@ def run_eval(args: argparse.Namespace) -> int:
         raise EvalError(f"--episodes: must be at least 1, got {args.episodes}")
     bundle = Path(args.bundle)
     world = bundle_world(bundle, args.config, args.n_vehicles)
+    if args.airframe != "jsbsim":  # before any work: say how to get a missing SITL binary
+        from sim_bridge.sitl import find_binary
+
+        args.binary = str(find_binary("px4" if args.airframe == "px4" else "ardupilot", args.binary))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     speed = "as fast as possible" if args.speedup == 0 else f"{args.speedup:g}x real time"

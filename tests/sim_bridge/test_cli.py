@@ -1,0 +1,106 @@
+"""The ``sim-bridge`` command line as a process (how flightlink's tests start it)."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+SIM_BRIDGE = [sys.executable, "-m", "sim_bridge.cli"]
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def free_base_port() -> int:
+    """A port p with p and p + 10 free (two vehicles)."""
+    for _ in range(50):
+        s = socket.socket()
+        s.bind(("127.0.0.1", 0))
+        p = s.getsockname()[1]
+        s.close()
+        try:
+            t = socket.socket()
+            t.bind(("127.0.0.1", p + 10))
+            t.close()
+            return p
+        except OSError:
+            continue
+    raise RuntimeError("no free port pair")
+
+
+def test_vehicles_process_serves_mavlink_and_stops_on_sigterm():
+    os.environ["MAVLINK20"] = "1"
+    from pymavlink import mavutil
+
+    base = free_base_port()
+    proc = subprocess.Popen(
+        [*SIM_BRIDGE, "vehicles", "--n", "2", "--speedup", "10", "--base-port", str(base)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=ROOT,
+    )
+    try:
+        lines = [proc.stdout.readline() for _ in range(3)]
+        assert "2 vehicles" in lines[0]
+        assert f"vehicle 1: sysid 2  tcp:127.0.0.1:{base + 10}" in lines[2]
+        conn = mavutil.mavlink_connection(f"tcp:127.0.0.1:{base + 10}", source_system=245)
+        hb = conn.wait_heartbeat(timeout=10)
+        assert hb is not None and hb.get_srcSystem() == 2
+        conn.close()
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(15) == 0
+        assert "stopped at vehicle time" in proc.stdout.read()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(5)
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["vehicles", "--n", "0"], "--n: need at least one vehicle"),
+        (["vehicles", "--world", "/nonexistent.yaml"], "cannot read config"),
+        (["vehicles", "--signing-key", "/nonexistent.key"], "cannot read signing key"),
+        (["sitl", "--autopilot", "ardupilot", "--binary", "/nonexistent"], "waf configure"),
+        (["world", "--source", "mavlink", "--connect", "tcp:127.0.0.1:1"], "one MAVLink URL per vehicle"),
+    ],
+)
+def test_user_errors_are_one_line_exit_2(argv, message):
+    res = subprocess.run([*SIM_BRIDGE, *argv], capture_output=True, text=True, cwd=ROOT, timeout=60)
+    assert res.returncode == 2
+    assert message in res.stderr and "Traceback" not in res.stderr
+
+
+def test_port_in_use_is_a_user_error():
+    s = socket.socket()
+    s.bind(("127.0.0.1", 0))
+    s.listen(1)
+    port = s.getsockname()[1]
+    try:
+        res = subprocess.run(
+            [*SIM_BRIDGE, "vehicles", "--n", "1", "--base-port", str(port), "--duration", "1"],
+            capture_output=True,
+            text=True,
+            cwd=ROOT,
+            timeout=60,
+        )
+    finally:
+        s.close()
+    assert res.returncode == 2 and f"cannot listen on 127.0.0.1:{port}" in res.stderr
+
+
+def test_help_lists_the_subcommands():
+    res = subprocess.run([*SIM_BRIDGE, "--help"], capture_output=True, text=True, cwd=ROOT, timeout=60)
+    assert res.returncode == 0
+    for cmd in ("vehicles", "sitl", "world", "bench"):
+        assert cmd in res.stdout
+    res = subprocess.run(
+        [*SIM_BRIDGE, "vehicles", "--help"], capture_output=True, text=True, cwd=ROOT, timeout=60
+    )
+    assert "--speedup" in res.stdout and "--signing-key" in res.stdout
