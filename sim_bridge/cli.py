@@ -122,6 +122,12 @@ def install_stop_handlers() -> list[bool]:
 def _vehicles(args: argparse.Namespace) -> int:
     fleet = fleet_from_args(args)
     stop = install_stop_handlers()
+    session = follower = None
+    if args.zenoh_connect:
+        from sim_bridge.world_server import BuildingsFollower, zenoh_session
+
+        session = zenoh_session(connect=args.zenoh_connect)
+        follower = BuildingsFollower(session, args.fleet, fleet)
     with fleet:
         speed = "as fast as possible" if args.speedup == 0 else f"{args.speedup:g}x real time"
         print(f"sim-bridge: {len(fleet.vehicles)} vehicles, {speed}, MAVLink 2 over TCP on {args.bind}")
@@ -130,7 +136,12 @@ def _vehicles(args: argparse.Namespace) -> int:
         if args.bind not in ("127.0.0.1", "localhost"):
             print(f"sim-bridge: warning: the ports listen on {args.bind}, reachable from other hosts")
         sys.stdout.flush()
-        fleet.run(args.duration, should_stop=lambda: stop[0])
+        try:
+            fleet.run(args.duration, should_stop=lambda: stop[0])
+        finally:
+            if follower is not None:
+                follower.close()
+                session.close()
     print(f"sim-bridge: stopped at vehicle time {fleet.time_s:.1f} s")
     return 0
 
@@ -147,6 +158,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     add_fleet_arguments(p)
     p.add_argument("--duration", type=float, default=None, help="stop after this many vehicle seconds")
+    p.add_argument(
+        "--zenoh-connect",
+        nargs="*",
+        default=[],
+        metavar="ENDPOINT",
+        help="follow a world server's buildings (e.g. tcp/127.0.0.1:7447) for DISTANCE_SENSOR",
+    )
+    p.add_argument("--fleet", default="sim", help="fleet name of the world server to follow (default 'sim')")
     p.set_defaults(func=_vehicles)
 
     p = sub.add_parser(

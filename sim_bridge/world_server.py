@@ -227,6 +227,34 @@ class WorldServer:
             self.publish(snap.encode())
 
 
+class BuildingsFollower:
+    """Keeps a fleet's DISTANCE_SENSOR buildings equal to the world server's (separate processes).
+
+    Subscribes to ``uavlds/<fleet>/world/state``; every snapshot whose buildings differ from the
+    fleet's replaces them. Malformed payloads are dropped and counted.
+    """
+
+    def __init__(self, session: Any, fleet_name: str, fleet: Any) -> None:
+        self.fleet = fleet
+        self.dropped = 0
+        self.updates = 0
+        self._sub = session.declare_subscriber(wire.world_state_key(fleet_name), self._on_sample)
+
+    def _on_sample(self, sample: Any) -> None:
+        try:
+            snap = wire.WorldSnapshot.decode(bytes(sample.payload))
+        except wire.WireError:
+            self.dropped += 1
+            return
+        buildings = np.array(snap.buildings, dtype=np.float64).reshape(-1, 6)
+        if not np.array_equal(buildings, self.fleet.buildings):
+            self.fleet.set_buildings(buildings)  # one reference swap: safe from Zenoh's thread
+            self.updates += 1
+
+    def close(self) -> None:
+        self._sub.undeclare()
+
+
 def run_with_fleet(fleet: Any, server: WorldServer, should_stop: Callable[[], bool]) -> None:
     """Step an in-process :class:`sim_bridge.vehicles.Fleet` and feed the server every tick."""
 

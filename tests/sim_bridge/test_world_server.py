@@ -156,3 +156,76 @@ def test_a_collision_is_counted_on_true_positions():
         t += 0.5
         server.update(t, pos)
     assert server.phase == "staging" and not np.array_equal(first_buildings, w.buildings[0])
+
+
+def test_in_process_fleet_stages_then_runs():
+    """World server + JSBSim fleet in one process: vehicles flown to their spawn points start the episode."""
+    from sim_bridge.mavlink_vehicle import GUIDED, GuidedTarget
+    from sim_bridge.vehicles import Fleet, FleetConfig, enu_u_to_ned_m
+    from sim_bridge.world_server import run_with_fleet
+
+    cfg = WorldConfig(n_uavs=2)
+    server = WorldServer(cfg, episodes=1, seed=5)
+    with Fleet(
+        FleetConfig(n=2, speedup=0.0, base_port=0, ekf_ready_s=0.0), cfg, server.world.buildings[0]
+    ) as fleet:
+        for v, spawn in zip(fleet.vehicles, server.spawn):
+            v.set_mode(GUIDED)
+            assert v.arm() == 0 and v.takeoff(spawn[2] * cfg.unit_m)
+        targets = [enu_u_to_ned_m(s, cfg.unit_m) for s in server.spawn]
+        give_up_s = fleet.time_s + 60.0
+
+        def stop() -> bool:
+            # what flightlink does in staging: once airborne, a position target at the spawn point
+            for v, t in zip(fleet.vehicles, targets):
+                if v.guided.kind == "pos":
+                    v.guided = GuidedTarget(kind="pos", pos=t, updated_s=v.time_s)
+            return server.phase == "running" or fleet.time_s > give_up_s
+
+        run_with_fleet(fleet, server, stop)
+        assert server.phase == "running", (
+            f"staging did not finish: {fleet.positions_enu_u()} vs {server.spawn}"
+        )
+        assert np.allclose(fleet.positions_enu_u(), server.spawn, atol=server.staging_tol_u)
+        # the rules start from where the vehicles really are
+        assert np.allclose(server.world.state.pos[0], fleet.positions_enu_u(), atol=1e-9)
+        assert server.last_snapshot.phase == "running"
+
+
+def test_telemetry_positions_from_bridge_vehicles(make_fleet):
+    from sim_bridge.world_server import TelemetryPositions
+
+    fleet = make_fleet(n=2)
+    src = TelemetryPositions([f"tcp:127.0.0.1:{p}" for p in fleet.ports], unit_m=2.0)
+    try:
+        deadline = time.monotonic() + 15
+        while time.monotonic() < deadline and not (src.ready and src.time_s > 1.0):
+            src.poll()
+            time.sleep(0.01)
+        assert src.ready
+        assert np.allclose(src.pos, fleet.positions_enu_u(), atol=0.05)
+        assert src.time_s > 1.0
+    finally:
+        src.close()
+
+
+def test_vehicles_follow_the_world_servers_buildings(zenoh_pair, make_fleet):
+    from sim_bridge.world_server import BuildingsFollower
+
+    publisher, sub = zenoh_pair
+    fleet = make_fleet(n=1)
+    follower = BuildingsFollower(sub.session, "test", fleet)
+    try:
+        server = WorldServer(WorldConfig(), seed=9, publish=publisher.put)
+        server.update(0.5, server.spawn + 3.0)  # staging snapshot, with this episode's buildings
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline and follower.updates == 0:
+            time.sleep(0.02)
+        assert np.array_equal(fleet.buildings, server.world.buildings[0])
+        publisher.put(b"garbage")
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline and follower.dropped == 0:
+            time.sleep(0.02)
+        assert follower.dropped == 1
+    finally:
+        follower.close()
