@@ -166,12 +166,14 @@ def replay_tracking(config: WorldConfig, seed: int = 0, max_steps: int | None = 
                 for _ in range(5):
                     af.step()
             af.read()
-            here = np.array(af.state.pos_ned_m)
-            devs.append(np.linalg.norm(here - np.array(enu_u_to_ned_m(b, u))) / u)
-    d = np.array(devs)
+            devs.append((np.array(af.state.pos_ned_m) - np.array(enu_u_to_ned_m(b, u))) / u)
+    d = np.array(devs)  # (steps * uavs, 3) NED error in u
+    norm, xy, z = np.linalg.norm(d, axis=1), np.linalg.norm(d[:, :2], axis=1), np.abs(d[:, 2])
     return {
-        "max": float(d.max()),
-        "mean": float(d.mean()),
+        "max": float(norm.max()),
+        "mean": float(norm.mean()),
+        "max_xy": float(xy.max()),
+        "max_z": float(z.max()),
         "steps": int(len(traj) - 1),
         "uavs": int(traj.shape[1]),
     }
@@ -199,7 +201,7 @@ def run_bench(counts: tuple[int, ...] = (1, 5, 20), sim_s: float = 20.0, progres
     }
     bar.update(1)
     rt = replay_tracking(config)
-    out["replay_tracking_u"] = {"max": round(rt["max"], 4), "mean": round(rt["mean"], 4)}
+    out["replay_tracking_u"] = {k: round(rt[k], 4) for k in ("max", "mean", "max_xy", "max_z")}
     out["replay"] = {"steps": rt["steps"], "uavs": rt["uavs"], "dt_s": config.dt_s, "unit_m": config.unit_m}
     bar.update(1)
     bar.close()
@@ -218,7 +220,8 @@ def format_bench(res: dict) -> str:
         f"step response, 1 u ({res['replay']['unit_m']} m) position step from hover:",
         f"  rise (10-90 %) {sr['rise_s']:.2f} s   overshoot {sr['overshoot_pct']:.1f} %   settle (5 %) {sr['settle_s']:.2f} s",
         f"heuristic trajectory replayed as setpoints ({res['replay']['uavs']} UAVs x {res['replay']['steps']} steps):",
-        f"  deviation max {rt['max']:.3f} u   mean {rt['mean']:.3f} u",
+        f"  deviation max {rt['max']:.3f} u   mean {rt['mean']:.3f} u   "
+        f"(max horizontal {rt['max_xy']:.3f} u, vertical {rt['max_z']:.3f} u)",
     ]
     return "\n".join(lines)
 
