@@ -1,12 +1,11 @@
 """IMAHAC learns: on a tiny world its greedy return rises clearly above the random policy's."""
 
-import numpy as np
 import pytest
 import torch
 import yaml
 
+from uavlds.evaluation import RandomPolicy, evaluate
 from uavlds.learn.common.config import run_config_from_dict
-from uavlds.learn.common.episodes import evaluate
 from uavlds.learn.common.trainer import Trainer
 
 
@@ -17,8 +16,8 @@ def test_imahac_beats_random_on_a_tiny_world(tmp_path):
     data["train"].update(total_steps=10_000, eval_every=0, checkpoint_every=0, eval_episodes=8)
     run = run_config_from_dict("imahac", data)
     torch.set_num_threads(1)  # the machine may be shared; one thread is the fastest then
-    rng = np.random.default_rng(0)
-    random = evaluate(lambda o: rng.integers(0, 7, o.shape[:2]), run.world, 8, run.train.eval_seed)
+    random = evaluate(RandomPolicy(seed=0), run.world, 8, run.train.eval_seed).summary()
+    random = {k: v["mean"] for k, v in random.items()}
     trainer = Trainer(run, seed=0, out=tmp_path / "run", progress=False)
     before = trainer.evaluate()
     after = trainer.train()

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import os
 import socket
 import time
@@ -122,7 +123,12 @@ def run_job(job: Job) -> dict[str, Any]:
         n_envs=min(16, job.eval_episodes),
         name=job.label,
     )
-    result = _result(job, timing, run.world.episode_steps, {k: v.tolist() for k, v in ev.episodes.items()})
+    result = _result(
+        job,
+        timing,
+        run.world.episode_steps,
+        {k: [x if math.isfinite(x) else None for x in v.tolist()] for k, v in ev.episodes.items()},
+    )
     tmp = run_dir / (RESULT_NAME + ".tmp")
     tmp.write_text(json.dumps(result))
     os.replace(tmp, run_dir / RESULT_NAME)
@@ -132,7 +138,9 @@ def run_job(job: Job) -> dict[str, Any]:
 def _result(
     job: Job, timing: dict[str, float], episode_steps: int, episodes: dict[str, list]
 ) -> dict[str, Any]:
-    """The saved result: the job, training time per episode, per-episode evaluation metrics.
+    """The saved result: the job, training time per episode, per-episode evaluation metrics
+    (lists per metric key of :data:`uavlds.evaluation.METRICS`; None where undefined, e.g. the
+    ship time of an episode that did not ship everything).
 
     Training time per episode is the run's collection and update seconds scaled to one
     episode of ``episode_steps`` env steps (the paper's "runtime per episode").

@@ -52,8 +52,11 @@ class MASACConfig:
     """Learning rate of log α (as the other learning rates)."""
     init_alpha: float = 0.1
     """Initial entropy temperature α of every agent (rewards are normalised to unit std)."""
-    target_entropy_scale: float = 0.89
-    """Target entropy H̄ as a fraction of the maximum log(7) (CleanRL sac_atari)."""
+    target_entropy_scale: float = 0.3
+    """Target entropy H̄ as a fraction of the maximum log(7). CleanRL's sac_atari uses 0.89,
+    which keeps the policy so near uniform that its argmax (what evaluation plays) is
+    arbitrary: on the tiny test world 0.89 crashed the greedy policy into a building ~25
+    times an episode after 10k steps, 0.3 not once (docs/baselines.md)."""
     gamma: float = 0.99
     """Discount factor (Table 2)."""
     tau: float = 0.005

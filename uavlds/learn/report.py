@@ -96,12 +96,17 @@ def load_study(study_dir: str | Path) -> tuple[dict[str, Any], list[dict[str, An
     return plan, results
 
 
+def _values(result: dict[str, Any], key: str) -> np.ndarray:
+    """A result's per-episode values of ``key`` as floats (None, i.e. undefined, is NaN)."""
+    return np.array([math.nan if v is None else v for v in result["eval"][key]], np.float64)
+
+
 def per_run_rows(results: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """One row per run: label, seed, each metric's mean over its evaluation episodes, times."""
     rows = []
     for r in results:
         row = {"label": r["label"], "seed": r["seed"], "env_steps": r["env_steps"]}
-        row.update({k: float(np.nanmean(r["eval"][k])) for k, _ in METRICS})
+        row.update({k: float(np.nanmean(_values(r, k))) for k, _ in METRICS})
         row.update({k: float(r[k]) for k, _ in TIMES})
         rows.append(row)
     return rows
@@ -214,7 +219,7 @@ def plot_deliveries(results: list[dict[str, Any]], labels: list[str], path: Path
     plt = _plt()
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
     for ax, key, title in zip(axes, ("small_delivered", "big_delivered"), ("small boxes", "big boxes")):
-        data = [np.concatenate([r["eval"][key] for r in results if r["label"] == lab]) for lab in labels]
+        data = [np.concatenate([_values(r, key) for r in results if r["label"] == lab]) for lab in labels]
         ax.boxplot(data, tick_labels=labels)
         ax.set_title(f"{title} delivered per evaluation episode")
         ax.tick_params(axis="x", rotation=30)

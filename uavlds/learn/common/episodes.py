@@ -1,17 +1,12 @@
-"""Per-episode bookkeeping over a VectorEnv, and deterministic evaluation episodes.
+"""Per-episode bookkeeping of the training worlds (evaluation is :mod:`uavlds.evaluation`).
 
 :class:`EpisodeTracker` sums each world's rewards and event counts and hands back one row
-per finished episode; :func:`evaluate` plays fixed-seed episodes with a greedy policy and
-averages those rows (Score = N_small + 1.5 N_big, paper eq. 5).
+per finished episode (Score = N_small + 1.5 N_big, paper eq. 5).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
-
 import numpy as np
-
-from uavlds.config import WorldConfig
 
 EPISODE_FIELDS = (
     "return_sum",
@@ -79,26 +74,3 @@ class EpisodeTracker:
 
     def load_state(self, state: dict) -> None:
         self.ret[:], self.events[:] = state["ret"], state["events"]
-
-
-def evaluate(
-    act: Callable[[np.ndarray], np.ndarray], world: WorldConfig, episodes: int, seed: int
-) -> dict[str, float]:
-    """Mean episode row of ``episodes`` greedy episodes, one per world of a VectorEnv seeded
-    with ``seed`` (the same worlds every call). ``act``: (E, N, D) -> (E, N) int64."""
-    from uavlds.env import VectorEnv
-
-    env = VectorEnv(episodes, world, seed=seed)
-    tracker = EpisodeTracker(episodes, env.n_agents)
-    obs = env.reset()
-    finished: dict[int, dict[str, float]] = {}
-    for _ in range(world.episode_steps):
-        obs, rew, term, trunc, info = env.step(act(obs))
-        done = term | trunc
-        rows = iter(tracker.step(rew, info, term, trunc))
-        for e in np.flatnonzero(done):
-            row = next(rows)
-            finished.setdefault(int(e), row)
-        if len(finished) == episodes:
-            break
-    return {k: float(np.mean([r[k] for r in finished.values()])) for k in EPISODE_FIELDS}

@@ -37,6 +37,7 @@ import numpy as np
 import torch
 import yaml
 
+from uavlds.evaluation import METRICS, evaluate
 from uavlds.learn.checkpoint import (
     FORMAT,
     CheckpointError,
@@ -46,14 +47,14 @@ from uavlds.learn.checkpoint import (
     save_checkpoint,
 )
 from uavlds.learn.common.config import RunConfig
-from uavlds.learn.common.episodes import EPISODE_FIELDS, EpisodeTracker, evaluate
+from uavlds.learn.common.episodes import EPISODE_FIELDS, EpisodeTracker
 from uavlds.learn.common.replay import ReplayBuffer
 
 log = logging.getLogger(__name__)
 
 TRAIN_CSV, EVAL_CSV = "train.csv", "eval.csv"
 TRAIN_COLUMNS = ("env_step", "episode", *EPISODE_FIELDS, "collect_s", "update_s", "wall_s")
-EVAL_COLUMNS = ("env_step", "episode", *EPISODE_FIELDS)
+EVAL_COLUMNS = ("env_step", "episode", *(key for key, _ in METRICS))
 
 
 class Algorithm(Protocol):
@@ -90,6 +91,16 @@ class _Csv:
 
     def close(self) -> None:
         self._f.close()
+
+
+class _Greedy:
+    """The algorithm's greedy policy, in the shape ``uavlds.evaluation`` takes."""
+
+    def __init__(self, algo: Algorithm) -> None:
+        self.algo = algo
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        return self.algo.act(obs, explore=False)
 
 
 class Trainer:
@@ -267,16 +278,19 @@ class Trainer:
         )
 
     def evaluate(self) -> dict[str, float]:
-        """Deterministic episodes on the fixed evaluation worlds; logged to eval.csv and TB."""
+        """Greedy episodes on the fixed evaluation worlds (``uavlds.evaluation.evaluate`` with
+        ``eval_seed``); the means go to eval.csv and TB ``eval/``."""
         t = self.run.train
         if t.eval_episodes == 0:
             return {}
-        metrics = evaluate(
-            lambda o: self.algo.act(o, explore=False), self.run.world, t.eval_episodes, t.eval_seed
+        result = evaluate(
+            _Greedy(self.algo), self.run.world, t.eval_episodes, t.eval_seed, name=self.run.algo
         )
+        metrics = {k: v["mean"] for k, v in result.summary().items()}
         self.eval_csv.write({"env_step": self.env_step, "episode": self.episode, **metrics})
         for k, v in metrics.items():
-            self.tb.add_scalar(f"eval/{k}", v, self.env_step)
+            if np.isfinite(v):
+                self.tb.add_scalar(f"eval/{k}", v, self.env_step)
         log.info(
             "eval at %d steps: return %.1f, score %.1f",
             self.env_step,

@@ -1,0 +1,108 @@
+"""Backends: the local process pool and a real local Ray instance, with a worker killed mid-run."""
+
+import json
+import os
+import signal
+from pathlib import Path
+
+import pytest
+
+from uavlds.learn.backends import ATTEMPTS_NAME, Job, LocalBackend, RayBackend, read_result, run_job
+from uavlds.learn.common.config import run_config_from_dict
+
+WORLD = {"n_uavs": 2, "map_size": 7, "n_buildings": 1, "max_small": 2, "max_big": 0, "episode_steps": 60}
+
+
+def tiny_job(tmp_path: Path, name: str, steps: int, seed: int = 0, checkpoint_every: int = 400) -> Job:
+    data = {
+        "train": {
+            "total_steps": steps,
+            "n_envs": 2,
+            "steps_per_update": 20,
+            "buffer_size": 5000,
+            "eval_every": 0,
+            "eval_episodes": 0,
+            "checkpoint_every": checkpoint_every,
+        },
+        "algo": {"batch_size": 32, "num_updates": 1, "critic_hidden": 16, "pol_hidden": 16},
+        "world": WORLD,
+    }
+    config = run_config_from_dict("ddpg", data).to_dict()
+    return Job("ddpg", "ddpg", seed, config, str(tmp_path / name), eval_episodes=2, eval_seed=7)
+
+
+def attempts(job: Job) -> list[dict]:
+    path = Path(job.run_dir) / ATTEMPTS_NAME
+    return [json.loads(line) for line in path.read_text().splitlines()] if path.exists() else []
+
+
+def test_run_job_is_idempotent_and_results_are_tied_to_the_config(tmp_path):
+    job = tiny_job(tmp_path, "a", 200, checkpoint_every=100)
+    result = run_job(job)
+    assert result["env_steps"] == 200 and len(result["eval"]["score"]) == 2
+    assert run_job(job) == result and len(attempts(job)) == 1  # finished: not run again
+    other = Job(**{**job.__dict__, "eval_episodes": 3})
+    assert read_result(job) is not None and read_result(other) is None
+
+
+def test_local_backend_runs_jobs_in_spawned_processes(tmp_path):
+    jobs = [tiny_job(tmp_path, f"r{s}", 120, seed=s, checkpoint_every=60) for s in range(2)]
+    ticks = []
+    outcomes = list(LocalBackend(workers=2).run(jobs, lambda: ticks.append(1)))
+    assert sorted(o[0].seed for o in outcomes) == [0, 1] and all(o[2] is None for o in outcomes)
+    assert {a["pid"] for j in jobs for a in attempts(j)}.isdisjoint({os.getpid()}) and ticks
+
+
+def test_a_failing_run_is_reported_not_raised(tmp_path):
+    job = tiny_job(tmp_path, "bad", 100)
+    bad = Job(**{**job.__dict__, "algo": "nope"})
+    [(_, result, error)] = list(LocalBackend(workers=1).run([bad], lambda: None))
+    assert result is None and "nope" in error
+
+
+@pytest.fixture
+def local_ray():
+    ray = pytest.importorskip("ray")
+    ray.init(
+        address="local",
+        num_cpus=2,
+        include_dashboard=False,
+        _node_ip_address="127.0.0.1",
+        object_store_memory=80 * 1024 * 1024,
+        log_to_driver=False,
+    )
+    try:
+        yield ray
+    finally:
+        ray.shutdown()
+
+
+@pytest.mark.slow
+def test_ray_backend_resumes_a_run_whose_worker_was_killed(tmp_path, local_ray):
+    victim = tiny_job(tmp_path, "victim", 3000, seed=0, checkpoint_every=300)
+    other = tiny_job(tmp_path, "other", 600, seed=1, checkpoint_every=300)
+    killed = []
+
+    def tick():  # kill the victim's worker once it has a checkpoint and has not finished
+        if killed or not (Path(victim.run_dir) / "checkpoint.pt").exists():
+            return
+        first = attempts(victim)
+        if first and not (Path(victim.run_dir) / "result.json").exists():
+            os.kill(first[0]["pid"], signal.SIGKILL)
+            killed.append(first[0]["pid"])
+
+    outcomes = {o[0].run_dir: o for o in RayBackend(workers=2).run([victim, other], tick)}
+    assert killed, "the victim finished before it could be killed"
+    for job in (victim, other):
+        _, result, error = outcomes[job.run_dir]
+        assert error is None and result["env_steps"] == job.config["train"]["total_steps"]
+        assert len(result["eval"]["score"]) == 2
+    tries = attempts(victim)
+    assert len(tries) == 2 and tries[0]["pid"] == killed[0] != tries[1]["pid"]
+    assert 300 <= tries[1]["start_step"] < 3000  # the retry resumed from a checkpoint
+    assert len(attempts(other)) == 1
+    # the resumed run's CSV has no duplicated or missing steps
+    steps = [
+        int(line.split(",")[0]) for line in (Path(victim.run_dir) / "train.csv").read_text().splitlines()[1:]
+    ]
+    assert steps == sorted(set(steps)) and steps[-1] == 3000
