@@ -101,8 +101,6 @@ def test_ray_backend_resumes_a_run_whose_worker_was_killed(tmp_path, local_ray):
     assert len(tries) == 2 and tries[0]["pid"] == killed[0] != tries[1]["pid"]
     assert 300 <= tries[1]["start_step"] < 3000  # the retry resumed from a checkpoint
     assert len(attempts(other)) == 1
-    # the resumed run's CSV has no duplicated or missing steps
-    steps = [
-        int(line.split(",")[0]) for line in (Path(victim.run_dir) / "train.csv").read_text().splitlines()[1:]
-    ]
-    assert steps == sorted(set(steps)) and steps[-1] == 3000
+    # the resumed run's CSV has every episode once: 3000 steps of 2 worlds, 60-step episodes
+    rows = (Path(victim.run_dir) / "train.csv").read_text().splitlines()[1:]
+    assert [int(r.split(",")[1]) for r in rows] == list(range(1, 51))

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 import torch
-
 from baseline_helpers import assert_beats_random, learn
+
 from uavlds.learn.common.gumbel import gumbel_noise, gumbel_softmax
 from uavlds.learn.common.replay import Batch
 from uavlds.learn.ddpg import DDPG, DDPGConfig, actor_loss, critic_loss, td_target

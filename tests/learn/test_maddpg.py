@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 import torch
-
 from baseline_helpers import assert_beats_random, learn
+
 from uavlds.learn.common.critics import joint_actions, joint_obs
 from uavlds.learn.ddpg import actor_loss
 from uavlds.learn.maddpg import MADDPG, MADDPGConfig

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 import torch
-
 from baseline_helpers import assert_beats_random, learn
+
 from uavlds.config import ConfigError
 from uavlds.learn.common.replay import ReplayBuffer
 from uavlds.learn.mappo import MAPPO, MAPPOConfig, clipped_surrogate, gae

@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 import torch
-
 from baseline_helpers import assert_beats_random, learn
+
 from uavlds.learn.masac import MASAC, MASACConfig, actor_loss, alpha_loss, soft_value, twin_critic_loss
 
 
