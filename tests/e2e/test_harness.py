@@ -1,0 +1,234 @@
+"""``sim-bridge eval`` end to end: real processes, real MAVLink, real Zenoh, real JSBSim.
+
+The flown bundle is the scripted ferry of ``e2e_helpers`` on its easy world (2 UAVs, a 7 x 7
+map, two small boxes hanging 1 u above their hub): it ships both boxes in every kinematic
+episode, so a flight that delivers nothing means the chain is broken somewhere (frames,
+setpoints, the world server's cargo rules or its snapshots, flightlink's observation). The
+delivery assertion can still fail on a healthy chain if the machine is so loaded that
+flightlink misses most decisions (its decision deadline turns them into hover), which is why
+the speed-up is a modest 10.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import psutil
+import pytest
+from e2e_helpers import EASY_WORLD, harness, write_world
+
+pytestmark = pytest.mark.slow
+
+
+class Watched:
+    """A harness subprocess whose output lines and descendant processes are collected as it runs."""
+
+    def __init__(self, args: list[str]) -> None:
+        self.proc = harness(args)
+        self.lines: list[str] = []
+        self.pids: set[int] = set()
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        for line in self.proc.stdout:
+            self.lines.append(line)
+
+    def descendants(self) -> list[psutil.Process]:
+        try:
+            kids = psutil.Process(self.proc.pid).children(recursive=True)
+        except psutil.NoSuchProcess:
+            return []
+        self.pids.update(k.pid for k in kids)
+        return kids
+
+    def wait_line(self, text: str, timeout_s: float) -> bool:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline and self.proc.poll() is None:
+            self.descendants()
+            if any(text in line for line in self.lines):
+                return True
+            time.sleep(0.1)
+        return any(text in line for line in self.lines)
+
+    def wait(self, timeout_s: float) -> int:
+        deadline = time.monotonic() + timeout_s
+        while self.proc.poll() is None and time.monotonic() < deadline:
+            self.descendants()
+            time.sleep(0.2)
+        code = self.proc.wait(max(0.1, deadline - time.monotonic()))
+        self._reader.join(5)
+        return code
+
+    @property
+    def output(self) -> str:
+        return "".join(self.lines)
+
+    def left_alive(self) -> list[int]:
+        """Pids seen during the run that still exist (zombies of a dead parent excluded)."""
+        alive = []
+        for pid in self.pids:
+            try:
+                if psutil.Process(pid).status() != psutil.STATUS_ZOMBIE:
+                    alive.append(pid)
+            except psutil.NoSuchProcess:
+                pass
+        return alive
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait(10)
+        for pid in self.left_alive():
+            psutil.Process(pid).kill()
+
+
+def flightlinks(w: Watched) -> list[psutil.Process]:
+    return [p for p in w.descendants() if "flightlink" in " ".join(p.cmdline())]
+
+
+def test_boxes_are_delivered_through_the_whole_chain(tmp_path: Path, ferry_bundle: Path) -> None:
+    out = tmp_path / "report"
+    w = Watched(["--bundle", str(ferry_bundle), "--episodes", "1", "--speedup", "10", "--out", str(out)])
+    try:
+        assert w.wait_line("episode 0: running", 180), w.output
+        assert len(flightlinks(w)) == EASY_WORLD.n_uavs, w.output  # one process per vehicle
+        code = w.wait(240)
+    finally:
+        w.close()
+    assert code == 0, w.output
+    doc = json.loads((out / "metrics.json").read_text())
+    flown = doc["per_episode"]["jsbsim"]
+    assert flown["small_delivered"][0] >= 1, w.output
+    assert doc["per_episode"]["kinematic"]["small_delivered"][0] == 2
+    assert doc["problems"] == []
+    table = (out / "table.txt").read_text()
+    assert "kinematic (1 ep)" in table and "jsbsim (1 ep)" in table and "safety interventions" in table
+    for name in ("top_view.png", "trajectory_3d.png", "tracks.npz"):
+        assert (out / name).stat().st_size > 1000, name
+    runs = sorted((out / "logs").glob("*-v*-*"))
+    assert len(runs) == EASY_WORLD.n_uavs
+    for run in runs:
+        assert (run / "mavlink.tlog").stat().st_size > 0
+        kinds = [json.loads(line)["kind"] for line in (run / "decisions.jsonl").read_text().splitlines()]
+        assert kinds[0] == "header" and kinds[-1] == "summary" and "decision" in kinds
+    assert w.pids, "no child processes were seen"
+    assert w.left_alive() == []
+
+
+def test_a_flightlink_killed_mid_episode_is_reported_and_everything_stops(
+    tmp_path: Path, ferry_bundle: Path
+) -> None:
+    out = tmp_path / "report"
+    args = ["--bundle", str(ferry_bundle), "--episodes", "3", "--speedup", "10", "--out", str(out)]
+    w = Watched(args)
+    try:
+        assert w.wait_line("episode 0: running", 180), w.output
+        (victim,) = [p for p in flightlinks(w) if "--vehicle 1 " in " ".join(p.cmdline()) + " "]
+        victim.kill()
+        code = w.wait(60)  # no hang: the harness notices within a fraction of a second
+    finally:
+        w.close()
+    assert code == 1, w.output
+    assert f"flightlink vehicle 1 (pid {victim.pid}) was killed by SIGKILL" in w.output, w.output
+    doc = json.loads((out / "metrics.json").read_text())
+    assert doc["problems"] and "killed by SIGKILL" in doc["problems"][0]
+    assert doc["results"]["kinematic"]["episodes"] == 3
+    assert w.left_alive() == []
+
+
+def test_sigint_stops_the_run_and_every_process(tmp_path: Path, ferry_bundle: Path) -> None:
+    out = tmp_path / "report"
+    w = Watched(["--bundle", str(ferry_bundle), "--episodes", "3", "--speedup", "10", "--out", str(out)])
+    try:
+        assert w.wait_line("episode 0: running", 180), w.output
+        assert flightlinks(w)
+        w.proc.send_signal(signal.SIGINT)
+        code = w.wait(60)
+    finally:
+        w.close()
+    assert code == 130, w.output
+    assert "interrupted" in w.output
+    assert w.left_alive() == []
+
+
+@pytest.mark.parametrize("airframe", ["ardupilot", "ardupilot-json", "px4"])
+def test_sitl_airframes_say_how_to_get_the_binary(
+    tmp_path: Path, ferry_bundle: Path, airframe: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """No SITL binary on this machine (PATH emptied to be sure): one line saying how to build it."""
+    monkeypatch.setenv("PATH", str(tmp_path))
+    proc = subprocess.run(
+        [sys.executable, "-m", "sim_bridge.cli", "eval", "--bundle", str(ferry_bundle)]
+        + ["--airframe", airframe, "--out", str(tmp_path / "r")],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == 2, proc.stderr
+    autopilot = "PX4" if airframe == "px4" else "ArduPilot"
+    assert f"{autopilot} SITL binary not found. Build it with" in proc.stderr
+    assert "Traceback" not in proc.stderr
+
+
+def test_options_that_do_not_fit_the_bundle_are_refused(tmp_path: Path, ferry_bundle: Path) -> None:
+    import dataclasses
+
+    from sim_bridge.eval import EvalError, bundle_world
+
+    with pytest.raises(EvalError, match="--n-vehicles 5: the bundle has 2 actors"):
+        bundle_world(ferry_bundle, None, 5)
+    other = write_world(tmp_path / "w.yaml", dataclasses.replace(EASY_WORLD, dt_s=0.25))
+    with pytest.raises(EvalError, match="dt_s = 0.25, but the bundle was trained with 0.5"):
+        bundle_world(ferry_bundle, other, None)
+    shorter = write_world(tmp_path / "s.yaml", dataclasses.replace(EASY_WORLD, episode_steps=40))
+    assert bundle_world(ferry_bundle, shorter, 2).episode_steps == 40
+
+
+def test_the_harness_imports_neither_torch_nor_flightlink() -> None:
+    code = (
+        "import sys, sim_bridge.cli, sim_bridge.eval, sim_bridge.world_server, sim_bridge.vehicles;"
+        "import policy_export.bundle, uavlds.evaluation, uavlds.render;"
+        "bad = [m for m in sys.modules if m.split('.')[0] in ('torch', 'flightlink')];"
+        "print(bad); sys.exit(1 if bad else 0)"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+
+
+def test_interventions_are_counted_per_episode_window(tmp_path: Path) -> None:
+    from sim_bridge.eval import interventions, interventions_table
+
+    def rec(t: float, phase: str, overrides: list[str]) -> str:
+        return json.dumps(
+            {"kind": "decision", "t_s": t, "phase": phase, "overrides": overrides}, separators=(",", ":")
+        )
+
+    for v, lines in enumerate(
+        (
+            [
+                rec(1.0, "running", ["separation"]),
+                rec(5.0, "staging", ["geofence"]),
+                rec(12.0, "running", []),
+            ],
+            [
+                rec(2.0, "running", ["separation", "accel"]),
+                rec(15.0, "running", ["keepout"]),
+                '{"kind":"deci',
+            ],
+        )
+    ):
+        run = tmp_path / f"f-v{v}-x"
+        run.mkdir()
+        (run / "decisions.jsonl").write_text("\n".join(lines) + "\n")
+    counts = interventions(tmp_path, [(0.0, 4.0), (10.0, 20.0)])
+    assert counts["total"].tolist() == [3, 1]
+    assert counts["separation"].tolist() == [2, 0] and counts["keepout"].tolist() == [0, 1]
+    assert "geofence" not in counts  # staging decisions are not the policy's
+    assert "2.0" in interventions_table(counts)
