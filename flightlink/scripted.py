@@ -44,6 +44,13 @@ class Script:
     """Inject this many random bytes before every 10th message (0: none)."""
     duration_wall_s: float = 60.0
     """Exit after this long."""
+    px4: bool = False
+    """Behave like PX4 instead: PX4 mode packing (main << 16 | sub << 24), HOME_POSITION
+    instead of EKF_STATUS_REPORT, OFFBOARD refused unless setpoints have streamed for 1 s,
+    and no takeoff command: an armed OFFBOARD vehicle goes to the position setpoint's altitude."""
+
+
+PX4_OFFBOARD = 6 << 16
 
 
 def serve(port: int, script: Script, events: Any = None) -> None:
@@ -96,10 +103,12 @@ def serve(port: int, script: Script, events: Any = None) -> None:
                 base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (
                     mavlink.MAV_MODE_FLAG_SAFETY_ARMED if state["armed"] else 0
                 )
-                mav.heartbeat_send(
-                    mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, base, state["mode"], 4
-                )
-                mav.ekf_status_report_send(EKF_REQUIRED, 0, 0, 0, 0, 0)
+                autopilot = mavlink.MAV_AUTOPILOT_PX4 if script.px4 else mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
+                mav.heartbeat_send(mavlink.MAV_TYPE_QUADROTOR, autopilot, base, state["mode"], 4)
+                if script.px4:
+                    mav.home_position_send(0, 0, 0, 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0)
+                else:
+                    mav.ekf_status_report_send(EKF_REQUIRED, 0, 0, 0, 0, 0)
             mav.local_position_ned_send(state["t_ms"], 0.0, 0.0, state["z"], 0.0, 0.0, 0.0)
             n_sent += 1
         try:
@@ -118,6 +127,10 @@ def serve(port: int, script: Script, events: Any = None) -> None:
                 emit("first_heartbeat")
             elif kind == "SET_POSITION_TARGET_LOCAL_NED":
                 emit("setpoint", (msg.type_mask, msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz))
+                state.setdefault("first_setpoint", time.monotonic())
+                offboard = script.px4 and state["mode"] == PX4_OFFBOARD
+                if offboard and state["armed"] and msg.type_mask == 3576:
+                    state["z"] = msg.z  # (the scripted vehicle jumps to the target altitude)
             elif kind == "COMMAND_LONG":
                 emit("command", msg.command)
                 _answer(mav, msg, state, tries, script)
@@ -140,9 +153,20 @@ def _answer(mav: Any, msg: Any, state: dict, tries: dict[int, int], script: Scri
         if result != mavlink.MAV_RESULT_IN_PROGRESS:
             return
     if cmd == mavlink.MAV_CMD_DO_SET_MODE:
-        state["mode"] = int(msg.param2)
+        mode = (int(msg.param2) << 16 | int(msg.param3) << 24) if script.px4 else int(msg.param2)
+        streamed = time.monotonic() - state.get("first_setpoint", time.monotonic())
+        if script.px4 and mode == PX4_OFFBOARD and streamed < 1.0:
+            mav.statustext_send(
+                mavlink.MAV_SEVERITY_CRITICAL, b"Switching to Offboard is currently not available"
+            )
+            mav.command_ack_send(cmd, mavlink.MAV_RESULT_DENIED)
+            return
+        state["mode"] = mode
     elif cmd == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
         state["armed"] = msg.param1 == 1
     elif cmd == mavlink.MAV_CMD_NAV_TAKEOFF:
+        if script.px4:  # not the offboard way up
+            mav.command_ack_send(cmd, mavlink.MAV_RESULT_UNSUPPORTED)
+            return
         state["z"] = -msg.param7
     mav.command_ack_send(cmd, mavlink.MAV_RESULT_ACCEPTED)

@@ -103,6 +103,7 @@ def test_fleet_of_three_flies_a_bundle(tmp_path: Path, bundle3: Path) -> None:
     assert summary["kind"] == "summary"
     assert summary["zenoh"]["state_malformed"] + summary["zenoh"]["world_malformed"] >= 5
     assert summary["link"]["messages"] > 100
+    assert summary["setpoints"]["echo_ok"] > 0 and "echo_mismatch" not in summary["setpoints"]
 
     # replay: the logged observations give the logged actions
     from flightlink.log import replay

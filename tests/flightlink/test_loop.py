@@ -178,3 +178,20 @@ def test_replay_cli_reports_differences(tmp_path: Path, bundle3: Path) -> None:
     assert other.returncode == 1 and "2 decisions differ" in other.stdout, other.stdout
     rows = [r for r in (line.split() for line in other.stdout.splitlines()) if len(r) == 4 and r[0].isdigit()]
     assert [int(r[0]) for r in rows] == [3, 7]
+
+
+def test_px4_sequence_streams_before_offboard(tmp_path: Path, bundle3: Path) -> None:
+    """PX4: setpoints stream for over a second before OFFBOARD (the scripted PX4 refuses
+    earlier), then arm, climb on the position setpoint, fly; exit switches to AUTO.LOITER."""
+    port, pilot = start_pilot(Script(step_ms=50, period_wall_s=0.005, px4=True))
+    world = StandInWorld("px4", 1)
+    try:
+        summary = fly_here(
+            tmp_path, bundle3, port, world, 5, link={"connect": f"tcp:127.0.0.1:{port}", "autopilot": "px4"}
+        )
+    finally:
+        pilot.terminate()
+        world.close()
+    assert summary["decisions"]["decisions"] == 5
+    events = [r["what"] for r in records(tmp_path) if r.get("kind") == "event"]
+    assert events == ["airborne", "exit"]
