@@ -297,6 +297,10 @@ class Setpoint:
     yaw_rate_rps: float = 0.0
     speed_xy_max_mps: float | None = None
     """Override of the horizontal speed limit (None: the gains' WPNAV_SPEED)."""
+    speed_up_mps: float | None = None
+    """Override of the climb speed limit (None: the gains' WPNAV_SPEED_UP)."""
+    speed_down_mps: float | None = None
+    """Override of the descent speed limit (None: the gains' WPNAV_SPEED_DN)."""
 
 
 @dataclass
@@ -358,7 +362,7 @@ class Controller:
         speed = math.hypot(tvn, tve)
         if speed > vmax:
             tvn, tve = tvn * vmax / speed, tve * vmax / speed
-        tvd = min(g.speed_down_mps, max(-g.speed_up_mps, tvd))
+        tvd = min(sp.speed_down_mps or g.speed_down_mps, max(-(sp.speed_up_mps or g.speed_up_mps), tvd))
         # velocity PI -> acceleration
         errs = (tvn - vn, tve - ve, tvd - vd)
         ki = (g.vel_xy_i, g.vel_xy_i, g.vel_z_i)

@@ -33,6 +33,22 @@ def parse_vec3(text: str) -> tuple[float, float, float]:
     return parts  # type: ignore[return-value]
 
 
+def parse_param(text: str) -> tuple[str, float]:
+    """'NAME=VALUE' -> (NAME, float) for a known vehicle parameter (argparse type)."""
+    from sim_bridge.mavlink_vehicle import default_params
+
+    name, _, value = text.partition("=")
+    known = default_params(0)
+    if name == "SYSID_THISMAV":
+        raise argparse.ArgumentTypeError("SYSID_THISMAV is i + 1 for vehicle i; it cannot be set for all")
+    if name not in known:
+        raise argparse.ArgumentTypeError(f"unknown parameter {name!r} (known: {', '.join(sorted(known))})")
+    try:
+        return name, float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{name}: value must be a number, got {value!r}") from None
+
+
 def parse_speedup(text: str) -> float:
     """A positive factor, or 0 / 'max' for as fast as possible."""
     if text.lower() in ("max", "0", "inf"):
@@ -75,6 +91,14 @@ def add_fleet_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--gust", type=float, default=0.0, metavar="STD", help="gust standard deviation, m/s")
     p.add_argument(
+        "--param",
+        action="append",
+        default=[],
+        type=parse_param,
+        metavar="NAME=VALUE",
+        help="set a vehicle parameter on every vehicle, e.g. WPNAV_SPEED_DN=200 (repeatable)",
+    )
+    p.add_argument(
         "--ekf-ready-s",
         type=float,
         default=5.0,
@@ -103,6 +127,7 @@ def fleet_from_args(args: argparse.Namespace, buildings=None):  # noqa: ANN201 -
         ekf_ready_s=args.ekf_ready_s,
         signing_key=load_signing_key(args.signing_key) if args.signing_key else None,
         wind=Wind(steady_ned_mps=args.wind, gust_std_mps=args.gust, seed=args.seed),
+        params=dict(args.param),
     )
     return Fleet(config, world, buildings)
 

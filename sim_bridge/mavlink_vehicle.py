@@ -740,25 +740,32 @@ class MavlinkVehicle:
             return Setpoint(pos_ned_m=target)
         return self._descend(s, hn, he)
 
+    def _limits(self) -> dict[str, float]:
+        """Speed limits from WPNAV_SPEED / _UP / _DN (cm/s), as Setpoint keyword arguments."""
+        p = self.params
+        return {
+            "speed_xy_max_mps": p["WPNAV_SPEED"] / 100.0,
+            "speed_up_mps": p["WPNAV_SPEED_UP"] / 100.0,
+            "speed_down_mps": p["WPNAV_SPEED_DN"] / 100.0,
+        }
+
     def _guided_setpoint(self, s, dt_s: float) -> Setpoint:
         g = self.guided
         timeout = self.params["GUID_TIMEOUT"]
         expired = self.time_s - g.updated_s > timeout
-        speed_xy = self.params["WPNAV_SPEED"] / 100.0
+        lim = self._limits()
         if g.kind == "takeoff":
             if s.pos_ned_m[2] <= g.pos[2] + 0.25:  # takeoff complete: hold the target
                 self.guided = GuidedTarget(kind="pos", pos=g.pos, updated_s=self.time_s)
-            return Setpoint(pos_ned_m=g.pos, speed_xy_max_mps=speed_xy)
+            return Setpoint(pos_ned_m=g.pos, **lim)
         if g.kind in ("pos", "hold"):
-            return Setpoint(
-                pos_ned_m=g.pos, yaw_rad=g.yaw, yaw_rate_rps=g.yaw_rate, speed_xy_max_mps=speed_xy
-            )
+            return Setpoint(pos_ned_m=g.pos, yaw_rad=g.yaw, yaw_rate_rps=g.yaw_rate, **lim)
         if g.kind == "posvel":
             if expired:
                 g.vel, g.accel = (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
             else:  # ArduPilot advances the position target with the velocity target
                 g.pos = tuple(p + v * dt_s for p, v in zip(g.pos, g.vel))
-            return Setpoint(pos_ned_m=g.pos, vel_ned_mps=g.vel, accel_ned_mss=g.accel, yaw_rad=g.yaw)
+            return Setpoint(pos_ned_m=g.pos, vel_ned_mps=g.vel, accel_ned_mss=g.accel, yaw_rad=g.yaw, **lim)
         if g.kind in ("vel", "accel"):
             if expired:
                 g.kind, g.vel, g.accel = "brake", (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
@@ -767,13 +774,13 @@ class MavlinkVehicle:
                 if g.kind == "accel":
                     g.vel = tuple(v + a * dt_s for v, a in zip(g.vel, g.accel))
                 return Setpoint(
-                    vel_ned_mps=g.vel, accel_ned_mss=g.accel, yaw_rad=g.yaw, yaw_rate_rps=g.yaw_rate
+                    vel_ned_mps=g.vel, accel_ned_mss=g.accel, yaw_rad=g.yaw, yaw_rate_rps=g.yaw_rate, **lim
                 )
         # brake: stop, then hold where it stopped
         if math.hypot(*s.vel_ned_mps) < 0.2:
             self._guided_hold(s.pos_ned_m)
-            return Setpoint(pos_ned_m=self.guided.pos)
-        return Setpoint(vel_ned_mps=(0.0, 0.0, 0.0))
+            return Setpoint(pos_ned_m=self.guided.pos, **lim)
+        return Setpoint(vel_ned_mps=(0.0, 0.0, 0.0), **lim)
 
     def _check_fence(self, s) -> None:
         if not self.params["FENCE_ENABLE"] or not self.armed or self.landed or self.mode in (RTL, LAND):
