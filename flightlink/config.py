@@ -85,6 +85,8 @@ class SafetyConfig:
     """A decision that takes longer than this (telemetry arrival to setpoint) is replaced by hover."""
     peer_timeout_s: float = 1.5
     """A peer's state older than this (vehicle seconds since it arrived) is absent."""
+    world_timeout_s: float = 5.0
+    """No world snapshot for this long (vehicle seconds): the world server is gone, hold position."""
     on_exit: Literal["hold", "land"] = "hold"
     """On SIGINT/SIGTERM or when the episode ends for good: hold position or land."""
 
@@ -159,6 +161,7 @@ def _validate(cfg: FlightlinkConfig) -> None:
         "safety.max_accel_u_per_s2": cfg.safety.max_accel_u_per_s2,
         "safety.decision_deadline_wall_ms": cfg.safety.decision_deadline_wall_ms,
         "safety.peer_timeout_s": cfg.safety.peer_timeout_s,
+        "safety.world_timeout_s": cfg.safety.world_timeout_s,
     }
     for name, value in positive.items():
         if not value > 0:

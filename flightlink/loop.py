@@ -10,7 +10,8 @@ time thus gets decisions 10x faster in wall time, at exactly the same vehicle ti
 
 Per decision, by the world server's phase: ``staging`` flies to this vehicle's spawn position
 (position setpoint), ``running`` builds the observation, runs the policy, passes the move
-through the safety layer and commands it, ``done`` (or no world heard yet) holds position.
+through the safety layer and commands it, ``done`` holds position, as do ``no_world`` (none
+heard yet) and ``world_lost`` (none for ``safety.world_timeout_s``).
 The setpoint goes on the wire at once; the stream thread repeats it until the next decision.
 
 The loop stops commanding for good, says so and raises when the autopilot's heartbeat stops
@@ -193,6 +194,11 @@ class DecisionLoop:
         heard = self.fleet.world()
         snap = heard.value if heard is not None else None
         phase = snap.phase if snap is not None else "no_world"
+        if (
+            heard is not None
+            and (time.monotonic() - heard.wall) * self.clock.rate > self.cfg.safety.world_timeout_s
+        ):
+            phase = "world_lost"  # the world server stopped publishing: its boxes and phase are stale
         elapsed_s = (tick.t_ms - self._prev_t_ms) / 1000.0 if self._prev_t_ms is not None else self.world.dt_s
         self._prev_t_ms = tick.t_ms
         rec: dict[str, Any] = {"kind": "decision", "seq": self.seq, "t_s": tick.t_ms / 1000.0, "phase": phase}

@@ -201,6 +201,8 @@ class StandInWorld:
             self._stop.wait(0.05)
 
     def close(self) -> None:
+        if self._stop.is_set():
+            return
         self._stop.set()
         self._thread.join(2)
         self._sub.undeclare()

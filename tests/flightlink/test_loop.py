@@ -195,3 +195,25 @@ def test_px4_sequence_streams_before_offboard(tmp_path: Path, bundle3: Path) -> 
     assert summary["decisions"]["decisions"] == 5
     events = [r["what"] for r in records(tmp_path) if r.get("kind") == "event"]
     assert events == ["airborne", "exit"]
+
+
+def test_world_server_gone_means_hold(tmp_path: Path, bundle3: Path) -> None:
+    """When the world snapshots stop, the policy stops too: hold (position setpoints)."""
+    port, pilot = start_pilot(Script(step_ms=50, period_wall_s=0.005))
+    world = StandInWorld("gone", 1)
+    world.phase = "running"
+    stopper = threading.Timer(1.5, world.close)
+    stopper.start()
+    try:
+        summary = fly_here(tmp_path, bundle3, port, world, 60, safety={"world_timeout_s": 2.0})
+    finally:
+        stopper.cancel()
+        pilot.terminate()
+        world.close()
+    phases = [r["phase"] for r in records(tmp_path) if r.get("kind") == "decision"]
+    assert "running" in phases and phases[-1] == "world_lost"
+    first_lost = phases.index("world_lost")
+    assert set(phases[first_lost:]) == {"world_lost"}
+    lost = [r for r in records(tmp_path) if r.get("phase") == "world_lost"]
+    assert all(r["setpoint"]["type_mask"] == 3576 for r in lost)
+    assert summary["decisions"]["phase_world_lost"] == len(lost)
