@@ -245,6 +245,9 @@ def render_episode(
         from matplotlib.animation import FuncAnimation, PillowWriter
 
         frames = np.unique(np.linspace(0, t_end, min(max_frames, t_end + 1)).astype(int))
+        fig.suptitle(_LEGEND, fontsize=9)
+        _draw(top, side, rec, 0)
+        fig.tight_layout()
         anim = FuncAnimation(fig, lambda t: _draw(top, side, rec, int(t)), frames=frames)
         anim.save(out, writer=PillowWriter(fps=fps))
     else:
