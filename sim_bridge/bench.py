@@ -30,7 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sim_bridge.airframe import Airframe, Controller, GeoOrigin, Setpoint
+from sim_bridge.airframe import Airframe, Controller, ControllerGains, GeoOrigin, Setpoint
 from sim_bridge.mavlink_vehicle import GUIDED, M
 from sim_bridge.vehicles import Fleet, FleetConfig, enu_u_to_ned_m
 from uavlds.config import WorldConfig
@@ -141,8 +141,13 @@ def heuristic_trajectory(config: WorldConfig, seed: int = 0) -> np.ndarray:
     return np.array(traj)
 
 
-def replay_tracking(config: WorldConfig, seed: int = 0, max_steps: int | None = None) -> dict[str, float]:
-    """Deviation (u) of the airframe from the heuristic's kinematic trajectory, replayed as setpoints."""
+def replay_tracking(
+    config: WorldConfig, seed: int = 0, max_steps: int | None = None, gains: ControllerGains | None = None
+) -> dict[str, float]:
+    """Deviation (u) of the airframe from the heuristic's kinematic trajectory, replayed as setpoints.
+
+    ``gains`` default to ArduPilot's (e.g. WPNAV_SPEED_DN 1.5 m/s, slower than the model's 2 m/s).
+    """
     traj = heuristic_trajectory(config, seed)
     if max_steps is not None:
         traj = traj[: max_steps + 1]
@@ -151,7 +156,7 @@ def replay_tracking(config: WorldConfig, seed: int = 0, max_steps: int | None = 
     for i in range(traj.shape[1]):
         start = traj[0, i]
         af = Airframe(GeoOrigin(), enu_u_to_ned_m((start[0], start[1], 0.0), u))
-        ctl = Controller()
+        ctl = Controller(gains=gains or ControllerGains())
         ctl.reset(0.0)
         _hover(af, ctl, enu_u_to_ned_m(start, u), 12.0)  # staging: take off to the spawn point
         dt = af.dt_s * 5

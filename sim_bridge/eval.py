@@ -39,6 +39,7 @@ import json
 import logging
 import math
 import os
+import shutil
 import signal
 import socket
 import subprocess
@@ -670,6 +671,7 @@ def run_eval(args: argparse.Namespace) -> int:
         args.binary = str(find_binary("px4" if args.airframe == "px4" else "ardupilot", args.binary))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    _clear_logs(out / "logs")
     speed = "as fast as possible" if args.speedup == 0 else f"{args.speedup:g}x real time"
     print(
         f"sim-bridge eval: {bundle} on {world.n_uavs} {args.airframe} vehicles, {args.episodes} episode(s) "
@@ -711,12 +713,12 @@ def run_eval(args: argparse.Namespace) -> int:
         "world": config_to_dict(world),
         "wall_s": round(flight.wall_s, 1),
         "results": {n: r.to_dict() for n, r in results.items()},
-        "per_episode": {n: {k: v.tolist() for k, v in r.episodes.items()} for n, r in results.items()},
-        "safety_interventions": {k: v.tolist() for k, v in counts.items()},
+        "per_episode": {n: {k: _nulls(v) for k, v in r.episodes.items()} for n, r in results.items()},
+        "safety_interventions": {k: _nulls(v) for k, v in counts.items()},
         "windows_s": flight.windows,
         "problems": flight.events,
     }
-    (out / "metrics.json").write_text(json.dumps(doc, indent=1, allow_nan=False, default=_json_nan) + "\n")
+    (out / "metrics.json").write_text(json.dumps(doc, indent=1, allow_nan=False) + "\n")
     print()
     print(table)
     print(f"\nwritten: {out / 'table.txt'}, {out / 'metrics.json'}, logs in {out / 'logs'}")
@@ -729,8 +731,19 @@ def run_eval(args: argparse.Namespace) -> int:
     return 1 if flight.events else 0
 
 
-def _json_nan(x: Any) -> Any:
-    raise TypeError(f"not JSON-serialisable: {type(x).__name__}")
+def _clear_logs(logs: Path) -> None:
+    """Remove the logs of an earlier run in the same ``--out`` (they would be counted again)."""
+    if not logs.exists():
+        return
+    ours = [p for p in logs.iterdir() if (p.is_dir() and "-v" in p.name) or p.name.startswith("flightlink-v")]
+    if len(ours) != len(list(logs.iterdir())):
+        raise EvalError(f"--out: {logs} holds files this harness did not write; choose another --out")
+    shutil.rmtree(logs)
+
+
+def _nulls(x: np.ndarray) -> list[float | None]:
+    """Per-episode values for JSON: NaN (e.g. no ship time) becomes null."""
+    return [float(v) if math.isfinite(v) else None for v in x]
 
 
 def register(sub: argparse._SubParsersAction) -> None:
