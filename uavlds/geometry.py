@@ -35,6 +35,8 @@ def cast_rays(pos: np.ndarray, buildings: np.ndarray, ray_length_u: float) -> np
     batch, n = pos.shape[:-2], pos.shape[-2]
     b = int(np.prod(batch, dtype=np.int64))
     buildings = np.asarray(buildings, dtype=np.float64)
+    if buildings.ndim == 1:  # e.g. an empty building list
+        buildings = buildings.reshape(-1, 6)
     m = buildings.shape[-2]
     out = np.empty((b, n, N_RAYS), dtype=np.float64)
     ray_rows(

@@ -37,3 +37,9 @@ def test_batched_and_python_path_agree() -> None:
     geometry._ray_rows(np.arange(4), pos, blds, geometry.RAY_DIRECTIONS_F64, 2.5, slow)
     np.testing.assert_array_equal(out, slow)
     assert out.shape == (4, 5, 9) and ((out >= 0) & (out <= 1)).all() and (out < 1).any()
+
+
+def test_no_buildings_and_plain_lists() -> None:
+    np.testing.assert_array_equal(cast_rays([[0.0, 0.0, 1.0]], [], 2.5), np.ones((1, 9)))
+    rays = cast_rays([[0.0, 0.0, 1.0]], [tuple(BUILDING[0])], 2.5)
+    assert rays[0, 0] == pytest.approx(0.4)
