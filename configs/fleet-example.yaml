@@ -24,7 +24,7 @@ zenoh:
   mode: peer
   # Every process listens on its own endpoint and connects to the others (and to the world
   # server). On a real network, list the vehicles' addresses, or use mode: client and a router.
-  connect: [tcp/127.0.0.1:7450, tcp/127.0.0.1:7451, tcp/127.0.0.1:7452, tcp/127.0.0.1:7460]
+  connect: [tcp/127.0.0.1:7450, tcp/127.0.0.1:7451, tcp/127.0.0.1:7452, tcp/127.0.0.1:7447]
   # user: uav                   # user-password authentication
   # password_file: keys/zenoh.pw
   # tls_root_ca: keys/ca.pem    # with tls/HOST:PORT endpoints
@@ -33,10 +33,10 @@ zenoh:
 vehicles:
   0:
     link: {connect: "tcp:127.0.0.1:5760"}
-    zenoh: {listen: [tcp/127.0.0.1:7450], connect: [tcp/127.0.0.1:7451, tcp/127.0.0.1:7452, tcp/127.0.0.1:7460]}
+    zenoh: {listen: [tcp/127.0.0.1:7450], connect: [tcp/127.0.0.1:7451, tcp/127.0.0.1:7452, tcp/127.0.0.1:7447]}
   1:
     link: {connect: "tcp:127.0.0.1:5770"}
-    zenoh: {listen: [tcp/127.0.0.1:7451], connect: [tcp/127.0.0.1:7450, tcp/127.0.0.1:7452, tcp/127.0.0.1:7460]}
+    zenoh: {listen: [tcp/127.0.0.1:7451], connect: [tcp/127.0.0.1:7450, tcp/127.0.0.1:7452, tcp/127.0.0.1:7447]}
   2:
     link: {connect: "tcp:127.0.0.1:5780"}
-    zenoh: {listen: [tcp/127.0.0.1:7452], connect: [tcp/127.0.0.1:7450, tcp/127.0.0.1:7451, tcp/127.0.0.1:7460]}
+    zenoh: {listen: [tcp/127.0.0.1:7452], connect: [tcp/127.0.0.1:7450, tcp/127.0.0.1:7451, tcp/127.0.0.1:7447]}

@@ -98,7 +98,9 @@ class ZenohConfig:
     mode: Literal["peer", "client"] = "peer"
     """``peer``: connect to the listed peers directly; ``client``: through a router in ``connect``."""
     listen: tuple[str, ...] = ()
-    """Endpoints this process listens on, e.g. ``tcp/127.0.0.1:7447``."""
+    """Endpoints this process listens on, e.g. ``tcp/127.0.0.1:7450``. With neither ``listen``
+    nor ``connect`` given: vehicle i listens on tcp/127.0.0.1:(7450 + i) and connects to the
+    other vehicles' ports and to the world server on tcp/127.0.0.1:7447 (one machine)."""
     connect: tuple[str, ...] = ()
     """Endpoints of the other vehicles, the world server or a router."""
     multicast_scouting: bool = False

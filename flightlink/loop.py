@@ -38,7 +38,7 @@ from flightlink.errors import LinkLost, ModeTakenAway
 from flightlink.frames import EnuU, Frames, NedM
 from flightlink.log import DECISIONS, TLOG, DecisionLog, run_dir
 from flightlink.observe import Observer, rays_from_distance_sensors
-from flightlink.peers import FleetLink
+from flightlink.peers import FleetLink, with_loopback_defaults
 from flightlink.policy import Policy
 from flightlink.safety import Fence, check_move
 from flightlink.setpoints import Setpoint, SetpointStreamer
@@ -363,7 +363,9 @@ def fly(
             "world": world_to_dict(policy.world),
         },
     )
-    fleet = FleetLink(cfg.zenoh, cfg.fleet, cfg.vehicle_id)
+    fleet = FleetLink(
+        with_loopback_defaults(cfg.zenoh, cfg.vehicle_id, policy.n_agents), cfg.fleet, cfg.vehicle_id
+    )
     link = heartbeat = streamer = loop = None
     try:
         link = ms.connect(cfg.link, out / TLOG if cfg.link.tlog else None)

@@ -13,6 +13,7 @@ payload's arrival on our monotonic clock; the decision loop converts them to veh
 from __future__ import annotations
 
 import collections
+import dataclasses
 import json
 import logging
 import threading
@@ -26,6 +27,28 @@ from flightlink.errors import FlightlinkConfigError, FlightlinkError
 from uavlds import wire
 
 log = logging.getLogger(__name__)
+
+
+WORLD_PORT = 7447
+"""Loopback default: the world server's endpoint (``sim-bridge world`` listens on tcp/127.0.0.1:7447)."""
+VEHICLE_BASE_PORT = 7450
+"""Loopback default: vehicle i listens on tcp/127.0.0.1:(7450 + i)."""
+
+
+def with_loopback_defaults(cfg: ZenohConfig, vehicle_id: int, n_vehicles: int) -> ZenohConfig:
+    """``cfg`` itself if it names any endpoint; else the one-machine fleet's full mesh on loopback.
+
+    Zenoh peers do not forward for each other, so each vehicle listens on its own port and
+    connects to every other vehicle's port and to the world server.
+    """
+    if cfg.listen or cfg.connect:
+        return cfg
+    others = [f"tcp/127.0.0.1:{VEHICLE_BASE_PORT + j}" for j in range(n_vehicles) if j != vehicle_id]
+    return dataclasses.replace(
+        cfg,
+        listen=(f"tcp/127.0.0.1:{VEHICLE_BASE_PORT + vehicle_id}",),
+        connect=(f"tcp/127.0.0.1:{WORLD_PORT}", *others),
+    )
 
 
 def zenoh_config(cfg: ZenohConfig) -> Any:

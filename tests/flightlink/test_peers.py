@@ -10,7 +10,7 @@ from flhelpers import free_port, wait_for
 
 from flightlink.config import ZenohConfig
 from flightlink.errors import FlightlinkConfigError
-from flightlink.peers import FleetLink, open_session, zenoh_config
+from flightlink.peers import FleetLink, open_session, with_loopback_defaults, zenoh_config
 from uavlds import wire
 
 
@@ -124,3 +124,11 @@ def test_bad_options_name_the_entry(tmp_path) -> None:
         zenoh_config(ZenohConfig(user="x"))
     with pytest.raises(Exception, match="cannot open a session"):
         open_session(ZenohConfig(listen=("tcp/999.1.1.1:1",)))
+
+
+def test_loopback_defaults_form_a_full_mesh() -> None:
+    cfg = with_loopback_defaults(ZenohConfig(), 1, 3)
+    assert cfg.listen == ("tcp/127.0.0.1:7451",)
+    assert cfg.connect == ("tcp/127.0.0.1:7447", "tcp/127.0.0.1:7450", "tcp/127.0.0.1:7452")
+    given = ZenohConfig(connect=("tcp/10.0.0.1:7447",), mode="client")
+    assert with_loopback_defaults(given, 1, 3) is given
