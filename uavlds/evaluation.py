@@ -60,6 +60,15 @@ class EvalResult:
     seed: int
     config: WorldConfig = field(default_factory=WorldConfig)
 
+    @classmethod
+    def from_records(
+        cls, name: str, records: list[dict[str, float]], seed: int = 0, config: WorldConfig | None = None
+    ) -> EvalResult:
+        """Build a result from per-episode dicts (e.g. :func:`episode_record` of SITL episodes);
+        a metric missing from the records reads as NaN ("-" in the table)."""
+        episodes = {key: np.array([r.get(key, math.nan) for r in records], dtype=float) for key, _ in METRICS}
+        return cls(name=name, episodes=episodes, seed=seed, config=config or WorldConfig())
+
     @property
     def n_episodes(self) -> int:
         return len(self.episodes["score"])
@@ -85,6 +94,33 @@ class EvalResult:
             for k, m in self.summary().items()
         }
         return {"name": self.name, "seed": self.seed, "episodes": self.n_episodes, "metrics": metrics}
+
+
+def episode_record(
+    returns: np.ndarray, event_counts: np.ndarray, steps: int, shipped_all: bool, dt_s: float
+) -> dict[str, float]:
+    """The metrics of one finished episode (all of :data:`METRICS` but the wall-clock).
+
+    Args:
+        returns: (N,) each UAV's summed reward.
+        event_counts: (len(EVENTS),) the episode's summed ``StepResult.events``.
+        steps: episode length; ``shipped_all``: every box delivered; ``dt_s``: step period.
+    """
+    c = dict(zip(EVENTS, np.asarray(event_counts, dtype=float), strict=True))
+    return {
+        "return_per_agent": float(np.mean(returns)),
+        "return_sum": float(np.sum(returns)),
+        "small_delivered": c["small_delivered"],
+        "big_delivered": c["big_delivered"],
+        "score": c["small_delivered"] + 1.5 * c["big_delivered"],
+        "all_shipped": float(shipped_all),
+        "ship_time_s": steps * dt_s if shipped_all else math.nan,
+        "building_collisions": c["building_collision"],
+        "uav_collisions": c["uav_collision"],
+        "boundary_collisions": c["boundary_collision"],
+        "pair_drops": c["pair_drop"],
+        "episode_steps": float(steps),
+    }
 
 
 def _t95(df: int) -> float:
@@ -133,7 +169,6 @@ def evaluate(
     ret = np.zeros((e, env.n_agents))
     counts = np.zeros((e, len(EVENTS)), np.int64)
     per_episode: dict[str, np.ndarray] = {k: np.full(episodes, np.nan) for k, _ in METRICS}
-    event_index = {name: k for k, name in enumerate(EVENTS)}
     bar = _progress(episodes, progress)
     t0 = time.perf_counter()
     while (episode_of >= 0).any():
@@ -142,21 +177,11 @@ def evaluate(
         counts += np.stack([info["events"][n] for n in EVENTS], axis=-1)
         done = np.flatnonzero((term | trunc) & (episode_of >= 0))
         for row in done:
-            k = episode_of[row]
-            m = per_episode
-            c = counts[row]
-            m["return_per_agent"][k] = ret[row].mean()
-            m["return_sum"][k] = ret[row].sum()
-            m["small_delivered"][k] = c[event_index["small_delivered"]]
-            m["big_delivered"][k] = c[event_index["big_delivered"]]
-            m["score"][k] = m["small_delivered"][k] + 1.5 * m["big_delivered"][k]
-            m["all_shipped"][k] = float(term[row])
-            m["ship_time_s"][k] = info["episode_steps"][row] * config.dt_s if term[row] else math.nan
-            m["building_collisions"][k] = c[event_index["building_collision"]]
-            m["uav_collisions"][k] = c[event_index["uav_collision"]]
-            m["boundary_collisions"][k] = c[event_index["boundary_collision"]]
-            m["pair_drops"][k] = c[event_index["pair_drop"]]
-            m["episode_steps"][k] = info["episode_steps"][row]
+            record = episode_record(
+                ret[row], counts[row], int(info["episode_steps"][row]), bool(term[row]), config.dt_s
+            )
+            for key, value in record.items():
+                per_episode[key][episode_of[row]] = value
             ret[row] = 0.0
             counts[row] = 0
             bar.update(1)
@@ -235,4 +260,13 @@ class RandomPolicy:
         return self.rng.integers(0, self.n_actions, size=obs.shape[:2], dtype=np.int64)
 
 
-__all__ = ["METRICS", "EvalResult", "Policy", "RandomPolicy", "episode_seeds", "evaluate", "format_table"]
+__all__ = [
+    "METRICS",
+    "EvalResult",
+    "Policy",
+    "RandomPolicy",
+    "episode_record",
+    "episode_seeds",
+    "evaluate",
+    "format_table",
+]

@@ -819,7 +819,8 @@ class World:
         s = self.state
         rows = self._all if rows is None else rows
         if out is None:
-            out = np.empty((self.n_envs, self.n_agents, self.obs_size), np.float32)
+            alloc = np.empty if rows is self._all else np.zeros
+            out = alloc((self.n_envs, self.n_agents, self.obs_size), np.float32)
         _ray_kernel(rows, s.pos, s.buildings, RAY_DIRECTIONS_F64, self.config.ray_length_u, self._rays)
         _obs_kernel(
             rows,

@@ -108,3 +108,22 @@ def _short_config(tmp_path: Path) -> Path:
 
     save_config(SHORT, tmp_path / "short.yaml")
     return tmp_path / "short.yaml"
+
+
+def test_records_from_elsewhere_share_the_table() -> None:
+    """The SITL harness builds results from its own episodes and prints them beside ours."""
+    from uavlds.evaluation import EvalResult, episode_record
+    from uavlds.world import EVENTS
+
+    counts = np.zeros(len(EVENTS))
+    counts[EVENTS.index("small_delivered")] = 4
+    counts[EVENTS.index("big_delivered")] = 2
+    rec = episode_record(np.array([1.0, 3.0]), counts, steps=100, shipped_all=False, dt_s=0.5)
+    assert rec["score"] == 7.0 and rec["return_sum"] == 4.0 and np.isnan(rec["ship_time_s"])
+    sitl = EvalResult.from_records("sitl", [rec, rec])
+    kin = evaluate(Forward(), SHORT, episodes=2, seed=0, n_envs=2, name="kinematic")
+    table = format_table({"kinematic": kin, "sitl": sitl})
+    row = next(line for line in table.splitlines() if line.startswith("Score"))
+    assert row.rstrip().endswith("7.0 ± 0.0")
+    wall = next(line for line in table.splitlines() if line.startswith("wall-clock"))
+    assert wall.rstrip().endswith("-")
