@@ -91,6 +91,16 @@ def add_fleet_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--gust", type=float, default=0.0, metavar="STD", help="gust standard deviation, m/s")
     p.add_argument(
+        "--noise-pos",
+        type=float,
+        default=0.0,
+        metavar="STD",
+        help="GPS-like noise on reported positions, m (Gauss-Markov, 2 s); control uses the truth",
+    )
+    p.add_argument(
+        "--noise-vel", type=float, default=0.0, metavar="STD", help="noise on reported velocities, m/s"
+    )
+    p.add_argument(
         "--param",
         action="append",
         default=[],
@@ -108,7 +118,7 @@ def add_fleet_arguments(p: argparse.ArgumentParser) -> None:
 
 def fleet_from_args(args: argparse.Namespace, buildings=None):  # noqa: ANN201 - heavy types imported late
     """Build a :class:`sim_bridge.vehicles.Fleet` from :func:`add_fleet_arguments`' options."""
-    from sim_bridge.mavlink_vehicle import load_signing_key
+    from sim_bridge.mavlink_vehicle import SensorNoise, load_signing_key
     from sim_bridge.vehicles import Fleet, FleetConfig, Wind
     from uavlds.config import WorldConfig, load_config
 
@@ -128,6 +138,7 @@ def fleet_from_args(args: argparse.Namespace, buildings=None):  # noqa: ANN201 -
         signing_key=load_signing_key(args.signing_key) if args.signing_key else None,
         wind=Wind(steady_ned_mps=args.wind, gust_std_mps=args.gust, seed=args.seed),
         params=dict(args.param),
+        noise=SensorNoise(pos_std_m=args.noise_pos, vel_std_mps=args.noise_vel, seed=args.seed),
     )
     return Fleet(config, world, buildings)
 

@@ -250,6 +250,8 @@ class HarnessRun:
             argv += ["--vehicle", str(i), "--fleet", self.fleet_name, "--autopilot", autopilot]
             argv += ["--log-dir", str(self.out / "logs"), "--zenoh-listen", f"tcp/127.0.0.1:{ports[i]}"]
             argv += ["--zenoh-connect", world_endpoint]
+            if self.args.flightlink_config:
+                argv += ["--config", str(self.args.flightlink_config)]
             for j, p in enumerate(ports):
                 if j != i:
                     argv += ["--zenoh-connect", f"tcp/127.0.0.1:{p}"]
@@ -554,6 +556,72 @@ def interventions(log_root: Path, windows: list[tuple[float, float]]) -> dict[st
     return counts
 
 
+def decision_stats(log_root: Path, dt_s: float) -> dict[str, float]:
+    """Decision timing and tracking, from every vehicle's decision log.
+
+    - ``decisions``, ``skipped_ticks``: decisions taken and decision periods the vehicle's
+      clock passed without one (flightlink fell behind the simulator);
+    - ``latency_p99_ms``: the worst vehicle's 99th percentile (telemetry in to setpoint out);
+    - ``tracking_err_u_per_s``: mean |achieved - commanded| velocity over a decision period
+      (running phase, consecutive decisions one period apart; the kinematic world's own lag
+      model makes this non-zero too), and its 95th percentile ``tracking_err_p95``.
+    """
+    skipped = decisions = 0
+    p99 = 0.0
+    errs: list[float] = []
+    for path in sorted(log_root.glob("*/decisions.jsonl")):
+        prev = None
+        for line in path.read_text().splitlines():
+            try:
+                rec = json.loads(line)
+            except json.JSONDecodeError:
+                continue
+            if rec.get("kind") == "summary":
+                decisions += rec["decisions"].get("decisions", 0)
+                skipped += rec["decisions"].get("skipped_ticks", 0)
+                p99 = max(p99, rec["latency_ms"]["p99"])
+            if rec.get("kind") != "decision" or rec.get("phase") != "running" or "vel_enu" not in rec:
+                prev = None
+                continue
+            if prev is not None and abs(rec["t_s"] - prev["t_s"] - dt_s) < 1e-3:
+                achieved = (np.array(rec["pos_enu"]) - np.array(prev["pos_enu"])) / dt_s
+                errs.append(float(np.linalg.norm(achieved - np.array(prev["vel_enu"]))))
+            prev = rec
+    e = np.array(errs) if errs else np.full(1, np.nan)
+    return {
+        "decisions": float(decisions),
+        "skipped_ticks": float(skipped),
+        "latency_p99_ms": p99,
+        "tracking_err_u_per_s": float(np.mean(e)),
+        "tracking_err_p95": float(np.percentile(e, 95)),
+    }
+
+
+class ActionRecorder:
+    """Wraps a policy and keeps every action it took (for the kinematic tracking figure)."""
+
+    def __init__(self, policy: Any) -> None:
+        self.policy, self.actions = policy, []
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        a = self.policy.act(obs)
+        self.actions.append(a[0].copy())
+        return a
+
+
+def kinematic_tracking(rec: Any, actions: list[np.ndarray]) -> float:
+    """Mean |achieved - commanded| velocity (u/s) of a kinematic recording: the world's own lag."""
+    from uavlds.layout import ACTION_DIRECTIONS
+
+    cfg = rec.config
+    steps = min(len(actions), rec.steps)
+    if not steps:
+        return math.nan
+    achieved = np.diff(rec.pos[: steps + 1], axis=0) / cfg.dt_s
+    commanded = ACTION_DIRECTIONS[np.stack(actions[:steps])] * cfg.speed_u_per_s
+    return float(np.linalg.norm(achieved - commanded, axis=-1).mean())
+
+
 def interventions_table(counts: dict[str, np.ndarray]) -> str:
     """Lines under the metric table: mean overrides per episode, by rule."""
     k = len(counts["total"])
@@ -680,10 +748,13 @@ def run_eval(args: argparse.Namespace) -> int:
     )
     policy = load_bundle(bundle)
     kinematic = evaluate(policy, world, args.episodes, args.seed, name="kinematic")
-    recording = record_episode(policy, world, seed=args.seed)
+    recorder = ActionRecorder(policy)
+    recording = record_episode(recorder, world, seed=args.seed)
 
     flight = HarnessRun(args, bundle, world, out).fly()
     counts = interventions(out / "logs", flight.windows)
+    timing = decision_stats(out / "logs", world.dt_s)
+    timing["kinematic_tracking_err_u_per_s"] = kinematic_tracking(recording, recorder.actions)
     results = {"kinematic": kinematic}
     if flight.result.n_episodes:
         results[args.airframe] = flight.result
@@ -692,6 +763,11 @@ def run_eval(args: argparse.Namespace) -> int:
         f"({flight.result.n_episodes} of {args.episodes} flown)",
         format_table(results),
         interventions_table(counts),
+        f"decision timing (flightlink): {timing['decisions']:.0f} decisions, {timing['skipped_ticks']:.0f} "
+        f"periods skipped, latency p99 {timing['latency_p99_ms']:.1f} ms (worst vehicle); velocity "
+        f"tracking |achieved - commanded| mean {timing['tracking_err_u_per_s']:.2f} u/s "
+        f"(p95 {timing['tracking_err_p95']:.2f}; the kinematic lag alone: "
+        f"{timing['kinematic_tracking_err_u_per_s']:.2f})",
     ]
     lines += [f"problem: {e}" for e in flight.events]
     table = "\n".join(lines)
@@ -715,6 +791,7 @@ def run_eval(args: argparse.Namespace) -> int:
         "results": {n: r.to_dict() for n, r in results.items()},
         "per_episode": {n: {k: _nulls(v) for k, v in r.episodes.items()} for n, r in results.items()},
         "safety_interventions": {k: _nulls(v) for k, v in counts.items()},
+        "decision_stats": {k: (v if math.isfinite(v) else None) for k, v in timing.items()},
         "windows_s": flight.windows,
         "problems": flight.events,
     }
@@ -784,6 +861,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         "speed_u_per_s and unit_m must stay the bundle's",
     )
     p.add_argument("--seed", type=int, default=0, help="seed of the episodes (as uavlds eval --seed)")
+    p.add_argument(
+        "--flightlink-config",
+        type=Path,
+        help="fleet YAML passed to every flightlink (--config), e.g. other safety settings",
+    )
     p.add_argument("--binary", help="SITL executable for ardupilot/px4 (default: looked up on PATH)")
     p.add_argument("--timeout-s", type=float, default=None, help="end the run after this many wall seconds")
     p.add_argument("--json", action="store_true", help="print one JSON object as the last line")

@@ -44,6 +44,7 @@ import hashlib
 import logging
 import math
 import os
+import random
 import selectors
 import socket
 import time
@@ -251,6 +252,7 @@ class MavlinkVehicle:
         ray_max_m: float = 5.0,
         params: dict[str, float] | None = None,
         wall_clock_epoch_s: float = 0.0,
+        noise: SensorNoise | None = None,
     ) -> None:
         self.index = index
         self.airframe = airframe
@@ -264,6 +266,11 @@ class MavlinkVehicle:
         self.ray_max_m = ray_max_m
         self.signing_key = signing_key
         self.epoch_s = wall_clock_epoch_s
+        self.noise = noise or SensorNoise()
+        self._noise_rng = random.Random(self.noise.seed * 1000 + index)
+        self._pos_err = [0.0, 0.0, 0.0]
+        self.reported_pos_ned_m = airframe.state.pos_ned_m
+        self.reported_vel_ned_mps = airframe.state.vel_ned_mps
         self.time_s = 0.0
         self.mode = STABILIZE
         self.armed = False
@@ -683,8 +690,22 @@ class MavlinkVehicle:
         else:
             self.controller.update(af, sp, dt_s)
         self._check_fence(s)
+        self._report_state(s, dt_s)
         self._telemetry()
         self.flush()
+
+    def _report_state(self, s, dt_s: float) -> None:
+        """Position/velocity as telemetry reports them: true, plus the optional GPS-like noise."""
+        n = self.noise
+        if not (n.pos_std_m or n.vel_std_mps):
+            self.reported_pos_ned_m, self.reported_vel_ned_mps = s.pos_ned_m, s.vel_ned_mps
+            return
+        a = math.exp(-dt_s / n.pos_tau_s)
+        b = n.pos_std_m * math.sqrt(1.0 - a * a)
+        g = self._noise_rng.gauss
+        self._pos_err = [a * e + b * g(0.0, 1.0) for e in self._pos_err]
+        self.reported_pos_ned_m = tuple(p + e for p, e in zip(s.pos_ned_m, self._pos_err))
+        self.reported_vel_ned_mps = tuple(v + n.vel_std_mps * g(0.0, 1.0) for v in s.vel_ned_mps)
 
     def _land_detector(self, s) -> None:
         """ArduPilot's land_complete: on the skids and still for 1 s (except while taking off)."""
@@ -821,6 +842,19 @@ class MavlinkVehicle:
         return M.MAV_LANDED_STATE_IN_AIR
 
 
+@dataclass(frozen=True)
+class SensorNoise:
+    """Noise on the reported position (first-order Gauss-Markov, like GPS) and velocity (white).
+
+    Only telemetry is perturbed: the autopilot's own control uses the true state (a perfect EKF).
+    """
+
+    pos_std_m: float = 0.0
+    pos_tau_s: float = 2.0
+    vel_std_mps: float = 0.0
+    seed: int = 0
+
+
 class PortInUseError(OSError):
     """A vehicle's TCP port is taken."""
 
@@ -867,13 +901,13 @@ def _send_sys_status(v: MavlinkVehicle) -> None:
 
 
 def _geodetic(v: MavlinkVehicle) -> tuple[int, int, int]:
-    lat, lon, alt = v.airframe.origin.to_geodetic(*v.airframe.state.pos_ned_m)
+    lat, lon, alt = v.airframe.origin.to_geodetic(*v.reported_pos_ned_m)
     return int(lat * 1e7), int(lon * 1e7), int(alt * 1000)
 
 
 def _send_gps_raw(v: MavlinkVehicle) -> None:
     lat, lon, alt = _geodetic(v)
-    vn, ve, _ = v.airframe.state.vel_ned_mps
+    vn, ve, _ = v.reported_vel_ned_mps
     cog = int((math.degrees(math.atan2(ve, vn)) % 360) * 100)
     fix = M.GPS_FIX_TYPE_3D_FIX if v.ekf_ready else M.GPS_FIX_TYPE_NO_FIX
     usec = int((v.epoch_s + v.time_s) * 1e6)
@@ -885,15 +919,14 @@ def _send_gps_raw(v: MavlinkVehicle) -> None:
 def _send_global_position(v: MavlinkVehicle) -> None:
     s = v.airframe.state
     lat, lon, alt = _geodetic(v)
-    rel = int((v.home_ned_m[2] - s.pos_ned_m[2]) * 1000)
+    rel = int((v.home_ned_m[2] - v.reported_pos_ned_m[2]) * 1000)
     hdg = int((math.degrees(s.euler_rad[2]) % 360) * 100)
-    vn, ve, vd = (int(c * 100) for c in s.vel_ned_mps)
+    vn, ve, vd = (int(c * 100) for c in v.reported_vel_ned_mps)
     v.send(v._tx.global_position_int_encode(v.time_boot_ms, lat, lon, alt, rel, vn, ve, vd, hdg))
 
 
 def _send_local_position(v: MavlinkVehicle) -> None:
-    s = v.airframe.state
-    v.send(v._tx.local_position_ned_encode(v.time_boot_ms, *s.pos_ned_m, *s.vel_ned_mps))
+    v.send(v._tx.local_position_ned_encode(v.time_boot_ms, *v.reported_pos_ned_m, *v.reported_vel_ned_mps))
 
 
 def _send_attitude(v: MavlinkVehicle) -> None:

@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from sim_bridge.airframe import Airframe, GeoOrigin
-from sim_bridge.mavlink_vehicle import SYSID_BASE_PORT, MavlinkVehicle
+from sim_bridge.mavlink_vehicle import SYSID_BASE_PORT, MavlinkVehicle, SensorNoise
 from uavlds.config import WorldConfig
 from uavlds.geometry import cast_rays
 
@@ -101,6 +101,8 @@ class FleetConfig:
     signing_key: bytes | None = None
     wind: Wind = field(default_factory=Wind)
     origin: GeoOrigin = field(default_factory=GeoOrigin)
+    noise: SensorNoise = field(default_factory=SensorNoise)
+    """Noise on reported position / velocity (telemetry only)."""
     params: dict[str, float] = field(default_factory=dict)
     """Parameter overrides for every vehicle (SYSID_THISMAV stays i + 1 unless given)."""
 
@@ -150,6 +152,7 @@ class Fleet:
                         ray_max_m=self.world.ray_length_u * self.unit_m,
                         params=params,
                         wall_clock_epoch_s=epoch,
+                        noise=c.noise,
                     )
                 )
         except BaseException:

@@ -404,3 +404,18 @@ def test_ray_orientation_is_nose_relative():
     assert ray_orientation(0, math.pi / 2) == M.MAV_SENSOR_ROTATION_NONE
     assert ray_orientation(2, math.pi / 2) == M.MAV_SENSOR_ROTATION_YAW_270
     assert ray_orientation(8, 1.0) == M.MAV_SENSOR_ROTATION_PITCH_270
+
+
+def test_sensor_noise_perturbs_telemetry_only(make_fleet, client_factory):
+    from sim_bridge.mavlink_vehicle import SensorNoise
+
+    fleet = make_fleet(noise=SensorNoise(pos_std_m=0.5, vel_std_mps=0.1, seed=1))
+    c = client_factory(fleet.ports[0])
+    c.heartbeat()
+    c.stream(M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 10)
+    true = fleet.vehicles[0].airframe.state.pos_ned_m  # standing still on the ground
+    xs = [c.wait("LOCAL_POSITION_NED") for _ in range(150)]  # 15 s of vehicle time
+    err = np.array([(m.x - true[0], m.y - true[1]) for m in xs])
+    assert 0.1 < err.std() < 1.5
+    assert 0.02 < np.std([m.vx for m in xs]) < 0.3
+    assert fleet.vehicles[0].airframe.state.pos_ned_m[:2] == pytest.approx(true[:2], abs=1e-3)
