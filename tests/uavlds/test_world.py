@@ -311,3 +311,49 @@ def test_snapshot_round_trips_through_the_wire(world: World) -> None:
     assert snap.payloads[12].cargo == CARGO_SMALL and snap.payloads[12].dest_enu_u == (-4.0, 2.0, 0.0)
     assert snap.payloads[10].dest_enu_u is None and len(snap.buildings) == 3
     assert snap.spawn[14] == tuple(world.spawn[0, 4])
+
+
+def test_invariants_under_random_flight() -> None:
+    """Whatever the actions: nobody inside a wall, a building or a peer; consistent cargo state."""
+    cfg = WorldConfig(episode_steps=150, n_buildings=12)
+    w = World(cfg, n_envs=64, seed=5)
+    s, r = w.state, cfg.uav_radius_u
+    rng = np.random.default_rng(0)
+    for _ in range(300):
+        res = w.step(rng.integers(0, 7, (64, cfg.n_uavs)))
+        lim = cfg.half_extent_u - r
+        assert (np.abs(s.pos[..., :2]) <= lim).all()
+        assert (s.pos[..., 2] >= r).all() and (s.pos[..., 2] <= cfg.ceiling_u - r).all()
+        lo, hi = s.buildings[:, None, :, :3], s.buildings[:, None, :, 3:]
+        gap = np.maximum(np.maximum(lo - s.pos[:, :, None], 0), s.pos[:, :, None] - hi)
+        assert (np.linalg.norm(gap, axis=-1) >= r - 1e-12).all()
+        d = np.linalg.norm(s.pos[:, :, None] - s.pos[:, None], axis=-1) + np.eye(cfg.n_uavs) * 99
+        assert (d >= 2 * r - 1e-12).all()
+        holding = s.cargo != CARGO_NONE
+        assert (s.pos[..., 2][holding] >= cfg.min_hold_alt_u).all()
+        e, i = np.nonzero(s.partner >= 0)
+        assert (s.partner[e, s.partner[e, i]] == i).all() and (s.cargo[e, i] == CARGO_BIG).all()
+        np.testing.assert_allclose(res.rewards, res.terms.sum(-1), atol=1e-4)
+        done = res.terminated | res.truncated
+        if done.any():
+            w.reset(mask=done)
+
+
+def test_rules_on_true_positions_match_the_kinematic_step() -> None:
+    """The world server's path (rules on given positions) pays what the kinematic env pays."""
+    from uavlds.heuristic import HeuristicPolicy
+
+    a, b = World(n_envs=4, seed=9), World(n_envs=4, seed=9)
+    planner = HeuristicPolicy(a)
+    compared = 0
+    for _ in range(300):
+        res_a = a.step(planner.act(None))
+        res_b = b.step_positions(a.state.pos, a.state.vel)
+        clean = res_a.events[:, EVENTS.index("building_collision") :].sum(-1) == 0
+        np.testing.assert_array_equal(res_a.rewards[clean], res_b.rewards[clean])
+        np.testing.assert_array_equal(a.state.cargo[clean], b.state.cargo[clean])
+        compared += int(clean.sum())
+        if not clean.all():  # a blocked move is a contact only on one path: realign and go on
+            b.state.__dict__.update({k: v.copy() for k, v in a.state.__dict__.items()})
+    assert compared > 1000
+    np.testing.assert_array_equal(a.observe(), b.observe())
