@@ -128,7 +128,12 @@ class FleetLink:
         self.counters: collections.Counter[str] = collections.Counter()
         self._closed = False
         s = self.session
-        self._pub = s.declare_publisher(wire.vehicle_state_key(fleet, vehicle_id))
+        import zenoh
+
+        # REMOTE: our own subscriber need not hear our state (a local echo costs a callback per put)
+        self._pub = s.declare_publisher(
+            wire.vehicle_state_key(fleet, vehicle_id), allowed_destination=zenoh.Locality.REMOTE
+        )
         self._token = s.liveliness().declare_token(wire.alive_key(fleet, vehicle_id))
         self._subs = [
             s.declare_subscriber(wire.vehicle_state_wildcard(fleet), self._on_state),
@@ -151,7 +156,7 @@ class FleetLink:
                 self.counters["state_foreign"] += 1  # an id in the payload that is not its key's
                 return
             if state.vehicle_id == self.vehicle_id:
-                self.counters["state_own_id"] += 1  # ours echoed, or a second vehicle with our id
+                self.counters["state_own_id"] += 1  # a second vehicle configured with our id
                 return
             with self._lock:
                 old = self._peers.get(state.vehicle_id)

@@ -39,7 +39,9 @@ def test_states_and_liveliness_cross(pair) -> None:
     assert time.monotonic() - heard.wall < 5.0
     a.publish(state(0, 7))
     assert wait_for(lambda: 0 in b.peers())
-    assert a.counters["state_own_id"] >= 1  # our own publication comes back locally and is ignored
+    assert a.counters["state_own_id"] == 0 and 0 not in a.peers()  # our own state does not come back
+    b.session.put(wire.vehicle_state_key("t", 0), state(0, 8).encode())  # a second "vehicle 0"
+    assert wait_for(lambda: a.counters["state_own_id"] == 1)
 
 
 def test_peer_process_loss_drops_the_liveliness_token(pair) -> None:
