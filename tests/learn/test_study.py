@@ -1,0 +1,95 @@
+"""``uavlds compare``: the plan (configs, budget, ablation) and a whole tiny study, resumed."""
+
+import argparse
+import json
+
+import pytest
+import yaml
+
+from uavlds.cli import UserError, main
+from uavlds.learn.study import ABLATION_SWITCHES, plan
+
+WORLD = {"n_uavs": 2, "map_size": 7, "n_buildings": 1, "max_small": 2, "max_big": 0, "episode_steps": 60}
+SMALL = {"batch_size": 32, "num_updates": 1, "critic_hidden": 16, "pol_hidden": 16}
+CONFIG = {
+    "train": {"n_envs": 2, "steps_per_update": 20, "buffer_size": 2000, "eval_episodes": 2},
+    "ddpg": SMALL,
+    "mappo": {
+        "batch_size": 64,
+        "rollout_steps": 80,
+        "update_epochs": 2,
+        "critic_hidden": 16,
+        "pol_hidden": 16,
+    },
+    "imahac": {**SMALL, "attend_heads": 2, "sensor_hidden": 8, "dissim_dim": 8},
+    "world": WORLD,
+}
+
+
+def args(tmp_path, **kw) -> argparse.Namespace:
+    path = tmp_path / "study.yaml"
+    path.write_text(yaml.safe_dump(kw.pop("config", CONFIG)))
+    base = dict(
+        algos="ddpg,mappo",
+        ablation=False,
+        seeds=2,
+        budget=400,
+        out=str(tmp_path / "out"),
+        config=str(path),
+        eval_episodes=2,
+        eval_seed=5,
+        threads=1,
+    )
+    return argparse.Namespace(**{**base, **kw})
+
+
+def test_plan_gives_every_run_the_budget_and_its_own_algorithm_section(tmp_path):
+    jobs = plan(args(tmp_path))
+    assert [(j.label, j.seed) for j in jobs] == [("ddpg", 0), ("ddpg", 1), ("mappo", 0), ("mappo", 1)]
+    for j in jobs:
+        train = j.config["train"]
+        assert train["total_steps"] == 400 and train["eval_every"] == 40 and train["checkpoint_every"] == 80
+        assert j.run_dir.endswith(f"out/runs/{j.label}_s{j.seed}")
+    assert jobs[0].config["algo"]["batch_size"] == 32 and jobs[0].config["algo"]["pi_lr"] == 0.01  # Table 2
+    assert jobs[2].config["algo"]["rollout_steps"] == 80
+
+
+def test_ablation_turns_each_switch_off_in_turn(tmp_path):
+    jobs = plan(args(tmp_path, ablation=True, seeds=1))
+    labels = [j.label for j in jobs]
+    assert labels == ["imahac", *(f"imahac-no_{s}" for s in ABLATION_SWITCHES)]
+    for j in jobs:
+        off = {s for s in ABLATION_SWITCHES if not j.config["algo"][s]}
+        assert off == ({j.label.removeprefix("imahac-no_")} if "-no_" in j.label else set())
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        ({"algos": "ddpg,dqn"}, "unknown algorithm 'dqn'"),
+        ({"config": {**CONFIG, "ddpg": {"attend_heads": 4}}}, "ddpg: .*attend_heads"),
+        ({"seeds": 0}, "--seeds"),
+    ],
+)
+def test_bad_input_is_one_user_error(tmp_path, change, message):
+    with pytest.raises(UserError, match=message):
+        plan(args(tmp_path, **change))
+
+
+@pytest.mark.slow
+def test_compare_runs_reports_and_resumes_without_retraining(tmp_path, capsys):
+    path = tmp_path / "study.yaml"
+    path.write_text(yaml.safe_dump(CONFIG))
+    out = tmp_path / "study"
+    argv = ["compare", "--algos", "ddpg,mappo", "--seeds", "1", "--budget", "160", "--out", str(out)]
+    argv += ["--config", str(path), "--workers", "2", "--eval-episodes", "2"]
+    assert main(argv) == 0
+    readme = (out / "README.md").read_text()
+    assert "| ddpg | 1 |" in readme and "| mappo | 1 |" in readme and "ddpg against" not in readme
+    plan_file = json.loads((out / "study.json").read_text())
+    assert plan_file["budget"] == 160 and len(plan_file["runs"]) == 2
+    capsys.readouterr()
+    assert main(argv) == 0  # the same command again: nothing is retrained
+    assert "2 already finished; 0 to train" in capsys.readouterr().out
+    for run in plan_file["runs"]:
+        assert len((out / "runs" / run / "attempts.jsonl").read_text().splitlines()) == 1
