@@ -200,6 +200,11 @@ class Flight:
     """What went wrong, one line each (dead processes, missed deadlines, interruption)."""
     interrupted: bool = False
     wall_s: float = 0.0
+    running_vehicle_s: float = 0.0
+    running_wall_s: float = 0.0
+    """Vehicle and wall seconds spent in the running phase (their ratio: the achieved speed-up)."""
+    max_tick_gap_wall_s: float = 0.0
+    """Longest wall time between two control ticks (a stall of the host, seen by every vehicle)."""
 
 
 class Pacer:
@@ -244,14 +249,14 @@ class HarnessRun:
     # -- flightlink processes ---------------------------------------------------------------------
 
     def start_flightlinks(self, urls: list[str], world_endpoint: str, autopilot: str) -> None:
+        self.flightlink_config = write_flightlink_config(self.args.flightlink_config, self.out)
         ports = [free_port() for _ in range(self.n)]
         for i, url in enumerate(urls):
             argv = [_bin("flightlink"), "run", "--bundle", str(self.bundle), "--connect", url]
             argv += ["--vehicle", str(i), "--fleet", self.fleet_name, "--autopilot", autopilot]
             argv += ["--log-dir", str(self.out / "logs"), "--zenoh-listen", f"tcp/127.0.0.1:{ports[i]}"]
             argv += ["--zenoh-connect", world_endpoint]
-            if self.args.flightlink_config:
-                argv += ["--config", str(self.args.flightlink_config)]
+            argv += ["--config", str(self.flightlink_config)]
             for j, p in enumerate(ports):
                 if j != i:
                     argv += ["--zenoh-connect", f"tcp/127.0.0.1:{p}"]
@@ -313,10 +318,14 @@ class HarnessRun:
         started_once = False
         track: list[np.ndarray] = []
         next_track_s = 0.0
-        run_start_s = 0.0
+        run_start_s = run_start_wall = 0.0
         episode_limit_s = self.world.episode_steps * self.world.dt_s + 30.0
+        last_tick = time.monotonic()
         while not server.finished:
             source.step()
+            tick = time.monotonic()
+            flight.max_tick_gap_wall_s = max(flight.max_tick_gap_wall_s, tick - last_tick)
+            last_tick = tick
             pos, vel = source.state()
             if pos is not None:
                 server.update(source.time_s, pos, vel)
@@ -324,11 +333,14 @@ class HarnessRun:
             if (server.phase, server.episode) != (phase, episode):  # a phase change
                 if phase == "running":
                     flight.windows.append((run_start_s, t))
+                    flight.running_vehicle_s += t - run_start_s
+                    flight.running_wall_s += time.monotonic() - run_start_wall
                     flight.tracks.append(np.array(track))
                     self._report_episode(server, len(flight.windows) - 1, time.monotonic() - wall0)
                 if server.phase == "running":
                     started_once = True
                     run_start_s, track, next_track_s = t, [], t
+                    run_start_wall = time.monotonic()
                     print(f"episode {server.episode}: running at vehicle time {t:.1f} s", flush=True)
                 phase, episode, phase_since_s = server.phase, server.episode, t
             if phase == "running" and t >= next_track_s and pos is not None:
@@ -388,6 +400,31 @@ class HarnessRun:
             + f"  [{wall_s:.0f} s wall so far]",
             flush=True,
         )
+
+
+SIM_LINK_LOST_WALL_S = 15.0
+"""flightlink's heartbeat-loss limit in the harness (its default, 3 s, is for a real link): the
+simulated vehicles send HEARTBEAT once per *vehicle* second, and on a loaded host their clock
+can run slower than the wall clock for a while."""
+
+
+def write_flightlink_config(user: Path | None, out: Path) -> Path:
+    """The fleet YAML every flightlink gets: ``user``'s, with the harness's link-loss limit
+    unless it sets one."""
+    import yaml
+
+    data: dict[str, Any] = {}
+    if user is not None:
+        try:
+            data = yaml.safe_load(Path(user).read_text()) or {}
+        except (OSError, yaml.YAMLError) as exc:
+            raise EvalError(f"--flightlink-config {user}: cannot read it ({exc})") from None
+        if not isinstance(data, dict):
+            raise EvalError(f"--flightlink-config {user}: must hold a mapping at top level")
+    data.setdefault("link", {}).setdefault("link_lost_wall_s", SIM_LINK_LOST_WALL_S)
+    path = out / "flightlink.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path
 
 
 def min_speedup(speedup: float) -> float:
@@ -769,6 +806,11 @@ def run_eval(args: argparse.Namespace) -> int:
         f"(p95 {timing['tracking_err_p95']:.2f}; the kinematic lag alone: "
         f"{timing['kinematic_tracking_err_u_per_s']:.2f})",
     ]
+    achieved = flight.running_vehicle_s / flight.running_wall_s if flight.running_wall_s else math.nan
+    lines.append(
+        f"clock: {achieved:.1f}x real time achieved while running (asked {args.speedup:g}x; 0 = max); "
+        f"longest stall between control ticks {flight.max_tick_gap_wall_s * 1000:.0f} ms wall"
+    )
     lines += [f"problem: {e}" for e in flight.events]
     table = "\n".join(lines)
     (out / "table.txt").write_text(table + "\n")
@@ -788,6 +830,8 @@ def run_eval(args: argparse.Namespace) -> int:
         "speedup": args.speedup,
         "world": config_to_dict(world),
         "wall_s": round(flight.wall_s, 1),
+        "achieved_speedup": achieved if math.isfinite(achieved) else None,
+        "max_tick_gap_wall_s": flight.max_tick_gap_wall_s,
         "results": {n: r.to_dict() for n, r in results.items()},
         "per_episode": {n: {k: _nulls(v) for k, v in r.episodes.items()} for n, r in results.items()},
         "safety_interventions": {k: _nulls(v) for k, v in counts.items()},
