@@ -72,6 +72,15 @@ class GeoOrigin:
         normal = _WGS84_A / w
         return meridional, normal * math.cos(math.radians(self.lat_deg))
 
+    def to_ned(self, lat_deg: float, lon_deg: float, alt_m: float) -> tuple[float, float, float]:
+        """(lat deg, lon deg, alt m AMSL) -> local NED (m); the inverse of :meth:`to_geodetic`."""
+        m_lat, m_lon = self.radii_m()
+        return (
+            math.radians(lat_deg - self.lat_deg) * m_lat,
+            math.radians(lon_deg - self.lon_deg) * m_lon,
+            self.alt_m - alt_m,
+        )
+
     def to_geodetic(self, north_m: float, east_m: float, down_m: float) -> tuple[float, float, float]:
         """Local NED -> (lat deg, lon deg, alt m AMSL)."""
         m_lat, m_lon = self.radii_m()

@@ -521,14 +521,17 @@ class _SitlSource(_Source):
         else:
             instances = px4_instances(binary, run.n, workroot, origin)
             truth = [f"udpout:127.0.0.1:{18570 + inst.index}" for inst in instances]
-        if run.args.speedup > 0:
+        if run.args.speedup > 0:  # SITL keeps its own clock: ArduPilot --speedup, PX4's speed factor
             for inst in instances:
-                inst.argv += ["--speedup", f"{run.args.speedup:g}"] if autopilot == "ardupilot" else []
+                if autopilot == "ardupilot":
+                    inst.argv += ["--speedup", f"{run.args.speedup:g}"]
+                else:
+                    inst.env["PX4_SIM_SPEED_FACTOR"] = f"{run.args.speedup:g}"
         self.autopilot = autopilot
         self.urls = [inst.mavlink for inst in instances]
         self.launcher = Launcher(instances)
         self.launcher.start()
-        self.truth = TelemetryPositions(truth, run.world.unit_m)
+        self.truth = TelemetryPositions(truth, run.world.unit_m, origin)
         self._last = -1.0
 
     @property

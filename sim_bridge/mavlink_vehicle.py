@@ -284,6 +284,7 @@ class MavlinkVehicle:
         self.fence_breached = False
         self._landed_since: float | None = 0.0
         self._armed_landed_since: float | None = None
+        self._after_ack: list[Callable[[MavlinkVehicle], None]] = []
         self._intervals: dict[int, float] = {}
         self._next_due: dict[int, float] = {}
         self._next_heartbeat = 0.0
@@ -446,6 +447,9 @@ class MavlinkVehicle:
             return
         if t in ("COMMAND_LONG", "COMMAND_INT"):
             self.ack(msg.command, self.command(msg.command, msg), msg)
+            for send in self._after_ack:  # requested messages follow the ACK, as on ArduPilot
+                send(self)
+            self._after_ack.clear()
         elif t == "SET_MODE":
             if msg.base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
                 result = M.MAV_RESULT_ACCEPTED if self.set_mode(msg.custom_mode) else M.MAV_RESULT_FAILED
@@ -516,13 +520,13 @@ class MavlinkVehicle:
             mid = int(msg.param1)
             if mid not in _SENDERS:
                 return M.MAV_RESULT_FAILED
-            _SENDERS[mid](self)
+            self._after_ack.append(_SENDERS[mid])
             return M.MAV_RESULT_ACCEPTED
         if cmd == M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
-            _send_autopilot_version(self)
+            self._after_ack.append(_send_autopilot_version)
             return M.MAV_RESULT_ACCEPTED
         if cmd == M.MAV_CMD_GET_HOME_POSITION:
-            _send_home(self)
+            self._after_ack.append(_send_home)
             return M.MAV_RESULT_ACCEPTED
         return M.MAV_RESULT_UNSUPPORTED
 
@@ -975,6 +979,16 @@ def _send_home(v: MavlinkVehicle) -> None:
     )
 
 
+def _send_gps_global_origin(v: MavlinkVehicle) -> None:
+    """The EKF origin: the world origin for every bridge vehicle (its LOCAL_POSITION_NED origin)."""
+    o = v.airframe.origin
+    v.send(
+        v._tx.gps_global_origin_encode(
+            int(o.lat_deg * 1e7), int(o.lon_deg * 1e7), int(o.alt_m * 1000), int(v.time_s * 1e6)
+        )
+    )
+
+
 def _send_ekf_status(v: MavlinkVehicle) -> None:
     flags = EKF_READY_FLAGS if v.ekf_ready else EKF_WAITING_FLAGS
     var = 0.05 if v.ekf_ready else 1.0
@@ -1031,6 +1045,7 @@ _SENDERS: dict[int, Callable[[MavlinkVehicle], None]] = {
     M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: _send_extended_sys_state,
     M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED: _send_position_target,
     M.MAVLINK_MSG_ID_HOME_POSITION: _send_home,
+    M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: _send_gps_global_origin,
     M.MAVLINK_MSG_ID_EKF_STATUS_REPORT: _send_ekf_status,
     M.MAVLINK_MSG_ID_SYSTEM_TIME: _send_system_time,
     M.MAVLINK_MSG_ID_DISTANCE_SENSOR: _send_distance_sensors,

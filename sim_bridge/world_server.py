@@ -22,7 +22,7 @@ Where the true positions come from (``sim-bridge world --source``):
 - ``fleet``: JSBSim vehicles in this process (``--n``; their MAVLink ports as for
   ``sim-bridge vehicles``), read directly each step; buildings of every episode are handed to
   the vehicles' DISTANCE_SENSOR rays;
-- ``mavlink``: LOCAL_POSITION_NED telemetry of vehicles elsewhere (SITL, or a separate
+- ``mavlink``: GLOBAL_POSITION_INT telemetry of vehicles elsewhere (SITL, or a separate
   ``sim-bridge vehicles``), one extra MAVLink client per vehicle (``--connect``), on the
   vehicles' clock (``time_boot_ms``).
 """
@@ -40,6 +40,7 @@ from typing import Any
 
 import numpy as np
 
+from sim_bridge.airframe import GeoOrigin
 from uavlds import wire
 from uavlds.config import WorldConfig
 from uavlds.evaluation import METRICS, EvalResult, episode_seeds, format_table
@@ -265,17 +266,23 @@ def run_with_fleet(fleet: Any, server: WorldServer, should_stop: Callable[[], bo
 
 
 class TelemetryPositions:
-    """True positions of vehicles elsewhere, from their LOCAL_POSITION_NED (one client each).
+    """Positions of vehicles elsewhere, from their GLOBAL_POSITION_INT (one MAVLink client each).
 
-    Vehicle i's NED origin must be the world origin (true for the bridge's vehicles and for SITL
-    started by ``sim-bridge sitl``). Time is the slowest vehicle's ``time_boot_ms``.
+    Geodetic positions are turned into the world frame with the world origin's geodetic
+    position (``origin``), so it does not matter where each autopilot put its own local NED
+    origin (ArduPilot SITL: where its EKF first had GPS). SITL's simulated GPS is exact; a
+    vehicle run with ``--noise-pos`` reports noisy positions. Time is the slowest vehicle's
+    ``time_boot_ms``.
     """
 
-    def __init__(self, urls: Sequence[str], unit_m: float, rate_hz: float = 20.0) -> None:
+    def __init__(
+        self, urls: Sequence[str], unit_m: float, origin: GeoOrigin | None = None, rate_hz: float = 20.0
+    ) -> None:
         os.environ["MAVLINK20"] = "1"
         from pymavlink import mavutil
 
         mavutil.set_dialect("ardupilotmega")
+        self.origin = origin or GeoOrigin()
         self.unit_m = unit_m
         self.conns = [mavutil.mavlink_connection(u, source_system=250, source_component=191) for u in urls]
         self.pos = np.full((len(urls), 3), np.nan)
@@ -293,12 +300,14 @@ class TelemetryPositions:
                 if t == "HEARTBEAT" and not self._requested[i] and m.get_srcComponent() == 1:
                     c.target_system = m.get_srcSystem()
                     c.mav.command_long_send(
-                        c.target_system, 1, 511, 0, 32, 1e6 / self._rate_hz, 0, 0, 0, 0, 0
-                    )  # MAV_CMD_SET_MESSAGE_INTERVAL LOCAL_POSITION_NED
+                        c.target_system, 1, 511, 0, 33, 1e6 / self._rate_hz, 0, 0, 0, 0, 0
+                    )  # MAV_CMD_SET_MESSAGE_INTERVAL GLOBAL_POSITION_INT
                     self._requested[i] = True
-                elif t == "LOCAL_POSITION_NED":
-                    self.pos[i] = (m.y / self.unit_m, m.x / self.unit_m, -m.z / self.unit_m)
-                    self.vel[i] = (m.vy / self.unit_m, m.vx / self.unit_m, -m.vz / self.unit_m)
+                elif t == "GLOBAL_POSITION_INT":
+                    n, e, d = self.origin.to_ned(m.lat * 1e-7, m.lon * 1e-7, m.alt * 1e-3)
+                    u = self.unit_m
+                    self.pos[i] = (e / u, n / u, -d / u)
+                    self.vel[i] = (m.vy / 100 / u, m.vx / 100 / u, -m.vz / 100 / u)
                     self.time_ms[i] = m.time_boot_ms
 
     @property

@@ -100,3 +100,11 @@ def test_sqrt_controller_is_continuous_and_linear_near_zero():
     assert sqrt_controller(joint, p, a) == pytest.approx(sqrt_controller(joint + 1e-9, p, a), abs=1e-6)
     assert sqrt_controller(0.1, p, a) == pytest.approx(0.1)
     assert sqrt_controller(-20.0, p, a) == pytest.approx(-math.sqrt(2 * a * (20.0 - joint / 2)))
+
+
+def test_geodetic_round_trip_and_jsbsim_position_agree():
+    o = GeoOrigin()
+    ned = (123.4, -56.7, -8.9)
+    assert o.to_ned(*o.to_geodetic(*ned)) == pytest.approx(ned, abs=1e-6)
+    af = Airframe(o, (30.0, -20.0, 0.0))  # JSBSim places it by geodetic position; we read NED back
+    assert af.state.pos_ned_m[:2] == pytest.approx((30.0, -20.0), abs=1e-3)

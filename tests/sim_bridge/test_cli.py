@@ -7,6 +7,7 @@ import signal
 import socket
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -104,3 +105,45 @@ def test_help_lists_the_subcommands():
         [*SIM_BRIDGE, "vehicles", "--help"], capture_output=True, text=True, cwd=ROOT, timeout=60
     )
     assert "--speedup" in res.stdout and "--signing-key" in res.stdout
+
+
+def test_world_process_publishes_staging_snapshots_and_serves_vehicles():
+    """``sim-bridge world --source fleet`` (one process: vehicles + world server), as issue 8's harness runs it."""
+    from sim_bridge.world_server import zenoh_session
+    from uavlds import wire
+
+    zport = free_base_port()
+    base = free_base_port()
+    endpoint = f"tcp/127.0.0.1:{zport}"
+    proc = subprocess.Popen(
+        [
+            *SIM_BRIDGE, "world", "--source", "fleet", "--n", "5", "--speedup", "5",
+            "--base-port", str(base), "--fleet", "clitest", "--zenoh-listen", endpoint, "--seed", "4",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=ROOT,
+    )  # fmt: skip
+    got = []
+    session = None
+    try:
+        assert "publishing uavlds/clitest/world/state" in proc.stdout.readline()
+        assert f"tcp:127.0.0.1:{base}" in proc.stdout.readline()
+        session = zenoh_session(connect=[endpoint])
+        sub = session.declare_subscriber(
+            wire.world_state_key("clitest"), lambda s: got.append(wire.WorldSnapshot.decode(bytes(s.payload)))
+        )
+        deadline = time.monotonic() + 20
+        while time.monotonic() < deadline and not got:
+            time.sleep(0.05)
+        assert got and got[-1].phase == "staging" and sorted(got[-1].spawn) == [0, 1, 2, 3, 4]
+        sub.undeclare()
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(20) == 0
+    finally:
+        if session is not None:
+            session.close()
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(5)

@@ -216,6 +216,9 @@ def test_land_disarms_on_touchdown_and_rtl_returns_home(make_fleet, client_facto
     c.stream(M.MAVLINK_MSG_ID_HOME_POSITION, 2)
     hp = c.wait("HOME_POSITION")
     assert math.dist((hp.x, hp.y), home[:2]) < 0.01
+    assert c.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN) == M.MAV_RESULT_ACCEPTED
+    origin = c.wait("GPS_GLOBAL_ORIGIN")  # the local NED origin: the world origin
+    assert (origin.latitude, origin.longitude) == (-353632610, 1491652300)
     # and NAV_LAND from GUIDED
     c.takeoff(2.0)
     assert c.command(M.MAV_CMD_NAV_LAND) == M.MAV_RESULT_ACCEPTED
