@@ -436,8 +436,10 @@ class MavlinkVehicle:
         self.send(self._tx.command_ack_encode(command, result, 0, 0, ts, tc))
 
     def _for_me(self, msg: mavlink.MAVLink_message) -> bool:
-        target = getattr(msg, "target_system", self.sysid)
-        return target in (0, self.sysid)
+        """Addressed to this autopilot (or broadcast): target system and component, where present."""
+        system = getattr(msg, "target_system", 0)
+        component = getattr(msg, "target_component", 0)
+        return system in (0, self.sysid) and component in (0, M.MAV_COMP_ID_AUTOPILOT1)
 
     # ------------------------------------------------------------------ incoming
     def handle(self, msg: mavlink.MAVLink_message) -> None:

@@ -274,6 +274,7 @@ def test_two_vehicles_own_ports_and_sysids(make_fleet, client_factory):
     assert c0.heartbeat().get_srcSystem() == 1
     assert c1.heartbeat().get_srcSystem() == 2
     c1.takeoff(2.0)  # only vehicle 2 flies
+    assert fleet.vehicles[0].time_s == fleet.vehicles[1].time_s  # one clock: lock-step
     assert fleet.vehicles[1].airframe.state.height_agl_m > 1.5
     assert fleet.vehicles[0].airframe.state.height_agl_m < 0.2
     # a command addressed to sysid 1 on vehicle 2's port is not for it: no ACK
