@@ -423,3 +423,28 @@ def test_sensor_noise_perturbs_telemetry_only(make_fleet, client_factory):
     assert 0.1 < err.std() < 1.5
     assert 0.02 < np.std([m.vx for m in xs]) < 0.3
     assert fleet.vehicles[0].airframe.state.pos_ned_m[:2] == pytest.approx(true[:2], abs=1e-3)
+
+
+def test_acceleration_target_and_yaw_target(make_fleet, client_factory):
+    fleet = make_fleet()
+    c = client_factory(fleet.ports[0])
+    c.heartbeat()
+    c.takeoff(3.0)
+    c.stream(M.MAVLINK_MSG_ID_ATTITUDE, 10)
+    # acceleration only (position and velocity ignored, 3135): 0.5 m/s^2 north, expiring after GUID_TIMEOUT
+    c.target_local(3135, acc=(0.5, 0.0, 0.0))
+    t = c.wait("LOCAL_POSITION_NED").time_boot_ms
+    lp = c.wait("LOCAL_POSITION_NED", lambda m: m.time_boot_ms > t + 2000)
+    assert 0.6 < lp.vx < 1.4
+    lp = c.wait("LOCAL_POSITION_NED", lambda m: m.time_boot_ms > t + 9000)
+    assert abs(lp.vx) < 0.1  # expired: braked and holding
+    # a position target with yaw used (3576 without YAW_IGNORE): the vehicle turns to face east
+    c.mav.set_position_target_local_ned_send(
+        0, 1, 1, M.MAV_FRAME_LOCAL_NED, 3576 & ~1024, lp.x, lp.y, -3.0, 0, 0, 0, 0, 0, 0, math.pi / 2, 0
+    )
+    att = c.wait("ATTITUDE", lambda m: abs(m.yaw - math.pi / 2) < 0.02, timeout=10)
+    assert abs(att.roll) < 0.05
+    # the DISTANCE_SENSOR labels follow the nose: facing east, the east ray is straight ahead
+    from sim_bridge.mavlink_vehicle import ray_orientation
+
+    assert ray_orientation(0, att.yaw) == M.MAV_SENSOR_ROTATION_NONE
