@@ -147,3 +147,14 @@ def test_world_process_publishes_staging_snapshots_and_serves_vehicles():
         if proc.poll() is None:
             proc.kill()
             proc.wait(5)
+
+
+def test_sim_bridge_never_imports_torch_or_flightlink():
+    code = (
+        "import sys\n"
+        "import sim_bridge.cli, sim_bridge.world_server, sim_bridge.bench, sim_bridge.sitl, sim_bridge.vehicles\n"
+        "sim_bridge.cli.build_parser()\n"
+        "bad = [m for m in sys.modules if m == 'torch' or m.startswith(('torch.', 'flightlink'))]\n"
+        "assert not bad, bad\n"
+    )
+    subprocess.run([sys.executable, "-c", code], cwd=ROOT, check=True, timeout=120)
