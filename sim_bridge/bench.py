@@ -26,7 +26,8 @@ import os
 import subprocess
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -55,6 +56,10 @@ class StepResponse:
     rise_s: float
     overshoot_pct: float
     settle_s: float
+    t_s: np.ndarray | None = field(default=None, repr=False)
+    """(T,) time since the step."""
+    x_frac: np.ndarray | None = field(default=None, repr=False)
+    """(T,) position in units of the step."""
 
 
 def real_time_factor(n: int, sim_s: float = 20.0) -> tuple[float, float]:
@@ -122,7 +127,7 @@ def step_response(unit_m: float = 2.0) -> StepResponse:
         if len(outside) and outside[-1] + 1 < len(t)
         else (0.0 if not len(outside) else math.inf)
     )
-    return StepResponse(float(rise), float(max(0.0, x.max() - 1.0) * 100), float(settle))
+    return StepResponse(float(rise), float(max(0.0, x.max() - 1.0) * 100), float(settle), t, x)
 
 
 def heuristic_trajectory(config: WorldConfig, seed: int = 0) -> np.ndarray:
@@ -181,6 +186,7 @@ def replay_tracking(
         "max_z": float(z.max()),
         "steps": int(len(traj) - 1),
         "uavs": int(traj.shape[1]),
+        "deviation_u": norm.reshape(traj.shape[1], -1),
     }
 
 
@@ -199,6 +205,7 @@ def run_bench(counts: tuple[int, ...] = (1, 5, 20), sim_s: float = 20.0, progres
     out["load_average_1min"] = round(os.getloadavg()[0], 2)
     out["cpus"] = os.cpu_count()
     sr = step_response(config.unit_m)
+    traces = {"step": sr}
     out["step_response"] = {
         "rise_s": round(sr.rise_s, 3),
         "overshoot_pct": round(sr.overshoot_pct, 2),
@@ -206,11 +213,39 @@ def run_bench(counts: tuple[int, ...] = (1, 5, 20), sim_s: float = 20.0, progres
     }
     bar.update(1)
     rt = replay_tracking(config)
+    traces["replay_deviation_u"] = rt.pop("deviation_u")
     out["replay_tracking_u"] = {k: round(rt[k], 4) for k in ("max", "mean", "max_xy", "max_z")}
     out["replay"] = {"steps": rt["steps"], "uavs": rt["uavs"], "dt_s": config.dt_s, "unit_m": config.unit_m}
     bar.update(1)
     bar.close()
+    out["_traces"] = traces
     return out
+
+
+def plot_bench(res: dict, path: str | Path) -> None:
+    """Step response and replay deviation over the episode, as one PNG (matplotlib, Agg)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    tr = res["_traces"]
+    fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4))
+    sr = tr["step"]
+    a.plot(sr.t_s, sr.x_frac, label="airframe")
+    a.axhline(1.0, color="k", lw=0.8)
+    a.axhspan(0.95, 1.05, color="g", alpha=0.15, label="5 % band")
+    a.set(xlabel="time since the step (s)", ylabel="position / step", title="1 u position step")
+    a.legend()
+    dev = tr["replay_deviation_u"]
+    t = np.arange(1, dev.shape[1] + 1) * res["replay"]["dt_s"]
+    for i, d in enumerate(dev):
+        b.plot(t, d, lw=0.8, label=f"UAV {i}")
+    b.set(xlabel="episode time (s)", ylabel="deviation (u)", title="heuristic trajectory replayed")
+    b.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 def format_bench(res: dict) -> str:
@@ -231,9 +266,13 @@ def format_bench(res: dict) -> str:
     return "\n".join(lines)
 
 
-def main_bench(json_out: bool, counts: tuple[int, ...], sim_s: float) -> int:
+def main_bench(json_out: bool, counts: tuple[int, ...], sim_s: float, plot: str | None = None) -> int:
     res = run_bench(counts, sim_s, progress=sys.stderr.isatty())
     print(format_bench(res))
+    if plot:
+        plot_bench(res, plot)
+        print(f"plot: {plot}")
     if json_out:
+        res.pop("_traces")
         print(json.dumps(res, separators=(",", ":")))
     return 0

@@ -269,6 +269,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--seconds", type=float, default=20.0, help="vehicle seconds timed per fleet size (default 20)"
     )
+    p.add_argument("--plot", metavar="PNG", help="also draw the step response and the replay deviation")
     p.set_defaults(func=_bench)
 
 
@@ -405,7 +406,7 @@ def _bench(args: argparse.Namespace) -> int:
         counts = tuple(int(c) for c in args.vehicles.split(","))
     except ValueError:
         raise UserError(f"--vehicles: comma-separated vehicle counts, got {args.vehicles!r}") from None
-    return main_bench(args.json, counts, args.seconds)
+    return main_bench(args.json, counts, args.seconds, args.plot)
 
 
 def build_parser() -> argparse.ArgumentParser:

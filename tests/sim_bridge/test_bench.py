@@ -5,7 +5,9 @@ from __future__ import annotations
 import json
 import math
 
-from sim_bridge.bench import format_bench, real_time_factor, replay_tracking, step_response
+import numpy as np
+
+from sim_bridge.bench import format_bench, plot_bench, real_time_factor, replay_tracking, step_response
 from uavlds.config import WorldConfig
 
 
@@ -21,9 +23,10 @@ def test_replay_tracking_short_episode():
     assert rt["steps"] == 20 and rt["uavs"] == 5
     assert 0.0 < rt["mean"] <= rt["max"] < 2.0
     assert max(rt["max_xy"], rt["max_z"]) <= rt["max"] + 1e-9
+    assert rt["deviation_u"].shape == (5, 20) and rt["deviation_u"].max() == rt["max"]
 
 
-def test_real_time_factor_and_report():
+def test_real_time_factor_report_and_plot(tmp_path):
     wall, cpu = real_time_factor(1, sim_s=2.0)
     assert wall > 0 and cpu > 0 and math.isfinite(wall)
     res = {
@@ -38,3 +41,9 @@ def test_real_time_factor_and_report():
     text = format_bench(res)
     assert "1 " in text and "overshoot 2.0 %" in text
     json.dumps(res)
+    res["_traces"] = {
+        "step": step_response(2.0),
+        "replay_deviation_u": np.abs(np.random.default_rng(0).normal(size=(5, 10))),
+    }
+    plot_bench(res, tmp_path / "bench.png")
+    assert (tmp_path / "bench.png").stat().st_size > 10_000
