@@ -27,6 +27,7 @@ zenoh:
   connect: [tcp/127.0.0.1:7450, tcp/127.0.0.1:7451, tcp/127.0.0.1:7452, tcp/127.0.0.1:7447]
   # user: uav                   # user-password authentication
   # password_file: keys/zenoh.pw
+  # password_dictionary_file: keys/zenoh.users   # on the listening side: user:password lines
   # tls_root_ca: keys/ca.pem    # with tls/HOST:PORT endpoints
   # tls_certificate: keys/uav.pem
   # tls_private_key: keys/uav.key

@@ -109,6 +109,8 @@ class ZenohConfig:
     """User name for Zenoh user-password authentication."""
     password_file: str | None = None
     """File holding the password (kept out of the fleet file)."""
+    password_dictionary_file: str | None = None
+    """Listening side of user-password authentication: a file of ``user:password`` lines it accepts."""
     tls_root_ca: str | None = None
     """TLS: root CA certificate (``tls/`` endpoints)."""
     tls_certificate: str | None = None

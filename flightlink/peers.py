@@ -73,6 +73,8 @@ def zenoh_config(cfg: ZenohConfig) -> Any:
             ) from None
         entries["transport/auth/usrpwd/user"] = cfg.user
         entries["transport/auth/usrpwd/password"] = password
+    if cfg.password_dictionary_file is not None:
+        entries["transport/auth/usrpwd/dictionary_file"] = cfg.password_dictionary_file
     tls = {
         "root_ca_certificate": cfg.tls_root_ca,
         "listen_certificate": cfg.tls_certificate,

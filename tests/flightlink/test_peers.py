@@ -134,3 +134,91 @@ def test_loopback_defaults_form_a_full_mesh() -> None:
     assert cfg.connect == ("tcp/127.0.0.1:7447", "tcp/127.0.0.1:7450", "tcp/127.0.0.1:7452")
     given = ZenohConfig(connect=("tcp/10.0.0.1:7447",), mode="client")
     assert with_loopback_defaults(given, 1, 3) is given
+
+
+def _heard(listener: FleetLink, talker: FleetLink, vid: int, timeout_s: float) -> bool:
+    return wait_for(lambda: (talker.publish(state(vid, 1)), vid in listener.peers())[1], timeout_s, 0.05)
+
+
+def test_user_password_authentication(tmp_path) -> None:
+    (tmp_path / "dict").write_text("uav:s3cret\n")
+    (tmp_path / "pw").write_text("s3cret\n")
+    (tmp_path / "bad").write_text("guess\n")
+    port = free_port()
+    ep = (f"tcp/127.0.0.1:{port}",)
+    auth = {"user": "uav", "password_file": str(tmp_path / "pw")}
+    a = FleetLink(ZenohConfig(listen=ep, password_dictionary_file=str(tmp_path / "dict"), **auth), "t", 0)
+    links = [
+        FleetLink(ZenohConfig(connect=ep, **auth), "t", 1),
+        FleetLink(ZenohConfig(connect=ep, user="uav", password_file=str(tmp_path / "bad")), "t", 2),
+        FleetLink(ZenohConfig(connect=ep), "t", 3),
+    ]
+    try:
+        assert _heard(a, links[0], 1, 10)
+        assert not _heard(a, links[1], 2, 1.5)  # wrong password
+        assert not _heard(a, links[2], 3, 0.5)  # no credentials
+    finally:
+        for link in links:
+            link.close()
+        a.close()
+
+
+@pytest.fixture
+def certs(tmp_path):
+    """A CA and a node certificate for localhost (openssl), for TLS endpoints."""
+    import shutil
+    import subprocess
+
+    if shutil.which("openssl") is None:
+        pytest.skip("openssl is not installed")
+    d = tmp_path
+
+    def run(*args: str) -> None:
+        subprocess.run(["openssl", *args], cwd=d, check=True, capture_output=True, timeout=60)
+
+    run(
+        "req",
+        "-x509",
+        "-newkey",
+        "rsa:2048",
+        "-nodes",
+        "-keyout",
+        "ca.key",
+        "-out",
+        "ca.pem",
+        "-days",
+        "2",
+        "-subj",
+        "/CN=test-ca",
+    )
+    run(
+        "req",
+        "-newkey",
+        "rsa:2048",
+        "-nodes",
+        "-keyout",
+        "node.key",
+        "-out",
+        "node.csr",
+        "-subj",
+        "/CN=localhost",
+    )
+    (d / "ext.cnf").write_text("subjectAltName=DNS:localhost,IP:127.0.0.1\n")
+    run("x509", "-req", "-in", "node.csr", "-CA", "ca.pem", "-CAkey", "ca.key", "-CAcreateserial", "-out", "node.pem", "-days", "2", "-extfile", "ext.cnf")  # fmt: skip
+    return d
+
+
+def test_tls_endpoints(certs) -> None:
+    port = free_port()
+    ep = (f"tls/localhost:{port}",)
+    node = {"tls_certificate": str(certs / "node.pem"), "tls_private_key": str(certs / "node.key")}
+    a = FleetLink(ZenohConfig(listen=ep, tls_root_ca=str(certs / "ca.pem"), **node), "t", 0)
+    trusted = FleetLink(ZenohConfig(connect=ep, tls_root_ca=str(certs / "ca.pem")), "t", 1)
+    untrusted = FleetLink(ZenohConfig(connect=ep), "t", 2)  # does not know the CA: no connection
+    try:
+        assert _heard(a, trusted, 1, 10)
+        assert not _heard(a, untrusted, 2, 1.5)
+    finally:
+        untrusted.close()
+        trusted.close()
+        a.close()
