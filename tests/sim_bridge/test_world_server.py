@@ -229,3 +229,39 @@ def test_vehicles_follow_the_world_servers_buildings(zenoh_pair, make_fleet):
         assert follower.dropped == 1
     finally:
         follower.close()
+
+
+def test_jsbsim_vehicle_picks_up_and_delivers_a_small_box():
+    """The rules on true JSBSim positions: a vehicle flown (GUIDED position targets) to the box, then to its pad."""
+    from sim_bridge.mavlink_vehicle import GUIDED, GuidedTarget
+    from sim_bridge.vehicles import Fleet, FleetConfig, enu_u_to_ned_m
+    from sim_bridge.world_server import run_with_fleet
+
+    cfg = WorldConfig(n_uavs=2)
+    server = WorldServer(cfg, episodes=1, seed=11)
+    s = server.world.state
+    with Fleet(FleetConfig(n=2, speedup=0.0, base_port=0, ekf_ready_s=0.0), cfg, s.buildings[0]) as fleet:
+        for v, spawn in zip(fleet.vehicles, server.spawn):
+            v.set_mode(GUIDED)
+            assert v.arm() == 0 and v.takeoff(spawn[2] * cfg.unit_m)
+        give_up_s = fleet.time_s + 150.0
+
+        def goal(i: int) -> np.ndarray:
+            if server.phase == "staging" or i == 1:
+                return server.spawn[i]
+            if s.cargo[0, 0] == 1:  # holding: down onto the pad (the box hangs 0.5 u below)
+                return np.array([s.dest[0, 0, 0], s.dest[0, 0, 1], 1.0])
+            return s.small_box[0]
+
+        def stop() -> bool:
+            for i, v in enumerate(fleet.vehicles):
+                if v.guided.kind == "pos":
+                    v.guided = GuidedTarget(
+                        kind="pos", pos=enu_u_to_ned_m(goal(i), cfg.unit_m), updated_s=v.time_s
+                    )
+            return s.delivered[0, 0] >= 1 or fleet.time_s > give_up_s
+
+        run_with_fleet(fleet, server, stop)
+        assert s.delivered[0, 0] == 1, f"not delivered by vehicle time {fleet.time_s:.0f} s"
+        assert s.cargo[0, 0] == 0
+        assert server._ep.returns[0] > 30  # +20 pickup, +20 delivery, travel
