@@ -43,7 +43,6 @@ from flightlink.config import LinkConfig  # noqa: E402
 from flightlink.errors import (  # noqa: E402
     CommandDenied,
     FlightlinkConfigError,
-    FlightlinkError,
     LinkTimeout,
 )
 
@@ -684,23 +683,3 @@ def land(link: Link) -> None:
     """MAV_CMD_NAV_LAND at the current position (both stacks switch to their landing mode)."""
     command(link, mavlink.MAV_CMD_NAV_LAND, (0, 0, 0, float("nan"), float("nan"), float("nan"), float("nan")))
     log.info("landing")
-
-
-__all__ = [
-    "ARDUPILOT",
-    "PX4",
-    "TYPE_MASK_POSITION",
-    "TYPE_MASK_VELOCITY",
-    "FlightlinkError",
-    "HeartbeatSender",
-    "Link",
-    "arm",
-    "command",
-    "connect",
-    "land",
-    "request_telemetry",
-    "set_mode",
-    "takeoff",
-    "wait_heartbeat",
-    "wait_ready",
-]

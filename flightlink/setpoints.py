@@ -79,10 +79,6 @@ class SetpointStreamer:
         with self._lock:
             self._current = None
 
-    @property
-    def current(self) -> Setpoint | None:
-        return self._current
-
     def _send(self, sp: Setpoint) -> None:
         self.link.send_setpoint(sp.type_mask, sp.values())
         self._recent.append(sp)
