@@ -466,6 +466,12 @@ class MavlinkVehicle:
                 self.set_interval(
                     mid, 1.0 / msg.req_message_rate if msg.start_stop and msg.req_message_rate else -1
                 )
+        elif t == "MISSION_REQUEST_LIST":  # no missions (GUIDED only): an empty list, so a GCS stops asking
+            self.send(
+                self._tx.mission_count_encode(
+                    msg.get_srcSystem(), msg.get_srcComponent(), 0, msg.mission_type
+                )
+            )
         elif t == "PARAM_REQUEST_LIST":
             for i, name in enumerate(self.params):
                 self.send_param(name, i)
