@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import socket
@@ -158,3 +159,54 @@ def test_sim_bridge_never_imports_torch_or_flightlink():
         "assert not bad, bad\n"
     )
     subprocess.run([sys.executable, "-c", code], cwd=ROOT, check=True, timeout=120)
+
+
+def test_sitl_command_launches_children_and_stops_them(tmp_path):
+    # stand-in for PX4's px4 binary (mock: no SITL here), records its argv and environment, then waits
+    (tmp_path / "build" / "bin").mkdir(parents=True)
+    fake = tmp_path / "build" / "bin" / "px4"
+    fake.write_text(
+        f"#!{sys.executable}\n"
+        "import json, os, sys, time\n"
+        "env = {k: v for k, v in os.environ.items() if k.startswith('PX4_')}\n"
+        "open('args.json', 'w').write(json.dumps({'argv': sys.argv[1:], 'env': env, 'pid': os.getpid()}))\n"
+        "time.sleep(120)\n"
+    )
+    fake.chmod(0o755)
+    work = tmp_path / "work"
+    proc = subprocess.Popen(
+        [
+            *SIM_BRIDGE,
+            "sitl",
+            "--autopilot",
+            "px4",
+            "--binary",
+            str(fake),
+            "--n",
+            "2",
+            "--workdir",
+            str(work),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=ROOT,
+    )
+    try:
+        assert "2 px4 SITL instances" in proc.stdout.readline()
+        assert "udpin:127.0.0.1:14540" in proc.stdout.readline()
+        records = [work / f"px4_{i}" / "args.json" for i in range(2)]
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and not all(r.exists() and r.stat().st_size for r in records):
+            time.sleep(0.05)
+        recs = [json.loads(r.read_text()) for r in records]
+        assert recs[1]["argv"][:2] == ["-i", "1"] and recs[1]["env"]["PX4_SIM_MODEL"] == "sihsim_quadx"
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(30) == 0
+        for rec in recs:  # the launcher took its children down with it
+            with pytest.raises(ProcessLookupError):
+                os.kill(rec["pid"], 0)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(5)
