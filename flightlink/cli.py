@@ -53,6 +53,9 @@ def cmd_run(args: argparse.Namespace) -> int:
     cfg = load_fleet_config(args.config, args.vehicle, _overrides(args))
     stop = install_stop_signals()
     summary = fly(cfg, args.bundle, stop, max_decisions=args.max_decisions)
+    if "decisions" not in summary:
+        print(f"flightlink: vehicle {cfg.vehicle_id}: stopped {summary['stopped']}")
+        return 0
     d = summary["decisions"]
     safety = {k[7:]: v for k, v in d.items() if k.startswith("safety_")}
     print(

@@ -373,6 +373,9 @@ def fly(
         heartbeat = ms.HeartbeatSender(link).start()
         ms.request_telemetry(link, cfg.link.telemetry_rate_hz)
         ms.wait_ready(link, cfg.link.ready_timeout_wall_s)
+        if stop.is_set():  # a signal before arming: nothing to undo
+            log.info("stopped before arming")
+            return {"kind": "summary", "stopped": "before arming"}
         streamer = SetpointStreamer(link, cfg.setpoints.rate_wall_hz)
         loop = DecisionLoop(cfg, policy, link, fleet, streamer, dlog)
         takeoff_alt_m = cfg.takeoff_alt_u * policy.world.unit_m

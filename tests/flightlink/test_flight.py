@@ -46,10 +46,9 @@ def test_fleet_of_three_flies_a_bundle(tmp_path: Path, bundle3: Path) -> None:
     obs0 = None
     try:
         for i in range(3):
-            exit_args = ["--on-exit", "land" if i == 0 else "hold"]
-            fls.append(
-                Flightlink(bundle3, vehicles.url(i), i, "fa", tmp_path, world.zenoh_args(i) + exit_args)
-            )
+            args = ["--on-exit", "land" if i == 0 else "hold"]
+            args += ["--setpoint-mode", "position"] if i == 1 else []  # type_mask 3576 instead of 3527
+            fls.append(Flightlink(bundle3, vehicles.url(i), i, "fa", tmp_path, world.zenoh_args(i) + args))
         assert wait_for(lambda: all(near(world.states.get(i), world.spawn[i]) for i in range(3)), 90), (
             f"vehicles did not reach their spawn positions: {world.states}",
             [f.proc.poll() for f in fls],
@@ -98,6 +97,16 @@ def test_fleet_of_three_flies_a_bundle(tmp_path: Path, bundle3: Path) -> None:
             f.close()
         vehicles.close()
         world.close()
+
+    # vehicle 1 flew on position setpoints and went where its moves pointed
+    running = fls[1].decisions("running")
+    assert {d["setpoint"]["type_mask"] for d in running} == {3576}
+    moved = np.subtract(running[-1]["pos_enu"], running[0]["pos_enu"])
+    commanded = np.sum([d["vel_enu"] for d in running[:-1]], axis=0) * 0.5
+    if np.linalg.norm(commanded) > 1.0:  # each target is one move ahead: the vehicle covers part of it
+        cosine = np.dot(moved, commanded) / np.linalg.norm(moved) / np.linalg.norm(commanded)
+        assert cosine > 0.8 and np.linalg.norm(moved) > 0.25 * np.linalg.norm(commanded), (moved, commanded)
+    assert fls[1].records()[-1]["setpoints"]["echo_ok"] > 0
 
     summary = fls[0].records()[-1]
     assert summary["kind"] == "summary"
