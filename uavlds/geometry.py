@@ -22,7 +22,7 @@ def cast_rays(pos: np.ndarray, buildings: np.ndarray, ray_length_u: float) -> np
     """Hit fraction of each ray of every UAV against the buildings.
 
     Args:
-        pos: (..., N, 3) UAV positions (ENU, u).
+        pos: (..., N, 3) UAV positions (ENU, u), or (3,) for one UAV (then the result is (9,)).
         buildings: (..., M, 6) boxes of each world (leading dims as ``pos`` without N).
         ray_length_u: ray length.
 
@@ -32,6 +32,8 @@ def cast_rays(pos: np.ndarray, buildings: np.ndarray, ray_length_u: float) -> np
         0.0 inside a building.
     """
     pos = np.asarray(pos, dtype=np.float64)
+    if pos.ndim == 1:  # one UAV
+        return cast_rays(pos[None], buildings, ray_length_u)[0]
     batch, n = pos.shape[:-2], pos.shape[-2]
     b = int(np.prod(batch, dtype=np.int64))
     buildings = np.asarray(buildings, dtype=np.float64)

@@ -43,3 +43,8 @@ def test_no_buildings_and_plain_lists() -> None:
     np.testing.assert_array_equal(cast_rays([[0.0, 0.0, 1.0]], [], 2.5), np.ones((1, 9)))
     rays = cast_rays([[0.0, 0.0, 1.0]], [tuple(BUILDING[0])], 2.5)
     assert rays[0, 0] == pytest.approx(0.4)
+
+
+def test_one_uav_without_batch_dims() -> None:
+    rays = cast_rays(np.array([0.0, 0.0, 1.0]), BUILDING, 2.5)
+    assert rays.shape == (9,) and rays[0] == pytest.approx(0.4)
