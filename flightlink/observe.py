@@ -39,7 +39,7 @@ def rays_from_distance_sensors(
     out = np.full(N_RAYS, np.nan)
     for orientation, msg in sensors.items():
         k = sensor_ray_index(orientation, yaw_rad)
-        if k is None or not 0 <= now_ms - msg.time_boot_ms <= max_age_ms:
+        if k is None or abs(now_ms - msg.time_boot_ms) > max_age_ms:  # (a reading may be newer than now_ms)
             continue
         if msg.current_distance >= msg.max_distance:
             out[k] = 1.0
