@@ -45,7 +45,8 @@ def args(tmp_path, **kw) -> argparse.Namespace:
 
 def test_plan_gives_every_run_the_budget_and_its_own_algorithm_section(tmp_path):
     jobs = plan(args(tmp_path))
-    assert [(j.label, j.seed) for j in jobs] == [("ddpg", 0), ("ddpg", 1), ("mappo", 0), ("mappo", 1)]
+    # seed-major: a study stopped early has every algorithm
+    assert [(j.label, j.seed) for j in jobs] == [("ddpg", 0), ("mappo", 0), ("ddpg", 1), ("mappo", 1)]
     for j in jobs:
         train = j.config["train"]
         assert train["total_steps"] == 400 and train["eval_every"] == 40 and train["checkpoint_every"] == 80

@@ -98,18 +98,14 @@ def run_job(job: Job) -> dict[str, Any]:
     run_dir = Path(job.run_dir)
     run = run_config_from_dict(job.algo, job.config)
     trainer = Trainer(run, job.seed, run_dir, resume=True, progress=False)
+    attempt = {
+        "pid": os.getpid(),
+        "host": socket.gethostname(),
+        "start_step": trainer.env_step,
+        "time": time.time(),
+    }
     with open(run_dir / ATTEMPTS_NAME, "a") as f:  # who ran it, from which step (resume tests, forensics)
-        f.write(
-            json.dumps(
-                {
-                    "pid": os.getpid(),
-                    "host": socket.gethostname(),
-                    "start_step": trainer.env_step,
-                    "time": time.time(),
-                }
-            )
-            + "\n"
-        )
+        f.write(json.dumps(attempt) + "\n")
     try:
         trainer.train()
     finally:

@@ -35,6 +35,7 @@ METRICS: tuple[tuple[str, str], ...] = (
     ("score", "Score"),
     ("building_collisions", "building collisions"),
     ("uav_collisions", "UAV-UAV collisions"),
+    ("boundary_collisions", "ground/wall collisions"),
 )
 """Evaluation metrics of the table: (key in result["eval"], column name)."""
 TIMES: tuple[tuple[str, str], ...] = (

@@ -56,7 +56,11 @@ def register(commands) -> None:
     p.add_argument("--eval-episodes", type=int, default=10, help="final evaluation episodes per run")
     p.add_argument("--eval-seed", type=int, default=20_250_521, help="seed of the fixed evaluation worlds")
     p.add_argument("--title", default=None, help="report title (default: the --out name)")
-    p.add_argument("--report-only", action="store_true", help="only rebuild the report from saved results")
+    p.add_argument(
+        "--report-only",
+        action="store_true",
+        help="only rebuild OUT's report from its saved results (no training)",
+    )
 
 
 # ----------------------------------------------------------------------------- the plan
@@ -139,7 +143,8 @@ def plan(args: argparse.Namespace) -> list:
                     extra={"overrides": overrides},
                 )
             )
-    return jobs
+    # seed-major order: a study cut short still has every algorithm, with fewer seeds
+    return sorted(jobs, key=lambda j: j.seed)
 
 
 # ----------------------------------------------------------------------------- progress
@@ -199,6 +204,13 @@ def _compare(args: argparse.Namespace) -> int:
 
     logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(name)s: %(message)s")
     out = Path(args.out)
+    if args.report_only:
+        if not (out / PLAN_NAME).exists():
+            from uavlds.cli import UserError
+
+            raise UserError(f"{out}: no {PLAN_NAME} here; run the study first")
+        print(f"wrote {write_report(out)}")
+        return 0
     jobs = plan(args)
     out.mkdir(parents=True, exist_ok=True)
     study = {
@@ -216,22 +228,20 @@ def _compare(args: argparse.Namespace) -> int:
     }
     (out / PLAN_NAME).write_text(json.dumps(study, indent=1))
     failures: list[str] = []
-    if not args.report_only:
-        todo = [j for j in jobs if read_result(j) is None]
-        print(
-            f"{len(jobs)} runs, {len(jobs) - len(todo)} already finished; {len(todo)} to train on {args.backend}"
-        )
-        progress = StudyProgress(jobs, {j.run_dir for j in jobs if j not in todo})
-        try:
-            for job, result, error in make_backend(args.backend, args.workers, args.address).run(
-                todo, progress.tick
-            ):
-                progress.done(job, result is not None)
-                if error:
-                    failures.append(f"{job.name}: {error}")
-                    progress.bar.write(f"FAILED {job.name}: {error}")
-        finally:
-            progress.close()
+    todo = [j for j in jobs if read_result(j) is None]
+    print(
+        f"{len(jobs)} runs, {len(jobs) - len(todo)} already finished; {len(todo)} to train on {args.backend}"
+    )
+    progress = StudyProgress(jobs, {j.run_dir for j in jobs if j not in todo})
+    backend = make_backend(args.backend, args.workers, args.address)
+    try:
+        for job, result, error in backend.run(todo, progress.tick):
+            progress.done(job, result is not None)
+            if error:
+                failures.append(f"{job.name}: {error}")
+                progress.bar.write(f"FAILED {job.name}: {error}")
+    finally:
+        progress.close()
     readme = write_report(out)
     print(f"wrote {readme}")
     for line in failures:
