@@ -52,7 +52,7 @@ def test_plan_gives_every_run_the_budget_and_its_own_algorithm_section(tmp_path)
         assert train["total_steps"] == 400 and train["eval_every"] == 40 and train["checkpoint_every"] == 80
         assert j.run_dir.endswith(f"out/runs/{j.label}_s{j.seed}")
     assert jobs[0].config["algo"]["batch_size"] == 32 and jobs[0].config["algo"]["pi_lr"] == 0.01  # Table 2
-    assert jobs[2].config["algo"]["rollout_steps"] == 80
+    assert jobs[1].config["algo"]["rollout_steps"] == 80
 
 
 def test_ablation_turns_each_switch_off_in_turn(tmp_path):
