@@ -82,7 +82,10 @@ def _train_cmd(config, out, steps, resume=False):
 def _rows(path):
     with open(path) as f:
         rows = list(csv.DictReader(f))
-    return [{k: v for k, v in r.items() if k not in ("collect_s", "update_s", "wall_s", "wall_s_per_episode")} for r in rows]
+    return [
+        {k: v for k, v in r.items() if k not in ("collect_s", "update_s", "wall_s", "wall_s_per_episode")}
+        for r in rows
+    ]
 
 
 @pytest.mark.slow

@@ -57,6 +57,7 @@ def test_new_slots_get_the_largest_priority_and_time_grows():
     _push(buf, 4, rng)
     buf.update_priorities(np.arange(4), np.array([100.0, 0, 0, 0]))
     _push(buf, 2, rng)
+    buf.sample(1, rng)  # the tree takes in new slots lazily, before it is sampled
     np.testing.assert_allclose(buf.tree.leaves[4:6], buf.max_priority**0.6)
     np.testing.assert_array_equal(buf.time_t[:6], [1, 1, 1, 1, 2, 2])
 

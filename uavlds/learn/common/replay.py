@@ -81,6 +81,7 @@ class ReplayBuffer:
             self.time_t = np.zeros(capacity, np.float32)
             self.tree = SumTree(capacity)
             self.max_priority = 1.0
+            self._fresh: list[np.ndarray] = []  # slots pushed since the tree last saw them
 
     def __len__(self) -> int:
         return min(self.pushed, self.capacity)
@@ -99,7 +100,7 @@ class ReplayBuffer:
         self._rew_sq += np.square(np.asarray(rew, np.float64)).sum(0)
         if self.priority is not None:
             self.time_t[idx] = 1.0 + np.floor(self.pushed / self.priority.time_unit_steps)
-            self.tree.update(idx, np.full(e, self.max_priority**self.priority.sigma))
+            self._fresh.append(idx)
         self.pushed += e
 
     def reward_stats(self) -> tuple[np.ndarray, np.ndarray]:
@@ -116,6 +117,7 @@ class ReplayBuffer:
         if self.priority is None:
             idx = rng.integers(0, n, batch_size)
         else:
+            self._flush()
             idx = self.tree.sample(batch_size, rng)
             if self.priority.importance_sampling:
                 prob = self.tree.leaves[idx] / self.tree.total
@@ -135,8 +137,17 @@ class ReplayBuffer:
             weight=weight,
         )
 
+    def _flush(self) -> None:
+        """Give the slots pushed since the last call the largest priority so far, in one
+        tree update (per-step tree updates cost more than the rest of a rollout step)."""
+        if self._fresh:
+            idx = np.concatenate(self._fresh)
+            self._fresh.clear()
+            self.tree.update(idx, np.full(len(idx), self.max_priority**self.priority.sigma))
+
     def update_priorities(self, idx: np.ndarray, td_sq: np.ndarray) -> None:
         """Refresh the sampled slots' TT-PER priorities from their squared TD errors (B,)."""
+        self._flush()
         spec = self.priority
         p = tt_per_priority(np.asarray(td_sq, np.float64), self.time_t[idx], spec.k, spec.eps)
         self.max_priority = max(self.max_priority, float(p.max()))
@@ -182,6 +193,7 @@ class ReplayBuffer:
         """Everything but the rows: counters, reward sums, priorities."""
         state = {"pushed": self.pushed, "rew_sum": self._rew_sum.copy(), "rew_sq": self._rew_sq.copy()}
         if self.priority is not None:
+            self._flush()
             state["tree"] = self.tree.tree.copy()
             state["max_priority"] = self.max_priority
         return state
