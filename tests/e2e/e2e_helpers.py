@@ -35,12 +35,12 @@ CRUISE_Z_U = 3.0
 """Height of the horizontal legs: above every building (at most 2 u) and its keep-out margin."""
 
 
-def greedy_actor(n_agents: int):
-    """Agent 0 ferries small boxes; every other agent climbs out of the way and hovers.
+def greedy_actor(n_agents: int, cruise_z_u: float = CRUISE_Z_U):
+    """Agent 0 ferries small boxes; every other agent climbs straight up out of the way and hovers.
 
     Agent 0's target is the waiting small box, or its pad (0.9 u above it: the box hangs 0.5 u
     below) while it holds one. Far from the target (over 0.4 u horizontally) it first climbs or
-    descends to ``CRUISE_Z_U``, then flies level, then descends. Logits are the move direction
+    descends to ``cruise_z_u``, then flies level, then descends. Logits are the move direction
     dotted with the remaining error, stay scoring 0.15: argmax picks the axis with the largest
     error until every axis is within 0.15 u.
     """
@@ -73,15 +73,23 @@ def greedy_actor(n_agents: int):
             target = torch.where(no_target, p, target)
             err = target - p
             far = err[:, :2].norm(dim=1, keepdim=True) > 0.4
-            off_cruise = (CRUISE_Z_U - p[:, 2:3]).abs() > 0.3
-            ez = torch.where(far, CRUISE_Z_U - p[:, 2:3], err[:, 2:3])
+            off_cruise = (cruise_z_u - p[:, 2:3]).abs() > 0.3
+            ez = torch.where(far, cruise_z_u - p[:, 2:3], err[:, 2:3])
             exy = torch.where(far & off_cruise, torch.zeros_like(err[:, :2]), err[:, :2])
             logits = torch.cat([exy, ez], dim=1) @ self.directions.T
             return logits + torch.tensor([0.15, 0, 0, 0, 0, 0, 0])
 
+    peers = s["peers"].start
+
     class Parked(nn.Module):
+        """Climb straight up to 6 + 0.8 r u, r = how many of the other parked agents are lower now
+        (peer slot 0 is always agent 0, the ferry): the climbers keep their order, none has to pass another."""
+
         def forward(self, obs: torch.Tensor) -> torch.Tensor:
-            up = 4.5 - obs[:, pos + 2 : pos + 3]
+            z = obs[:, pos + 2 : pos + 3]
+            others = [obs[:, peers + 7 * k + 2 : peers + 7 * k + 3] for k in range(1, n_agents - 1)]
+            rank = sum(((o < z).float() for o in others), torch.zeros_like(z))
+            up = 6.0 + 0.8 * rank - z
             stay = torch.full_like(up, 0.15)
             rest = torch.full((obs.shape[0], 4), -10.0)
             return torch.cat([stay, rest, up, -up], dim=1)
@@ -89,7 +97,7 @@ def greedy_actor(n_agents: int):
     class Fleet(nn.Module):
         def __init__(self) -> None:
             super().__init__()
-            self.agents = nn.ModuleList([Ferry(), *(Parked() for _ in range(n_agents - 1))])
+            self.agents = nn.ModuleList([Ferry(), *(Parked() for _ in range(1, n_agents))])
 
         def agent(self, i: int) -> nn.Module:
             return self.agents[i]
@@ -100,7 +108,7 @@ def greedy_actor(n_agents: int):
     return Fleet().eval()
 
 
-def export_greedy(out: Path, world: WorldConfig = EASY_WORLD) -> Path:
+def export_greedy(out: Path, world: WorldConfig = EASY_WORLD, cruise_z_u: float = CRUISE_Z_U) -> Path:
     """Export :func:`greedy_actor` for ``world`` as a bundle at ``out``."""
     from policy_export.export import export_bundle
 
@@ -114,7 +122,7 @@ def export_greedy(out: Path, world: WorldConfig = EASY_WORLD) -> Path:
         "layout_hash": layout.hash,
     }
     obs = np.random.default_rng(0).uniform(-3, 3, size=(300, layout.size)).astype(np.float32)
-    export_bundle(greedy_actor(world.n_uavs), meta, out, parity_obs={"random": obs})
+    export_bundle(greedy_actor(world.n_uavs, cruise_z_u), meta, out, parity_obs={"random": obs})
     return out
 
 
