@@ -228,7 +228,8 @@ class GuidedTarget:
     accel: tuple[float, float, float] = (0.0, 0.0, 0.0)
     yaw: float | None = None
     yaw_rate: float = 0.0
-    type_mask: int = POS_IGNORE | VEL_IGNORE | ACC_IGNORE | YAW_IGNORE | YAW_RATE_IGNORE
+    type_mask: int = HOLD_MASK
+    """As POSITION_TARGET_LOCAL_NED reports it: the client's mask, or 3576 while holding a position."""
     updated_s: float = 0.0
 
 
@@ -620,7 +621,7 @@ class MavlinkVehicle:
 
     def _guided_hold(self, pos: tuple[float, float, float]) -> None:
         """Hold ``pos`` (a position target, as POSITION_TARGET_LOCAL_NED then reports)."""
-        self.guided = GuidedTarget(kind="hold", pos=pos, type_mask=HOLD_MASK, updated_s=self.time_s)
+        self.guided = GuidedTarget(kind="hold", pos=pos, updated_s=self.time_s)
 
     def _stop(self) -> None:
         """ArduPilot's ``mode_guided.init(true)``: brake at WPNAV_ACCEL and hold the stopping point."""

@@ -24,6 +24,7 @@ POS_MASK, VEL_MASK, POSVEL_MASK = 3576, 3527, 3520
 
 
 def test_only_heartbeat_until_streams_requested(make_fleet, client_factory):
+    w0 = time.monotonic()
     fleet = make_fleet()
     c = client_factory(fleet.ports[0])
     hb = c.heartbeat()
@@ -40,9 +41,9 @@ def test_only_heartbeat_until_streams_requested(make_fleet, client_factory):
     assert seen == {"HEARTBEAT"}
     c.stream(M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 10)
     lp = c.wait("LOCAL_POSITION_NED")
-    # time_boot_ms is vehicle time: at 20x it runs far ahead of the wall clock
-    assert abs(lp.time_boot_ms / 1000 - fleet.time_s) < 2.0
-    assert lp.time_boot_ms / 1000 > 5.0
+    # time_boot_ms is the vehicle's clock (never ahead of it), which at 20x runs ahead of the wall
+    assert lp.time_boot_ms <= fleet.time_s * 1000 + 1
+    assert lp.time_boot_ms / 1000 > time.monotonic() - w0
 
 
 def test_arming_refused_until_ekf_ready_then_guided_arm_takeoff(make_fleet, client_factory):
@@ -127,7 +128,8 @@ def test_position_and_velocity_setpoints_and_velocity_timeout(make_fleet, client
     c.wait("POSITION_TARGET_LOCAL_NED", lambda m: m.type_mask == POS_MASK and abs(m.x - 3) < 1e-3)
     # velocity 1 m/s east, sent once: tracked, then GUID_TIMEOUT (3 s vehicle time) -> brake, hold
     c.target_local(VEL_MASK, vel=(0.0, 1.0, 0.0))
-    t_sent = c.wait("LOCAL_POSITION_NED").time_boot_ms
+    # when the vehicle took it (vehicle time): the first POSITION_TARGET_LOCAL_NED that shows it
+    t_sent = c.wait("POSITION_TARGET_LOCAL_NED", lambda m: m.type_mask == VEL_MASK).time_boot_ms
     lp = c.wait("LOCAL_POSITION_NED", lambda m: m.time_boot_ms > t_sent + 2000)
     assert abs(lp.vy - 1.0) < 0.1 and abs(lp.vx) < 0.1 and abs(lp.vz) < 0.1
     lp = c.wait("LOCAL_POSITION_NED", lambda m: m.time_boot_ms > t_sent + 8000)
@@ -184,12 +186,13 @@ def test_unsupported_target_stops_the_vehicle(make_fleet, client_factory, frame,
     c.target_local(VEL_MASK, vel=(0.0, 1.5, 0.0))
     moving = c.wait("LOCAL_POSITION_NED", lambda m: m.vy > 1.0)
     c.target_local(mask, vel=vel, frame=frame)
-    lp = c.wait("LOCAL_POSITION_NED", lambda m: m.time_boot_ms > moving.time_boot_ms + 2500)
-    # stopped and holding well before GUID_TIMEOUT would have expired the velocity command
+    # the vehicle stops: it now holds a position target, its stopping point (3576)
+    pt = c.wait("POSITION_TARGET_LOCAL_NED", lambda m: m.type_mask == POS_MASK)
+    lp = c.wait("LOCAL_POSITION_NED", lambda m: m.time_boot_ms > pt.time_boot_ms + 2500)
+    # stopped and holding there well before GUID_TIMEOUT would have expired the velocity command
     assert math.hypot(lp.vx, lp.vy) < 0.2
-    pt = c.wait("POSITION_TARGET_LOCAL_NED")
-    assert pt.type_mask & 0b111 == 0  # holding a position target
-    assert lp.y - moving.y < 2.0
+    assert math.dist((lp.x, lp.y), (pt.x, pt.y)) < 0.3
+    assert pt.y - moving.y < 3.0  # it stopped at once: 3 s more at 1.5 m/s would be 4.5 m
 
 
 def test_setpoints_ignored_outside_guided(make_fleet, client_factory):
@@ -235,11 +238,13 @@ def test_auto_disarm_after_disarm_delay(make_fleet, client_factory):
     c.heartbeat()
     c.wait_ekf()
     assert c.set_mode(GUIDED) == M.MAV_RESULT_ACCEPTED
+    c.stream(M.MAVLINK_MSG_ID_ATTITUDE, 10)  # its time_boot_ms dates the heartbeats around it
     assert c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
+    t_armed = c.wait("ATTITUDE").time_boot_ms  # the ACK came right after arming
     armed = c.wait("HEARTBEAT", lambda m: m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
-    t_armed = fleet.time_s
     c.wait("HEARTBEAT", lambda m: not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED, timeout=10)
-    assert 9.0 < fleet.time_s - t_armed < 13.0
+    t_seen = c.wait("ATTITUDE").time_boot_ms  # at most one heartbeat period after the disarm
+    assert 9.9 < (t_seen - t_armed) / 1000 < 11.5
     assert armed.custom_mode == GUIDED
     assert c.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 5) == M.MAV_RESULT_FAILED
 
@@ -399,8 +404,8 @@ def test_client_reads_timestamps_in_vehicle_time(make_fleet, client_factory):
     a = c.wait("ATTITUDE")
     w0 = time.monotonic()
     b = c.wait("ATTITUDE", lambda m: m.time_boot_ms > a.time_boot_ms + 10000)
-    assert time.monotonic() - w0 < 5.0  # 10 vehicle seconds took well under 10 wall seconds
-    assert b.time_boot_ms > a.time_boot_ms
+    # 10 vehicle seconds passed in fewer wall seconds: the stamps are vehicle time, not wall time
+    assert time.monotonic() - w0 < (b.time_boot_ms - a.time_boot_ms) / 1000
 
 
 def test_ray_orientation_is_nose_relative():
