@@ -439,9 +439,10 @@ def test_acceleration_target_and_yaw_target(make_fleet, client_factory):
     c.heartbeat()
     c.takeoff(3.0)
     c.stream(M.MAVLINK_MSG_ID_ATTITUDE, 10)
+    c.stream(M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED, 10)
     # acceleration only (position and velocity ignored, 3135): 0.5 m/s^2 north, expiring after GUID_TIMEOUT
     c.target_local(3135, acc=(0.5, 0.0, 0.0))
-    t = c.wait("LOCAL_POSITION_NED").time_boot_ms
+    t = c.wait("POSITION_TARGET_LOCAL_NED", lambda m: m.type_mask == 3135).time_boot_ms
     lp = c.wait("LOCAL_POSITION_NED", lambda m: m.time_boot_ms > t + 2000)
     assert 0.6 < lp.vx < 1.4
     lp = c.wait("LOCAL_POSITION_NED", lambda m: m.time_boot_ms > t + 9000)
