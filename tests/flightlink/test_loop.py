@@ -217,3 +217,24 @@ def test_world_server_gone_means_hold(tmp_path: Path, bundle3: Path) -> None:
     lost = [r for r in records(tmp_path) if r.get("phase") == "world_lost"]
     assert all(r["setpoint"]["type_mask"] == 3576 for r in lost)
     assert summary["decisions"]["phase_world_lost"] == len(lost)
+
+
+def test_speed_and_acceleration_limits_in_the_loop(tmp_path: Path, steer2: Path) -> None:
+    """Moves at 1 u/s against a 0.4 u/s limit and a 0.2 u/s^2 slew: both rules fire, the
+    commanded velocity ramps up by at most 0.1 u/s per 0.5 s decision and never exceeds 0.4."""
+    port, pilot = start_pilot(Script(step_ms=50, period_wall_s=0.005))
+    world = StandInWorld("limits", 1)
+    world.phase = "running"
+    world.hubs = ((1.0, 0.0, 0.0), (0.0, 0.0, 0.0))  # the steering bundle: forward
+    try:
+        limits = {"max_speed_u_per_s": 0.4, "max_accel_u_per_s2": 0.2}
+        summary = fly_here(tmp_path, steer2, port, world, 12, safety=limits)
+    finally:
+        pilot.terminate()
+        world.close()
+    recs = [r for r in records(tmp_path) if r.get("kind") == "decision" and r["phase"] == "running"]
+    speeds = [r["vel_enu"][0] for r in recs]
+    assert all(r["action"] == 1 for r in recs)
+    assert max(speeds) <= 0.4 + 1e-6 and speeds[-1] == pytest.approx(0.4, abs=1e-6)
+    assert all(b - a <= 0.1 + 1e-6 for a, b in zip(speeds, speeds[1:]))
+    assert summary["decisions"]["safety_accel"] >= 3 and summary["decisions"]["safety_speed"] >= 3
