@@ -8,6 +8,10 @@
 * FLOPs of one round (torch's FlopCounterMode: matmuls forward and backward) and the
   fraction of this machine's measured matmul peak (bf16 or fp32, as the config computes).
 
+The JSON holds wall-clock figures. On a shared machine they measure the load as much as the
+code, so the table also gives each figure per CPU-second of this process (time.process_time):
+with one thread that is close to what an idle core would take.
+
 The replay is filled with random transitions of the right shapes: an update costs the same
 whatever the numbers.
 """
@@ -27,16 +31,18 @@ from uavlds.learn.common.config import load_run_config
 DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "configs" / "paper.yaml"
 
 
-def matmul_peak_flops(dtype: torch.dtype, n: int = 2048, reps: int = 5) -> float:
-    """Best FLOP/s of an n x n x n matmul over ``reps`` runs (after a warm-up)."""
+def matmul_peak_flops(dtype: torch.dtype, n: int = 2048, reps: int = 5) -> tuple[float, float]:
+    """Best FLOP/s of an n x n x n matmul over ``reps`` runs (after a warm-up), per wall-clock
+    second and per CPU second of this process."""
     a, b = torch.randn(n, n, dtype=dtype), torch.randn(n, n, dtype=dtype)
     a @ b
-    best = float("inf")
+    best_wall = best_cpu = float("inf")
     for _ in range(reps):
-        t0 = time.perf_counter()
+        w0, c0 = time.perf_counter(), time.process_time()
         a @ b
-        best = min(best, time.perf_counter() - t0)
-    return 2 * n**3 / best
+        best_wall = min(best_wall, time.perf_counter() - w0)
+        best_cpu = min(best_cpu, time.process_time() - c0)
+    return 2 * n**3 / best_wall, 2 * n**3 / max(best_cpu, 1e-9)
 
 
 def _fill(buffer, n: int, rng: np.random.Generator) -> None:
@@ -52,8 +58,9 @@ def _fill(buffer, n: int, rng: np.random.Generator) -> None:
         )
 
 
-def bench_updates(algo, buffer, rounds: int) -> tuple[float, float]:
-    """(seconds per round, FLOPs per round) of ``algo.update_step`` on sampled batches."""
+def bench_updates(algo, buffer, rounds: int) -> tuple[float, float, float]:
+    """(wall seconds per round, CPU seconds per round, FLOPs per round) of ``algo.update_step``
+    on sampled batches (medians over ``rounds``)."""
     from torch.utils.flop_counter import FlopCounterMode
 
     batch_size = algo.cfg.batch_size
@@ -62,19 +69,20 @@ def bench_updates(algo, buffer, rounds: int) -> tuple[float, float]:
     counter = FlopCounterMode(display=False)
     with counter:
         algo.update_step(buffer.sample(batch_size, algo.rng))
-    times = []
+    wall, cpu = [], []
     for _ in range(rounds):
-        t0 = time.perf_counter()
+        w0, c0 = time.perf_counter(), time.process_time()
         batch = buffer.sample(batch_size, algo.rng)
         _, td_sq = algo.update_step(batch)
         if buffer.priority is not None:
             buffer.update_priorities(batch.index, td_sq)
-        times.append(time.perf_counter() - t0)
-    return float(np.median(times)), float(counter.get_total_flops())
+        wall.append(time.perf_counter() - w0)
+        cpu.append(time.process_time() - c0)
+    return float(np.median(wall)), float(np.median(cpu)), float(counter.get_total_flops())
 
 
-def bench_rollout(algo, run, steps: int) -> float:
-    """Env steps per second of the trainer's collection loop (no updates)."""
+def bench_rollout(algo, run, steps: int) -> tuple[float, float]:
+    """Env steps per wall-clock and per CPU second of the trainer's collection loop (no updates)."""
     from uavlds.env import VectorEnv
 
     t = run.train
@@ -84,35 +92,35 @@ def bench_rollout(algo, run, steps: int) -> float:
     for _ in range(20):  # warm-up (JIT, allocator)
         obs, *_ = env.step(algo.act(obs, explore=True))
     iters = max(1, steps // t.n_envs)
-    t0 = time.perf_counter()
+    w0, c0 = time.perf_counter(), time.process_time()
     for _ in range(iters):
         actions = algo.act(obs, explore=True)
         next_obs, rew, term, trunc, info = env.step(actions)
         buffer.push(obs, actions, rew, info["final_obs"], term, trunc)
         obs = next_obs
-    return iters * t.n_envs / (time.perf_counter() - t0)
+    n = iters * t.n_envs
+    return n / (time.perf_counter() - w0), n / max(time.process_time() - c0, 1e-9)
 
 
 def run_bench(args: argparse.Namespace) -> int:
     import os
 
+    from uavlds.layout import ObservationLayout
     from uavlds.learn.registry import build
 
     torch.set_num_threads(args.threads)
     run = load_run_config(args.config or DEFAULT_CONFIG, args.algo)
     world = run.world
-    from uavlds.layout import ObservationLayout
-
     d = ObservationLayout(world.n_uavs).size
     algo = build(run.algo, run.algo_cfg, world.n_uavs, d, 7, seed=0)
     buffer = algo.make_buffer(20_000, world.n_uavs, d, run.train.buffer_obs_dtype)
     _fill(buffer, 20_000, np.random.default_rng(0))
-    round_s, flops = bench_updates(algo, buffer, args.rounds)
-    rollout = bench_rollout(algo, run, steps=2000)
+    round_s, round_cpu_s, flops = bench_updates(algo, buffer, args.rounds)
+    rollout, rollout_cpu = bench_rollout(algo, run, steps=2000)
     per_episode_rounds = world.episode_steps / run.train.steps_per_update * run.algo_cfg.num_updates
     episode = {"collect": world.episode_steps / rollout, "update": per_episode_rounds * round_s}
     dtype = torch.bfloat16 if getattr(run.algo_cfg, "precision", "fp32") == "bf16" else torch.float32
-    peak = matmul_peak_flops(dtype)
+    peak, peak_cpu = matmul_peak_flops(dtype)
     result = {
         "updates_per_s": 1.0 / round_s,
         "rollout_env_steps_per_s": rollout,
