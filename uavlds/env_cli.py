@@ -126,7 +126,9 @@ def _bench(args: argparse.Namespace) -> int:
     """Agent-steps per second with pre-drawn random actions, one thread, at each batch size.
 
     The run at each size is cut into windows of at least 0.1 s; the table shows the median and
-    the best window, the JSON the best (the least disturbed by other jobs on a shared machine).
+    the best window of wall-clock rate, the JSON the best (the least disturbed by other jobs on
+    a shared machine), and both show the rate per second of this process's CPU time, which
+    other jobs on the machine barely change.
     """
     import numpy as np
 
@@ -134,27 +136,34 @@ def _bench(args: argparse.Namespace) -> int:
 
     os.environ.setdefault("NUMBA_NUM_THREADS", "1")
     best: dict[str, float] = {}
-    print(f"{'n_envs':>8}  {'median agent-steps/s':>21}  {'best':>12}  {'steps':>7}")
+    per_cpu: dict[str, float] = {}
+    print(f"{'n_envs':>8}  {'median agent-steps/s':>21}  {'best':>12}  {'per CPU-second':>15}  {'steps':>7}")
     for n_envs in args.n_envs:
         env = VectorEnv(n_envs, seed=0)
         n = env.n_agents
         table_len = max(2, min(256, 2_000_000 // (n_envs * n)))
         actions = np.random.default_rng(0).integers(0, 7, size=(table_len, n_envs, n), dtype=np.int64)
         env.step(actions[0])  # compile / warm caches
-        rates, steps = [], 0
+        rates, steps, cpu = [], 0, 0.0
         t_start = time.perf_counter()
         while time.perf_counter() - t_start < args.seconds or not rates:
-            t0, k = time.perf_counter(), 0
+            t0, c0, k = time.perf_counter(), time.process_time(), 0
             while time.perf_counter() - t0 < 0.1:
                 env.step(actions[(steps + k) % table_len])
                 k += 1
             rates.append(k * n_envs * n / (time.perf_counter() - t0))
+            cpu += time.process_time() - c0
             steps += k
         best[str(n_envs)] = max(rates)
-        print(f"{n_envs:>8}  {float(np.median(rates)):>21,.0f}  {max(rates):>12,.0f}  {steps:>7}")
+        per_cpu[str(n_envs)] = steps * n_envs * n / max(cpu, 1e-9)
+        print(
+            f"{n_envs:>8}  {float(np.median(rates)):>21,.0f}  {max(rates):>12,.0f}  "
+            f"{per_cpu[str(n_envs)]:>15,.0f}  {steps:>7}"
+        )
         del env, actions
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     print(f"peak RSS {peak:.0f} MB; load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
     if args.json:
-        print(json.dumps({"agent_steps_per_s": best, "peak_rss_mb": round(peak, 1)}))
+        doc = {"agent_steps_per_s": best, "peak_rss_mb": round(peak, 1), "agent_steps_per_cpu_s": per_cpu}
+        print(json.dumps(doc))
     return 0
