@@ -236,7 +236,6 @@ class HarnessRun:
         self.fleet_name = f"eval{os.getpid()}"
         self.children = Children()
         self.stop_requested = False
-        self.flightlinks: list[Child] = []
 
     # -- signals --------------------------------------------------------------------------------
 
@@ -260,11 +259,7 @@ class HarnessRun:
             for j, p in enumerate(ports):
                 if j != i:
                     argv += ["--zenoh-connect", f"tcp/127.0.0.1:{p}"]
-            self.flightlinks.append(
-                self.children.start(
-                    f"flightlink vehicle {i}", argv, self.out / "logs" / f"flightlink-v{i}.out"
-                )
-            )
+            self.children.start(f"flightlink vehicle {i}", argv, self.out / "logs" / f"flightlink-v{i}.out")
 
     # -- the run --------------------------------------------------------------------------------
 
@@ -360,7 +355,7 @@ class HarnessRun:
                     print(f"sim-bridge eval: {problem}", file=sys.stderr, flush=True)
                     return
             if source.paced:
-                pacer.pace(t, args.speedup if started_once else min_speedup(args.speedup))
+                pacer.pace(t, args.speedup if started_once else first_staging_speedup(args.speedup))
 
     def _check(
         self, source: _Source, phase: str, phase_age_s: float, started_once: bool, wall_s: float
@@ -427,7 +422,7 @@ def write_flightlink_config(user: Path | None, out: Path) -> Path:
     return path
 
 
-def min_speedup(speedup: float) -> float:
+def first_staging_speedup(speedup: float) -> float:
     """The clock rate of the first staging: at most :data:`FIRST_STAGING_SPEEDUP`."""
     return FIRST_STAGING_SPEEDUP if speedup <= 0 else min(speedup, FIRST_STAGING_SPEEDUP)
 
