@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import json
 import logging
-import math
 import os
 import time
 from collections.abc import Callable, Sequence
@@ -43,12 +42,10 @@ import numpy as np
 from sim_bridge.airframe import GeoOrigin
 from uavlds import wire
 from uavlds.config import WorldConfig
-from uavlds.evaluation import METRICS, EvalResult, episode_seeds, format_table
+from uavlds.evaluation import METRICS, EvalResult, episode_record, episode_seeds, format_table
 from uavlds.world import EVENTS, World
 
 log = logging.getLogger(__name__)
-
-_EVENT = {name: k for k, name in enumerate(EVENTS)}
 
 
 def zenoh_session(listen: Sequence[str] = (), connect: Sequence[str] = ()) -> Any:
@@ -188,22 +185,12 @@ class WorldServer:
             self._finish_episode(bool(res.terminated[0]))
 
     def _finish_episode(self, shipped_all: bool) -> None:
-        k, ep, m = self.episode, self._ep, self.metrics
+        k, ep = self.episode, self._ep
         steps = int(self.world.state.steps[0])
-        c = ep.events
-        m["return_per_agent"][k] = ep.returns.mean()
-        m["return_sum"][k] = ep.returns.sum()
-        m["small_delivered"][k] = c[_EVENT["small_delivered"]]
-        m["big_delivered"][k] = c[_EVENT["big_delivered"]]
-        m["score"][k] = m["small_delivered"][k] + 1.5 * m["big_delivered"][k]
-        m["all_shipped"][k] = float(shipped_all)
-        m["ship_time_s"][k] = steps * self.config.dt_s if shipped_all else math.nan
-        m["building_collisions"][k] = c[_EVENT["building_collision"]]
-        m["uav_collisions"][k] = c[_EVENT["uav_collision"]]
-        m["boundary_collisions"][k] = c[_EVENT["boundary_collision"]]
-        m["pair_drops"][k] = c[_EVENT["pair_drop"]]
-        m["episode_steps"][k] = steps
-        m["wall_s_per_episode"][k] = time.perf_counter() - ep.wall_start
+        record = episode_record(ep.returns, ep.events, steps, shipped_all, self.config.dt_s)
+        record["wall_s_per_episode"] = time.perf_counter() - ep.wall_start
+        for name, value in record.items():
+            self.metrics[name][k] = value
         self.phase = "done"
         log.info("episode %d: done after %d steps (shipped all: %s)", k, steps, shipped_all)
         if self.report is not None:
