@@ -20,7 +20,15 @@ DEFAULT_BUNDLE = Path(__file__).resolve().parent.parent / "bundles" / "default"
 
 def register(commands: Commands) -> None:
     p = commands.add("export", "export a training checkpoint as an ONNX policy bundle", _export)
-    p.add_argument("--checkpoint", required=True, type=Path, help="checkpoint written by `uavlds train`")
+    p.description = (
+        "Export each agent's actor as one ONNX file and write manifest.json (layout hash, world, "
+        "sha256 of every file). ONNX Runtime must match torch on ~13k observations (rollouts in the "
+        "checkpoint's world and the observation space's edges): the same greedy action everywhere and "
+        "logits within 1e-4 + 1e-4*|logit|, or nothing is written. See docs/export.md."
+    )
+    p.add_argument(
+        "--checkpoint", required=True, type=Path, help="run directory of `uavlds train` or its checkpoint.pt"
+    )
     p.add_argument("--out", required=True, type=Path, help="bundle directory to write, e.g. bundles/NAME")
     p.add_argument("--fp16", action="store_true", help="also try a float16 variant (kept if greedy agrees)")
     p.add_argument("--int8", action="store_true", help="also try an int8 dynamic-quantised variant (idem)")
