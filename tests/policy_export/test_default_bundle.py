@@ -46,3 +46,14 @@ def test_acts_in_its_world() -> None:
         seen.append(actions)
         obs, *_ = env.step(actions)
     assert len(np.unique(np.concatenate(seen))) > 1  # not a constant policy
+
+
+def test_kept_variants_load_and_mostly_agree() -> None:
+    m = load_bundle(DEFAULT_BUNDLE).manifest
+    env = VectorEnv(2, config=config_from_dict(m["world"]), seed=4)
+    obs = env.reset()
+    ref = load_bundle(DEFAULT_BUNDLE).act(obs)
+    for variant, summary in m["variants"].items():
+        if summary["kept"]:
+            assert load_bundle(DEFAULT_BUNDLE, variant=variant).act(obs).shape == ref.shape
+            assert summary["min_greedy_agreement"] >= 0.999

@@ -191,3 +191,17 @@ def test_rollouts_use_the_bundle_world(small_actor) -> None:
     obs = rollout_observations(small_actor, wide, n_envs=4, steps=30)
     ins_x = obs[:, ObservationLayout(2).slices["ins_pos"]][:, 0]
     assert np.abs(ins_x).max() > SMALL.half_extent_u
+
+
+def test_bundle_matches_the_fleet_actor(small_actor, small_bundle_master: Path) -> None:
+    """Each agent's exported slice acts as the stacked fleet actor used in training and eval."""
+    from uavlds.env import VectorEnv
+
+    bundle = load_bundle(small_bundle_master)
+    env = VectorEnv(4, config=SMALL, seed=5)
+    obs, rng = env.reset(), np.random.default_rng(5)
+    for _ in range(60):
+        with torch.no_grad():
+            expected = small_actor(torch.from_numpy(obs)).argmax(dim=-1).numpy()
+        np.testing.assert_array_equal(bundle.act(obs), expected)
+        obs, *_ = env.step(rng.integers(0, 7, size=(4, 2)))
