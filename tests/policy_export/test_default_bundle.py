@@ -48,7 +48,7 @@ def test_acts_in_its_world() -> None:
     assert len(np.unique(np.concatenate(seen))) > 1  # not a constant policy
 
 
-def test_kept_variants_load_and_mostly_agree() -> None:
+def test_kept_variants_load_and_passed_the_gate() -> None:
     m = load_bundle(DEFAULT_BUNDLE).manifest
     env = VectorEnv(2, config=config_from_dict(m["world"]), seed=4)
     obs = env.reset()
