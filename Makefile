@@ -35,8 +35,13 @@ format: $(STAMP)  ## apply ruff format and autofixes
 	$(BIN)/ruff format .
 	$(BIN)/ruff check --fix .
 
-bench: $(STAMP)  ## every benchmark, human tables
-	$(BIN)/uavlds bench env
+bench: $(STAMP)  ## every benchmark, human tables (add ARGS=--json for JSON lines)
+	$(BIN)/uavlds bench env $(ARGS)
+	$(BIN)/uavlds bench learn --algo maac $(ARGS)
+	$(BIN)/uavlds bench learn --algo imahac $(ARGS)
+	$(BIN)/uavlds bench policy $(ARGS)
+	$(BIN)/sim-bridge bench $(ARGS)
+	$(BIN)/flightlink bench $(ARGS)
 
 clean:  ## remove caches (keeps .venv and runs)
 	rm -rf .pytest_cache .ruff_cache build *.egg-info
