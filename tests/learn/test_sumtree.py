@@ -31,8 +31,9 @@ def test_sumtree_matches_brute_force(capacity, ops, targets):
     u = np.array(targets) * tree.total
     got = tree.find(u)
     cum = np.cumsum(ref)
-    expected = np.searchsorted(cum, u, side="right")
-    # a target on a boundary may go either way under float round-off; it must hit a non-empty leaf
-    ok = (got == np.minimum(expected, capacity - 1)) | np.isclose(u, cum[np.maximum(got - 1, 0)])
-    assert ok.all()
+    # leaf i covers [cum[i] - v_i, cum[i]); the tree's and numpy's sums round differently, so
+    # a target within round-off of a boundary may land on either side of it
+    tol = 1e-9 * tree.total
+    lo, hi = cum[got] - ref[got], cum[got]
+    assert ((lo - tol <= u) & (u <= hi + tol)).all()
     assert (ref[got] > 0).all()

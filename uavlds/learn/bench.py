@@ -133,15 +133,26 @@ def run_bench(args: argparse.Namespace) -> int:
         f"uavlds bench learn: {args.algo}, {world.n_uavs} UAVs, batch {run.algo_cfg.batch_size}, {args.threads} threads"
     )
     print(f"  machine load (1 min): {load:.2f} on {os.cpu_count()} CPUs: shared machines give noisy numbers")
-    print(f"  update round          {round_s * 1e3:8.1f} ms   ({result['updates_per_s']:.1f} rounds/s)")
-    print(f"  FLOPs per round       {flops / 1e9:8.2f} GFLOP ({flops / round_s / 1e9:.0f} GFLOP/s achieved)")
+    name = str(dtype).split(".")[-1]
+    cpu_episode = world.episode_steps / rollout_cpu + per_episode_rounds * round_cpu_s
+    print("                        wall-clock          per CPU-second of this process")
+    print(f"  update round          {round_s * 1e3:8.1f} ms         {round_cpu_s * 1e3:8.1f} ms")
     print(
-        f"  matmul peak ({str(dtype).split('.')[-1]})   {peak / 1e9:8.0f} GFLOP/s  -> {result['peak_fraction']:.0%} of peak"
+        f"  achieved              {flops / round_s / 1e9:8.0f} GFLOP/s    {flops / round_cpu_s / 1e9:8.0f} GFLOP/CPU-s"
     )
-    print(f"  rollout               {rollout:8.0f} env steps/s ({run.train.n_envs} envs, act + step + push)")
+    print(f"  matmul peak ({name})  {peak / 1e9:8.0f} GFLOP/s    {peak_cpu / 1e9:8.0f} GFLOP/CPU-s")
     print(
-        f"  1000-step episode     {episode['collect']:8.3f} s collect + {episode['update']:.3f} s update "
-        f"({per_episode_rounds:g} rounds) = {episode['collect'] + episode['update']:.3f} s"
+        f"  fraction of peak      {result['peak_fraction']:8.0%}            {flops / round_cpu_s / peak_cpu:8.0%}"
+    )
+    print(
+        f"  rollout               {rollout:8.0f} steps/s    {rollout_cpu:8.0f} steps/CPU-s ({run.train.n_envs} envs)"
+    )
+    print(
+        f"  1000-step episode     {episode['collect'] + episode['update']:8.3f} s          {cpu_episode:8.3f} CPU-s"
+    )
+    print(
+        f"    = collect {episode['collect']:.3f} s + update {episode['update']:.3f} s "
+        f"({per_episode_rounds:g} rounds of {flops / 1e9:.2f} GFLOP)"
     )
     if args.json:
         print(json.dumps(result))

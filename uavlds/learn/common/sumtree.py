@@ -54,11 +54,12 @@ class SumTree:
         for _ in range(self._depth):
             left = 2 * node
             left_sum = self.tree[left]
-            right = u >= left_sum
+            # never step into an empty subtree: float round-off near a boundary (or a target
+            # at the very top of the total) would otherwise end on a zero-priority leaf
+            right = (u >= left_sum) & (self.tree[left + 1] > 0)
             u -= np.where(right, left_sum, 0.0)
             node = left + right
-        # float round-off may step onto an empty leaf right of the last one: step back.
-        return np.minimum(node - self._size, self.capacity - 1)
+        return node - self._size
 
     def sample(self, n: int, rng: np.random.Generator) -> np.ndarray:
         """``n`` i.i.d. leaf indices, each with probability ``v_i / Σ v``."""
