@@ -879,7 +879,7 @@ def register(sub: argparse._SubParsersAction) -> None:
             "a 3-D figure of episode 0 with the kinematic tracks overlaid, and every vehicle's logs."
         ),
     )
-    p.add_argument("--bundle", required=True, help="policy bundle directory (uavlds export)")
+    p.add_argument("--bundle", required=True, metavar="DIR", help="policy bundle directory (uavlds export)")
     p.add_argument(
         "--airframe",
         choices=AIRFRAMES,
@@ -887,28 +887,39 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="jsbsim: the bridge's JSBSim quadrotors (default); ardupilot: ArduCopter SITL; "
         "ardupilot-json: ArduCopter flying our JSBSim airframe; px4: PX4 SITL (SIH)",
     )
-    p.add_argument("--episodes", type=int, default=1, help="episodes on each side (default 1)")
+    p.add_argument("--episodes", type=int, default=1, metavar="K", help="episodes on each side (default 1)")
     p.add_argument(
         "--speedup",
         type=parse_speedup,
         default=10.0,
+        metavar="X",
         help="vehicle seconds per wall second; 'max' = as fast as possible (default 10)",
     )
-    p.add_argument("--out", default="out/eval", help="output directory (default out/eval)")
-    p.add_argument("--n-vehicles", type=int, help="vehicles (default and only choice: the bundle's UAVs)")
+    p.add_argument("--out", default="out/eval", metavar="DIR", help="output directory (default out/eval)")
+    p.add_argument(
+        "--n-vehicles", type=int, metavar="N", help="vehicles (default and only choice: the bundle's UAVs)"
+    )
     p.add_argument(
         "--config",
         type=Path,
+        metavar="FILE",
         help="world YAML (default: the bundle's world); e.g. fewer episode_steps. n_uavs, dt_s, "
         "speed_u_per_s and unit_m must stay the bundle's",
     )
-    p.add_argument("--seed", type=int, default=0, help="seed of the episodes (as uavlds eval --seed)")
+    p.add_argument(
+        "--seed", type=int, default=0, metavar="S", help="seed of the episodes (as uavlds eval --seed)"
+    )
     p.add_argument(
         "--flightlink-config",
         type=Path,
+        metavar="FILE",
         help="fleet YAML passed to every flightlink (--config), e.g. other safety settings",
     )
-    p.add_argument("--binary", help="SITL executable for ardupilot/px4 (default: looked up on PATH)")
-    p.add_argument("--timeout-s", type=float, default=None, help="end the run after this many wall seconds")
+    p.add_argument(
+        "--binary", metavar="PATH", help="SITL executable for ardupilot/px4 (default: looked up on PATH)"
+    )
+    p.add_argument(
+        "--timeout-s", type=float, default=None, metavar="S", help="end the run after this many wall seconds"
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object as the last line")
     p.set_defaults(func=run_eval)
