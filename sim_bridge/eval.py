@@ -737,12 +737,23 @@ def plot_episode(rec: Any, track: np.ndarray, name: str, out: Path) -> tuple[Pat
 
 
 def bundle_world(bundle: Path, config: Path | None, n_vehicles: int | None) -> WorldConfig:
-    """The world to fly: the bundle's own, or ``config`` checked against what the bundle fixes."""
+    """The world to fly: the bundle's own (the world it was trained in), with the fields that
+    ``config`` sets replacing its values (e.g. only ``episode_steps: 400``), checked against
+    what the bundle fixes."""
+    import yaml
+
     from policy_export.bundle import read_manifest  # torch-free: checks hashes and layout
 
     manifest = read_manifest(bundle)
     own = config_from_dict(manifest["world"])
-    world = load_config(config) if config else own
+    world = own
+    if config:
+        load_config(config)  # a clear error for an unreadable file or a bad field
+        raw = yaml.safe_load(Path(config).read_text()) or {}
+        raw = raw.get("world") or {} if "world" in raw else raw
+        merged = {**config_to_dict(own), **raw}
+        merged["rewards"] = {**config_to_dict(own)["rewards"], **(raw.get("rewards") or {})}
+        world = config_from_dict(merged)
     fixed = ("n_uavs", "dt_s", "speed_u_per_s", "unit_m")
     for name in fixed:
         if getattr(world, name) != getattr(own, name):
@@ -903,8 +914,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--config",
         type=Path,
         metavar="FILE",
-        help="world YAML (default: the bundle's world); e.g. fewer episode_steps. n_uavs, dt_s, "
-        "speed_u_per_s and unit_m must stay the bundle's",
+        help="world YAML whose fields replace the bundle's world (e.g. just 'episode_steps: 400'); "
+        "n_uavs, dt_s, speed_u_per_s and unit_m must stay the bundle's",
     )
     p.add_argument(
         "--seed", type=int, default=0, metavar="S", help="seed of the episodes (as uavlds eval --seed)"
