@@ -187,8 +187,10 @@ def test_options_that_do_not_fit_the_bundle_are_refused(tmp_path: Path, ferry_bu
     other = write_world(tmp_path / "w.yaml", dataclasses.replace(EASY_WORLD, dt_s=0.25))
     with pytest.raises(EvalError, match="dt_s = 0.25, but the bundle was trained with 0.5"):
         bundle_world(ferry_bundle, other, None)
-    shorter = write_world(tmp_path / "s.yaml", dataclasses.replace(EASY_WORLD, episode_steps=40))
-    assert bundle_world(ferry_bundle, shorter, 2).episode_steps == 40
+    shorter = tmp_path / "s.yaml"
+    shorter.write_text("episode_steps: 40\n")  # only this field changes: the rest is the bundle's world
+    world = bundle_world(ferry_bundle, shorter, 2)
+    assert world == dataclasses.replace(EASY_WORLD, episode_steps=40)
 
 
 def test_the_harness_imports_neither_torch_nor_flightlink() -> None:
