@@ -25,9 +25,9 @@ from torch import nn
 from uavlds.learn.actors import MLPActor
 from uavlds.learn.common.critics import StackedMLP, batch_tensors
 from uavlds.learn.common.gumbel import gumbel_softmax
-from uavlds.learn.common.nets import one_thread, per_agent_clip_grad_norm_, soft_update_
+from uavlds.learn.common.nets import per_agent_clip_grad_norm_, soft_update_
 from uavlds.learn.common.replay import Batch, ReplayBuffer
-from uavlds.learn.maac import sample_actions
+from uavlds.learn.maac import rollout_actions
 
 
 @dataclass(frozen=True)
@@ -138,16 +138,10 @@ class DDPG:
     ) -> ReplayBuffer:
         return ReplayBuffer(capacity, n_agents, obs_dim, obs_dtype=obs_dtype)
 
-    @torch.inference_mode()
     def act(self, obs: np.ndarray, explore: bool) -> np.ndarray:
         """(E, N, D) -> (E, N) int64: a sample of the actor's softmax (what the Gumbel-softmax
         forward pass gives) when exploring, its argmax otherwise."""
-        self.actor.eval()
-        with one_thread():
-            logits = self.actor.forward_stacked(torch.from_numpy(obs).transpose(0, 1))
-            a = sample_actions(logits, self.gen) if explore else logits.argmax(-1)
-        self.actor.train()
-        return a.transpose(0, 1).numpy().astype(np.int64)
+        return rollout_actions(self.actor, obs, self.gen, explore)
 
     def update(self, buffer: ReplayBuffer) -> dict[str, float]:
         if len(buffer) < self.cfg.batch_size:

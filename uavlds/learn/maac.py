@@ -217,6 +217,24 @@ def sample_actions(logits: torch.Tensor, generator: torch.Generator | None) -> t
     return torch.argmax(logits.detach().float() - torch.log(-torch.log(u)), dim=-1)
 
 
+@torch.inference_mode()
+def rollout_actions(
+    actor: StackedActor, obs: np.ndarray, generator: torch.Generator | None, explore: bool
+) -> np.ndarray:
+    """(E, N, D) float32 -> (E, N) int64 for every world and agent in one batched pass.
+
+    A sample of π when exploring, its argmax otherwise. The actor runs in eval mode (rollouts
+    use the running BatchNorm statistics) and is handed back in the mode it came in.
+    """
+    was_training = actor.training
+    actor.eval()
+    with one_thread():
+        logits = actor.forward_stacked(torch.from_numpy(obs).transpose(0, 1))
+        a = sample_actions(logits, generator) if explore else logits.argmax(-1)
+    actor.train(was_training)
+    return a.transpose(0, 1).numpy().astype(np.int64)
+
+
 # ----------------------------------------------------------------------------- algorithm
 
 
@@ -266,15 +284,9 @@ class MAAC:
             )
         return ReplayBuffer(capacity, n_agents, obs_dim, spec, obs_dtype)
 
-    @torch.inference_mode()
     def act(self, obs: np.ndarray, explore: bool) -> np.ndarray:
         """(E, N, D) float32 -> (E, N) int64: a sample of π (explore) or its argmax."""
-        self.actor.eval()  # rollouts use the running BatchNorm statistics
-        with one_thread():
-            logits = self.actor.forward_stacked(torch.from_numpy(obs).transpose(0, 1))
-            a = sample_actions(logits, self.gen) if explore else logits.argmax(-1)
-        self.actor.train()
-        return a.transpose(0, 1).numpy().astype(np.int64)
+        return rollout_actions(self.actor, obs, self.gen, explore)
 
     def update(self, buffer: ReplayBuffer) -> dict[str, float]:
         """One update round: ``num_updates`` x (critic step, policy step, target update)."""

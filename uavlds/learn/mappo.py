@@ -27,9 +27,8 @@ from torch import nn
 
 from uavlds.learn.actors import MLPActor
 from uavlds.learn.common.critics import StackedMLP
-from uavlds.learn.common.nets import one_thread
 from uavlds.learn.common.replay import ReplayBuffer
-from uavlds.learn.maac import sample_actions
+from uavlds.learn.maac import rollout_actions
 
 
 @dataclass(frozen=True)
@@ -169,15 +168,11 @@ class MAPPO:
             )
         return ReplayBuffer(capacity, n_agents, obs_dim, obs_dtype=obs_dtype)
 
-    @torch.inference_mode()
     def act(self, obs: np.ndarray, explore: bool) -> np.ndarray:
         """(E, N, D) -> (E, N) int64: a sample of π (explore) or its argmax."""
         if explore:
             self.n_envs = obs.shape[0]
-        with one_thread():
-            logits = self.actor.forward_stacked(torch.from_numpy(obs).transpose(0, 1))
-            a = sample_actions(logits, self.gen) if explore else logits.argmax(-1)
-        return a.transpose(0, 1).numpy().astype(np.int64)
+        return rollout_actions(self.actor, obs, self.gen, explore)
 
     def update(self, buffer: ReplayBuffer) -> dict[str, float]:
         fresh = buffer.pushed - self.consumed

@@ -27,9 +27,9 @@ import torch.nn.functional as F
 
 from uavlds.learn.actors import MLPActor
 from uavlds.learn.common.critics import StackedMLP, batch_tensors, joint_actions, joint_obs
-from uavlds.learn.common.nets import one_thread, per_agent_clip_grad_norm_, soft_update_
+from uavlds.learn.common.nets import per_agent_clip_grad_norm_, soft_update_
 from uavlds.learn.common.replay import Batch, ReplayBuffer
-from uavlds.learn.maac import sample_actions
+from uavlds.learn.maac import rollout_actions, sample_actions
 
 
 @dataclass(frozen=True)
@@ -158,15 +158,9 @@ class MASAC:
     ) -> ReplayBuffer:
         return ReplayBuffer(capacity, n_agents, obs_dim, obs_dtype=obs_dtype)
 
-    @torch.inference_mode()
     def act(self, obs: np.ndarray, explore: bool) -> np.ndarray:
         """(E, N, D) -> (E, N) int64: a sample of π (explore) or its argmax."""
-        self.actor.eval()
-        with one_thread():
-            logits = self.actor.forward_stacked(torch.from_numpy(obs).transpose(0, 1))
-            a = sample_actions(logits, self.gen) if explore else logits.argmax(-1)
-        self.actor.train()
-        return a.transpose(0, 1).numpy().astype(np.int64)
+        return rollout_actions(self.actor, obs, self.gen, explore)
 
     def update(self, buffer: ReplayBuffer) -> dict[str, float]:
         if len(buffer) < self.cfg.batch_size:
