@@ -48,15 +48,20 @@ class DissimilarityLayer(nn.Module):
 
     def __init__(self, n_agents: int, hidden: int, out_dim: int) -> None:
         super().__init__()
-        others = [[j for j in range(n_agents) if j != i] for i in range(n_agents)]
-        self.register_buffer("others", torch.tensor(others, dtype=torch.long), persistent=False)
+        # FC_i's input is the concatenation over the other agents j != i; ``slot[i, j]`` is j's
+        # block in it (the diagonal points anywhere: its weight w_ii is always 0).
+        slot = [[j if j < i else max(j - 1, 0) for j in range(n_agents)] for i in range(n_agents)]
+        self.register_buffer("slot", torch.tensor(slot, dtype=torch.long), persistent=False)
         self.fc = StackedLinear(n_agents, (n_agents - 1) * hidden, out_dim)
 
     def forward(self, se: torch.Tensor) -> torch.Tensor:
+        """FC_i(concat_j w_ij SE_j) computed as sum_j w_ij (SE_j @ W_ij): one bmm, no gathers."""
         n, b, h = se.shape
-        w = dissimilarity_weights(se)  # (B, N, N)
-        rows = torch.arange(n, device=se.device).unsqueeze(1)
-        w_others = w[:, rows, self.others].permute(1, 0, 2)  # (N, B, N-1): w[b, i, others[i, k]]
-        se_others = se[self.others]  # (N, N-1, B, H)
-        weighted = (w_others.transpose(1, 2).unsqueeze(-1).to(se.dtype) * se_others).permute(0, 2, 1, 3)
-        return leaky_relu(self.fc(weighted.reshape(n, b, (n - 1) * h)))
+        out_dim = self.fc.weight.shape[-1]
+        w = dissimilarity_weights(se)  # (B, N_i, N_j)
+        blocks = self.fc.weight.view(n, n - 1, h, out_dim)
+        w_ij = blocks[torch.arange(n, device=se.device).unsqueeze(1), self.slot]  # (N_i, N_j, H, O)
+        w_by_j = w_ij.permute(1, 2, 0, 3).reshape(n, h, n * out_dim).to(se.dtype)
+        p = torch.bmm(se, w_by_j).view(n, b, n, out_dim)  # SE_j @ W_ij: (N_j, B, N_i, O)
+        dv = (p * w.permute(2, 0, 1).unsqueeze(-1).to(p.dtype)).sum(0)  # (B, N_i, O)
+        return leaky_relu(dv.transpose(0, 1) + self.fc.bias.to(dv.dtype))
