@@ -26,7 +26,7 @@ import torch
 import torch.nn.functional as F
 
 from uavlds.learn.actors import MLPActor
-from uavlds.learn.common.critics import StackedMLP, batch_tensors, joint_actions, joint_obs
+from uavlds.learn.common.critics import StackedMLP, batch_tensors, joint_actions, joint_obs, update_rounds
 from uavlds.learn.common.nets import per_agent_clip_grad_norm_, soft_update_
 from uavlds.learn.common.replay import Batch, ReplayBuffer
 from uavlds.learn.maac import rollout_actions, sample_actions
@@ -163,12 +163,8 @@ class MASAC:
         return rollout_actions(self.actor, obs, self.gen, explore)
 
     def update(self, buffer: ReplayBuffer) -> dict[str, float]:
-        if len(buffer) < self.cfg.batch_size:
-            return {}
-        logs: dict[str, float] = {}
-        for _ in range(self.cfg.num_updates):
-            logs = self.update_step(buffer.sample(self.cfg.batch_size, self.rng, self.cfg.norm_rewards))
-        return logs
+        c = self.cfg
+        return update_rounds(self.update_step, buffer, c.batch_size, c.num_updates, self.rng, c.norm_rewards)
 
     def state_dict(self) -> dict:
         nets = ("actor", "critic", "target_critic", "actor_opt", "critic_opt", "alpha_opt")

@@ -7,11 +7,14 @@ for twin critics) evaluated with batched matmuls, like the actors of
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
+import numpy as np
 import torch
 from torch import nn
 
 from uavlds.learn.common.nets import StackedBatchNorm, StackedLinear, fp32_linear, leaky_relu
-from uavlds.learn.common.replay import Batch
+from uavlds.learn.common.replay import Batch, ReplayBuffer
 
 
 class StackedMLP(nn.Module):
@@ -62,3 +65,23 @@ def batch_tensors(batch: Batch) -> tuple[torch.Tensor, ...]:
     act = torch.from_numpy(batch.act).T.contiguous()
     rew = torch.from_numpy(batch.rew).T.contiguous()
     return obs, next_obs, act, rew, torch.from_numpy(batch.done)
+
+
+def update_rounds(
+    step: Callable[[Batch], dict[str, float]],
+    buffer: ReplayBuffer,
+    batch_size: int,
+    num_updates: int,
+    rng: np.random.Generator,
+    norm_rewards: bool,
+) -> dict[str, float]:
+    """``num_updates`` gradient steps, each on a fresh uniform batch; the last step's logs.
+
+    Returns ``{}`` (no update) while the buffer holds fewer than ``batch_size`` transitions.
+    """
+    if len(buffer) < batch_size:
+        return {}
+    logs: dict[str, float] = {}
+    for _ in range(num_updates):
+        logs = step(buffer.sample(batch_size, rng, norm_rewards))
+    return logs
