@@ -6,7 +6,6 @@ import contextlib
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -14,12 +13,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-
-def free_port() -> int:
-    """A TCP port the OS says is free on loopback now."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from sim_bridge.eval import free_port, free_port_block
 
 
 def wait_for(cond: Callable[[], object], timeout_s: float = 10.0, step_s: float = 0.02) -> bool:
@@ -37,25 +31,6 @@ def wait_for(cond: Callable[[], object], timeout_s: float = 10.0, step_s: float 
 # ---------------------------------------------------------------------------------------------
 
 BIN = Path(sys.executable).parent
-
-
-def free_port_block(n: int, stride: int = 10) -> int:
-    """A base port such that base + stride * i (i < n) are all free now."""
-    for _ in range(50):
-        base = free_port()
-        socks = []
-        try:
-            for i in range(n):
-                s = socket.socket()
-                socks.append(s)
-                s.bind(("127.0.0.1", base + stride * i))
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError("no free port block")
 
 
 class Vehicles:
