@@ -70,17 +70,26 @@ class SafetyConfig:
     """The safety layer between the policy and the setpoints. Every rule can be triggered on purpose."""
 
     fence_margin_u: float = 0.5
-    """Geofence = the world box (walls, ground, ceiling) shrunk by this margin; targets are clamped into it."""
+    """Geofence = the world box (walls, ground, ceiling) shrunk by this margin; the stopping point stays in it."""
     min_separation_u: float = 1.0
-    """A move that brings the vehicle closer than this to a fresh peer becomes hover."""
-    separation_lookahead_s: float = 0.5
-    """The separation rule looks this far past the decision period (reaction and braking time)."""
+    """A move whose predicted track comes closer than this to a fresh peer, and closer than
+    braking now would, slides past the peer or becomes hover."""
+    partner_separation_u: float = 0.6
+    """The same limit for the big-box partner (UAV contact is at twice the UAV radius, 0.4 u)."""
+    reaction_s: float = 0.25
+    """Braking model: a vehicle keeps its velocity this long after a new command (setpoint
+    latency and the autopilot's velocity loop lag) before it decelerates."""
+    brake_accel_u_per_s2: float = 2.0
+    """Braking model: deceleration, u/s^2 (ArduPilot's velocity ramp, 5 m/s^2 = 2.5 u/s^2 at
+    2 m/u, less a margin). Used for the geofence, keep-out and separation rules."""
     max_speed_u_per_s: float = 1.5
     """Commanded speed limit."""
     max_accel_u_per_s2: float = 4.0
     """Limit on the change of the commanded velocity (slew), per second."""
-    keepout_margin_u: float = 0.5
-    """Buildings of the known map, grown by this margin, are no-fly boxes: a move into one becomes hover."""
+    keepout_margin_u: float = 0.25
+    """Buildings of the known map, grown by this margin, are no-fly boxes: a move whose stopping
+    point lies in one becomes hover. 0.25 u: a UAV (radius 0.2 u) still reaches a pad on the
+    cell next to a building (its centre 0.5 u from the wall)."""
     decision_deadline_wall_ms: float = 50.0
     """A decision that takes longer than this (telemetry arrival to setpoint) is replaced by hover."""
     peer_timeout_s: float = 1.5
@@ -163,6 +172,7 @@ def _validate(cfg: FlightlinkConfig) -> None:
         "link.command_retries": cfg.link.command_retries,
         "safety.max_speed_u_per_s": cfg.safety.max_speed_u_per_s,
         "safety.max_accel_u_per_s2": cfg.safety.max_accel_u_per_s2,
+        "safety.brake_accel_u_per_s2": cfg.safety.brake_accel_u_per_s2,
         "safety.decision_deadline_wall_ms": cfg.safety.decision_deadline_wall_ms,
         "safety.peer_timeout_s": cfg.safety.peer_timeout_s,
         "safety.world_timeout_s": cfg.safety.world_timeout_s,
@@ -170,7 +180,13 @@ def _validate(cfg: FlightlinkConfig) -> None:
     for name, value in positive.items():
         if not value > 0:
             raise FlightlinkConfigError(f"{name}: must be positive, got {value!r}")
-    for name in ("fence_margin_u", "min_separation_u", "keepout_margin_u", "separation_lookahead_s"):
+    for name in (
+        "fence_margin_u",
+        "min_separation_u",
+        "partner_separation_u",
+        "keepout_margin_u",
+        "reaction_s",
+    ):
         if getattr(cfg.safety, name) < 0:
             raise FlightlinkConfigError(f"safety.{name}: must be >= 0, got {getattr(cfg.safety, name)!r}")
     if not 10.0 <= cfg.setpoints.rate_wall_hz <= 50.0:

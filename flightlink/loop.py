@@ -40,7 +40,7 @@ from flightlink.log import DECISIONS, TLOG, DecisionLog, run_dir
 from flightlink.observe import Observer, rays_from_distance_sensors
 from flightlink.peers import FleetLink, with_loopback_defaults
 from flightlink.policy import Policy
-from flightlink.safety import Fence, check_move
+from flightlink.safety import Fence, big_box_partners, check_move
 from flightlink.setpoints import Setpoint, SetpointStreamer
 from uavlds.config import config_to_dict as world_to_dict
 from uavlds.wire import VehicleState
@@ -250,7 +250,7 @@ class DecisionLoop:
         wall = time.monotonic()
         cargo = 0
         vel = np.zeros(3, np.float32)
-        fresh = np.zeros((0, 3), np.float32)
+        fresh, fresh_vel, fresh_ids = np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, np.int64)
         try:
             t = self.link.telemetry
             sensor_rays = rays_from_distance_sensors(
@@ -263,7 +263,12 @@ class DecisionLoop:
             seen = self.observer.observe(
                 tick.pos, tick.vel, snap, self.fleet.peers(), wall, self.clock.rate, sensor_rays
             )
-            cargo, fresh = seen.cargo, seen.fresh_peers
+            cargo, fresh, fresh_vel, fresh_ids = (
+                seen.cargo,
+                seen.fresh_peers,
+                seen.fresh_peer_vel,
+                seen.fresh_peer_ids,
+            )
             rec.update(obs=seen.obs, peer_ages_s=seen.peer_ages_s, rays_from=seen.rays_from)
             decision = self.policy.decide(seen.obs)
             rec.update(logits=decision.logits, action=decision.action)
@@ -288,6 +293,9 @@ class DecisionLoop:
             buildings,
             fresh,
             self.cfg.safety,
+            peer_vel=fresh_vel,
+            own_vel=tick.vel,
+            partner=big_box_partners(self.me, snap.payloads, fresh_ids),
         )
         overrides.extend(checked.interventions)
         if overrides:

@@ -61,6 +61,8 @@ class Observed:
     velocity, u (for the separation rule; the observation itself holds what they reported)."""
     fresh_peer_vel: np.ndarray
     """(K, 3) their velocities, u/s."""
+    fresh_peer_ids: np.ndarray
+    """(K,) their vehicle ids."""
     rays_from: str
     """"sensor" or "map"."""
     cargo: int
@@ -104,7 +106,7 @@ class Observer:
                     True,
                 )
                 fresh.append(
-                    (*(np.add(s.pos_enu_u, np.multiply(s.vel_enu_u_per_s, age))), *s.vel_enu_u_per_s)
+                    (*(np.add(s.pos_enu_u, np.multiply(s.vel_enu_u_per_s, age))), *s.vel_enu_u_per_s, vid)
                 )
         all_pos[me], all_vel[me], present[me] = pos, vel, True
         own = snap.payloads.get(me)
@@ -139,5 +141,13 @@ class Observer:
             self.world.box_visible_range_u,
             peer_present=present,
         )[me]
-        fresh_arr = np.array(fresh, np.float32).reshape(-1, 6)
-        return Observed(obs, ages, fresh_arr[:, :3], fresh_arr[:, 3:], rays_from, int(cargo[me]))
+        fresh_arr = np.array(fresh, np.float64).reshape(-1, 7)
+        return Observed(
+            obs,
+            ages,
+            fresh_arr[:, :3].astype(np.float32),
+            fresh_arr[:, 3:6].astype(np.float32),
+            fresh_arr[:, 6].astype(np.int64),
+            rays_from,
+            int(cargo[me]),
+        )

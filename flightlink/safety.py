@@ -1,16 +1,26 @@
 """The safety layer: applied to every move after the policy and before any setpoint.
 
-It does not trust the policy. A move is a commanded velocity ``vel`` (ENU, u/s) held for one
-decision period ``horizon_s``, so it aims at ``target = pos + vel * horizon_s``. The rules, in
-order, each named in the returned interventions when it changed the move:
+It does not trust the policy. A move is a commanded velocity ``cmd`` (ENU, u/s) held for one
+decision period ``horizon_s``; the next decision is the first chance to change it. The rules
+reason about *stopping points*: a vehicle told to stop keeps its velocity for
+``reaction_s`` (setpoint latency, the autopilot's velocity loop), then decelerates at
+``brake_accel_u_per_s2`` (the airframe's velocity ramp, less a margin). The rules, in order,
+each named in the returned interventions when it changed the move:
 
-``geofence``   the target is clamped into the world box shrunk by a margin (walls, ground, ceiling);
-``keepout``    a move that ends inside a building of the known map grown by a margin, deeper
-               than the vehicle already is, becomes hover;
-``separation`` a move that brings the vehicle closer than the minimum separation to a fresh
-               peer at any time within the decision period plus a look-ahead (the reaction
-               and braking time; the peer extrapolated with its own velocity) becomes hover;
 ``speed``      the commanded speed is scaled down to the limit;
+``geofence``   each axis's speed towards a wall, the ground or the ceiling is limited so that
+               the stopping point after the move stays in the world box shrunk by a margin
+               (a vehicle outside it is pulled back in within one period);
+``keepout``    a move whose stopping point lies inside a building of the known map grown by a
+               margin, deeper than the vehicle already is, becomes hover;
+``separation`` the move against braking now, for every fresh peer (assumed to hold its
+               velocity until its own next decision, then to brake): a move whose track comes
+               closer to a peer than the limit *and* closer than braking now would, is
+               refused. A refused move first loses its component towards the offending peers
+               (it slides past them); only if that still fails does it become hover. Moving
+               apart or sideways is never refused, so hovering next to a peer is never the
+               only way out. The other holder of the same big box gets the smaller
+               ``partner_separation_u`` (a pair must fly close to carry its box);
 ``accel``      the change from the previous command is limited (slew rate).
 
 Policy failures (an exception, NaN logits, a missed deadline) are turned into hover by the
@@ -19,11 +29,19 @@ decision loop before this layer runs, and counted there. Pure functions on numpy
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from flightlink.config import SafetyConfig
+from uavlds.layout import CARGO_BIG, CARGO_NONE
+
+TRACK_STEP_S = 0.05
+"""Time step of the predicted tracks (0.05 u of travel at 1 u/s)."""
+NOT_CLOSER_TOL_U = 1e-6
+"""A move is "closer than braking" only beyond this (float noise of equal tracks)."""
 
 
 @dataclass(frozen=True)
@@ -59,12 +77,137 @@ def penetration(p: np.ndarray, boxes: np.ndarray) -> np.ndarray:
     return np.minimum(p - boxes[:, :3], boxes[:, 3:] - p).min(axis=1)
 
 
-def closest_approach(rel_pos: np.ndarray, rel_vel: np.ndarray, duration_s: float) -> np.ndarray:
-    """Smallest distance over ``[0, duration_s]`` of ``rel_pos + rel_vel * t``: (K, 3), (K, 3) -> (K,)."""
-    speed2 = np.einsum("ij,ij->i", rel_vel, rel_vel)
-    t = np.where(speed2 > 0, -np.einsum("ij,ij->i", rel_pos, rel_vel) / np.maximum(speed2, 1e-12), 0.0)
-    t = np.clip(t, 0.0, duration_s)
-    return np.linalg.norm(rel_pos + rel_vel * t[:, None], axis=1)
+def stop_point(pos: np.ndarray, cmd: np.ndarray, horizon_s: float, brake_accel: float) -> np.ndarray:
+    """Where a vehicle holding ``cmd`` (3,) for ``horizon_s`` and braking per axis then comes to rest, (3,) u."""
+    return pos + cmd * horizon_s + cmd * np.abs(cmd) / (2.0 * brake_accel)
+
+
+def fence_speed_limits(
+    pos: np.ndarray, fence: Fence, horizon_s: float, brake_accel: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per-axis (lo, hi) command velocity, u/s, that keeps :func:`stop_point` inside ``fence``.
+
+    Towards a wall with room ``d`` the largest speed ``v`` solves ``v T + v^2 / 2a = d``;
+    outside the fence (``d < 0``) the command must bring the vehicle back within ``T``.
+    """
+
+    def towards(room: np.ndarray) -> np.ndarray:
+        inside = brake_accel * (np.sqrt(horizon_s**2 + 2.0 * np.maximum(room, 0.0) / brake_accel) - horizon_s)
+        return np.where(room >= 0.0, inside, room / horizon_s)
+
+    return -towards(pos - fence.lo), towards(fence.hi - pos)
+
+
+def predict_tracks(
+    pos: np.ndarray, vel: np.ndarray, cmd: np.ndarray, hold_s: np.ndarray, cfg: SafetyConfig, n_steps: int
+) -> np.ndarray:
+    """Positions of K vehicles on a :data:`TRACK_STEP_S` grid: (K, 3) each, ``hold_s`` (K,) -> (n_steps + 1, K, 3) u.
+
+    Each keeps ``vel`` for ``cfg.reaction_s``, then steers its velocity towards ``cmd`` at
+    ``cfg.brake_accel_u_per_s2`` for ``hold_s`` (the move), then brakes to rest at that rate.
+    ``hold_s = 0`` is braking now.
+    """
+    p, v = np.array(pos, np.float64), np.array(vel, np.float64)
+    stop_at = cfg.reaction_s + np.asarray(hold_s, np.float64)[:, None]
+    dv_max = cfg.brake_accel_u_per_s2 * TRACK_STEP_S
+    out = [p.copy()]
+    for k in range(n_steps):
+        t = k * TRACK_STEP_S
+        if t >= cfg.reaction_s:
+            dv = np.where(t < stop_at, cmd, 0.0) - v
+            norm = np.linalg.norm(dv, axis=1, keepdims=True)
+            v = v + dv * np.minimum(1.0, dv_max / np.maximum(norm, 1e-12))
+        p = p + v * TRACK_STEP_S
+        out.append(p.copy())
+    return np.stack(out)
+
+
+def separation_violations(
+    pos: np.ndarray,
+    vel: np.ndarray,
+    cmd: np.ndarray,
+    horizon_s: float,
+    peers: np.ndarray,
+    peer_vel: np.ndarray,
+    limit_u: np.ndarray,
+    cfg: SafetyConfig,
+) -> np.ndarray:
+    """Which peers the move ``cmd`` endangers: (K,) bool.
+
+    Own track with the move and own track braking now, against each peer's track under two
+    assumptions: it holds its velocity for the reaction time and one decision period (it has
+    not seen us yet), or it brakes now (its safety layer refuses its move, as ours would). A
+    peer is endangered when, under either assumption, the move's closest approach is below
+    ``limit_u`` (K,) and below braking's: moving apart or sideways is never worse than braking.
+    """
+    k = len(peers)
+    speed = max(np.linalg.norm(vel), np.linalg.norm(cmd), np.linalg.norm(peer_vel, axis=1).max())
+    n_steps = int(np.ceil((cfg.reaction_s + horizon_s + speed / cfg.brake_accel_u_per_s2) / TRACK_STEP_S)) + 1
+    # rows: own move, own braking, peers holding their velocity, peers braking
+    tracks = predict_tracks(
+        np.vstack([pos, pos, peers, peers]),
+        np.vstack([vel, vel, peer_vel, peer_vel]),
+        np.vstack([cmd, np.zeros(3), peer_vel, np.zeros_like(peer_vel)]),
+        np.concatenate([[horizon_s, 0.0], np.full(k, horizon_s), np.zeros(k)]),
+        cfg,
+        n_steps,
+    )
+    moving, braking = tracks[:, :1], tracks[:, 1:2]
+    bad = np.zeros(k, bool)
+    for theirs in (tracks[:, 2 : 2 + k], tracks[:, 2 + k :]):
+        d_move = np.linalg.norm(moving - theirs, axis=2).min(axis=0)
+        d_brake = np.linalg.norm(braking - theirs, axis=2).min(axis=0)
+        bad |= (d_move < limit_u) & (d_move < d_brake - NOT_CLOSER_TOL_U)
+    return bad
+
+
+def big_box_partners(me: int, payloads: Mapping[int, Any], peer_ids: np.ndarray) -> np.ndarray:
+    """Which of ``peer_ids`` (K,) is this vehicle's big-box partner: (K,) bool.
+
+    From the world snapshot's payloads (vehicle id -> ``cargo``, ``dest_enu_u``): while this
+    vehicle holds a big box, the other vehicle holding a big box for the same pad; while it is
+    free, the lone holder of the waiting big box (the one it would lift the box with). A pad
+    shared by two big boxes makes the partner ambiguous; the nearest holder is not guessed:
+    every candidate is a partner (each still kept ``partner_separation_u`` away).
+    """
+    own = payloads.get(me)
+    big = {
+        vid: tuple(p.dest_enu_u) if p.dest_enu_u is not None else None
+        for vid, p in payloads.items()
+        if p.cargo == CARGO_BIG and vid != me
+    }
+    if own is not None and own.cargo == CARGO_BIG:
+        dest = tuple(own.dest_enu_u) if own.dest_enu_u is not None else None
+        mine = {vid for vid, d in big.items() if d == dest}
+    elif own is None or own.cargo == CARGO_NONE:
+        shared = list(big.values())
+        mine = {vid for vid, d in big.items() if shared.count(d) == 1}  # lone holders
+    else:
+        mine = set()
+    return np.array([int(v) in mine for v in peer_ids], bool)
+
+
+def _limit_to_fence_and_buildings(
+    pos: np.ndarray,
+    cmd: np.ndarray,
+    horizon_s: float,
+    fence: Fence,
+    grown: np.ndarray,
+    cfg: SafetyConfig,
+    hit: list[str],
+) -> np.ndarray:
+    """The geofence and keep-out rules on ``cmd`` (3,): the command they leave, naming them in ``hit``."""
+    lo, hi = fence_speed_limits(pos, fence, horizon_s, cfg.brake_accel_u_per_s2)
+    limited = np.clip(cmd, lo, hi)
+    if np.any(limited != cmd):
+        hit.append("geofence")
+        cmd = limited
+    if len(grown):
+        stop = stop_point(pos, cmd, horizon_s, cfg.brake_accel_u_per_s2)
+        if np.any(penetration(stop, grown) > np.maximum(penetration(pos, grown), 0.0)):
+            hit.append("keepout")
+            cmd = np.zeros(3)
+    return cmd
 
 
 def check_move(
@@ -78,6 +221,8 @@ def check_move(
     peers: np.ndarray,
     cfg: SafetyConfig,
     peer_vel: np.ndarray | None = None,
+    own_vel: np.ndarray | None = None,
+    partner: np.ndarray | None = None,
 ) -> Checked:
     """Apply the rules to one move.
 
@@ -91,51 +236,51 @@ def check_move(
         buildings: (M, 6) building boxes of the known map, u (the margin is added here).
         peers: (K, 3) positions of the *fresh* peers only, now (extrapolated from their last state), u.
         cfg: limits and margins.
-        peer_vel: (K, 3) their velocities, u/s (None: assume they hold still).
+        peer_vel: (K, 3) their velocities, u/s (None: they hold still).
+        own_vel: (3,) own measured velocity, u/s (None: ``prev_vel``, the last command).
+        partner: (K,) True for the big-box partner (see :func:`big_box_partners`); None: none.
     """
     pos = np.asarray(pos, dtype=np.float64)
-    vel = np.asarray(vel, dtype=np.float64).copy()
+    cmd = np.asarray(vel, dtype=np.float64).copy()
+    prev_vel = np.asarray(prev_vel, dtype=np.float64)
     hit: list[str] = []
-    if not np.all(np.isfinite(vel)):  # internal callers hover on NaN already; stay safe anyway
-        vel[:] = 0.0
+    if not np.all(np.isfinite(cmd)):  # internal callers hover on NaN already; stay safe anyway
+        cmd[:] = 0.0
         hit.append("nan")
 
-    target = pos + vel * horizon_s
-    clamped = np.clip(target, fence.lo, fence.hi)
-    if np.any(clamped != target):
-        hit.append("geofence")
-        target = clamped
-        vel = (target - pos) / horizon_s
-
-    if len(buildings):
-        grown = (
-            np.asarray(buildings, dtype=np.float64) + np.array([-1, -1, -1, 1, 1, 1]) * cfg.keepout_margin_u
-        )
-        deeper = penetration(target, grown) > np.maximum(penetration(pos, grown), 0.0)
-        if np.any(deeper):
-            hit.append("keepout")
-            vel[:] = 0.0
-            target = pos
-
-    if len(peers) and np.any(vel != 0.0):
-        peers = np.asarray(peers, dtype=np.float64)
-        pv = np.zeros_like(peers) if peer_vel is None else np.asarray(peer_vel, np.float64)
-        d_now = np.linalg.norm(pos - peers, axis=1)
-        d_min = closest_approach(pos - peers, vel - pv, horizon_s + cfg.separation_lookahead_s)
-        if np.any((d_min < cfg.min_separation_u) & (d_min < d_now - 1e-9)):
-            hit.append("separation")
-            vel[:] = 0.0
-
-    speed = float(np.linalg.norm(vel))
+    speed = float(np.linalg.norm(cmd))
     if speed > cfg.max_speed_u_per_s:
         hit.append("speed")
-        vel *= cfg.max_speed_u_per_s / speed
+        cmd *= cfg.max_speed_u_per_s / speed
 
-    dv = vel - prev_vel
+    buildings = np.asarray(buildings, dtype=np.float64).reshape(-1, 6)
+    grown = buildings + np.array([-1, -1, -1, 1, 1, 1]) * cfg.keepout_margin_u
+    cmd = _limit_to_fence_and_buildings(pos, cmd, horizon_s, fence, grown, cfg, hit)
+
+    peers = np.asarray(peers, dtype=np.float64).reshape(-1, 3)
+    if len(peers) and np.any(cmd != 0.0):
+        pv = np.zeros_like(peers) if peer_vel is None else np.asarray(peer_vel, np.float64).reshape(-1, 3)
+        own = prev_vel if own_vel is None else np.asarray(own_vel, np.float64)
+        is_partner = np.zeros(len(peers), bool) if partner is None else np.asarray(partner, bool)
+        limit = np.where(is_partner, cfg.partner_separation_u, cfg.min_separation_u)
+        bad = separation_violations(pos, own, cmd, horizon_s, peers, pv, limit, cfg)
+        if np.any(bad):
+            hit.append("separation")
+            for q in peers[bad]:  # slide: drop the component towards each offending peer
+                n = (q - pos) / max(float(np.linalg.norm(q - pos)), 1e-9)
+                cmd = cmd - max(float(cmd @ n), 0.0) * n
+            slid: list[str] = []
+            cmd = _limit_to_fence_and_buildings(pos, cmd, horizon_s, fence, grown, cfg, slid)
+            if "keepout" in slid or np.any(
+                separation_violations(pos, own, cmd, horizon_s, peers, pv, limit, cfg)
+            ):
+                cmd = np.zeros(3)
+
+    dv = cmd - prev_vel
     max_dv = cfg.max_accel_u_per_s2 * max(elapsed_s, 0.0)
     dv_norm = float(np.linalg.norm(dv))
     if dv_norm > max_dv + 1e-9:
         hit.append("accel")
-        vel = prev_vel + dv * (max_dv / dv_norm)
+        cmd = prev_vel + dv * (max_dv / dv_norm)
 
-    return Checked(vel.astype(np.float32), tuple(hit))
+    return Checked(cmd.astype(np.float32), tuple(hit))

@@ -1,83 +1,91 @@
-"""The safety layer: each rule triggered on purpose, and left alone when the move is safe."""
+"""The safety layer: each rule triggered on purpose, and left alone when the move is safe.
+
+The separation tests fly hand-made encounters through :func:`check_move` with a point-mass
+vehicle (:func:`fly`) that is a little quicker than the braking model assumes, like the JSBSim
+vehicles (velocity ramp 2.5 u/s^2 and a short lag, against the model's 2.0 u/s^2 after 0.25 s).
+"""
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from flightlink.config import SafetyConfig
-from flightlink.safety import Fence, check_move, closest_approach, penetration
+from flightlink.safety import (
+    Fence,
+    big_box_partners,
+    check_move,
+    fence_speed_limits,
+    penetration,
+    predict_tracks,
+    stop_point,
+)
 
 CFG = SafetyConfig(max_speed_u_per_s=1.5, max_accel_u_per_s2=4.0, min_separation_u=1.0, keepout_margin_u=0.5)
 FENCE = Fence.from_world(half_extent_u=6.5, ceiling_u=10.0, margin_u=0.5)
 NO_BUILDINGS = np.zeros((0, 6))
 NO_PEERS = np.zeros((0, 3))
+DEFAULTS = SafetyConfig()
+CONTACT_U = 0.4
+"""UAV-UAV contact in the default world: twice ``uav_radius_u``."""
 
 
-def check(pos, vel, prev=(0, 0, 0), buildings=NO_BUILDINGS, peers=NO_PEERS, cfg=CFG, elapsed=0.5):
+def check(pos, vel, prev=(0, 0, 0), buildings=NO_BUILDINGS, peers=NO_PEERS, cfg=CFG, elapsed=0.5, **kw):
     return check_move(
         np.array(pos, float), np.array(vel, float), np.array(prev, float), elapsed, 0.5, FENCE,
-        np.array(buildings, float).reshape(-1, 6), np.array(peers, float).reshape(-1, 3), cfg,
+        np.array(buildings, float).reshape(-1, 6), np.array(peers, float).reshape(-1, 3), cfg, **kw,
     )  # fmt: skip
+
+
+def fly(starts, wants, decisions, cfg=DEFAULTS, accel=2.5, lag_s=0.1):
+    """Fly vehicles (N, 3) through the safety layer for ``decisions`` periods of 0.5 s.
+
+    ``wants[i](pos)`` is vehicle i's policy (a velocity). Each vehicle ramps its velocity
+    target to the command at ``accel`` and follows it with a first-order ``lag_s``, 0.05 s steps.
+    Returns the final positions (N, 3), the smallest distance between any two at any step and
+    the interventions per vehicle.
+    """
+    pos = np.array(starts, float)
+    n = len(pos)
+    vel, target, cmd = np.zeros_like(pos), np.zeros_like(pos), np.zeros_like(pos)
+    d_min, hits = np.inf, [[] for _ in range(n)]
+    for _ in range(decisions):
+        new = []
+        for i in range(n):
+            others = [j for j in range(n) if j != i]
+            out = check_move(
+                pos[i], np.asarray(wants[i](pos[i]), float), cmd[i], 0.5, 0.5, FENCE, NO_BUILDINGS,
+                pos[others], cfg, peer_vel=vel[others], own_vel=vel[i],
+            )  # fmt: skip
+            new.append(out.vel.astype(float))
+            hits[i].extend(out.interventions)
+        cmd = np.array(new)
+        for _ in range(10):
+            dv = cmd - target
+            norm = np.linalg.norm(dv, axis=1, keepdims=True)
+            target += dv * np.minimum(1.0, accel * 0.05 / np.maximum(norm, 1e-12))
+            vel += (target - vel) * 0.05 / lag_s
+            pos += vel * 0.05
+            gaps = [np.linalg.norm(pos[i] - pos[j]) for i in range(n) for j in range(i + 1, n)]
+            d_min = min([d_min, *gaps])
+    return pos, d_min, hits
+
+
+def const(v):
+    return lambda _pos: np.array(v, float)
+
+
+# -- unchanged moves, speed, slew, NaN ------------------------------------------------------------
 
 
 def test_a_safe_move_passes_unchanged() -> None:
     out = check((0, 0, 4), (1, 0, 0))
     assert out.interventions == ()
     np.testing.assert_allclose(out.vel, (1, 0, 0))
-
-
-def test_geofence_clamps_the_target_into_the_world_box() -> None:
-    out = check((5.8, 0, 4), (1, 0, 0))  # target 6.3 > 6.0
-    assert out.interventions == ("geofence",)
-    assert 5.8 + out.vel[0] * 0.5 == pytest.approx(6.0, abs=1e-6)
-    low = check((0, 0, 0.6), (0, 0, -1))  # ground margin 0.5
-    assert "geofence" in low.interventions and low.vel[2] == pytest.approx(-0.2, abs=1e-6)
-
-
-def test_geofence_pulls_a_vehicle_back_in() -> None:
-    out = check((0, 0, 9.8), (0, 0, 0), prev=(0, 0, 0))  # above ceiling - margin = 9.5, hovering
-    assert out.interventions[0] == "geofence" and out.vel[2] < 0
-
-
-def test_keepout_turns_a_move_into_a_building_into_hover() -> None:
-    building = (2, -0.5, 0, 3, 0.5, 2)  # grown by 0.5: x from 1.5
-    out = check((0.8, 0, 1), (1.5, 0, 0), prev=(1.5, 0, 0), buildings=building)  # target 1.55
-    assert "keepout" in out.interventions
-    np.testing.assert_allclose(out.vel, 0, atol=1e-6)
-    away = check((1.7, 0, 1), (-1, 0, 0), prev=(-1, 0, 0), buildings=building)  # inside, leaving
-    assert away.interventions == ()
-    over = check((2.5, 0, 3.0), (1, 0, 0), prev=(1, 0, 0), buildings=building)  # above the top + margin
-    assert over.interventions == ()
-
-
-def test_separation_turns_a_closing_move_into_hover() -> None:
-    out = check((0, 0, 4), (1, 0, 0), prev=(1, 0, 0), peers=[(1.2, 0, 4)])  # 1.2 -> 0.7 < 1.0
-    assert out.interventions == ("separation",)
-    np.testing.assert_allclose(out.vel, 0)
-    opening = check((0, 0, 4), (-1, 0, 0), prev=(-1, 0, 0), peers=[(0.5, 0, 4)])  # too close but opening
-    assert opening.interventions == ()
-    far = check((0, 0, 4), (1, 0, 0), prev=(1, 0, 0), peers=[(2.1, 0, 4)])  # 1 s ahead: 1.1 u left
-    assert far.interventions == ()
-    passing = check((0, 0, 4), (1, 0, 0), prev=(1, 0, 0), peers=[(0.5, 1.5, 4)])  # closest 1.5 u, sideways
-    assert passing.interventions == ()
-
-
-def test_separation_looks_ahead_and_accounts_for_the_peer_moving() -> None:
-    """1.8 u apart head-on, both at 1 u/s: the move ends 0.8 u apart: hover. The same gap with
-    a peer that holds still closes to 1.8 - 1.0 (period + look-ahead) = 0.8 u: hover too; with
-    no look-ahead it ends 1.3 u apart and passes."""
-    peer, fwd = np.array([[1.8, 0, 4.0]]), np.array([1.0, 0, 0])
-    args = (np.array([0, 0, 4.0]), fwd, fwd, 0.5, 0.5, FENCE, NO_BUILDINGS, peer)
-    assert check_move(*args, CFG, np.array([[-1.0, 0, 0]])).interventions == ("separation",)
-    assert check_move(*args, CFG).interventions == ("separation",)
-    no_lookahead = SafetyConfig(separation_lookahead_s=0.0, min_separation_u=1.0)
-    assert check_move(*args, no_lookahead).interventions == ()
-
-
-def test_closest_approach() -> None:
-    d = closest_approach(np.array([[2.0, 0, 0], [2.0, 1, 0]]), np.array([[-1.0, 0, 0], [1.0, 0, 0]]), 1.0)
-    np.testing.assert_allclose(d, [1.0, np.sqrt(5)])
 
 
 def test_speed_limit_scales_the_command() -> None:
@@ -98,6 +106,224 @@ def test_nan_becomes_hover() -> None:
     out = check((0, 0, 4), (np.nan, 0, 0))
     assert out.interventions[0] == "nan"
     assert np.all(np.isfinite(out.vel))
+
+
+# -- braking model ---------------------------------------------------------------------------------
+
+
+def test_a_braking_track_stops_after_the_reaction_time_and_the_braking_distance() -> None:
+    cfg = SafetyConfig(reaction_s=0.25, brake_accel_u_per_s2=2.0)
+    track = predict_tracks(np.zeros((1, 3)), np.array([[1.0, 0, 0]]), np.zeros((1, 3)), np.zeros(1), cfg, 40)
+    assert track[-1, 0, 0] == pytest.approx(0.25 + 1.0 / (2 * 2.0), abs=0.03)
+    assert np.all(np.diff(track[:, 0, 0]) >= 0)  # it never backs up
+    move = predict_tracks(
+        np.zeros((1, 3)), np.zeros((1, 3)), np.array([[1.0, 0, 0]]), np.array([0.5]), cfg, 40
+    )
+    assert move[-1, 0, 0] == pytest.approx(
+        0.25 + 0.25, abs=0.03
+    )  # from rest: 0.25 s still, 0.5 s ramp, brake
+    np.testing.assert_allclose(stop_point(np.zeros(3), np.array([1.0, 0, -2]), 0.5, 2.0), (0.75, 0, -2.0))
+
+
+# -- geofence ----------------------------------------------------------------------------------------
+
+
+def test_geofence_slows_down_so_the_stopping_point_stays_inside() -> None:
+    out = check((5.5, 0, 4), (1, 0, 0))  # 0.5 u of room: 1 u/s would stop at 5.5 + 0.5 + 0.25
+    assert out.interventions == ("geofence",)
+    assert 0 < out.vel[0] < 1
+    assert (
+        stop_point(np.array([5.5, 0, 4]), out.vel.astype(float), 0.5, CFG.brake_accel_u_per_s2)[0]
+        <= 6.0 + 1e-6
+    )
+    assert check((4.5, 0, 4), (1, 0, 0)).interventions == ()  # far enough: full speed
+    low = check((0, 0, 0.6), (0, 0, -1))  # ground margin 0.5
+    assert "geofence" in low.interventions and -1 < low.vel[2] < 0
+
+
+def test_geofence_speed_limits_solve_for_the_room_left() -> None:
+    lo, hi = fence_speed_limits(np.array([5.0, 0.0, 5.0]), FENCE, 0.5, 2.0)
+    v = hi[0]  # 1 u of room: v T + v^2 / 2a = 1
+    assert v * 0.5 + v * v / 4.0 == pytest.approx(1.0)
+    assert lo[0] < -v and hi[2] == pytest.approx(-lo[2])  # z: centred between ground and ceiling margins
+
+
+def test_geofence_pulls_a_vehicle_back_in() -> None:
+    out = check((0, 0, 9.8), (0, 0, 0), prev=(0, 0, 0))  # above ceiling - margin = 9.5, hovering
+    assert out.interventions[0] == "geofence" and out.vel[2] == pytest.approx(-0.6, abs=1e-6)
+
+
+def test_a_vehicle_flown_at_the_wall_stops_inside_the_fence() -> None:
+    end, _, hits = fly([(3.0, 0, 4)], [const((1.5, 0, 0))], decisions=20)
+    assert "geofence" in hits[0]
+    assert 5.5 < end[0, 0] <= FENCE.hi[0] + 0.05  # reaches the fence, does not run past it
+
+
+# -- keep-out ------------------------------------------------------------------------------------------
+
+
+def test_keepout_turns_a_move_into_a_building_into_hover() -> None:
+    building = (2, -0.5, 0, 3, 0.5, 2)  # grown by 0.5: x from 1.5
+    out = check((0.8, 0, 1), (1.0, 0, 0), prev=(1.0, 0, 0), buildings=building)  # stops at 1.55
+    assert "keepout" in out.interventions
+    np.testing.assert_allclose(out.vel, 0, atol=1e-6)
+    away = check((1.7, 0, 1), (-1, 0, 0), prev=(-1, 0, 0), buildings=building)  # inside, leaving
+    assert away.interventions == ()
+    over = check((2.5, 0, 3.0), (1, 0, 0), prev=(1, 0, 0), buildings=building)  # above the top + margin
+    assert over.interventions == ()
+
+
+def test_a_pad_next_to_a_building_can_be_reached_with_the_default_margin() -> None:
+    """A pad on the cell next to a building: its centre is 0.5 u from the wall. The ferry's final
+    descent (0.15 u off the centre, towards the building) is allowed by the default margin (a
+    UAV of radius 0.2 u keeps 0.15 u of air), refused by the old 0.5 u margin."""
+    building = (-0.5, -0.5, 0.0, 0.5, 0.5, 2.0)  # cell (0, 0); the pad is the cell at x = 1
+    above_pad = (1.0 - 0.15, 0.0, 2.8)  # at cruise height, 0.8 u above the roof
+    defaults = SafetyConfig()
+    assert defaults.keepout_margin_u + 0.0 < 0.5 - 0.15  # the descent's column is outside the grown box
+    out = check(above_pad, (0, 0, -1), prev=(0, 0, -1), buildings=building, cfg=defaults)
+    assert out.interventions == () and out.vel[2] == pytest.approx(-1.0)
+    old = check(
+        above_pad, (0, 0, -1), prev=(0, 0, -1), buildings=building, cfg=SafetyConfig(keepout_margin_u=0.5)
+    )
+    assert "keepout" in old.interventions
+    assert 0.5 - 0.15 - 0.2 > 0  # and the UAV itself clears the wall
+
+
+# -- separation ---------------------------------------------------------------------------------------
+
+
+def test_separation_refuses_a_move_that_ends_too_close() -> None:
+    out = check((0, 0, 4), (1, 0, 0), prev=(1, 0, 0), peers=[(1.2, 0, 4)], own_vel=np.array([1.0, 0, 0]))
+    assert out.interventions == ("separation",)
+    np.testing.assert_allclose(out.vel, 0)  # straight at the peer: nothing left to slide on
+    far = check((0, 0, 4), (1, 0, 0), prev=(1, 0, 0), peers=[(2.5, 0, 4)], own_vel=np.array([1.0, 0, 0]))
+    assert far.interventions == ()  # stops 1.0 u ahead (0.25 s reaction, 0.5 s move, 0.25 u braking)
+    passing = check((0, 0, 4), (1, 0, 0), prev=(1, 0, 0), peers=[(0.5, 1.5, 4)])  # closest 1.5 u, sideways
+    assert passing.interventions == ()
+
+
+def test_separation_accounts_for_the_peer_moving() -> None:
+    """2.6 u apart, we at rest: alone our move stops 0.5 u ahead (fine); a peer coming at 1 u/s
+    that holds its velocity for its next period stops 1.0 u closer: 1.1 u apart, still fine;
+    at 2.0 u the same peer makes it 0.5 u: refused."""
+    towards = np.array([[-1.0, 0, 0]])
+    assert check((0, 0, 4), (1, 0, 0), peers=[(2.6, 0, 4)], peer_vel=towards).interventions == ()
+    assert check((0, 0, 4), (1, 0, 0), peers=[(2.0, 0, 4)]).interventions == ()
+    assert check((0, 0, 4), (1, 0, 0), peers=[(2.0, 0, 4)], peer_vel=towards).interventions == ("separation",)
+
+
+def test_two_vehicles_flying_head_on_stop_before_contact() -> None:
+    for speed in (1.0, 1.5):
+        end, d_min, hits = fly([(-3, 0, 4), (3, 0, 4)], [const((speed, 0, 0)), const((-speed, 0, 0))], 16)
+        assert "separation" in hits[0] and "separation" in hits[1]
+        assert d_min > CONTACT_U + 0.5, (speed, d_min)
+        assert end[0, 0] < end[1, 0]  # neither pushed through the other
+
+
+def test_two_vehicles_slightly_off_head_on_slide_around_each_other() -> None:
+    end, d_min, hits = fly([(-3, 0, 4), (3, 0.05, 4)], [const((1, 0, 0)), const((-1, 0, 0))], 16)
+    assert "separation" in hits[0] and "separation" in hits[1]
+    assert d_min > CONTACT_U + 0.5
+    assert end[0, 0] > 1.5 and end[1, 0] < -1.5  # both got past
+
+
+def test_a_vehicle_chasing_a_hovering_peer_stops_short_of_it() -> None:
+    end, d_min, hits = fly([(0, 0, 4), (4, 0, 4)], [const((1.5, 0, 0)), const((0, 0, 0))], 12)
+    assert "separation" in hits[0]
+    assert d_min > CONTACT_U + 0.3 and end[0, 0] < end[1, 0]
+
+
+def test_a_move_towards_a_peer_at_an_angle_slides_past_it() -> None:
+    """Hovering 0.9 u from a hovering peer, told to fly at it at 45 degrees: the component towards
+    the peer is dropped, the sideways rest flown."""
+    out = check((0, 0, 4), (np.sqrt(0.5), np.sqrt(0.5), 0), peers=[(0.9, 0, 4)])
+    assert out.interventions == ("separation",)
+    assert out.vel[0] == pytest.approx(0.0, abs=1e-6) and out.vel[1] == pytest.approx(np.sqrt(0.5), rel=1e-5)
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    gap=st.floats(0.45, 3.0),
+    direction=st.tuples(st.floats(-1, 1), st.floats(-1, 1), st.floats(-1, 1)).filter(
+        lambda d: np.linalg.norm(d) > 0.1
+    ),
+    away_speed=st.floats(0.1, 1.5),
+    own_speed=st.floats(0.0, 1.5),
+    peer_speed=st.floats(0.0, 1.5),
+    peer_side=st.floats(-1.5, 1.5),
+)
+def test_separating_vehicles_are_never_blocked(
+    gap, direction, away_speed, own_speed, peer_speed, peer_side
+) -> None:
+    """Moving straight away from a peer (already moving away or at rest) is never refused, whatever
+    the peer does as long as it does not come at us: holding still, moving away or sideways."""
+    n = np.array(direction) / np.linalg.norm(direction)
+    side = np.cross(n, (0.0, 0.0, 1.0) if abs(n[2]) < 0.9 else (1.0, 0.0, 0.0))
+    side /= np.linalg.norm(side)
+    pos = np.array([0.0, 0.0, 5.0])
+    peer = pos + gap * n
+    out = check(
+        pos, -away_speed * n, prev=-own_speed * n, peers=[peer], own_vel=-own_speed * n,
+        peer_vel=(peer_speed * n + peer_side * side)[None], cfg=SafetyConfig(max_accel_u_per_s2=100.0),
+    )  # fmt: skip
+    assert "separation" not in out.interventions
+
+
+def test_the_reported_deadlock_gets_unstuck() -> None:
+    """reports/fidelity, ferry5 episode 4 with the old rule: the ferry (descending to its cruise
+    height) hovered 1.03 u above a climbing peer for the whole episode, each one's move refused
+    because it closed on the other. Now both slide past and reach their heights, never near contact."""
+
+    def down(p):
+        return (0, 0, -1.0) if p[2] > 3.0 else (0, 0, 0)
+
+    def up(p):
+        return (0, 0, 1.0) if p[2] < 6.0 else (0, 0, 0)
+
+    for ferry, climber in (
+        ((0.54, 0.27, 4.98), (0.87, 1.16, 4.58)),
+        ((-1.31, -0.49, 4.61), (-1.91, -0.3, 4.3)),
+    ):
+        end, d_min, hits = fly([ferry, climber], [down, up], 30)
+        assert "separation" in hits[0] + hits[1]
+        assert end[0, 2] < 3.2 and end[1, 2] > 5.8, end
+        assert d_min > CONTACT_U + 0.2
+
+
+def test_the_big_box_partner_gets_the_smaller_limit() -> None:
+    """A pair carrying a big box 1 u apart may close to 0.75 u; a stranger at the same distance may not."""
+    args = dict(peers=[(1.0, 0, 4)], own_vel=np.zeros(3))
+    assert check((0, 0, 4), (0.5, 0, 0), **args).interventions == ("separation",)
+    assert check((0, 0, 4), (0.5, 0, 0), partner=np.array([True]), **args).interventions == ()
+    touching = check((0, 0, 4), (1, 0, 0), prev=(1, 0, 0), peers=[(0.7, 0, 4)], partner=np.array([True]))
+    assert touching.interventions == ("separation",)  # but not into contact
+
+
+def payload(cargo, dest=None):
+    return SimpleNamespace(cargo=cargo, dest_enu_u=dest)
+
+
+def test_big_box_partners_from_the_snapshot_payloads() -> None:
+    pad_a, pad_b = (3.0, 3.0, 0.0), (-2.0, 1.0, 0.0)
+    payloads = {
+        0: payload(2, pad_a),
+        1: payload(2, pad_a),
+        2: payload(2, pad_b),
+        3: payload(1, pad_a),
+        4: payload(0),
+    }
+    ids = np.array([1, 2, 3, 4])
+    np.testing.assert_array_equal(
+        big_box_partners(0, payloads, ids), [True, False, False, False]
+    )  # lifted pair
+    free = big_box_partners(4, payloads, np.array([0, 1, 2, 3]))
+    np.testing.assert_array_equal(free, [False, False, True, False])  # 2 waits alone for a partner
+    assert not big_box_partners(3, payloads, np.array([0, 1, 2, 4])).any()  # a small box has no partner
+    assert big_box_partners(0, {}, np.array([1])).tolist() == [False]
+
+
+# -- helpers -----------------------------------------------------------------------------------------
 
 
 def test_penetration_sign() -> None:
