@@ -74,8 +74,9 @@ class SafetyConfig:
     min_separation_u: float = 1.0
     """A move whose predicted track comes closer than this to a fresh peer, and closer than
     braking now would, slides past the peer or becomes hover."""
-    partner_separation_u: float = 0.6
-    """The same limit for the big-box partner (UAV contact is at twice the UAV radius, 0.4 u)."""
+    close_separation_u: float = 0.6
+    """The floor the separation rule holds even when a peer mirrors our move (both decide at
+    once), and the whole limit for the big-box partner (UAV contact: twice the radius, 0.4 u)."""
     reaction_s: float = 0.25
     """Braking model: a vehicle keeps its velocity this long after a new command (setpoint
     latency and the autopilot's velocity loop lag) before it decelerates."""
@@ -183,7 +184,7 @@ def _validate(cfg: FlightlinkConfig) -> None:
     for name in (
         "fence_margin_u",
         "min_separation_u",
-        "partner_separation_u",
+        "close_separation_u",
         "keepout_margin_u",
         "reaction_s",
     ):

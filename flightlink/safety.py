@@ -13,14 +13,14 @@ each named in the returned interventions when it changed the move:
                (a vehicle outside it is pulled back in within one period);
 ``keepout``    a move whose stopping point lies inside a building of the known map grown by a
                margin, deeper than the vehicle already is, becomes hover;
-``separation`` the move against braking now, for every fresh peer (assumed to hold its
-               velocity until its own next decision, then to brake): a move whose track comes
-               closer to a peer than the limit *and* closer than braking now would, is
-               refused. A refused move first loses its component towards the offending peers
-               (it slides past them); only if that still fails does it become hover. Moving
-               apart or sideways is never refused, so hovering next to a peer is never the
-               only way out. The other holder of the same big box gets the smaller
-               ``partner_separation_u`` (a pair must fly close to carry its box);
+``separation`` the move against braking now, for every fresh peer (the peer holding its
+               velocity until its next decision, braking, or mirroring our move): a move
+               whose track comes closer to a peer than the limit, and heads towards it or
+               comes closer than braking would, is refused. A refused move first loses its
+               component towards the offending peers (it slides past them); only if that
+               still fails does it become hover. Moving apart or sideways is never refused,
+               so hovering next to a peer is never the only way out. The other holder of the
+               same big box gets the smaller ``close_separation_u`` (a pair flies close);
 ``accel``      the change from the previous command is limited (slew rate).
 
 Policy failures (an exception, NaN logits, a missed deadline) are turned into hover by the
@@ -134,31 +134,48 @@ def separation_violations(
 ) -> np.ndarray:
     """Which peers the move ``cmd`` endangers: (K,) bool.
 
-    Own track with the move and own track braking now, against each peer's track under two
+    Own track with the move and own track braking now, against each peer's track under three
     assumptions: it holds its velocity for the reaction time and one decision period (it has
-    not seen us yet), or it brakes now (its safety layer refuses its move, as ours would). A
-    peer is endangered when, under either assumption, the move's closest approach is below
-    ``limit_u`` (K,) and below braking's: moving apart or sideways is never worse than braking.
+    not reacted to us yet); it brakes now (its safety layer refuses its move, as ours would);
+    it mirrors us, closing in at least as fast as our move closes on it (it decides at the
+    same moment, with the same rule, and has not seen our move yet). A peer is endangered
+    when the move's closest approach is below ``limit_u`` (K,) (for a mirroring peer: below
+    ``cfg.close_separation_u``, the floor that holds even then) and the move either heads
+    towards the peer or comes closer than braking would: moving apart or sideways is never refused.
     """
     k = len(peers)
-    speed = max(np.linalg.norm(vel), np.linalg.norm(cmd), np.linalg.norm(peer_vel, axis=1).max())
+    towards = (peers - pos) / np.maximum(np.linalg.norm(peers - pos, axis=1, keepdims=True), 1e-9)  # (K, 3)
+    closing = towards @ cmd  # (K,) our move's speed towards each peer
+    extra = np.maximum(closing + np.einsum("kj,kj->k", peer_vel, towards), 0.0)
+    mirror = peer_vel - towards * extra[:, None]
+    speed = max(np.linalg.norm(vel), np.linalg.norm(cmd), np.linalg.norm(mirror, axis=1).max())
     n_steps = int(np.ceil((cfg.reaction_s + horizon_s + speed / cfg.brake_accel_u_per_s2) / TRACK_STEP_S)) + 1
-    # rows: own move, own braking, peers holding their velocity, peers braking
+    zeros, hold = np.zeros((k, 3)), np.full(k, horizon_s)
+    # rows: own move, own braking, then the peers holding their velocity, braking, mirroring us
     tracks = predict_tracks(
-        np.vstack([pos, pos, peers, peers]),
-        np.vstack([vel, vel, peer_vel, peer_vel]),
-        np.vstack([cmd, np.zeros(3), peer_vel, np.zeros_like(peer_vel)]),
-        np.concatenate([[horizon_s, 0.0], np.full(k, horizon_s), np.zeros(k)]),
+        np.vstack([pos, pos, peers, peers, peers]),
+        np.vstack([vel, vel, peer_vel, peer_vel, peer_vel]),
+        np.vstack([cmd, np.zeros(3), peer_vel, zeros, mirror]),
+        np.concatenate([[horizon_s, 0.0], hold, np.zeros(k), hold]),
         cfg,
         n_steps,
     )
     moving, braking = tracks[:, :1], tracks[:, 1:2]
-    bad = np.zeros(k, bool)
-    for theirs in (tracks[:, 2 : 2 + k], tracks[:, 2 + k :]):
-        d_move = np.linalg.norm(moving - theirs, axis=2).min(axis=0)
-        d_brake = np.linalg.norm(braking - theirs, axis=2).min(axis=0)
-        bad |= (d_move < limit_u) & (d_move < d_brake - NOT_CLOSER_TOL_U)
-    return bad
+    holding, stopping, mirroring = tracks[:, 2 : 2 + k], tracks[:, 2 + k : 2 + 2 * k], tracks[:, 2 + 2 * k :]
+
+    def closest(own: np.ndarray, theirs: np.ndarray) -> np.ndarray:
+        return np.linalg.norm(own - theirs, axis=2).min(axis=0)
+
+    d_hold, d_stop, d_mirror = closest(moving, holding), closest(moving, stopping), closest(moving, mirroring)
+    worse = (
+        (d_hold < closest(braking, holding) - NOT_CLOSER_TOL_U)
+        | (d_stop < closest(braking, stopping) - NOT_CLOSER_TOL_U)
+        | (d_mirror < closest(braking, holding) - NOT_CLOSER_TOL_U)  # a mirror of braking holds on
+    )
+    too_close = (np.minimum(d_hold, d_stop) < limit_u) | (
+        d_mirror < np.minimum(limit_u, cfg.close_separation_u)
+    )
+    return too_close & (worse | (closing > NOT_CLOSER_TOL_U))
 
 
 def big_box_partners(me: int, payloads: Mapping[int, Any], peer_ids: np.ndarray) -> np.ndarray:
@@ -168,7 +185,7 @@ def big_box_partners(me: int, payloads: Mapping[int, Any], peer_ids: np.ndarray)
     vehicle holds a big box, the other vehicle holding a big box for the same pad; while it is
     free, the lone holder of the waiting big box (the one it would lift the box with). A pad
     shared by two big boxes makes the partner ambiguous; the nearest holder is not guessed:
-    every candidate is a partner (each still kept ``partner_separation_u`` away).
+    every candidate is a partner (each still kept ``close_separation_u`` away).
     """
     own = payloads.get(me)
     big = {
@@ -262,7 +279,7 @@ def check_move(
         pv = np.zeros_like(peers) if peer_vel is None else np.asarray(peer_vel, np.float64).reshape(-1, 3)
         own = prev_vel if own_vel is None else np.asarray(own_vel, np.float64)
         is_partner = np.zeros(len(peers), bool) if partner is None else np.asarray(partner, bool)
-        limit = np.where(is_partner, cfg.partner_separation_u, cfg.min_separation_u)
+        limit = np.where(is_partner, cfg.close_separation_u, cfg.min_separation_u)
         bad = separation_violations(pos, own, cmd, horizon_s, peers, pv, limit, cfg)
         if np.any(bad):
             hit.append("separation")

@@ -292,8 +292,9 @@ def test_the_reported_deadlock_gets_unstuck() -> None:
 
 
 def test_the_big_box_partner_gets_the_smaller_limit() -> None:
-    """A pair carrying a big box 1 u apart may close to 0.75 u; a stranger at the same distance may not."""
-    args = dict(peers=[(1.0, 0, 4)], own_vel=np.zeros(3))
+    """A pair carrying a big box 1.2 u apart may close to 0.95 u (0.7 u if the partner mirrors
+    us); a stranger at the same distance may not."""
+    args = dict(peers=[(1.2, 0, 4)], own_vel=np.zeros(3))
     assert check((0, 0, 4), (0.5, 0, 0), **args).interventions == ("separation",)
     assert check((0, 0, 4), (0.5, 0, 0), partner=np.array([True]), **args).interventions == ()
     touching = check((0, 0, 4), (1, 0, 0), prev=(1, 0, 0), peers=[(0.7, 0, 4)], partner=np.array([True]))
