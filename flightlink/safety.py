@@ -12,7 +12,8 @@ each named in the returned interventions when it changed the move:
                the stopping point after the move stays in the world box shrunk by a margin
                (a vehicle outside it is pulled back in within one period);
 ``keepout``    a move whose stopping point lies inside a building of the known map grown by a
-               margin, deeper than the vehicle already is, becomes hover;
+               margin, deeper than the vehicle already is, becomes hover; if the stopping
+               point only clips the margin, the move is first shifted sideways out of it;
 ``separation`` the move against braking now, for every fresh peer (the peer holding its
                velocity until its next decision, braking, or mirroring our move): a move
                whose track comes closer to a peer than the limit, and heads towards it or
@@ -40,6 +41,8 @@ from uavlds.layout import CARGO_BIG, CARGO_NONE
 
 TRACK_STEP_S = 0.05
 """Time step of the predicted tracks (0.05 u of travel at 1 u/s)."""
+KEEPOUT_CLEAR_U = 0.02
+"""A move sideways out of a building's margin aims this far beyond it."""
 NOT_CLOSER_TOL_U = 1e-6
 """A move is "closer than braking" only beyond this (float noise of equal tracks)."""
 
@@ -82,18 +85,21 @@ def stop_point(pos: np.ndarray, cmd: np.ndarray, horizon_s: float, brake_accel: 
     return pos + cmd * horizon_s + cmd * np.abs(cmd) / (2.0 * brake_accel)
 
 
+def speed_to_stop_within(room: np.ndarray, horizon_s: float, brake_accel: float) -> np.ndarray:
+    """The largest speed ``v`` (>= 0) whose :func:`stop_point` lies within ``room`` (>= 0): ``v T + v^2 / 2a = room``."""
+    return brake_accel * (np.sqrt(horizon_s**2 + 2.0 * np.maximum(room, 0.0) / brake_accel) - horizon_s)
+
+
 def fence_speed_limits(
     pos: np.ndarray, fence: Fence, horizon_s: float, brake_accel: float
 ) -> tuple[np.ndarray, np.ndarray]:
     """Per-axis (lo, hi) command velocity, u/s, that keeps :func:`stop_point` inside ``fence``.
 
-    Towards a wall with room ``d`` the largest speed ``v`` solves ``v T + v^2 / 2a = d``;
-    outside the fence (``d < 0``) the command must bring the vehicle back within ``T``.
+    Outside the fence (negative room) the command must bring the vehicle back within ``T``.
     """
 
     def towards(room: np.ndarray) -> np.ndarray:
-        inside = brake_accel * (np.sqrt(horizon_s**2 + 2.0 * np.maximum(room, 0.0) / brake_accel) - horizon_s)
-        return np.where(room >= 0.0, inside, room / horizon_s)
+        return np.where(room >= 0.0, speed_to_stop_within(room, horizon_s, brake_accel), room / horizon_s)
 
     return -towards(pos - fence.lo), towards(fence.hi - pos)
 
@@ -204,6 +210,31 @@ def big_box_partners(me: int, payloads: Mapping[int, Any], peer_ids: np.ndarray)
     return np.array([int(v) in mine for v in peer_ids], bool)
 
 
+def _entered(
+    pos: np.ndarray, cmd: np.ndarray, grown: np.ndarray, horizon_s: float, cfg: SafetyConfig
+) -> np.ndarray:
+    """Which grown buildings (M,) the move's stopping point lies in deeper than the vehicle is now."""
+    stop = stop_point(pos, cmd, horizon_s, cfg.brake_accel_u_per_s2)
+    return penetration(stop, grown) > np.maximum(penetration(pos, grown), 0.0)
+
+
+def _out_of_margin(pos: np.ndarray, cmd: np.ndarray, box: np.ndarray, horizon_s: float, cfg: SafetyConfig):
+    """``cmd`` with one horizontal axis changed so the stopping point leaves ``box`` (6,) by its
+    nearest side face, or None if that face is farther than the keep-out margin (the stopping
+    point is over the building itself, not in the margin around it)."""
+    stop = stop_point(pos, cmd, horizon_s, cfg.brake_accel_u_per_s2)
+    depths = np.array([stop[0] - box[0], box[3] - stop[0], stop[1] - box[1], box[4] - stop[1]])
+    face = int(np.argmin(depths))
+    if depths[face] > cfg.keepout_margin_u:
+        return None
+    axis, sign = face // 2, (-1.0, 1.0)[face % 2]
+    target = (box[axis] - KEEPOUT_CLEAR_U) if sign < 0 else (box[axis + 3] + KEEPOUT_CLEAR_U)
+    room = target - pos[axis]
+    out = cmd.copy()
+    out[axis] = np.sign(room) * speed_to_stop_within(abs(room), horizon_s, cfg.brake_accel_u_per_s2)
+    return out
+
+
 def _limit_to_fence_and_buildings(
     pos: np.ndarray,
     cmd: np.ndarray,
@@ -213,17 +244,26 @@ def _limit_to_fence_and_buildings(
     cfg: SafetyConfig,
     hit: list[str],
 ) -> np.ndarray:
-    """The geofence and keep-out rules on ``cmd`` (3,): the command they leave, naming them in ``hit``."""
+    """The geofence and keep-out rules on ``cmd`` (3,): the command they leave, naming them in ``hit``.
+
+    A move refused by keep-out whose stopping point only clips a building's margin is first
+    moved sideways out of it (the vehicle descends beside the building instead of hovering
+    for good); if that still enters a building, or the stopping point is over the building
+    itself, it becomes hover.
+    """
     lo, hi = fence_speed_limits(pos, fence, horizon_s, cfg.brake_accel_u_per_s2)
     limited = np.clip(cmd, lo, hi)
     if np.any(limited != cmd):
         hit.append("geofence")
         cmd = limited
     if len(grown):
-        stop = stop_point(pos, cmd, horizon_s, cfg.brake_accel_u_per_s2)
-        if np.any(penetration(stop, grown) > np.maximum(penetration(pos, grown), 0.0)):
+        entered = _entered(pos, cmd, grown, horizon_s, cfg)
+        if np.any(entered):
             hit.append("keepout")
-            cmd = np.zeros(3)
+            out = _out_of_margin(pos, cmd, grown[np.argmax(entered)], horizon_s, cfg)
+            if out is not None:
+                out = np.clip(out, lo, hi)
+            cmd = np.zeros(3) if out is None or np.any(_entered(pos, out, grown, horizon_s, cfg)) else out
     return cmd
 
 

@@ -199,12 +199,12 @@ def test_moves_go_the_right_way_and_safety_rules_fire(tmp_path: Path, steer2: Pa
         steer(0)
         obs.pump(0.3)
         x, y, z = enu(obs.ned)
-        world.buildings = ((x + 0.9, y - 0.5, 0.0, x + 1.9, y + 0.5, 9.9),)  # 0.4 u ahead after the margin
+        world.buildings = ((x + 0.9, y - 0.5, 0.0, x + 1.9, y + 0.5, 9.9),)  # 0.65 u ahead after the margin
         seq = last_seq(f)
-        steer(1)  # forward into the building
+        steer(1)  # forward into the building: slowed to stop at the margin, then held there
         wait_decisions(f, 4, seq, lambda d: "keepout" in d["overrides"])
         obs.pump(0.3)
-        assert enu(obs.ned)[0] < x + 0.4 + 0.15
+        assert enu(obs.ned)[0] < x + 0.9 - 0.2  # the UAV (radius 0.2 u) does not touch the wall
 
         world.buildings = ()
         steer(4)  # right (-y), then kill flightlink mid-move

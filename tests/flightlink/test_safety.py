@@ -14,7 +14,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from flightlink.config import SafetyConfig
+from flightlink.config import SafetyConfig, config_from_dict
+from flightlink.errors import FlightlinkConfigError
 from flightlink.safety import (
     Fence,
     big_box_partners,
@@ -164,9 +165,12 @@ def test_a_vehicle_flown_at_the_wall_stops_inside_the_fence() -> None:
 
 def test_keepout_turns_a_move_into_a_building_into_hover() -> None:
     building = (2, -0.5, 0, 3, 0.5, 2)  # grown by 0.5: x from 1.5
-    out = check((0.8, 0, 1), (1.0, 0, 0), prev=(1.0, 0, 0), buildings=building)  # stops at 1.55
+    out = check((1.2, 0, 1), (1.5, 0, 0), prev=(1.5, 0, 0), buildings=building)  # would stop at 2.5
     assert "keepout" in out.interventions
     np.testing.assert_allclose(out.vel, 0, atol=1e-6)
+    near = check((0.8, 0, 1), (1.0, 0, 0), prev=(1.0, 0, 0), buildings=building)  # would stop at 1.55
+    assert "keepout" in near.interventions and 0.5 < near.vel[0] < 1.0  # slowed to stop at the margin
+    assert stop_point(np.array([0.8, 0, 1]), near.vel.astype(float), 0.5, CFG.brake_accel_u_per_s2)[0] < 1.5
     away = check((1.7, 0, 1), (-1, 0, 0), prev=(-1, 0, 0), buildings=building)  # inside, leaving
     assert away.interventions == ()
     over = check((2.5, 0, 3.0), (1, 0, 0), prev=(1, 0, 0), buildings=building)  # above the top + margin
@@ -188,6 +192,37 @@ def test_a_pad_next_to_a_building_can_be_reached_with_the_default_margin() -> No
     )
     assert "keepout" in old.interventions
     assert 0.5 - 0.15 - 0.2 > 0  # and the UAV itself clears the wall
+
+
+def test_a_descent_that_clips_a_buildings_margin_is_moved_sideways_out_of_it() -> None:
+    """reports/fidelity, ferry5 episode 1 (the first run with the stopping-point keep-out): the
+    ferry began its descent onto the pad at (-1, 6) 0.3 u short of the pad's centre, 0.05 u
+    inside the margin of the building on the next cell (y up to 5.5, roof 1.23 u), and hovered
+    there for the rest of the episode. Now the descent is shifted sideways out of the margin."""
+    building = (-1.5, 4.5, 0.0, -0.5, 5.5, 1.23)
+    here = np.array([-0.96, 5.70, 1.83])
+    out = check(here, (0, 0, -1), buildings=building, cfg=DEFAULTS, own_vel=np.zeros(3))
+    assert out.interventions == ("keepout",)
+    assert out.vel[2] == pytest.approx(-1.0) and 0 < out.vel[1] < 0.3  # still descending, and away
+    stop = stop_point(here, out.vel.astype(float), 0.5, DEFAULTS.brake_accel_u_per_s2)
+    assert stop[1] >= 5.5 + DEFAULTS.keepout_margin_u  # out of the margin
+
+    def descend(p):
+        return (0.0, 0.0, -1.0) if p[2] > 1.0 else (0.0, 0.0, 0.0)
+
+    pos = here.copy()
+    for _ in range(8):  # fly it down (no lag: the command is the velocity for each period)
+        cmd = check(pos, descend(pos), buildings=building, cfg=DEFAULTS, own_vel=np.zeros(3)).vel
+        pos = pos + cmd * 0.5
+        assert pos[1] - 5.5 > 0.2 or pos[2] > 1.23 + 0.2  # the UAV (radius 0.2 u) never touches it
+    assert pos[2] <= 1.05  # down at the pad
+
+
+def test_a_descent_onto_a_roof_still_becomes_hover() -> None:
+    building = (-1.5, 4.5, 0.0, -0.5, 5.5, 1.23)
+    out = check((-1.0, 5.0, 2.0), (0, 0, -1), buildings=building, cfg=DEFAULTS)
+    assert out.interventions == ("keepout",)
+    np.testing.assert_allclose(out.vel, 0)
 
 
 # -- separation ---------------------------------------------------------------------------------------
@@ -336,3 +371,12 @@ def test_penetration_sign() -> None:
 def test_fence_that_leaves_no_room_is_refused() -> None:
     with pytest.raises(ValueError, match="no room"):
         Fence.from_world(1.0, 10.0, 1.0)
+
+
+def test_braking_model_settings_are_checked() -> None:
+    with pytest.raises(FlightlinkConfigError, match="safety.brake_accel_u_per_s2: must be positive"):
+        config_from_dict({"safety": {"brake_accel_u_per_s2": 0}})
+    with pytest.raises(FlightlinkConfigError, match="safety.reaction_s: must be >= 0"):
+        config_from_dict({"safety": {"reaction_s": -0.1}})
+    with pytest.raises(FlightlinkConfigError, match="separation_lookahead_s: unknown field"):
+        config_from_dict({"safety": {"separation_lookahead_s": 0.5}})  # the old rule's setting is gone
