@@ -2,7 +2,7 @@
 # Use with --algo imahac or --algo maac: the algorithm's switches come from --algo.
 train:
   total_steps: 20000000        # 20,000 episodes of 1000 steps (paper Fig. 5/6)
-  n_envs: 1
+  n_envs: 4                    # parallel worlds; steps count over all of them, like the reference's 12 rollout threads
   steps_per_update: 250        # Table 2: steps per update
   buffer_size: 1000000         # Table 2: buffer length
   eval_every: 50000
