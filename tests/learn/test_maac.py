@@ -133,3 +133,91 @@ def test_update_waits_for_a_full_batch():
         np.zeros(10, bool),
     )
     assert algo.update(buf) == {}
+
+
+# The parameter and buffer layout of the paper config (5 UAVs, obs 84, hidden 128): what the
+# checkpoints of running trainings hold. Speed work fuses at compute time and keeps this.
+_CRITIC = {
+    "sa_norm.running_mean": (5, 1, 91),
+    "sa_norm.running_var": (5, 1, 91),
+    "sa_enc.weight": (5, 91, 128),
+    "sa_enc.bias": (5, 1, 128),
+    "s_norm.running_mean": (5, 1, 84),
+    "s_norm.running_var": (5, 1, 84),
+    "s_enc.weight": (5, 84, 128),
+    "s_enc.bias": (5, 1, 128),
+    "key.weight": (128, 128),
+    "query.weight": (128, 128),
+    "value.weight": (128, 128),
+    "value.bias": (128,),
+}
+_LAYOUT = {
+    "maac": (
+        {
+            "norm.running_mean": (5, 1, 84),
+            "norm.running_var": (5, 1, 84),
+            "fc1.weight": (5, 84, 128),
+            "fc1.bias": (5, 1, 128),
+            "fc2.weight": (5, 128, 128),
+            "fc2.bias": (5, 1, 128),
+            "fc3.weight": (5, 128, 7),
+            "fc3.bias": (5, 1, 7),
+        },
+        {
+            **_CRITIC,
+            "fc1.weight": (5, 256, 128),
+            "fc1.bias": (5, 1, 128),
+            "fc2.weight": (5, 128, 7),
+            "fc2.bias": (5, 1, 7),
+        },
+    ),
+    "imahac": (
+        {
+            "norm.running_mean": (5, 1, 84),
+            "norm.running_var": (5, 1, 84),
+            "encoders.0.weight": (5, 27, 64),
+            "encoders.0.bias": (5, 1, 64),
+            "encoders.1.weight": (5, 9, 64),
+            "encoders.1.bias": (5, 1, 64),
+            "encoders.2.weight": (5, 48, 64),
+            "encoders.2.bias": (5, 1, 64),
+            "fc1.weight": (5, 192, 128),
+            "fc1.bias": (5, 1, 128),
+            "fc2.weight": (5, 128, 7),
+            "fc2.bias": (5, 1, 7),
+        },
+        {
+            **_CRITIC,
+            "dissim.fc.weight": (5, 512, 32),
+            "dissim.fc.bias": (5, 1, 32),
+            "fc1.weight": (5, 288, 128),
+            "fc1.bias": (5, 1, 128),
+            "ln.weight": (5, 1, 128),
+            "ln.bias": (5, 1, 128),
+            "fc2.weight": (5, 128, 7),
+            "fc2.bias": (5, 1, 7),
+        },
+    ),
+}
+
+
+@pytest.mark.parametrize("algo", ["maac", "imahac"])
+def test_state_dict_layout_stays_what_existing_checkpoints_hold(algo):
+    switches = IMAHAC_SWITCHES if algo == "imahac" else {}
+    a = MAAC(MAACConfig(**switches), 5, 84, 7, seed=0)
+    actor, critic = _LAYOUT[algo]
+    state = a.state_dict()
+    for name, layout in (
+        ("actor", actor),
+        ("target_actor", actor),
+        ("critic", critic),
+        ("target_critic", critic),
+    ):
+        assert {k: tuple(v.shape) for k, v in state[name].items()} == layout, name
+    for opt, net in (("actor_opt", "actor"), ("critic_opt", "critic")):
+        n_params = sum("running" not in k for k in state[net])  # buffers are not optimised
+        assert [len(g["params"]) for g in state[opt]["param_groups"]] == [n_params]
+    b = MAAC(MAACConfig(**switches), 5, 84, 7, seed=1)
+    b.load_state_dict(state)
+    for k, v in b.critic.state_dict().items():
+        torch.testing.assert_close(v, state["critic"][k])

@@ -1,9 +1,15 @@
 """Stacked per-agent layers against torch's own per-agent modules."""
 
+import pytest
 import torch
 from torch import nn
 
-from uavlds.learn.common.nets import StackedBatchNorm, StackedLinear, per_agent_clip_grad_norm_
+from uavlds.learn.common.nets import (
+    StackedBatchNorm,
+    StackedLinear,
+    fast_kernels_,
+    per_agent_clip_grad_norm_,
+)
 
 
 def test_stacked_linear_equals_one_linear_per_agent():
@@ -56,3 +62,40 @@ def test_per_agent_clip_equals_clip_grad_norm_per_agent():
         got = [a.weight.grad[i], a.bias.grad[i], b.weight.grad[i], b.bias.grad[i]]
         for g, e in zip(got, expected[i]):
             torch.testing.assert_close(g, e)
+
+
+def test_padded_narrow_layer_equals_the_plain_one_forward_and_backward():
+    torch.manual_seed(0)
+    plain = StackedLinear(3, 16, 7)
+    padded = StackedLinear(3, 16, 7)
+    padded.load_state_dict(plain.state_dict())
+    fast_kernels_(padded)
+    assert padded.pad_to == 16 and padded.weight.shape == (3, 16, 7)  # shapes as stored
+    x = torch.randn(3, 32, 16)
+    g = torch.randn(3, 32, 7)
+    for layer in (plain, padded):
+        layer(x).backward(g)
+    torch.testing.assert_close(padded(x), plain(x))
+    torch.testing.assert_close(padded.weight.grad, plain.weight.grad)
+    torch.testing.assert_close(padded.bias.grad, plain.bias.grad)
+
+
+@pytest.mark.parametrize("batch_major", [True, False])
+def test_fused_batchnorm_equals_the_plain_one(batch_major):
+    plain, fused = StackedBatchNorm(3, 6), StackedBatchNorm(3, 6)
+    fast_kernels_(fused)
+    torch.manual_seed(0)
+    for _ in range(3):
+        # the replay's layout (an agent-major view of batch-major storage) or a contiguous one
+        x = (torch.randn(16, 3, 6) * 3 + 1).transpose(0, 1) if batch_major else torch.randn(3, 16, 6) * 3 + 1
+        x.requires_grad_()
+        y_plain, y_fused = plain(x), fused(x)
+        torch.testing.assert_close(y_fused, y_plain)
+        assert y_fused.is_contiguous()
+        (g_plain,) = torch.autograd.grad(y_plain.square().sum(), x)
+        (g_fused,) = torch.autograd.grad(y_fused.square().sum(), x)
+        torch.testing.assert_close(g_fused, g_plain, rtol=1e-4, atol=1e-4)
+    torch.testing.assert_close(fused.running_mean, plain.running_mean)
+    torch.testing.assert_close(fused.running_var, plain.running_var)
+    with torch.autocast("cpu", dtype=torch.bfloat16):  # hands the next layer its dtype
+        assert fused(x).dtype == torch.bfloat16

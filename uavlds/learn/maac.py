@@ -25,6 +25,7 @@ from uavlds.learn.common.nets import (
     StackedBatchNorm,
     StackedLayerNorm,
     StackedLinear,
+    fast_kernels_,
     fp32_linear,
     leaky_relu,
     one_thread,
@@ -155,7 +156,10 @@ class AttentionCritic(nn.Module):
         """obs (N, B, D), act_onehot (N, B, A) -> (Q for every action (N, B, A) fp32,
         attention logits (N_i, N_j, B, heads), unscaled, self entries meaningless)."""
         n, b, _ = obs.shape
-        sa = leaky_relu(self.sa_enc(self.sa_norm(torch.cat([obs, act_onehot], dim=-1))))
+        # [o_i, a_i] built batch-major, the layout of the replay batch the inputs are views of
+        # (the batch norm then reads it in place).
+        sa_in = torch.cat([obs.transpose(0, 1), act_onehot.transpose(0, 1)], dim=-1).transpose(0, 1)
+        sa = leaky_relu(self.sa_enc(self.sa_norm(sa_in)))
         s = leaky_relu(self.s_enc(self.s_norm(obs)))
         keys = self.key(sa).view(n, b, self.heads, self.d_k)
         values = leaky_relu(self.value(sa)).view(n, b, self.heads, self.d_k)
@@ -259,6 +263,7 @@ class MAAC:
         self.target_critic.load_state_dict(self.critic.state_dict())
         for net in (self.actor, self.target_actor, self.critic, self.target_critic):
             net.train()  # BatchNorm uses batch statistics in updates, as the reference
+            fast_kernels_(net)
         self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.pi_lr)
         self.critic_opt = torch.optim.Adam(
             self.critic.parameters(), lr=cfg.q_lr, weight_decay=cfg.critic_weight_decay
@@ -326,7 +331,8 @@ class MAAC:
         return torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.cfg.precision == "bf16")
 
     def _onehot(self, a: torch.Tensor) -> torch.Tensor:
-        return F.one_hot(a, self.n_actions).float()
+        """(N, B) -> (N, B, A) float, an agent-major view of batch-major storage."""
+        return F.one_hot(a.transpose(0, 1), self.n_actions).float().transpose(0, 1)
 
     def update_step(self, batch: Batch) -> tuple[dict[str, float], np.ndarray]:
         """Critic step, policy step, soft target update on one batch.
@@ -335,8 +341,9 @@ class MAAC:
         which TT-PER turns into priorities.
         """
         c = self.cfg
-        obs = torch.from_numpy(batch.obs).transpose(0, 1).contiguous()  # (N, B, D)
-        next_obs = torch.from_numpy(batch.next_obs).transpose(0, 1).contiguous()
+        # Agent-major views (N, B, D) of the batch-major arrays: the batch norms read those.
+        obs = torch.from_numpy(batch.obs).transpose(0, 1)
+        next_obs = torch.from_numpy(batch.next_obs).transpose(0, 1)
         act = torch.from_numpy(batch.act).T  # (N, B)
         rew = torch.from_numpy(batch.rew).T
         done = torch.from_numpy(batch.done)
