@@ -80,9 +80,13 @@ def penetration(p: np.ndarray, boxes: np.ndarray) -> np.ndarray:
     return np.minimum(p - boxes[:, :3], boxes[:, 3:] - p).min(axis=1)
 
 
-def stop_point(pos: np.ndarray, cmd: np.ndarray, horizon_s: float, brake_accel: float) -> np.ndarray:
-    """Where a vehicle holding ``cmd`` (3,) for ``horizon_s`` and braking per axis then comes to rest, (3,) u."""
-    return pos + cmd * horizon_s + cmd * np.abs(cmd) / (2.0 * brake_accel)
+def stop_point(
+    pos: np.ndarray, vel: np.ndarray, cmd: np.ndarray, horizon_s: float, cfg: SafetyConfig
+) -> np.ndarray:
+    """Where a vehicle at ``pos`` moving at ``vel`` comes to rest, per axis, (3,) u, if it keeps
+    ``vel`` for the reaction time, flies ``cmd`` (3,) for ``horizon_s`` and then brakes."""
+    a = cfg.brake_accel_u_per_s2
+    return pos + vel * cfg.reaction_s + cmd * horizon_s + cmd * np.abs(cmd) / (2.0 * a)
 
 
 def speed_to_stop_within(room: np.ndarray, horizon_s: float, brake_accel: float) -> np.ndarray:
@@ -91,17 +95,20 @@ def speed_to_stop_within(room: np.ndarray, horizon_s: float, brake_accel: float)
 
 
 def fence_speed_limits(
-    pos: np.ndarray, fence: Fence, horizon_s: float, brake_accel: float
+    pos: np.ndarray, vel: np.ndarray, fence: Fence, horizon_s: float, cfg: SafetyConfig
 ) -> tuple[np.ndarray, np.ndarray]:
     """Per-axis (lo, hi) command velocity, u/s, that keeps :func:`stop_point` inside ``fence``.
 
-    Outside the fence (negative room) the command must bring the vehicle back within ``T``.
+    The room left after the reaction time at ``vel``; with none left (or outside the fence)
+    the command must bring the vehicle back within ``T``.
     """
+    drift = vel * cfg.reaction_s
 
     def towards(room: np.ndarray) -> np.ndarray:
-        return np.where(room >= 0.0, speed_to_stop_within(room, horizon_s, brake_accel), room / horizon_s)
+        inside = speed_to_stop_within(room, horizon_s, cfg.brake_accel_u_per_s2)
+        return np.where(room >= 0.0, inside, room / horizon_s)
 
-    return -towards(pos - fence.lo), towards(fence.hi - pos)
+    return -towards(pos + drift - fence.lo), towards(fence.hi - pos - drift)
 
 
 def predict_tracks(
@@ -211,25 +218,27 @@ def big_box_partners(me: int, payloads: Mapping[int, Any], peer_ids: np.ndarray)
 
 
 def _entered(
-    pos: np.ndarray, cmd: np.ndarray, grown: np.ndarray, horizon_s: float, cfg: SafetyConfig
+    pos: np.ndarray, vel: np.ndarray, cmd: np.ndarray, grown: np.ndarray, horizon_s: float, cfg: SafetyConfig
 ) -> np.ndarray:
     """Which grown buildings (M,) the move's stopping point lies in deeper than the vehicle is now."""
-    stop = stop_point(pos, cmd, horizon_s, cfg.brake_accel_u_per_s2)
+    stop = stop_point(pos, vel, cmd, horizon_s, cfg)
     return penetration(stop, grown) > np.maximum(penetration(pos, grown), 0.0)
 
 
-def _out_of_margin(pos: np.ndarray, cmd: np.ndarray, box: np.ndarray, horizon_s: float, cfg: SafetyConfig):
+def _out_of_margin(
+    pos: np.ndarray, vel: np.ndarray, cmd: np.ndarray, box: np.ndarray, horizon_s: float, cfg: SafetyConfig
+) -> np.ndarray | None:
     """``cmd`` with one horizontal axis changed so the stopping point leaves ``box`` (6,) by its
     nearest side face, or None if that face is farther than the keep-out margin (the stopping
     point is over the building itself, not in the margin around it)."""
-    stop = stop_point(pos, cmd, horizon_s, cfg.brake_accel_u_per_s2)
+    stop = stop_point(pos, vel, cmd, horizon_s, cfg)
     depths = np.array([stop[0] - box[0], box[3] - stop[0], stop[1] - box[1], box[4] - stop[1]])
     face = int(np.argmin(depths))
     if depths[face] > cfg.keepout_margin_u:
         return None
     axis, sign = face // 2, (-1.0, 1.0)[face % 2]
     target = (box[axis] - KEEPOUT_CLEAR_U) if sign < 0 else (box[axis + 3] + KEEPOUT_CLEAR_U)
-    room = target - pos[axis]
+    room = target - pos[axis] - vel[axis] * cfg.reaction_s
     out = cmd.copy()
     out[axis] = np.sign(room) * speed_to_stop_within(abs(room), horizon_s, cfg.brake_accel_u_per_s2)
     return out
@@ -237,6 +246,7 @@ def _out_of_margin(pos: np.ndarray, cmd: np.ndarray, box: np.ndarray, horizon_s:
 
 def _limit_to_fence_and_buildings(
     pos: np.ndarray,
+    vel: np.ndarray,
     cmd: np.ndarray,
     horizon_s: float,
     fence: Fence,
@@ -251,19 +261,21 @@ def _limit_to_fence_and_buildings(
     for good); if that still enters a building, or the stopping point is over the building
     itself, it becomes hover.
     """
-    lo, hi = fence_speed_limits(pos, fence, horizon_s, cfg.brake_accel_u_per_s2)
+    lo, hi = fence_speed_limits(pos, vel, fence, horizon_s, cfg)
     limited = np.clip(cmd, lo, hi)
     if np.any(limited != cmd):
         hit.append("geofence")
         cmd = limited
     if len(grown):
-        entered = _entered(pos, cmd, grown, horizon_s, cfg)
+        entered = _entered(pos, vel, cmd, grown, horizon_s, cfg)
         if np.any(entered):
             hit.append("keepout")
-            out = _out_of_margin(pos, cmd, grown[np.argmax(entered)], horizon_s, cfg)
+            out = _out_of_margin(pos, vel, cmd, grown[np.argmax(entered)], horizon_s, cfg)
             if out is not None:
                 out = np.clip(out, lo, hi)
-            cmd = np.zeros(3) if out is None or np.any(_entered(pos, out, grown, horizon_s, cfg)) else out
+            cmd = (
+                np.zeros(3) if out is None or np.any(_entered(pos, vel, out, grown, horizon_s, cfg)) else out
+            )
     return cmd
 
 
@@ -310,14 +322,14 @@ def check_move(
         hit.append("speed")
         cmd *= cfg.max_speed_u_per_s / speed
 
+    own = prev_vel if own_vel is None else np.asarray(own_vel, np.float64)
     buildings = np.asarray(buildings, dtype=np.float64).reshape(-1, 6)
     grown = buildings + np.array([-1, -1, -1, 1, 1, 1]) * cfg.keepout_margin_u
-    cmd = _limit_to_fence_and_buildings(pos, cmd, horizon_s, fence, grown, cfg, hit)
+    cmd = _limit_to_fence_and_buildings(pos, own, cmd, horizon_s, fence, grown, cfg, hit)
 
     peers = np.asarray(peers, dtype=np.float64).reshape(-1, 3)
     if len(peers) and np.any(cmd != 0.0):
         pv = np.zeros_like(peers) if peer_vel is None else np.asarray(peer_vel, np.float64).reshape(-1, 3)
-        own = prev_vel if own_vel is None else np.asarray(own_vel, np.float64)
         is_partner = np.zeros(len(peers), bool) if partner is None else np.asarray(partner, bool)
         limit = np.where(is_partner, cfg.close_separation_u, cfg.min_separation_u)
         bad = separation_violations(pos, own, cmd, horizon_s, peers, pv, limit, cfg)
@@ -327,7 +339,7 @@ def check_move(
                 n = (q - pos) / max(float(np.linalg.norm(q - pos)), 1e-9)
                 cmd = cmd - max(float(cmd @ n), 0.0) * n
             slid: list[str] = []
-            cmd = _limit_to_fence_and_buildings(pos, cmd, horizon_s, fence, grown, cfg, slid)
+            cmd = _limit_to_fence_and_buildings(pos, own, cmd, horizon_s, fence, grown, cfg, slid)
             if "keepout" in slid or np.any(
                 separation_violations(pos, own, cmd, horizon_s, peers, pv, limit, cfg)
             ):

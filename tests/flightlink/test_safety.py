@@ -123,7 +123,9 @@ def test_a_braking_track_stops_after_the_reaction_time_and_the_braking_distance(
     assert move[-1, 0, 0] == pytest.approx(
         0.25 + 0.25, abs=0.03
     )  # from rest: 0.25 s still, 0.5 s ramp, brake
-    np.testing.assert_allclose(stop_point(np.zeros(3), np.array([1.0, 0, -2]), 0.5, 2.0), (0.75, 0, -2.0))
+    cfg2 = SafetyConfig(reaction_s=0.25, brake_accel_u_per_s2=2.0)
+    stop = stop_point(np.zeros(3), np.array([2.0, 0, 0]), np.array([1.0, 0, -2]), 0.5, cfg2)
+    np.testing.assert_allclose(stop, (0.5 + 0.75, 0, -2.0))  # 0.25 s at 2 u/s, then the move and braking
 
 
 # -- geofence ----------------------------------------------------------------------------------------
@@ -133,17 +135,16 @@ def test_geofence_slows_down_so_the_stopping_point_stays_inside() -> None:
     out = check((5.5, 0, 4), (1, 0, 0))  # 0.5 u of room: 1 u/s would stop at 5.5 + 0.5 + 0.25
     assert out.interventions == ("geofence",)
     assert 0 < out.vel[0] < 1
-    assert (
-        stop_point(np.array([5.5, 0, 4]), out.vel.astype(float), 0.5, CFG.brake_accel_u_per_s2)[0]
-        <= 6.0 + 1e-6
-    )
+    assert stop_point(np.array([5.5, 0, 4]), np.zeros(3), out.vel.astype(float), 0.5, CFG)[0] <= 6.0 + 1e-6
     assert check((4.5, 0, 4), (1, 0, 0)).interventions == ()  # far enough: full speed
     low = check((0, 0, 0.6), (0, 0, -1))  # ground margin 0.5
     assert "geofence" in low.interventions and -1 < low.vel[2] < 0
 
 
 def test_geofence_speed_limits_solve_for_the_room_left() -> None:
-    lo, hi = fence_speed_limits(np.array([5.0, 0.0, 5.0]), FENCE, 0.5, 2.0)
+    lo, hi = fence_speed_limits(
+        np.array([5.0, 0.0, 5.0]), np.zeros(3), FENCE, 0.5, SafetyConfig(brake_accel_u_per_s2=2.0)
+    )
     v = hi[0]  # 1 u of room: v T + v^2 / 2a = 1
     assert v * 0.5 + v * v / 4.0 == pytest.approx(1.0)
     assert lo[0] < -v and hi[2] == pytest.approx(-lo[2])  # z: centred between ground and ceiling margins
@@ -170,7 +171,7 @@ def test_keepout_turns_a_move_into_a_building_into_hover() -> None:
     np.testing.assert_allclose(out.vel, 0, atol=1e-6)
     near = check((0.8, 0, 1), (1.0, 0, 0), prev=(1.0, 0, 0), buildings=building)  # would stop at 1.55
     assert "keepout" in near.interventions and 0.5 < near.vel[0] < 1.0  # slowed to stop at the margin
-    assert stop_point(np.array([0.8, 0, 1]), near.vel.astype(float), 0.5, CFG.brake_accel_u_per_s2)[0] < 1.5
+    assert stop_point(np.array([0.8, 0, 1]), np.array([1.0, 0, 0]), near.vel.astype(float), 0.5, CFG)[0] < 1.5
     away = check((1.7, 0, 1), (-1, 0, 0), prev=(-1, 0, 0), buildings=building)  # inside, leaving
     assert away.interventions == ()
     over = check((2.5, 0, 3.0), (1, 0, 0), prev=(1, 0, 0), buildings=building)  # above the top + margin
@@ -204,7 +205,7 @@ def test_a_descent_that_clips_a_buildings_margin_is_moved_sideways_out_of_it() -
     out = check(here, (0, 0, -1), buildings=building, cfg=DEFAULTS, own_vel=np.zeros(3))
     assert out.interventions == ("keepout",)
     assert out.vel[2] == pytest.approx(-1.0) and 0 < out.vel[1] < 0.3  # still descending, and away
-    stop = stop_point(here, out.vel.astype(float), 0.5, DEFAULTS.brake_accel_u_per_s2)
+    stop = stop_point(here, np.zeros(3), out.vel.astype(float), 0.5, DEFAULTS)
     assert stop[1] >= 5.5 + DEFAULTS.keepout_margin_u  # out of the margin
 
     def descend(p):
