@@ -99,3 +99,10 @@ def test_fused_batchnorm_equals_the_plain_one(batch_major):
     torch.testing.assert_close(fused.running_var, plain.running_var)
     with torch.autocast("cpu", dtype=torch.bfloat16):  # hands the next layer its dtype
         assert fused(x).dtype == torch.bfloat16
+
+
+def test_keep_freed_memory_reaches_glibc():
+    # This machine runs glibc: both mallopt calls must be accepted (mallopt returns 1).
+    from uavlds.learn.common.nets import keep_freed_memory
+
+    assert keep_freed_memory() is True

@@ -27,6 +27,7 @@ import numpy as np
 import torch
 
 from uavlds.learn.common.config import load_run_config
+from uavlds.learn.common.nets import keep_freed_memory
 
 DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "configs" / "paper.yaml"
 
@@ -109,6 +110,7 @@ def run_bench(args: argparse.Namespace) -> int:
     from uavlds.learn.registry import build
 
     torch.set_num_threads(args.threads)
+    keep_freed_memory()
     run = load_run_config(args.config or DEFAULT_CONFIG, args.algo)
     world = run.world
     d = ObservationLayout(world.n_uavs).size

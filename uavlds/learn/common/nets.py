@@ -212,3 +212,26 @@ def one_thread() -> Iterator[None]:
         yield
     finally:
         torch.set_num_threads(prev)
+
+
+def keep_freed_memory() -> bool:
+    """Ask glibc to keep freed blocks instead of returning them to the kernel.
+
+    An update round allocates and frees the same multi-MB activation buffers every time;
+    glibc's defaults unmap them and the next round page-faults them back in (3-10 ms of
+    system time per MAAC round measured here). This is ``MALLOC_MMAP_THRESHOLD_`` and
+    ``MALLOC_TRIM_THRESHOLD_`` set from inside the process. Returns False where there is no
+    glibc (the call is then a no-op).
+    """
+    import ctypes
+    import ctypes.util
+
+    name = ctypes.util.find_library("c")
+    if not name:
+        return False
+    try:
+        libc = ctypes.CDLL(name)
+        m_trim_threshold, m_mmap_threshold = -1, -3  # glibc's malloc.h
+        return bool(libc.mallopt(m_mmap_threshold, 1 << 30) and libc.mallopt(m_trim_threshold, 1 << 30))
+    except (OSError, AttributeError):
+        return False
