@@ -15,9 +15,12 @@ setpoints:
 safety:
   fence_margin_u: 0.5
   min_separation_u: 1.0
+  close_separation_u: 0.6       # big-box partner, or a peer mirroring our move
+  reaction_s: 0.25              # stopping points: velocity kept this long, then braking at
+  brake_accel_u_per_s2: 2.0     # this rate (the JSBSim vehicles ramp at 2.5 u/s²)
   max_speed_u_per_s: 1.5
   max_accel_u_per_s2: 4.0
-  keepout_margin_u: 0.5
+  keepout_margin_u: 0.25
   peer_timeout_s: 1.5
   on_exit: hold
 zenoh:
