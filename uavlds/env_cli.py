@@ -19,6 +19,12 @@ def register(commands: Commands) -> None:
     p.add_argument("--episodes", type=int, default=10, help="episodes per policy (default 10)")
     p.add_argument("--seed", type=int, default=0, help="seed of the episodes (default 0)")
     p.add_argument("--n-envs", type=int, default=16, help="worlds run in parallel (default 16)")
+    p.add_argument(
+        "--sample",
+        action="store_true",
+        help="checkpoints draw their moves from the policy (as in training, seeded by --seed) "
+        "instead of taking the most likely one",
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object as the last line")
 
     p = commands.add("render", "draw an episode: top and side view (PNG) or an animation (GIF)", _render)
@@ -78,7 +84,9 @@ def _policies(args: argparse.Namespace) -> dict[str, object]:
             raise UserError(f"--checkpoint {path}: no such file")
         from uavlds.learn.checkpoint import load_policy
 
-        out[f"checkpoint:{path.name}"] = load_policy(path)
+        sample = getattr(args, "sample", False)
+        label = f"checkpoint:{path.name}" + (" (sampled)" if sample else "")
+        out[label] = load_policy(path, sample_seed=args.seed if sample else None)
     for path in listed(args.bundle):
         if not path.is_dir():
             raise UserError(f"--bundle {path}: not a directory")

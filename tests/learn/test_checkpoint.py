@@ -46,6 +46,22 @@ def test_load_actor_and_policy_of_an_untrained_checkpoint(tmp_path):
         policy.act(np.zeros((2, 5, 84), np.float32))
 
 
+def test_sampled_policy_draws_from_the_actor_distribution_and_is_seeded(tmp_path):
+    world = WorldConfig(n_uavs=2, max_big=0)
+    path = write_untrained_checkpoint(tmp_path / "run", "maac", world, seed=2)
+    actor, _ = load_actor(path)
+    obs = np.repeat(np.random.default_rng(0).normal(size=(1, 2, ObservationLayout(2).size)), 20000, axis=0)
+    obs = obs.astype(np.float32)
+    probs = torch.softmax(actor(torch.from_numpy(obs[:1])), -1)[0].numpy()  # (2, 7)
+    a = load_policy(path, sample_seed=7).act(obs)
+    for i in range(2):
+        freq = np.bincount(a[:, i], minlength=7) / len(a)
+        # 20,000 draws: the standard error of each frequency is below 0.0036; allow 5 of them.
+        np.testing.assert_allclose(freq, probs[i], atol=0.018)
+    np.testing.assert_array_equal(load_policy(path, sample_seed=7).act(obs), a)
+    assert not np.array_equal(load_policy(path, sample_seed=8).act(obs), a)
+
+
 def test_missing_or_foreign_checkpoint_is_a_user_error(tmp_path):
     with pytest.raises(CheckpointError, match="no checkpoint"):
         load_actor(tmp_path)

@@ -174,26 +174,40 @@ def load_actor(path: str | Path) -> tuple[torch.nn.Module, dict[str, Any]]:
     return actor, dict(payload["meta"])
 
 
-class GreedyPolicy:
-    """A checkpoint's actors, acting greedily: ``act(obs (E, N, D)) -> (E, N) int64``."""
+class CheckpointPolicy:
+    """A checkpoint's actors: ``act(obs (E, N, D)) -> (E, N) int64``.
 
-    def __init__(self, actor: torch.nn.Module, meta: dict[str, Any]) -> None:
+    Greedy (each agent's most likely move, as flightlink flies a bundle) unless
+    ``sample_seed`` is given; then each move is drawn from the policy's distribution, as in
+    training rollouts, from a generator seeded with it. A greedy policy that picks a move
+    into an obstacle repeats it forever (the move does not happen, the observation stays the
+    same); the sampled one shows what the exploring policy of training does.
+    """
+
+    def __init__(self, actor: torch.nn.Module, meta: dict[str, Any], sample_seed: int | None = None) -> None:
         self.actor, self.meta = actor, meta
+        self.generator = None if sample_seed is None else torch.Generator().manual_seed(sample_seed)
 
     @torch.inference_mode()
     def act(self, obs: np.ndarray) -> np.ndarray:
+        from uavlds.learn.maac import sample_actions
+
         obs = np.ascontiguousarray(obs, dtype=np.float32)
         if obs.ndim != 3 or obs.shape[1:] != (self.meta["n_agents"], self.meta["obs_dim"]):
             raise CheckpointError(
                 f"observation shape {obs.shape} does not fit the checkpoint "
                 f"(E, {self.meta['n_agents']}, {self.meta['obs_dim']})"
             )
-        return self.actor(torch.from_numpy(obs)).argmax(-1).numpy().astype(np.int64)
+        logits = self.actor(torch.from_numpy(obs))
+        if self.generator is None:
+            return logits.argmax(-1).numpy().astype(np.int64)
+        return sample_actions(logits, self.generator).numpy().astype(np.int64)
 
 
-def load_policy(path: str | Path) -> GreedyPolicy:
-    """The greedy policy of a checkpoint (``uavlds eval --checkpoint PATH``)."""
-    return GreedyPolicy(*load_actor(path))
+def load_policy(path: str | Path, sample_seed: int | None = None) -> CheckpointPolicy:
+    """The policy of a checkpoint (``uavlds eval --checkpoint PATH [--sample]``): greedy, or
+    sampling from a generator seeded with ``sample_seed``."""
+    return CheckpointPolicy(*load_actor(path), sample_seed=sample_seed)
 
 
 def write_untrained_checkpoint(
