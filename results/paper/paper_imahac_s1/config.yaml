@@ -1,7 +1,7 @@
 algo_name: imahac
 train:
   total_steps: 20000000
-  n_envs: 1
+  n_envs: 4
   steps_per_update: 250
   buffer_size: 1000000
   eval_every: 50000
