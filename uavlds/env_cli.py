@@ -63,8 +63,9 @@ def _load_config(args: argparse.Namespace):
     return load_config(args.config) if args.config else WorldConfig()
 
 
-def _policies(args: argparse.Namespace) -> dict[str, object]:
-    """Name -> policy or policy factory, from --policy/--checkpoint/--bundle."""
+def _policies(args: argparse.Namespace, sample: bool = False) -> dict[str, object]:
+    """Name -> policy or policy factory, from --policy/--checkpoint/--bundle; with ``sample``
+    checkpoints draw their moves (seeded by --seed) instead of taking the most likely one."""
 
     def listed(x):
         return [] if x is None else (x if isinstance(x, list) else [x])
@@ -84,7 +85,6 @@ def _policies(args: argparse.Namespace) -> dict[str, object]:
             raise UserError(f"--checkpoint {path}: no such file")
         from uavlds.learn.checkpoint import load_policy
 
-        sample = getattr(args, "sample", False)
         label = f"checkpoint:{path.name}" + (" (sampled)" if sample else "")
         out[label] = load_policy(path, sample_seed=args.seed if sample else None)
     for path in listed(args.bundle):
@@ -110,7 +110,7 @@ def _eval(args: argparse.Namespace) -> int:
         name: evaluate(
             pol, config, args.episodes, args.seed, args.n_envs, name=name, progress=sys.stderr.isatty()
         )
-        for name, pol in _policies(args).items()
+        for name, pol in _policies(args, args.sample).items()
     }
     print(f"seed {args.seed}, {args.episodes} episodes, mean ± 95 % CI over episodes")
     print(format_table(results))
