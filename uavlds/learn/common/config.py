@@ -46,6 +46,10 @@ class TrainConfig:
     """Env steps between checkpoints (and one at the end)."""
     buffer_obs_dtype: str = "float32"
     """Storage type of observations in replay: float32, or float16 (half the memory)."""
+    demo_envs: int = 0
+    """Worlds, of the n_envs, flown by the scripted heuristic (uavlds.heuristic) instead of the
+    policy: their transitions fill the replay as demonstrations (off-policy learners only);
+    their episodes go to demo.csv, not train.csv. 0: none, as the paper."""
 
     def validate(self) -> None:
         if self.buffer_obs_dtype not in ("float32", "float16"):
@@ -62,6 +66,11 @@ class TrainConfig:
                 value == 0 and f.name in ("total_steps", "n_envs", "steps_per_update", "buffer_size")
             ):
                 raise ConfigError(f"train.{f.name}: must be positive, got {value!r}")
+        if self.demo_envs >= self.n_envs:
+            raise ConfigError(
+                f"train.demo_envs: {self.demo_envs} of {self.n_envs} worlds leaves none to the "
+                "policy; it must be below train.n_envs"
+            )
 
 
 @dataclass(frozen=True)

@@ -34,7 +34,8 @@ class EpisodeTracker:
     def step(
         self, rew: np.ndarray, info: dict, term: np.ndarray, trunc: np.ndarray
     ) -> list[dict[str, float]]:
-        """Add one step; returns a row (see :data:`EPISODE_FIELDS`) per world that finished."""
+        """Add one step; returns a row (see :data:`EPISODE_FIELDS`, plus ``world``, the world's
+        index) per world that finished."""
         ev = info["events"]
         self.ret += rew
         self.events += np.stack(
@@ -63,6 +64,7 @@ class EpisodeTracker:
                     "boundary_collisions": boundary,
                     "steps": int(info["episode_steps"][e]),
                     "completed": int(term[e]),
+                    "world": int(e),
                 }
             )
             self.ret[e] = 0.0

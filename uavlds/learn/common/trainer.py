@@ -18,7 +18,8 @@ The trainer needs this of an algorithm (:class:`Algorithm`), nothing more:
 One iteration steps the E worlds once with ``act(obs, explore=True)``, pushes the E
 transitions (``next_obs`` is the true last observation of a finished episode, ``done`` only
 for termination: a truncated episode is bootstrapped), and runs updates, evaluations and
-checkpoints when their step counters come due. A checkpoint holds the env itself (its worlds
+checkpoints when their step counters come due. With ``train.demo_envs = k`` the first k
+worlds take the scripted heuristic's moves instead (demonstrations in the replay). A checkpoint holds the env itself (its worlds
 and RNG streams), the algorithm, the buffer and the trainer's counters, so ``--resume``
 continues as if never stopped; the CSV files are cut back to the checkpoint's rows and
 TensorBoard purges later events.
@@ -37,7 +38,9 @@ import numpy as np
 import torch
 import yaml
 
+from uavlds.config import ConfigError
 from uavlds.evaluation import METRICS, evaluate
+from uavlds.heuristic import HeuristicPolicy
 from uavlds.learn.checkpoint import (
     FORMAT,
     CheckpointError,
@@ -52,8 +55,9 @@ from uavlds.learn.common.replay import ReplayBuffer
 
 log = logging.getLogger(__name__)
 
-TRAIN_CSV, EVAL_CSV = "train.csv", "eval.csv"
+TRAIN_CSV, EVAL_CSV, DEMO_CSV = "train.csv", "eval.csv", "demo.csv"
 TRAIN_COLUMNS = ("env_step", "episode", *EPISODE_FIELDS, "collect_s", "update_s", "wall_s")
+DEMO_COLUMNS = ("env_step", *EPISODE_FIELDS)
 EVAL_COLUMNS = ("env_step", "episode", *(key for key, _ in METRICS))
 
 
@@ -117,6 +121,11 @@ class Trainer:
         self.env = VectorEnv(t.n_envs, run.world, seed=seed)
         n, d = self.env.n_agents, self.env.obs_size
         self.algo: Algorithm = build(run.algo, run.algo_cfg, n, d, self.env.n_actions, seed)
+        if t.demo_envs and getattr(self.algo, "on_policy", False):
+            raise ConfigError(
+                f"train.demo_envs: {run.algo} learns on-policy and cannot use demonstrations; "
+                "set it to 0 or pick an off-policy algorithm"
+            )
         self.buffer = self.algo.make_buffer(t.buffer_size, n, d, t.buffer_obs_dtype)
         self.tracker = EpisodeTracker(t.n_envs, n)
         self.obs = self.env.reset()
@@ -127,7 +136,7 @@ class Trainer:
         self.collect_s = self.update_s = self.wall_s = 0.0
         self.losses: dict[str, float] = {}
         self.chunks: list = []
-        rows = {"train": None, "eval": None}
+        rows: dict[str, int | None] = {"train": None, "eval": None, "demo": None}
         if resume and (self.out / "checkpoint.pt").exists():
             rows = self._restore()
         elif resume:
@@ -142,6 +151,9 @@ class Trainer:
         )
         self.train_csv = _Csv(self.out / TRAIN_CSV, TRAIN_COLUMNS, rows["train"])
         self.eval_csv = _Csv(self.out / EVAL_CSV, EVAL_COLUMNS, rows["eval"])
+        # Demonstration worlds: the heuristic reads the (possibly restored) env's true state.
+        self.demo = HeuristicPolicy(self.env.world) if t.demo_envs else None
+        self.demo_csv = _Csv(self.out / DEMO_CSV, DEMO_COLUMNS, rows.get("demo")) if self.demo else None
         from torch.utils.tensorboard import SummaryWriter
 
         self.tb = SummaryWriter(str(self.out / "tb"), purge_step=self.env_step if resume else None)
@@ -173,7 +185,11 @@ class Trainer:
                 },
                 "losses": dict(self.losses),
                 "torch_rng": torch.get_rng_state(),
-                "csv_rows": {"train": self.train_csv.rows, "eval": self.eval_csv.rows},
+                "csv_rows": {
+                    "train": self.train_csv.rows,
+                    "eval": self.eval_csv.rows,
+                    "demo": self.demo_csv.rows if self.demo_csv else None,
+                },
             },
         }
 
@@ -217,6 +233,8 @@ class Trainer:
             while self.env_step < total:
                 t0 = time.perf_counter()
                 actions = self.algo.act(self.obs, explore=True)
+                if self.demo is not None:
+                    actions[: t.demo_envs] = self.demo.act()[: t.demo_envs]
                 next_obs, rew, term, trunc, info = self.env.step(actions)
                 self.buffer.push(self.obs, actions, rew, info["final_obs"], term, trunc)
                 self.obs = next_obs
@@ -234,7 +252,10 @@ class Trainer:
                             self.tb.add_scalar(f"losses/{k}", v, self.env_step)
                 self.wall_s = time.perf_counter() - start
                 for row in finished:
-                    self._log_episode(row, bar)
+                    if row["world"] < t.demo_envs:
+                        self.demo_csv.write({"env_step": self.env_step, **row})
+                    else:
+                        self._log_episode(row, bar)
                 bar.update(t.n_envs)
                 if self.env_step >= self.next_eval or self.env_step >= total:
                     self.next_eval += t.eval_every or total
@@ -302,4 +323,6 @@ class Trainer:
     def close(self) -> None:
         self.train_csv.close()
         self.eval_csv.close()
+        if self.demo_csv:
+            self.demo_csv.close()
         self.tb.close()
