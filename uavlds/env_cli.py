@@ -54,13 +54,31 @@ def _policy_args(p: argparse.ArgumentParser, multiple: bool) -> None:
     )
     p.add_argument("--checkpoint", type=Path, action=action, help=f"a learner checkpoint{many}")
     p.add_argument("--bundle", type=Path, action=action, help=f"an exported policy bundle directory{many}")
-    p.add_argument("--config", type=Path, help="world config YAML (default: the built-in world)")
+    p.add_argument(
+        "--config",
+        type=Path,
+        help="world config YAML (default: the world the checkpoints or bundles were trained in, "
+        "else the built-in world)",
+    )
 
 
-def _load_config(args: argparse.Namespace):
-    from uavlds.config import WorldConfig, load_config
+def _world(args: argparse.Namespace, policies: dict[str, object]):
+    """--config if given, else the world every checkpoint and bundle was trained in (they must
+    agree), else the built-in world (the heuristic and random policies fit any)."""
+    from uavlds.config import WorldConfig, config_from_dict, load_config
 
-    return load_config(args.config) if args.config else WorldConfig()
+    if args.config:
+        return load_config(args.config)
+    trained = []
+    for pol in policies.values():
+        about = getattr(pol, "meta", None) or getattr(pol, "manifest", None)  # checkpoint | bundle
+        if isinstance(about, dict) and about.get("world") not in trained:
+            trained.append(about.get("world"))
+    if len(trained) > 1:
+        raise UserError(
+            "the checkpoints or bundles were trained in different worlds: pick one with --config FILE"
+        )
+    return config_from_dict(trained[0]) if trained else WorldConfig()
 
 
 def _policies(args: argparse.Namespace, sample: bool = False) -> dict[str, object]:
@@ -105,12 +123,13 @@ def _eval(args: argparse.Namespace) -> int:
         raise UserError(f"--episodes: must be at least 1, got {args.episodes}")
     if args.n_envs < 1:
         raise UserError(f"--n-envs: must be at least 1, got {args.n_envs}")
-    config = _load_config(args)
+    policies = _policies(args, args.sample)
+    config = _world(args, policies)
     results = {
         name: evaluate(
             pol, config, args.episodes, args.seed, args.n_envs, name=name, progress=sys.stderr.isatty()
         )
-        for name, pol in _policies(args, args.sample).items()
+        for name, pol in policies.items()
     }
     print(f"seed {args.seed}, {args.episodes} episodes, mean ± 95 % CI over episodes")
     print(format_table(results))
@@ -124,8 +143,9 @@ def _render(args: argparse.Namespace) -> int:
 
     if args.out.suffix.lower() not in (".png", ".gif"):
         raise UserError(f"--out {args.out}: must end in .png or .gif")
-    name, policy = next(iter(_policies(args).items()))
-    summary = render_episode(policy, args.out, _load_config(args), seed=args.seed, max_steps=args.steps)
+    policies = _policies(args)
+    name, policy = next(iter(policies.items()))
+    summary = render_episode(policy, args.out, _world(args, policies), seed=args.seed, max_steps=args.steps)
     print(f"{args.out}: {name}, {summary}")
     return 0
 

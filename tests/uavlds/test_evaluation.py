@@ -127,3 +127,18 @@ def test_records_from_elsewhere_share_the_table() -> None:
     assert row.rstrip().endswith("7.0 ± 0.0")
     wall = next(line for line in table.splitlines() if line.startswith("wall-clock"))
     assert wall.rstrip().endswith("-")
+
+
+def test_eval_of_a_checkpoint_uses_its_training_world(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    """Without --config, a checkpoint is evaluated in the world it was trained in, and two
+    checkpoints of different worlds need --config."""
+    pytest.importorskip("torch")
+    from uavlds.learn.checkpoint import write_untrained_checkpoint
+
+    short = write_untrained_checkpoint(tmp_path / "short.pt", algo="maac", world=SHORT)
+    default = write_untrained_checkpoint(tmp_path / "default.pt", algo="maac")
+    assert main(["eval", "--checkpoint", str(short), "--episodes", "2", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert doc["results"]["checkpoint:short.pt"]["metrics"]["episode_steps"]["mean"] <= 40
+    assert main(["eval", "--checkpoint", str(short), "--checkpoint", str(default), "--episodes", "1"]) == 2
+    assert "--config" in capsys.readouterr().err
