@@ -121,6 +121,18 @@ def test_update_round_moves_every_network(switches, precision):
     assert actions.shape == (3, N) and actions.dtype == np.int64 and actions.min() >= 0 and actions.max() < 7
 
 
+def test_reward_scale_anneals_geometrically_then_holds():
+    algo = MAAC(
+        MAACConfig(reward_scale=100.0, reward_scale_start=10.0, reward_scale_anneal_updates=4), N, D, 7, 0
+    )
+    seen = []
+    for k in range(6):
+        algo.updates = k
+        seen.append(algo.reward_scale())
+    np.testing.assert_allclose(seen, [10, 10 * 10**0.25, 10 * 10**0.5, 10 * 10**0.75, 100, 100])
+    assert MAAC(MAACConfig(reward_scale=100.0), N, D, 7, 0).reward_scale() == 100.0  # off by default
+
+
 def test_update_waits_for_a_full_batch():
     algo = MAAC(MAACConfig(batch_size=64), N, D, 7, seed=0)
     buf = algo.make_buffer(100, N, D)

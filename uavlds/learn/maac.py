@@ -60,6 +60,12 @@ class MAACConfig:
     """Soft target update rate (reference main.py)."""
     reward_scale: float = 100.0
     """Inverse entropy temperature: the target subtracts log π / reward_scale (reference)."""
+    reward_scale_start: float | None = None
+    """Our addition (None: off, as the reference): reward_scale at the first update, moved
+    geometrically to ``reward_scale`` over ``reward_scale_anneal_updates`` gradient steps, so
+    the policies explore with a high entropy weight first and end sharp enough to act greedily."""
+    reward_scale_anneal_updates: int = 0
+    """Gradient steps of that schedule (0: off)."""
     critic_weight_decay: float = 1e-3
     """Adam L2 weight decay of the critic (reference)."""
     attend_reg: float = 1e-3
@@ -109,6 +115,12 @@ class MAACConfig:
         for name in ("batch_size", "num_updates", "critic_hidden", "pol_hidden", "sensor_hidden"):
             if getattr(self, name) <= 0:
                 raise ConfigError(f"{name}: must be positive, got {getattr(self, name)}")
+        if self.reward_scale <= 0 or (self.reward_scale_start is not None and self.reward_scale_start <= 0):
+            raise ConfigError("reward_scale/reward_scale_start: must be positive")
+        if self.reward_scale_anneal_updates < 0:
+            raise ConfigError(
+                f"reward_scale_anneal_updates: must be >= 0, got {self.reward_scale_anneal_updates}"
+            )
         if not 0 < self.tau <= 1 or not 0 <= self.gamma <= 1:
             raise ConfigError("tau/gamma: need 0 < tau <= 1 and 0 <= gamma <= 1")
 
@@ -332,6 +344,15 @@ class MAAC:
 
     # --- one gradient step
 
+    def reward_scale(self) -> float:
+        """This step's inverse entropy temperature: ``cfg.reward_scale``, or on the way to it
+        from ``reward_scale_start`` (geometric in the number of gradient steps done)."""
+        c = self.cfg
+        if c.reward_scale_start is None or c.reward_scale_anneal_updates == 0:
+            return c.reward_scale
+        f = min(1.0, self.updates / c.reward_scale_anneal_updates)
+        return c.reward_scale_start * (c.reward_scale / c.reward_scale_start) ** f
+
     def _autocast(self):
         return torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.cfg.precision == "bf16")
 
@@ -346,6 +367,7 @@ class MAAC:
         which TT-PER turns into priorities.
         """
         c = self.cfg
+        reward_scale = self.reward_scale()
         # Agent-major views (N, B, D) of the batch-major arrays: the batch norms read those.
         obs = torch.from_numpy(batch.obs).transpose(0, 1)
         next_obs = torch.from_numpy(batch.next_obs).transpose(0, 1)
@@ -360,7 +382,7 @@ class MAAC:
             next_log_pi = torch.log_softmax(next_logits, -1).gather(-1, next_a.unsqueeze(-1)).squeeze(-1)
             next_all_q, _ = self.target_critic(next_obs, self._onehot(next_a))
             next_q = next_all_q.gather(-1, next_a.unsqueeze(-1)).squeeze(-1)
-            q_target = soft_q_target(rew, next_q, next_log_pi, done, c.gamma, c.reward_scale)
+            q_target = soft_q_target(rew, next_q, next_log_pi, done, c.gamma, reward_scale)
         with self._autocast():
             all_q, logits = self.critic(obs, self._onehot(act))
         q = all_q.gather(-1, act.unsqueeze(-1)).squeeze(-1)
@@ -389,7 +411,7 @@ class MAAC:
         adv = cur_all_q.gather(-1, a.unsqueeze(-1)).squeeze(-1) - counterfactual_baseline(
             cur_all_q, probs.detach()
         )
-        pi_loss = policy_loss(log_pi, adv, pi_logits, c.reward_scale, c.policy_reg)
+        pi_loss = policy_loss(log_pi, adv, pi_logits, reward_scale, c.policy_reg)
         self.actor_opt.zero_grad(set_to_none=True)
         pi_loss.backward()
         pi_grad = per_agent_clip_grad_norm_(list(self.actor.parameters()), c.policy_clip)
@@ -406,5 +428,6 @@ class MAAC:
             "pi_grad_norm": float(pi_grad.mean()),
             "entropy": float(entropy.detach()),
             "q_mean": float(q.detach().mean()),
+            "reward_scale": reward_scale,
         }
         return logs, td.detach().square().mean(0).numpy()
