@@ -143,7 +143,7 @@ def replay(log_path: str | Path, bundle: str | Path, vehicle_id: int | None = No
             raise FlightlinkError(
                 f"{log_path}: observation of {obs.size} floats, the bundle takes {policy.bundle.layout.size}"
             )
-        d = policy.decide(obs)
+        d = policy.decide(obs, u=rec.get("u"))  # a sampled decision replays with its logged draw
         report.decisions += 1
         if rec.get("logits") is not None:
             diff = float(np.max(np.abs(d.logits - np.asarray(rec["logits"], np.float32))))

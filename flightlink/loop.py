@@ -272,6 +272,8 @@ class DecisionLoop:
             rec.update(obs=seen.obs, peer_ages_s=seen.peer_ages_s, rays_from=seen.rays_from)
             decision = self.policy.decide(seen.obs)
             rec.update(logits=decision.logits, action=decision.action)
+            if decision.u is not None:
+                rec.update(u=decision.u)
             if not np.all(np.isfinite(decision.logits)):
                 overrides.append("nan")
             elif (time.monotonic() - tick.wall) * 1000.0 > self.cfg.safety.decision_deadline_wall_ms:

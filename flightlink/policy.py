@@ -28,11 +28,17 @@ class Decision:
     logits: np.ndarray
     """(7,) float32."""
     action: int
-    """Greedy action index (``uavlds.layout.ACTIONS``)."""
+    """Action index (``uavlds.layout.ACTIONS``): the greedy one, or the draw of a sampling bundle."""
+    u: float | None = None
+    """The uniform draw behind a sampled action (logged, so replay reproduces it); None if greedy."""
 
 
 class Policy:
-    """Agent ``vehicle_id``'s actor of the bundle at ``path``."""
+    """Agent ``vehicle_id``'s actor of the bundle at ``path``.
+
+    A bundle exported with ``--sample`` (manifest ``action_selection: sample``) draws each move
+    from the policy's distribution, from a generator seeded with ``[0, vehicle_id]``.
+    """
 
     def __init__(self, path: str | Path, vehicle_id: int, threads: int = 1) -> None:
         from policy_export.bundle import load_bundle  # onnxruntime: imported when a policy is needed
@@ -54,6 +60,8 @@ class Policy:
         self.path, self.vehicle_id = Path(path), vehicle_id
         self.layout_hash: str = manifest["layout"]["hash"]
         self._agent = self.bundle.agent(vehicle_id)
+        self.sampled = self.bundle.action_selection == "sample"
+        self._rng = np.random.default_rng([0, vehicle_id])
         log.info(
             "policy: %s agent %d (%s)", path, vehicle_id, manifest.get("algorithm", manifest.get("algo", "?"))
         )
@@ -62,10 +70,17 @@ class Policy:
     def n_agents(self) -> int:
         return self.bundle.n_agents
 
-    def decide(self, obs: np.ndarray) -> Decision:
-        """obs (D,) float32 -> logits and the greedy action (argmax, first on ties, as the model's own)."""
+    def decide(self, obs: np.ndarray, u: float | None = None) -> Decision:
+        """obs (D,) float32 -> logits and the action: greedy (argmax, first on ties, as the
+        model's own), or for a sampling bundle a draw with the uniform ``u`` (default: the next
+        of this vehicle's generator)."""
+        from policy_export.bundle import sample_moves
+
         logits = self._agent.logits(obs[None, :])[0]
-        return Decision(logits, int(np.argmax(logits)))
+        if not self.sampled:
+            return Decision(logits, int(np.argmax(logits)))
+        u = float(self._rng.random()) if u is None else float(u)
+        return Decision(logits, int(sample_moves(logits[None], np.array([u]))[0]), u)
 
     def velocity(self, action: int) -> np.ndarray:
         """The move's commanded velocity (3,) ENU u/s: ``speed * direction``, as in training."""

@@ -38,6 +38,10 @@ VARIANTS = ("fp32", "fp16", "int8")
 MIN_OPSET, MAX_OPSET = 17, 23
 """ONNX (default domain) opsets the loader accepts: those tested with the pinned onnxruntime."""
 INPUT_NAME = "obs"
+ACTION_SELECTIONS = ("greedy", "sample")
+"""How a bundle's moves are picked from its logits (manifest ``action_selection``, default
+greedy): the most likely move, or a draw from the policy's distribution (the stochastic policy
+the SAC-family learners optimise and the paper's curves report)."""
 OUTPUT_NAMES = ("logits", "action")
 """Every model maps ``obs (batch, D) float32`` to ``logits (batch, 7) float32, action (batch,) int64``."""
 
@@ -158,6 +162,11 @@ def read_manifest(path: str | Path) -> dict[str, Any]:
             f"{root}: opset {opset} is outside the range this loader supports ({MIN_OPSET}..{MAX_OPSET}); "
             "re-export with `uavlds export`"
         )
+    if manifest.get("action_selection", "greedy") not in ACTION_SELECTIONS:
+        raise BundleError(
+            f"{root}: malformed manifest: action_selection {manifest['action_selection']!r} "
+            f"(known: {', '.join(ACTION_SELECTIONS)})"
+        )
     agents = _get(manifest, "agents", list)
     n_agents = manifest["layout"]["n_agents"]
     if len(agents) != n_agents:
@@ -276,12 +285,30 @@ class AgentPolicy:
         return logits, actions
 
 
-class Bundle:
-    """A verified bundle: its manifest and, on demand, each agent's :class:`AgentPolicy`."""
+def sample_moves(logits: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """Draws from softmax(logits) by inverse CDF: logits (n, 7), uniforms u (n,) in [0, 1) -> (n,) int64.
 
-    def __init__(self, path: Path, manifest: dict[str, Any], variant: str, threads: int) -> None:
+    One uniform per decision, so a logged u reproduces the move exactly (flightlink replay).
+    """
+    z = np.exp(logits - logits.max(axis=-1, keepdims=True), dtype=np.float64)
+    cdf = np.cumsum(z, axis=-1) / z.sum(axis=-1, keepdims=True)
+    return np.minimum((cdf <= np.asarray(u)[:, None]).sum(axis=-1), logits.shape[-1] - 1).astype(np.int64)
+
+
+class Bundle:
+    """A verified bundle: its manifest and, on demand, each agent's :class:`AgentPolicy`.
+
+    :meth:`act` picks moves as the manifest's ``action_selection`` says; sampled bundles draw
+    from a generator seeded with ``sample_seed``.
+    """
+
+    def __init__(
+        self, path: Path, manifest: dict[str, Any], variant: str, threads: int, sample_seed: int = 0
+    ) -> None:
         self.path, self.manifest, self.variant, self.threads = path, manifest, variant, threads
         self.layout = ObservationLayout(manifest["layout"]["n_agents"])
+        self.action_selection: str = manifest.get("action_selection", "greedy")
+        self.rng = np.random.default_rng(sample_seed)
         self._agents: dict[int, AgentPolicy] = {}
 
     @property
@@ -302,22 +329,27 @@ class Bundle:
         return self._agents[index]
 
     def act(self, obs: np.ndarray) -> np.ndarray:
-        """Fleet greedy actions: obs (E, N, D) float32 -> (E, N) int64, agent i's model on ``obs[:, i]``."""
+        """Fleet actions: obs (E, N, D) float32 -> (E, N) int64, agent i's model on ``obs[:, i]``."""
         if obs.ndim != 3 or obs.shape[1:] != (self.n_agents, self.layout.size):
             raise ValueError(f"obs: expected shape (E, {self.n_agents}, {self.layout.size}), got {obs.shape}")
         actions = np.empty(obs.shape[:2], np.int64)
         for i in range(self.n_agents):
-            actions[:, i] = self.agent(i).act(obs[:, i])
+            if self.action_selection == "sample":
+                u = self.rng.random(len(obs))
+                actions[:, i] = sample_moves(self.agent(i).logits(obs[:, i]), u)
+            else:
+                actions[:, i] = self.agent(i).act(obs[:, i])
         return actions
 
 
-def load_bundle(path: str | Path, threads: int = 1, variant: str = "fp32") -> Bundle:
+def load_bundle(path: str | Path, threads: int = 1, variant: str = "fp32", sample_seed: int = 0) -> Bundle:
     """Verify the bundle at ``path`` (see :func:`read_manifest`) and return it.
 
     Args:
         path: the bundle directory.
         threads: ONNX Runtime intra-op threads per session (1 suits one observation per call).
         variant: which model files to run: "fp32", or "fp16"/"int8" where the bundle kept them.
+        sample_seed: seed of :meth:`Bundle.act`'s draws when the bundle samples its moves.
     """
     if not isinstance(threads, int) or threads < 1:
         raise BundleError(f"threads: must be a positive integer, got {threads!r}")
@@ -333,4 +365,4 @@ def load_bundle(path: str | Path, threads: int = 1, variant: str = "fp32") -> Bu
         len(manifest["agents"]),
         manifest["layout"]["hash"][:12],
     )
-    return Bundle(Path(path), manifest, variant, threads)
+    return Bundle(Path(path), manifest, variant, threads, sample_seed)

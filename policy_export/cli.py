@@ -35,6 +35,12 @@ def register(commands: Commands) -> None:
     p.add_argument("--force", action="store_true", help="replace an existing bundle at --out")
     p.add_argument("--seed", type=int, default=0, help="seed of the parity rollouts (default 0)")
     p.add_argument("--note", default=None, help="free text on how the policy was trained (manifest)")
+    p.add_argument(
+        "--sample",
+        action="store_true",
+        help="the bundle draws its moves from the policy (seeded) instead of flying the most likely "
+        "one; evaluation and flightlink follow the manifest",
+    )
 
     bp = commands.add("bundle", "check or describe a policy bundle", lambda _a: bp.print_help() or 2)
     sub = bp.add_subparsers(dest="bundle_command", metavar="ACTION")
@@ -71,7 +77,13 @@ def _export(args: argparse.Namespace) -> int:
     variants = tuple(v for v in ("fp16", "int8") if getattr(args, v))
     training = {"checkpoint": str(args.checkpoint)} | ({"note": args.note} if args.note else {})
     manifest = export_checkpoint(
-        args.checkpoint, args.out, variants=variants, force=args.force, seed=args.seed, training=training
+        args.checkpoint,
+        args.out,
+        variants=variants,
+        force=args.force,
+        seed=args.seed,
+        training=training,
+        action_selection="sample" if args.sample else "greedy",
     )
     print(f"wrote {args.out}")
     print(_variants_line(manifest))

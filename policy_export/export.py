@@ -34,6 +34,7 @@ from torch import nn
 from tqdm import tqdm
 
 from policy_export.bundle import (
+    ACTION_SELECTIONS,
     FORMAT_VERSION,
     INPUT_NAME,
     MANIFEST,
@@ -345,6 +346,7 @@ def export_bundle(
     training: dict[str, Any] | None = None,
     seed: int = 0,
     parity_obs: dict[str, np.ndarray] | None = None,
+    action_selection: str = "greedy",
 ) -> dict[str, Any]:
     """Export ``actor`` (with ``.agent(i)`` modules) and its checkpoint ``meta`` as a bundle at ``out``.
 
@@ -358,11 +360,17 @@ def export_bundle(
         training: extra facts on how the policy was trained (recorded under "training").
         seed: seed of the parity rollouts.
         parity_obs: the parity set by source (default: :func:`parity_set` in the checkpoint's world).
+        action_selection: "greedy" (fly the most likely move) or "sample" (draw from the
+            policy, seeded); recorded in the manifest, followed by ``Bundle.act`` and flightlink.
 
     Returns:
         The manifest written. Raises :class:`ParityError` (nothing written) when fp32 parity fails.
     """
     out = Path(out)
+    if action_selection not in ACTION_SELECTIONS:
+        raise ExportError(
+            f"action_selection: {action_selection!r} (choose from {', '.join(ACTION_SELECTIONS)})"
+        )
     unknown = sorted(set(variants) - set(VARIANT_WRITERS))
     if unknown:
         raise ExportError(f"variants: unknown {unknown} (choose from {sorted(VARIANT_WRITERS)})")
@@ -399,6 +407,7 @@ def export_bundle(
             "layout": layout.to_dict(),
             "world": config_to_dict(cfg),
             "unit_m": cfg.unit_m,
+            "action_selection": action_selection,
             "opset": EXPORT_OPSET,
             "io": {
                 "inputs": [{"name": INPUT_NAME, "dtype": "float32", "shape": ["batch", layout.size]}],

@@ -110,7 +110,7 @@ def _policies(args: argparse.Namespace, sample: bool = False) -> dict[str, objec
             raise UserError(f"--bundle {path}: not a directory")
         from policy_export.bundle import load_bundle
 
-        out[f"bundle:{path.name}"] = load_bundle(path)
+        out[f"bundle:{path.name}"] = load_bundle(path, sample_seed=args.seed)
     if not out:
         raise UserError("give a policy: --policy heuristic|random, --checkpoint PATH or --bundle DIR")
     return out

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import shutil
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -22,8 +23,9 @@ WORLD2 = WorldConfig(n_uavs=2)
 """The world of the steered tests: two vehicles (each agent's export costs seconds)."""
 
 
-def export_untrained(out: Path, world: WorldConfig, seed: int = 0) -> Path:
-    """Export an untrained fusion actor for ``world`` as a bundle at ``out``."""
+def export_untrained(out: Path, world: WorldConfig, seed: int = 0, **export: Any) -> Path:
+    """Export an untrained fusion actor for ``world`` as a bundle at ``out`` (``export``: more
+    arguments of ``export_bundle``)."""
     import torch
 
     from policy_export.export import export_bundle
@@ -43,7 +45,7 @@ def export_untrained(out: Path, world: WorldConfig, seed: int = 0) -> Path:
     }
     rng = np.random.default_rng(seed)
     parity = {"random": rng.uniform(-8, 8, size=(500, layout.size)).astype(np.float32)}
-    export_bundle(actor, meta, out, parity_obs=parity)
+    export_bundle(actor, meta, out, parity_obs=parity, **export)
     return out
 
 
@@ -51,6 +53,14 @@ def export_untrained(out: Path, world: WorldConfig, seed: int = 0) -> Path:
 def bundle3(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A three-agent bundle (read-only: copy it before changing it)."""
     return export_untrained(tmp_path_factory.mktemp("bundles") / "untrained3", WORLD3)
+
+
+@pytest.fixture(scope="session")
+def bundle3_sampling(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The three-agent bundle exported with action_selection 'sample'."""
+    return export_untrained(
+        tmp_path_factory.mktemp("bundles") / "sampling3", WORLD3, action_selection="sample"
+    )
 
 
 @pytest.fixture

@@ -238,3 +238,44 @@ def test_speed_and_acceleration_limits_in_the_loop(tmp_path: Path, steer2: Path)
     assert max(speeds) <= 0.4 + 1e-6 and speeds[-1] == pytest.approx(0.4, abs=1e-6)
     assert all(b - a <= 0.1 + 1e-6 for a, b in zip(speeds, speeds[1:]))
     assert summary["decisions"]["safety_accel"] >= 3 and summary["decisions"]["safety_speed"] >= 3
+
+
+def test_a_sampling_bundle_draws_its_moves_and_replays_them_exactly(
+    tmp_path: Path, bundle3_sampling: Path
+) -> None:
+    """A bundle exported with action_selection 'sample': flightlink logs each decision's draw u,
+    the moves follow the policy's distribution, and replay reproduces every one from its u."""
+    import numpy as np
+
+    from policy_export.bundle import sample_moves
+
+    bundle = bundle3_sampling
+    policy = Policy(bundle, 1)
+    assert policy.sampled
+    obs = np.zeros(policy.bundle.layout.size, np.float32)
+    draws = [policy.decide(obs) for _ in range(3000)]
+    logits = draws[0].logits.astype(np.float64)
+    p = np.exp(logits - logits.max())
+    p /= p.sum()
+    freq = np.bincount([d.action for d in draws], minlength=7) / len(draws)
+    assert np.all(np.abs(freq - p) < 4 * np.sqrt(p * (1 - p) / len(draws)) + 1e-3), (freq, p)
+    assert all(d.action == sample_moves(d.logits[None], np.array([d.u]))[0] for d in draws[:50])
+
+    port, pilot = start_pilot(Script(step_ms=50, period_wall_s=0.005))
+    world = StandInWorld("sampled", 1)
+    world.phase = "running"
+    try:
+        fly_here(tmp_path, bundle, port, world, 10)
+    finally:
+        pilot.terminate()
+        world.close()
+    decisions = [r for r in records(tmp_path) if r.get("kind") == "decision"]
+    assert len(decisions) == 10 and all(0 <= r["u"] < 1 for r in decisions)
+    (run,) = (tmp_path / "logs").iterdir()
+    replay = subprocess.run(
+        [str(BIN / "flightlink"), "replay", str(run), "--bundle", str(bundle)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert replay.returncode == 0 and "every decision is the same" in replay.stdout, replay.stdout

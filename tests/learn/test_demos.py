@@ -1,12 +1,10 @@
 """Demonstration worlds (``train.demo_envs``): the heuristic flies them, the replay learns from them."""
 
-import copy
 import csv
 
 import numpy as np
 import pytest
 import yaml
-from conftest import TINY
 
 from uavlds.config import ConfigError
 from uavlds.env import VectorEnv
@@ -15,12 +13,12 @@ from uavlds.learn.common.config import load_run_config
 from uavlds.learn.common.trainer import Trainer
 
 
-def _config(tmp_path, algo="imahac", **train):
-    data = copy.deepcopy(TINY)
+def _config(tiny_config, algo="imahac", **train):
+    data = yaml.safe_load(tiny_config.read_text())
     data["train"].update(train)
     if algo != "imahac":
         del data["algo"]  # TINY's network sizes are MAAC's fields
-    path = tmp_path / "demo.yaml"
+    path = tiny_config.parent / f"demo-{algo}-{train.get('demo_envs')}.yaml"
     path.write_text(yaml.safe_dump(data))
     return path
 
@@ -30,8 +28,8 @@ def _rows(path):
         return list(csv.DictReader(f))
 
 
-def test_demo_worlds_fly_the_heuristic_into_the_replay(tmp_path):
-    run = load_run_config(_config(tmp_path, demo_envs=1), "imahac")
+def test_demo_worlds_fly_the_heuristic_into_the_replay(tiny_config, tmp_path):
+    run = load_run_config(_config(tiny_config, demo_envs=1), "imahac")
     trainer = Trainer(run, seed=5, out=tmp_path / "run", progress=False)
     trainer.train(240)  # 120 steps of each of the 2 worlds: 2 episodes each
     trainer.close()
@@ -60,8 +58,8 @@ def test_demo_worlds_fly_the_heuristic_into_the_replay(tmp_path):
     assert trainer.episode == len(_rows(tmp_path / "run" / "train.csv")) == 2  # world 1: 60 steps each
 
 
-def test_demo_worlds_resume_like_an_uninterrupted_run(tmp_path):
-    run = load_run_config(_config(tmp_path, demo_envs=1), "imahac")
+def test_demo_worlds_resume_like_an_uninterrupted_run(tiny_config, tmp_path):
+    run = load_run_config(_config(tiny_config, demo_envs=1), "imahac")
     full = Trainer(run, seed=2, out=tmp_path / "full", progress=False)
     full.train(400)
     full.close()
@@ -75,9 +73,9 @@ def test_demo_worlds_resume_like_an_uninterrupted_run(tmp_path):
     np.testing.assert_array_equal(resumed.buffer.act, full.buffer.act)
 
 
-def test_demo_worlds_need_an_off_policy_learner_and_a_policy_world(tmp_path):
+def test_demo_worlds_need_an_off_policy_learner_and_a_policy_world(tiny_config, tmp_path):
     with pytest.raises(ConfigError, match="mappo learns on-policy"):
-        run = load_run_config(_config(tmp_path, "mappo", demo_envs=1), "mappo")
+        run = load_run_config(_config(tiny_config, "mappo", demo_envs=1), "mappo")
         Trainer(run, 0, tmp_path / "m", progress=False)
     with pytest.raises(ConfigError, match="train.demo_envs: 2 of 2 worlds"):
-        load_run_config(_config(tmp_path, demo_envs=2), "imahac")
+        load_run_config(_config(tiny_config, demo_envs=2), "imahac")

@@ -91,6 +91,25 @@ def test_fleet_act_runs_each_agents_model_on_its_column(small_bundle: Path) -> N
     assert not np.array_equal(actions[:, 0], bundle.agent(1).act(obs[:, 0]))  # the models differ
 
 
+def test_a_sampling_bundle_draws_from_the_policy_seeded(small_bundle: Path) -> None:
+    """action_selection 'sample': Bundle.act draws each move from softmax(logits) (frequencies
+    within 4 standard errors), the same draws for the same seed; a greedy bundle's act is the argmax."""
+    assert load_bundle(small_bundle).action_selection == "greedy"
+    _edit_manifest(small_bundle, lambda m: m.update(action_selection="sample"))
+    bundle = load_bundle(small_bundle, sample_seed=7)
+    one = np.random.default_rng(1).uniform(-8, 8, (1, 1, bundle.layout.size)).astype(np.float32)
+    obs = np.repeat(np.repeat(one, 4000, axis=0), 2, axis=1)
+    actions = bundle.act(obs)
+    for i in range(2):
+        logits = bundle.agent(i).logits(one[:, 0]).astype(np.float64)[0]
+        p = np.exp(logits - logits.max())
+        p /= p.sum()
+        freq = np.bincount(actions[:, i], minlength=N_ACTIONS) / len(obs)
+        assert np.all(np.abs(freq - p) < 4 * np.sqrt(p * (1 - p) / len(obs)) + 1e-3), (freq, p)
+    np.testing.assert_array_equal(load_bundle(small_bundle, sample_seed=7).act(obs), actions)
+    assert not np.array_equal(load_bundle(small_bundle, sample_seed=8).act(obs), actions)
+
+
 def test_bad_observation_shape_is_a_clear_error(small_bundle: Path) -> None:
     bundle = load_bundle(small_bundle)
     with pytest.raises(ValueError, match=r"expected shape \(n, 63\)"):
@@ -172,6 +191,7 @@ def test_malformed_manifest_json(small_bundle: Path) -> None:
         (lambda m: m["agents"].pop(), "1 agents listed, layout has 2"),
         (lambda m: m["agents"][0]["models"].update(fp32="other.onnx"), "agents\\[0\\].models.fp32"),
         (lambda m: m["files"].update({"../x.onnx": {"sha256": "0"}}), "not a plain name"),
+        (lambda m: m.update(action_selection="softmax"), "action_selection 'softmax'"),
     ],
 )
 def test_malformed_manifest_entries(small_bundle: Path, edit, message: str) -> None:
