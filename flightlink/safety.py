@@ -230,7 +230,12 @@ def _out_of_margin(
 ) -> np.ndarray | None:
     """``cmd`` with one horizontal axis changed so the stopping point leaves ``box`` (6,) by its
     nearest side face, or None if that face is farther than the keep-out margin (the stopping
-    point is over the building itself, not in the margin around it)."""
+    point is over the building itself, not in the margin around it).
+
+    While the vehicle is still over the grown box, the shifted move does not descend: a real
+    vehicle lags the sideways shift, and descending at the same time took a JSBSim quadrotor
+    into a building's corner (reports/fidelity, default-v3, episode 5). It descends from the
+    next decision on, once clear."""
     stop = stop_point(pos, vel, cmd, horizon_s, cfg)
     depths = np.array([stop[0] - box[0], box[3] - stop[0], stop[1] - box[1], box[4] - stop[1]])
     face = int(np.argmin(depths))
@@ -241,6 +246,8 @@ def _out_of_margin(
     room = target - pos[axis] - vel[axis] * cfg.reaction_s
     out = cmd.copy()
     out[axis] = np.sign(room) * speed_to_stop_within(abs(room), horizon_s, cfg.brake_accel_u_per_s2)
+    if box[0] < pos[0] < box[3] and box[1] < pos[1] < box[4]:
+        out[2] = max(out[2], 0.0)
     return out
 
 

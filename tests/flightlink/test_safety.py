@@ -199,12 +199,13 @@ def test_a_descent_that_clips_a_buildings_margin_is_moved_sideways_out_of_it() -
     """reports/fidelity, ferry5 episode 1 (the first run with the stopping-point keep-out): the
     ferry began its descent onto the pad at (-1, 6) 0.3 u short of the pad's centre, 0.05 u
     inside the margin of the building on the next cell (y up to 5.5, roof 1.23 u), and hovered
-    there for the rest of the episode. Now the descent is shifted sideways out of the margin."""
+    there for the rest of the episode. Now the descent is shifted sideways out of the margin,
+    first without descending (the vehicle is over the grown box), then down beside it."""
     building = (-1.5, 4.5, 0.0, -0.5, 5.5, 1.23)
     here = np.array([-0.96, 5.70, 1.83])
     out = check(here, (0, 0, -1), buildings=building, cfg=DEFAULTS, own_vel=np.zeros(3))
     assert out.interventions == ("keepout",)
-    assert out.vel[2] == pytest.approx(-1.0) and 0 < out.vel[1] < 0.3  # still descending, and away
+    assert out.vel[2] == 0.0 and 0 < out.vel[1] < 0.3  # away, not down while over the grown box
     stop = stop_point(here, np.zeros(3), out.vel.astype(float), 0.5, DEFAULTS)
     assert stop[1] >= 5.5 + DEFAULTS.keepout_margin_u  # out of the margin
 
@@ -217,6 +218,24 @@ def test_a_descent_that_clips_a_buildings_margin_is_moved_sideways_out_of_it() -
         pos = pos + cmd * 0.5
         assert pos[1] - 5.5 > 0.2 or pos[2] > 1.23 + 0.2  # the UAV (radius 0.2 u) never touches it
     assert pos[2] <= 1.05  # down at the pad
+
+
+def test_a_lagging_vehicle_told_to_descend_over_a_corner_never_touches_the_building() -> None:
+    """reports/fidelity default-v3, episode 5: vehicle 1, 0.27 u above the corner of a 1.59 u
+    building and drifting along it, was told down; the keep-out shifted it sideways by 0.14 u/s
+    and let it descend at 1 u/s, the quadrotor lagged the shift and clipped the corner.
+    Replayed here with a first-order velocity lag (tau 0.5 s, as the world's) and the policy
+    asking for down every period: it never comes within the UAV radius (0.2 u) of the building."""
+    building = np.array([-3.5, -3.5, 0.0, -2.5, -2.5, 1.59])
+    pos, vel = np.array([-2.29, -2.91, 1.86]), np.array([-0.16, 0.6, -0.28])
+    dt, lag, cmd = 0.05, 1.0 - np.exp(-0.05 / 0.5), np.array([0.0, 1.0, 0.0])  # it was flying +y
+    for _ in range(12):  # 6 s of decisions
+        cmd = check(pos, (0, 0, -1), prev=cmd, buildings=tuple(building), cfg=DEFAULTS, own_vel=vel).vel
+        for _ in range(10):  # one decision period
+            vel = vel + lag * (cmd - vel)
+            pos = pos + vel * dt
+            gap = np.maximum(np.maximum(building[:3] - pos, pos - building[3:]), 0.0)
+            assert np.linalg.norm(gap) > 0.2, f"touched the building at {pos}"
 
 
 def test_a_descent_onto_a_roof_still_becomes_hover() -> None:
