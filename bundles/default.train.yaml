@@ -1,22 +1,41 @@
-# How bundles/default was trained: IMAHAC on the DEFAULT world (every world field at its
-# default: 5 UAVs, 13x13 map, 3 buildings, 10 small + 10 big boxes, 1000-step episodes),
-# on a budget of about half an hour: 240k env steps, 9,600 updates of batch 1024, one CPU
-# thread (a 2-core machine shared with other jobs).
-# Reproduce: uavlds train --algo imahac --config bundles/default.train.yaml --seed 0 \
-#              --steps 240000 --threads 1 --out runs/default-bundle
-#            uavlds export --checkpoint runs/default-bundle --out bundles/default --force
-# A short schedule, far from the paper's 20M steps: more parallel worlds and updates per
-# env step than configs/paper.yaml, to learn what it can in the budget.
+# How bundles/default was trained: IMAHAC (every switch on) on a SMALL 5-UAV world (below:
+# 9 x 9 map, 1 building, 6 small boxes hanging 1 u above their hub, 300-step episodes), so
+# that the shipped policy learns to deliver within a budget of under an hour on one CPU
+# thread. The paper world (configs/paper.yaml, 20M steps) is out of that budget; see
+# results/README.md for where our paper-world runs stand.
+# Differences from the reference MAAC schedule, all ours and documented in docs/learning.md:
+#   train.demo_envs 1   one world in four is flown by the scripted heuristic (demonstrations)
+#   algo.reward_scale 10 entropy weight 0.1 instead of 0.01 (keeps the policies exploring)
+# The bundle is exported with --sample (manifest action_selection: sample): it flies moves
+# drawn from the policy, the stochastic policy the learner optimises; its greedy moves lag
+# far behind (docs/export.md, "The shipped bundle").
+# Reproduce:
+#   uavlds train --algo imahac --config bundles/default.train.yaml --seed 0 --threads 1 \
+#     --steps STEPS --out runs/default-bundle
+#   uavlds export --checkpoint runs/default-bundle --out bundles/default --fp16 --sample --force \
+#     --note "uavlds train --algo imahac --config bundles/default.train.yaml --seed 0 --threads 1"
 train:
-  total_steps: 240000
-  n_envs: 8
-  steps_per_update: 100
-  buffer_size: 100000
-  eval_every: 40000
-  eval_episodes: 2
-  checkpoint_every: 40000
+  total_steps: 2000000
+  n_envs: 4
+  demo_envs: 1
+  steps_per_update: 50
+  buffer_size: 200000
+  eval_every: 20000
+  eval_episodes: 4
+  checkpoint_every: 20000
 algo:
-  batch_size: 1024
+  batch_size: 256
   num_updates: 4
   tau: 0.005
-world: {}
+  reward_scale: 10.0
+world:
+  n_uavs: 5
+  map_size: 9
+  n_buildings: 1
+  max_small: 6
+  max_big: 0
+  episode_steps: 300
+  box_spawn_height_u: 1.0
+  spawn_xy_u: 2.0
+  spawn_z_min_u: 1.5
+  spawn_z_max_u: 3.0

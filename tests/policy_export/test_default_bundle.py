@@ -57,3 +57,13 @@ def test_kept_variants_load_and_passed_the_gate() -> None:
         if summary["kept"]:
             assert load_bundle(DEFAULT_BUNDLE, variant=variant).act(obs).shape == ref.shape
             assert summary["min_greedy_agreement"] >= 0.999
+
+
+def test_delivers_in_its_world() -> None:
+    """The shipped policy is trained to deliver: over 10 seeded episodes of its world it ships
+    boxes (seeded draws, so the number is fixed for this bundle)."""
+    from uavlds.evaluation import evaluate
+
+    m = load_bundle(DEFAULT_BUNDLE).manifest
+    result = evaluate(load_bundle(DEFAULT_BUNDLE, sample_seed=0), config_from_dict(m["world"]), 10, seed=0)
+    assert result.summary()["score"]["mean"] > 0.3
