@@ -238,6 +238,24 @@ def test_a_lagging_vehicle_told_to_descend_over_a_corner_never_touches_the_build
             assert np.linalg.norm(gap) > 0.2, f"touched the building at {pos}"
 
 
+def test_a_lagging_vehicle_flying_at_a_side_face_slides_past_without_touching() -> None:
+    """reports/fidelity default-v3, episode 10: vehicle 3, low beside a building's west face
+    and 0.22 u inside the margin of its south face, was told east (+x, into the building); the
+    keep-out shifted it south while it flew on east at 1 u/s, and the lagging quadrotor
+    touched the face. Replayed with a lag of 0.5 s and the policy asking for east every period."""
+    building = np.array([-2.5, -1.5, 0.0, -1.5, -0.5, 1.17])
+    pos, vel, cmd = np.array([-2.82, -1.53, 0.51]), np.zeros(3), np.zeros(3)
+    dt, lag = 0.05, 1.0 - np.exp(-0.05 / 0.5)
+    for _ in range(12):
+        cmd = check(pos, (1, 0, 0), prev=cmd, buildings=tuple(building), cfg=DEFAULTS, own_vel=vel).vel
+        for _ in range(10):
+            vel = vel + lag * (cmd - vel)
+            pos = pos + vel * dt
+            gap = np.maximum(np.maximum(building[:3] - pos, pos - building[3:]), 0.0)
+            assert np.linalg.norm(gap) > 0.2, f"touched the building at {pos}"
+    assert pos[0] > -1.5  # and it got past, east of the building
+
+
 def test_a_descent_onto_a_roof_still_becomes_hover() -> None:
     building = (-1.5, 4.5, 0.0, -0.5, 5.5, 1.23)
     out = check((-1.0, 5.0, 2.0), (0, 0, -1), buildings=building, cfg=DEFAULTS)
