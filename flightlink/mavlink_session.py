@@ -326,7 +326,19 @@ class Link:
             if self._accept(msg, wall):
                 out.append(msg)
                 for listener in self.listeners:
-                    listener(msg, wall)
+                    try:
+                        listener(msg, wall)
+                    except Exception as exc:  # a listener's bug must not stop the link of a flying vehicle
+                        self.counters["listener_error"] += 1
+                        if self.counters["listener_error"] in (1, 10, 100, 1000):
+                            log.warning(
+                                "listener %s failed on %s (%d so far): %s: %s",
+                                getattr(listener, "__qualname__", listener),
+                                msg.get_type(),
+                                self.counters["listener_error"],
+                                type(exc).__name__,
+                                exc,
+                            )
         return out
 
     def _accept(self, msg: Any, wall: float) -> bool:

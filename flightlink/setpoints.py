@@ -100,9 +100,13 @@ class SetpointStreamer:
 
     def _on_message(self, msg: Any, _wall: float) -> None:
         """Compare a POSITION_TARGET_LOCAL_NED echo with the setpoints sent lately."""
-        if msg.get_type() != "POSITION_TARGET_LOCAL_NED" or not self._recent:
+        if msg.get_type() != "POSITION_TARGET_LOCAL_NED":
             return
-        for sp in reversed(self._recent):
+        with self._lock:  # the stream thread appends to it (iterating it unlocked raised mid-flight)
+            recent = list(self._recent)
+        if not recent:
+            return
+        for sp in reversed(recent):
             echo = (msg.x, msg.y, msg.z) if sp.type_mask == TYPE_MASK_POSITION else (msg.vx, msg.vy, msg.vz)
             if all(abs(a - b) <= ECHO_TOLERANCE for a, b in zip(echo, sp.values())):
                 self.counters["echo_ok"] += 1

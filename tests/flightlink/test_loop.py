@@ -53,6 +53,20 @@ def fly_here(tmp_path: Path, bundle: Path, port: int, world: StandInWorld, n: in
     return loop.fly(load_fleet_config(None, 0, overrides), bundle, threading.Event(), max_decisions=n)
 
 
+def fly_and_log(tmp_path: Path, bundle: Path, fleet: str, n: int = 10) -> Path:
+    """Fly ``n`` decisions against the scripted pilot and a running stand-in world; the log folder."""
+    port, pilot = start_pilot(Script(step_ms=50, period_wall_s=0.005))
+    world = StandInWorld(fleet, 1)
+    world.phase = "running"
+    try:
+        fly_here(tmp_path, bundle, port, world, n)
+    finally:
+        pilot.terminate()
+        world.close()
+    (run,) = (tmp_path / "logs").iterdir()
+    return run
+
+
 def records(tmp_path: Path) -> list[dict]:
     (run,) = (tmp_path / "logs").iterdir()
     return [json.loads(line) for line in (run / "decisions.jsonl").read_text().splitlines()]
@@ -152,15 +166,7 @@ def test_user_errors_are_one_line(tmp_path: Path, bundle3: Path, args: list[str]
 def test_replay_cli_reports_differences(tmp_path: Path, bundle3: Path) -> None:
     """Replaying the log of a flight: identical (exit 0); a log whose recorded actions were
     changed: the differing decisions listed (exit 1)."""
-    port, pilot = start_pilot(Script(step_ms=50, period_wall_s=0.005))
-    world = StandInWorld("replay", 1)
-    world.phase = "running"
-    try:
-        fly_here(tmp_path, bundle3, port, world, 10)
-    finally:
-        pilot.terminate()
-        world.close()
-    (run,) = (tmp_path / "logs").iterdir()
+    run = fly_and_log(tmp_path, bundle3, "replay")
     replay = [str(BIN / "flightlink"), "replay", str(run), "--bundle", str(bundle3)]
     same = subprocess.run(replay, capture_output=True, text=True, timeout=60)
     assert same.returncode == 0, same.stderr
@@ -261,17 +267,9 @@ def test_a_sampling_bundle_draws_its_moves_and_replays_them_exactly(
     assert np.all(np.abs(freq - p) < 4 * np.sqrt(p * (1 - p) / len(draws)) + 1e-3), (freq, p)
     assert all(d.action == sample_moves(d.logits[None], np.array([d.u]))[0] for d in draws[:50])
 
-    port, pilot = start_pilot(Script(step_ms=50, period_wall_s=0.005))
-    world = StandInWorld("sampled", 1)
-    world.phase = "running"
-    try:
-        fly_here(tmp_path, bundle, port, world, 10)
-    finally:
-        pilot.terminate()
-        world.close()
+    run = fly_and_log(tmp_path, bundle, "sampled")
     decisions = [r for r in records(tmp_path) if r.get("kind") == "decision"]
     assert len(decisions) == 10 and all(0 <= r["u"] < 1 for r in decisions)
-    (run,) = (tmp_path / "logs").iterdir()
     replay = subprocess.run(
         [str(BIN / "flightlink"), "replay", str(run), "--bundle", str(bundle)],
         capture_output=True,

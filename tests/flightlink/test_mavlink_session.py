@@ -178,6 +178,65 @@ def test_garbage_on_the_link_is_dropped_and_counted() -> None:
             link.close()
 
 
+def test_a_failing_listener_is_counted_and_the_link_goes_on() -> None:
+    """reports/fidelity default-maac: an exception in a message listener (the setpoint echo
+    check) ended a flying vehicle's flightlink; now it is counted and the pump goes on."""
+    calls = []
+
+    def broken(msg, wall):
+        calls.append(msg.get_type())
+        raise RuntimeError("deque mutated during iteration")
+
+    with autopilot(Script()) as (port, _):
+        link = link_to(port)
+        try:
+            link.listeners.append(broken)
+            ms.wait_heartbeat(link, 10)
+            ms.drain(link, 1.0)
+            assert link.counters["listener_error"] == len(calls) > 3
+            assert link.counters["messages"] > 3 and link.telemetry is not None
+        finally:
+            link.close()
+
+
+def test_the_setpoint_echo_check_is_safe_against_the_stream_thread() -> None:
+    """The echo check (pump thread) reads the recent setpoints while the stream thread adds
+    to them: it must never see the deque change under it."""
+    import threading
+    import types
+
+    from flightlink.frames import NedM
+    from flightlink.setpoints import Setpoint, SetpointStreamer
+
+    class Sink:
+        listeners: list = []
+
+        def send_setpoint(self, *_):
+            pass
+
+    streamer = SetpointStreamer(Sink(), rate_wall_hz=1000.0)
+    echo = types.SimpleNamespace(get_type=lambda: "POSITION_TARGET_LOCAL_NED", type_mask=0, x=0, y=0, z=0)
+    echo.vx = echo.vy = echo.vz = 9.0  # matches none: the check walks the whole deque
+    done = threading.Event()
+
+    def command():
+        k = 0
+        while not done.is_set():
+            streamer.command(Setpoint.velocity(NedM(k % 7 * 0.1, 0.0, 0.0)))
+            k += 1
+
+    streamer.command(Setpoint.velocity(NedM(0.0, 0.0, 0.0)))
+    writer = threading.Thread(target=command)
+    writer.start()
+    try:
+        for _ in range(20000):
+            streamer._on_message(echo, 0.0)
+    finally:
+        done.set()
+        writer.join()
+    assert streamer.counters["echo_mismatch"] == 20000
+
+
 def test_signing_both_sides_and_unsigned_sender_ignored(tmp_path: Path) -> None:
     key = tmp_path / "key"
     key.write_text("correct horse battery staple\n")
