@@ -232,11 +232,13 @@ def _out_of_margin(
     nearest side face, or None if that face is farther than the keep-out margin (the stopping
     point is over the building itself, not in the margin around it).
 
-    Until the vehicle itself is clear of the box along the shift's axis, the rest of the move
-    does not head into the box (a component towards it from outside it is held at 0): a real
-    vehicle lags the sideways shift, and flying on at the same time took JSBSim quadrotors
-    into a building's corner and side (reports/fidelity, default-v3, episodes 5 and 10). The
-    move goes on from a later decision, once clear."""
+    Until the vehicle is clear of the box along the shift's axis, where it is and where its
+    present velocity would carry it before it stops, the rest of the move does not head into
+    the box (a component towards it from outside it is held at 0): a real vehicle lags the
+    sideways shift, and flying on at the same time took JSBSim quadrotors into a building's
+    corner and side (reports/fidelity, default-v3 episodes 5 and 10; default-maac episode 23,
+    carried into the margin by its own momentum). The move goes on from a later decision,
+    once clear."""
     stop = stop_point(pos, vel, cmd, horizon_s, cfg)
     depths = np.array([stop[0] - box[0], box[3] - stop[0], stop[1] - box[1], box[4] - stop[1]])
     face = int(np.argmin(depths))
@@ -247,7 +249,10 @@ def _out_of_margin(
     room = target - pos[axis] - vel[axis] * cfg.reaction_s
     out = cmd.copy()
     out[axis] = np.sign(room) * speed_to_stop_within(abs(room), horizon_s, cfg.brake_accel_u_per_s2)
-    if box[axis] < pos[axis] < box[axis + 3]:
+    coast = (
+        pos[axis] + vel[axis] * cfg.reaction_s + vel[axis] * abs(vel[axis]) / (2.0 * cfg.brake_accel_u_per_s2)
+    )
+    if box[axis] < pos[axis] < box[axis + 3] or box[axis] < coast < box[axis + 3]:
         for j in {0, 1, 2} - {axis}:
             if (pos[j] <= box[j] and out[j] > 0) or (pos[j] >= box[j + 3] and out[j] < 0):
                 out[j] = 0.0

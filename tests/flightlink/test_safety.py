@@ -256,6 +256,23 @@ def test_a_lagging_vehicle_flying_at_a_side_face_slides_past_without_touching() 
     assert pos[0] > -1.5  # and it got past, east of the building
 
 
+def test_a_vehicle_carried_into_a_margin_by_its_momentum_does_not_descend_into_it() -> None:
+    """reports/fidelity default-maac (first run), episode 23: vehicle 2, flying +y at 1 u/s
+    towards a building's south face 0.13 u short of its margin and 0.13 u above its grown roof,
+    was told down; the keep-out shifted it back by 0.28 u/s and let it descend, and its
+    momentum carried it into the margin while it came down."""
+    building = np.array([0.5, 2.5, 0.0, 1.5, 3.5, 1.89])
+    pos, vel, cmd = np.array([1.17, 2.12, 2.27]), np.array([0.0, 1.0, 0.0]), np.array([0.0, 1.0, 0.0])
+    dt, lag = 0.05, 1.0 - np.exp(-0.05 / 0.5)
+    for _ in range(12):
+        cmd = check(pos, (0, 0, -1), prev=cmd, buildings=tuple(building), cfg=DEFAULTS, own_vel=vel).vel
+        for _ in range(10):
+            vel = vel + lag * (cmd - vel)
+            pos = pos + vel * dt
+            gap = np.maximum(np.maximum(building[:3] - pos, pos - building[3:]), 0.0)
+            assert np.linalg.norm(gap) > 0.2, f"touched the building at {pos}"
+
+
 def test_a_descent_onto_a_roof_still_becomes_hover() -> None:
     building = (-1.5, 4.5, 0.0, -0.5, 5.5, 1.23)
     out = check((-1.0, 5.0, 2.0), (0, 0, -1), buildings=building, cfg=DEFAULTS)
