@@ -1,7 +1,8 @@
-# How bundles/default was trained: IMAHAC (every switch on) on a SMALL 5-UAV world (below:
+# How bundles/default was trained: MAAC (--algo maac) on a SMALL 5-UAV world (below:
 # 9 x 9 map, 1 building, 6 small boxes hanging 1 u above their hub, 300-step episodes), so
 # that the shipped policy learns to deliver within a budget of under an hour on one CPU
-# thread. The paper world (configs/paper.yaml, 20M steps) is out of that budget; see
+# thread (MAAC learned 4x the deliveries of IMAHAC here: results/README.md, Session 3).
+# The paper world (configs/paper.yaml, 20M steps) is out of that budget; see
 # results/README.md for where our paper-world runs stand.
 # Differences from the reference MAAC schedule, all ours and documented in docs/learning.md:
 #   train.demo_envs 1   one world in four is flown by the scripted heuristic (demonstrations)
@@ -10,10 +11,10 @@
 # drawn from the policy, the stochastic policy the learner optimises; its greedy moves lag
 # far behind (docs/export.md, "The shipped bundle").
 # Reproduce:
-#   uavlds train --algo imahac --config bundles/default.train.yaml --seed 0 --threads 1 \
-#     --steps STEPS --out runs/default-bundle
+#   uavlds train --algo maac --config bundles/default.train.yaml --seed 0 --threads 1 \
+#     --steps 300000 --out runs/default-bundle
 #   uavlds export --checkpoint runs/default-bundle --out bundles/default --fp16 --sample --force \
-#     --note "uavlds train --algo imahac --config bundles/default.train.yaml --seed 0 --threads 1"
+#     --note "uavlds train --algo maac --config bundles/default.train.yaml --seed 0 --threads 1 --steps 300000"
 train:
   total_steps: 2000000
   n_envs: 4

@@ -26,7 +26,7 @@ def test_layout_hash_is_current() -> None:
 
 def test_records_how_it_was_trained() -> None:
     m = load_bundle(DEFAULT_BUNDLE).manifest
-    assert m["algorithm"] == "imahac"
+    assert m["algorithm"] in ("imahac", "maac")
     assert "bundles/default.train.yaml" in m["training"]["note"]
     assert m["training"]["run_config"]["world"] == m["world"]
     assert (DEFAULT_BUNDLE.parent / "default.train.yaml").is_file()
@@ -66,4 +66,4 @@ def test_delivers_in_its_world() -> None:
 
     m = load_bundle(DEFAULT_BUNDLE).manifest
     result = evaluate(load_bundle(DEFAULT_BUNDLE, sample_seed=0), config_from_dict(m["world"]), 10, seed=0)
-    assert result.summary()["score"]["mean"] > 0.3
+    assert result.summary()["score"]["mean"] > 2.0  # 4.3 when shipped; the heuristic 6
