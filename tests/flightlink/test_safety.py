@@ -220,6 +220,21 @@ def test_a_descent_that_clips_a_buildings_margin_is_moved_sideways_out_of_it() -
     assert pos[2] <= 1.05  # down at the pad
 
 
+def fly_lagging_past(building, pos, vel, cmd, want, periods=12, tau_s=0.5):
+    """Fly one vehicle through the safety layer next to ``building`` (6,), the policy asking
+    for ``want`` every 0.5 s period, with a first-order velocity lag ``tau_s`` (the world's)
+    in 0.05 s steps; asserts it never comes within the UAV radius (0.2 u). Returns the end position."""
+    dt, lag = 0.05, 1.0 - np.exp(-0.05 / tau_s)
+    for _ in range(periods):
+        cmd = check(pos, want, prev=cmd, buildings=tuple(building), cfg=DEFAULTS, own_vel=vel).vel
+        for _ in range(10):
+            vel = vel + lag * (cmd - vel)
+            pos = pos + vel * dt
+            gap = np.maximum(np.maximum(building[:3] - pos, pos - building[3:]), 0.0)
+            assert np.linalg.norm(gap) > 0.2, f"touched the building at {pos}"
+    return pos
+
+
 def test_a_lagging_vehicle_told_to_descend_over_a_corner_never_touches_the_building() -> None:
     """reports/fidelity default-v3, episode 5: vehicle 1, 0.27 u above the corner of a 1.59 u
     building and drifting along it, was told down; the keep-out shifted it sideways by 0.14 u/s
@@ -228,14 +243,7 @@ def test_a_lagging_vehicle_told_to_descend_over_a_corner_never_touches_the_build
     asking for down every period: it never comes within the UAV radius (0.2 u) of the building."""
     building = np.array([-3.5, -3.5, 0.0, -2.5, -2.5, 1.59])
     pos, vel = np.array([-2.29, -2.91, 1.86]), np.array([-0.16, 0.6, -0.28])
-    dt, lag, cmd = 0.05, 1.0 - np.exp(-0.05 / 0.5), np.array([0.0, 1.0, 0.0])  # it was flying +y
-    for _ in range(12):  # 6 s of decisions
-        cmd = check(pos, (0, 0, -1), prev=cmd, buildings=tuple(building), cfg=DEFAULTS, own_vel=vel).vel
-        for _ in range(10):  # one decision period
-            vel = vel + lag * (cmd - vel)
-            pos = pos + vel * dt
-            gap = np.maximum(np.maximum(building[:3] - pos, pos - building[3:]), 0.0)
-            assert np.linalg.norm(gap) > 0.2, f"touched the building at {pos}"
+    fly_lagging_past(building, pos, vel, np.array([0.0, 1.0, 0.0]), want=(0, 0, -1))  # it was flying +y
 
 
 def test_a_lagging_vehicle_flying_at_a_side_face_slides_past_without_touching() -> None:
@@ -244,15 +252,7 @@ def test_a_lagging_vehicle_flying_at_a_side_face_slides_past_without_touching() 
     keep-out shifted it south while it flew on east at 1 u/s, and the lagging quadrotor
     touched the face. Replayed with a lag of 0.5 s and the policy asking for east every period."""
     building = np.array([-2.5, -1.5, 0.0, -1.5, -0.5, 1.17])
-    pos, vel, cmd = np.array([-2.82, -1.53, 0.51]), np.zeros(3), np.zeros(3)
-    dt, lag = 0.05, 1.0 - np.exp(-0.05 / 0.5)
-    for _ in range(12):
-        cmd = check(pos, (1, 0, 0), prev=cmd, buildings=tuple(building), cfg=DEFAULTS, own_vel=vel).vel
-        for _ in range(10):
-            vel = vel + lag * (cmd - vel)
-            pos = pos + vel * dt
-            gap = np.maximum(np.maximum(building[:3] - pos, pos - building[3:]), 0.0)
-            assert np.linalg.norm(gap) > 0.2, f"touched the building at {pos}"
+    pos = fly_lagging_past(building, np.array([-2.82, -1.53, 0.51]), np.zeros(3), np.zeros(3), want=(1, 0, 0))
     assert pos[0] > -1.5  # and it got past, east of the building
 
 
@@ -262,15 +262,13 @@ def test_a_vehicle_carried_into_a_margin_by_its_momentum_does_not_descend_into_i
     was told down; the keep-out shifted it back by 0.28 u/s and let it descend, and its
     momentum carried it into the margin while it came down."""
     building = np.array([0.5, 2.5, 0.0, 1.5, 3.5, 1.89])
-    pos, vel, cmd = np.array([1.17, 2.12, 2.27]), np.array([0.0, 1.0, 0.0]), np.array([0.0, 1.0, 0.0])
-    dt, lag = 0.05, 1.0 - np.exp(-0.05 / 0.5)
-    for _ in range(12):
-        cmd = check(pos, (0, 0, -1), prev=cmd, buildings=tuple(building), cfg=DEFAULTS, own_vel=vel).vel
-        for _ in range(10):
-            vel = vel + lag * (cmd - vel)
-            pos = pos + vel * dt
-            gap = np.maximum(np.maximum(building[:3] - pos, pos - building[3:]), 0.0)
-            assert np.linalg.norm(gap) > 0.2, f"touched the building at {pos}"
+    fly_lagging_past(
+        building,
+        np.array([1.17, 2.12, 2.27]),
+        np.array([0.0, 1.0, 0.0]),
+        np.array([0.0, 1.0, 0.0]),
+        want=(0, 0, -1),
+    )
 
 
 def test_a_descent_onto_a_roof_still_becomes_hover() -> None:
