@@ -249,9 +249,7 @@ def _out_of_margin(
     room = target - pos[axis] - vel[axis] * cfg.reaction_s
     out = cmd.copy()
     out[axis] = np.sign(room) * speed_to_stop_within(abs(room), horizon_s, cfg.brake_accel_u_per_s2)
-    coast = (
-        pos[axis] + vel[axis] * cfg.reaction_s + vel[axis] * abs(vel[axis]) / (2.0 * cfg.brake_accel_u_per_s2)
-    )
+    coast = stop_point(pos, vel, vel, 0.0, cfg)[axis]  # braking now from the present velocity
     if box[axis] < pos[axis] < box[axis + 3] or box[axis] < coast < box[axis + 3]:
         for j in {0, 1, 2} - {axis}:
             if (pos[j] <= box[j] and out[j] > 0) or (pos[j] >= box[j + 3] and out[j] < 0):

@@ -38,12 +38,12 @@ VARIANTS = ("fp32", "fp16", "int8")
 MIN_OPSET, MAX_OPSET = 17, 23
 """ONNX (default domain) opsets the loader accepts: those tested with the pinned onnxruntime."""
 INPUT_NAME = "obs"
+OUTPUT_NAMES = ("logits", "action")
+"""Every model maps ``obs (batch, D) float32`` to ``logits (batch, 7) float32, action (batch,) int64``."""
 ACTION_SELECTIONS = ("greedy", "sample")
 """How a bundle's moves are picked from its logits (manifest ``action_selection``, default
 greedy): the most likely move, or a draw from the policy's distribution (the stochastic policy
 the SAC-family learners optimise and the paper's curves report)."""
-OUTPUT_NAMES = ("logits", "action")
-"""Every model maps ``obs (batch, D) float32`` to ``logits (batch, 7) float32, action (batch,) int64``."""
 
 
 class BundleError(Exception):

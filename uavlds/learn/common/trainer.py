@@ -19,10 +19,10 @@ One iteration steps the E worlds once with ``act(obs, explore=True)``, pushes th
 transitions (``next_obs`` is the true last observation of a finished episode, ``done`` only
 for termination: a truncated episode is bootstrapped), and runs updates, evaluations and
 checkpoints when their step counters come due. With ``train.demo_envs = k`` the first k
-worlds take the scripted heuristic's moves instead (demonstrations in the replay). A checkpoint holds the env itself (its worlds
-and RNG streams), the algorithm, the buffer and the trainer's counters, so ``--resume``
-continues as if never stopped; the CSV files are cut back to the checkpoint's rows and
-TensorBoard purges later events.
+worlds take the scripted heuristic's moves instead (demonstrations in the replay). A
+checkpoint holds the env itself (its worlds and RNG streams), the algorithm, the buffer and
+the trainer's counters, so ``--resume`` continues as if never stopped; the CSV files are cut
+back to the checkpoint's rows and TensorBoard purges later events.
 """
 
 from __future__ import annotations
