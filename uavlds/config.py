@@ -21,6 +21,9 @@ class ConfigError(ValueError):
     """A configuration file or value is invalid; the message names the field."""
 
 
+TRAVEL_TARGETS = ("hub", "box")
+
+
 @dataclass(frozen=True)
 class RewardConfig:
     """Reward terms of the reference (smallbox.cs, bigbox.cs, UAVAgent.cs)."""
@@ -43,8 +46,19 @@ class RewardConfig:
     """Given to a lone holder that strays more than ``single_release_dist_u`` from its box."""
     travel_scale: float = 0.5
     """Travel reward factor: ``travel_scale * (d_prev - d_curr)`` each step."""
+    travel_target: str = "hub"
+    """What a UAV that holds nothing is rewarded for approaching: ``hub``, the nearer hub (the
+    reference code, DESIGN §3), or ``box``, the nearer waiting box, else the nearer hub when
+    none waits (the paper's text: "the nearest package"; boxes hang ``box_spawn_height_u``
+    above their hub, so the two differ by that height)."""
     collision: float = -10.0
     """Given on entering contact with a building, a peer, the ground or a wall."""
+
+    def __post_init__(self) -> None:
+        if self.travel_target not in TRAVEL_TARGETS:
+            raise ConfigError(
+                f"rewards.travel_target: must be one of {', '.join(TRAVEL_TARGETS)}, got {self.travel_target!r}"
+            )
 
 
 @dataclass(frozen=True)
@@ -216,6 +230,8 @@ def config_from_dict(data: dict[str, Any]) -> WorldConfig:
     """Build a validated :class:`WorldConfig` from a plain mapping (e.g. parsed YAML)."""
     cfg = _from_dict(WorldConfig, data, "")
     for f in dataclasses.fields(RewardConfig):
+        if f.name == "travel_target":
+            continue  # a name, checked by RewardConfig itself
         value = getattr(cfg.rewards, f.name)
         if not isinstance(value, (int, float)) or isinstance(value, bool):
             raise ConfigError(f"rewards.{f.name}: must be a number, got {value!r}")

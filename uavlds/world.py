@@ -133,6 +133,7 @@ class Params(NamedTuple):
     r_pair_drop: float
     r_single_release: float
     r_travel_scale: float
+    r_travel_to_box: int
     r_collision: float
 
     def record(self) -> np.ndarray:
@@ -177,6 +178,7 @@ class Params(NamedTuple):
             r.pair_drop,
             r.single_release,
             r.travel_scale,
+            int(r.travel_target == "box"),
             r.collision,
         )
 
@@ -577,10 +579,19 @@ def _rules_kernel(
         for i in range(n):
             t = terms[e, i]
             t[:] = 0.0
-            # Travel: towards the held box's pad, else the nearest hub (target of the step's start).
+            # Travel: towards the held box's pad, else the nearer hub or waiting box (targets of
+            # the step's start: nothing has been picked up yet this step).
             if cargo[e, i] != CARGO_NONE:
                 d0 = _dist(prev_pos[e, i], dest[e, i])
                 d1 = _dist(pos[e, i], dest[e, i])
+            elif p.r_travel_to_box and (small_present[e] or big_present[e]):
+                d0 = d1 = math.inf
+                if small_present[e]:
+                    d0 = min(d0, _dist(prev_pos[e, i], small_box[e]))
+                    d1 = min(d1, _dist(pos[e, i], small_box[e]))
+                if big_present[e]:
+                    d0 = min(d0, _dist(prev_pos[e, i], big_box[e]))
+                    d1 = min(d1, _dist(pos[e, i], big_box[e]))
             else:
                 d0 = min(_dist(prev_pos[e, i], hubs[e, 0]), _dist(prev_pos[e, i], hubs[e, 1]))
                 d1 = min(_dist(pos[e, i], hubs[e, 0]), _dist(pos[e, i], hubs[e, 1]))

@@ -89,6 +89,53 @@ def test_checkpoint_round_trip_restores_every_state(tiny_config, tmp_path):
     b.close()
 
 
+def _nets_equal(a, b) -> bool:
+    sa, sb = a.state_dict(), b.state_dict()
+    return all(torch.equal(sa[k], sb[k]) for k in sa)
+
+
+def test_warm_start_copies_the_networks_only_and_resume_keeps_its_own(tiny_config, tmp_path):
+    import dataclasses
+
+    run = load_run_config(tiny_config, "imahac")
+    src = Trainer(run, seed=1, out=tmp_path / "src", progress=False)
+    src.train(400)
+    src.close()
+    # A curriculum step: another world (bigger map, more boxes), same UAVs and networks.
+    world = dataclasses.replace(run.world, map_size=9, max_small=3)
+    train = dataclasses.replace(run.train, init_from=str(tmp_path / "src"))
+    warm_run = dataclasses.replace(run, world=world, train=train)
+    warm = Trainer(warm_run, seed=2, out=tmp_path / "warm", progress=False)
+    for net in ("actor", "critic", "target_actor", "target_critic"):
+        assert _nets_equal(getattr(warm.algo, net), getattr(src.algo, net)), net
+    assert warm.algo.updates == 0 and not warm.algo.critic_opt.state and len(warm.buffer) == 0
+    warm.train(200)
+    warm.close()
+    assert not _nets_equal(warm.algo.actor, src.algo.actor)  # it trained on from there
+    resumed = Trainer(warm_run, seed=2, out=tmp_path / "warm", resume=True, progress=False)
+    assert _nets_equal(resumed.algo.actor, warm.algo.actor)  # not copied again over its own
+    resumed.close()
+
+
+@pytest.mark.parametrize(
+    ("algo", "override", "message"),
+    [
+        ("maac", {}, "trained with imahac"),
+        ("imahac", {"world": {"n_uavs": 3}}, "same world.n_uavs"),
+        ("imahac", {"algo": {"fusion_actor": False}}, "does not fit"),
+    ],
+)
+def test_warm_start_from_a_mismatched_checkpoint_is_a_user_error(tmp_path, algo, override, message):
+    from uavlds.learn.common.config import run_config_from_dict
+
+    src = write_untrained_checkpoint(tmp_path / "src", "imahac", WorldConfig(n_uavs=2, max_big=0))
+    data = {"train": {"init_from": str(src)}, "world": {"n_uavs": 2, "max_big": 0}}
+    for section, values in override.items():
+        data[section] = {**data.get(section, {}), **values}
+    with pytest.raises(CheckpointError, match=message):
+        Trainer(run_config_from_dict(algo, data), seed=0, out=tmp_path / "run", progress=False)
+
+
 def _train_cmd(config, out, steps, resume=False):
     cmd = [PY, "-m", "uavlds.cli", "train", "--algo", "imahac", "--config", str(config), "--seed", "3"]
     cmd += ["--steps", str(steps), "--out", str(out), "--threads", "1", "--no-progress"]

@@ -167,6 +167,47 @@ def test_travel_reward_is_half_the_progress_towards_the_target(world: World) -> 
     np.testing.assert_array_equal(res.rewards[0], res.terms[0].sum(-1))
 
 
+def test_travel_target_box_rewards_approaching_the_nearer_waiting_box() -> None:
+    from uavlds.config import RewardConfig
+
+    w = World(WorldConfig(rewards=RewardConfig(travel_target="box")), n_envs=1, seed=0)
+    s = w.state
+    s.hubs[0] = [[0.0, 0.0, 0.0], [2.0, 0.0, 0.0]]
+    s.big_box[0], s.small_box[0] = [0.0, 0.0, 5.0], [2.0, 0.0, 5.0]
+    s.pos[0], s.vel[0] = FAR, 0.0
+    s.pos[0, 0] = (2.0, -3.0, 5.0)  # level with the small box, 3 u from it
+    d = lambda a, b: float(np.linalg.norm(np.subtract(a, b)))  # noqa: E731
+    # Climbing away from the hubs, towards the box: rewarded (the hub target would punish it).
+    s.pos[0, 0] = (2.0, -3.0, 3.0)
+    res = w.step_positions(place(w, {0: (2.0, -3.0, 4.0)}))
+    assert term(res, "travel")[0] == pytest.approx(
+        0.5 * (d((2, -3, 3), (2, 0, 5)) - d((2, -3, 4), (2, 0, 5))), abs=1e-6
+    )
+    assert term(res, "travel")[0] > 0
+    # Only the big box waits (the small supply is used up): it is the target, though the
+    # small hub is nearer.
+    s.small_status[0], s.small_next[0] = BOX_DELIVERED, s.small_status.shape[1]
+    s.small_present[0], s.small_wait[0] = False, -1
+    res = w.step_positions(place(w, {0: (2.0, -2.0, 4.0)}))
+    assert term(res, "travel")[0] == pytest.approx(
+        0.5 * (d((2, -3, 4), (0, 0, 5)) - d((2, -2, 4), (0, 0, 5))), abs=1e-6
+    )
+    # No box waits: back to the nearer hub.
+    s.big_status[0], s.big_next[0] = BOX_DELIVERED, s.big_status.shape[1]
+    s.big_present[0], s.big_wait[0] = False, -1
+    res = w.step_positions(place(w, {0: (2.0, -1.0, 4.0)}))
+    assert term(res, "travel")[0] == pytest.approx(
+        0.5 * (d((2, -2, 4), (2, 0, 0)) - d((2, -1, 4), (2, 0, 0))), abs=1e-6
+    )
+
+
+def test_an_unknown_travel_target_is_a_config_error() -> None:
+    from uavlds.config import ConfigError, config_from_dict
+
+    with pytest.raises(ConfigError, match="rewards.travel_target: must be one of hub, box"):
+        config_from_dict({"rewards": {"travel_target": "pad"}})
+
+
 def _step_one(world: World, actions: dict[int, int]) -> tuple:
     a = np.zeros((1, world.n_agents), np.int64)
     for i, act in actions.items():

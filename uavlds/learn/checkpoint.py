@@ -158,6 +158,44 @@ def build_from_payload(payload: dict[str, Any]):
     return algo, run
 
 
+def warm_start(algo, path: str | Path, algo_name: str, n_agents: int) -> dict[str, Any]:
+    """Copy a checkpoint's networks into ``algo`` (``train.init_from``); returns its meta.
+
+    Every entry of the checkpoint's algorithm state that names one of ``algo``'s
+    ``nn.Module`` attributes (actor, critic, their targets, ...) is loaded, strictly; the
+    optimisers, RNG states and counters of ``algo`` are left as they are, so the run starts
+    fresh from trained weights. The world may differ (that is the point: a curriculum), but
+    the algorithm, its network sizes and the number of UAVs (the observation layout) must not.
+    """
+    try:
+        payload = load_checkpoint(path)
+    except CheckpointError as exc:
+        raise CheckpointError(f"train.init_from: {exc}") from None
+    meta = payload["meta"]
+    if meta["algo"] != algo_name:
+        raise CheckpointError(
+            f"train.init_from: {path} was trained with {meta['algo']}, this run is {algo_name}; "
+            "warm-start from a checkpoint of the same algorithm"
+        )
+    if meta["layout_hash"] != ObservationLayout(n_agents).hash:
+        raise CheckpointError(
+            f"train.init_from: {path} has {meta['n_agents']} UAVs' observations, this world "
+            f"{n_agents}; warm-start from a checkpoint with the same world.n_uavs"
+        )
+    for key, state in payload["algo_state"].items():
+        module = getattr(algo, key, None)
+        if isinstance(module, torch.nn.Module):
+            try:
+                module.load_state_dict(state)
+            except RuntimeError as exc:  # other sizes or switches: name the first mismatch
+                first = str(exc).splitlines()[1].strip() if "\n" in str(exc) else str(exc)
+                raise CheckpointError(
+                    f"train.init_from: {path}: its {key} does not fit this run's ({first}); "
+                    "the algo: network sizes and switches must match"
+                ) from None
+    return meta
+
+
 def load_actor(path: str | Path) -> tuple[torch.nn.Module, dict[str, Any]]:
     """(actor, meta) of a checkpoint, for export.
 

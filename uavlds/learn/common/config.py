@@ -50,6 +50,10 @@ class TrainConfig:
     """Worlds, of the n_envs, flown by the scripted heuristic (uavlds.heuristic) instead of the
     policy: their transitions fill the replay as demonstrations (off-policy learners only);
     their episodes go to demo.csv, not train.csv. 0: none, as the paper."""
+    init_from: str = ""
+    """A checkpoint (file or run directory) of the same algorithm and number of UAVs whose
+    networks start this run (warm start, e.g. from a smaller world: a curriculum). Only the
+    networks are copied; optimisers, replay and counters start fresh. "": random init."""
 
     def validate(self) -> None:
         if self.buffer_obs_dtype not in ("float32", "float16"):
@@ -58,7 +62,7 @@ class TrainConfig:
             )
         for f in dataclasses.fields(self):
             value = getattr(self, f.name)
-            if f.name == "buffer_obs_dtype":
+            if f.name in ("buffer_obs_dtype", "init_from"):
                 continue
             if not isinstance(value, int) or isinstance(value, bool):
                 raise ConfigError(f"train.{f.name}: must be an integer, got {value!r}")
@@ -66,6 +70,8 @@ class TrainConfig:
                 value == 0 and f.name in ("total_steps", "n_envs", "steps_per_update", "buffer_size")
             ):
                 raise ConfigError(f"train.{f.name}: must be positive, got {value!r}")
+        if not isinstance(self.init_from, str):
+            raise ConfigError(f"train.init_from: must be a checkpoint path, got {self.init_from!r}")
         if self.demo_envs >= self.n_envs:
             raise ConfigError(
                 f"train.demo_envs: {self.demo_envs} of {self.n_envs} worlds leaves none to the "

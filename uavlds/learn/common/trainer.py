@@ -19,7 +19,8 @@ One iteration steps the E worlds once with ``act(obs, explore=True)``, pushes th
 transitions (``next_obs`` is the true last observation of a finished episode, ``done`` only
 for termination: a truncated episode is bootstrapped), and runs updates, evaluations and
 checkpoints when their step counters come due. With ``train.demo_envs = k`` the first k
-worlds take the scripted heuristic's moves instead (demonstrations in the replay). A
+worlds take the scripted heuristic's moves instead (demonstrations in the replay); with
+``train.init_from`` a fresh run starts from another checkpoint's networks. A
 checkpoint holds the env itself (its worlds and RNG streams), the algorithm, the buffer and
 the trainer's counters, so ``--resume`` continues as if never stopped; the CSV files are cut
 back to the checkpoint's rows and TensorBoard purges later events.
@@ -48,6 +49,7 @@ from uavlds.learn.checkpoint import (
     make_meta,
     restore_buffer,
     save_checkpoint,
+    warm_start,
 )
 from uavlds.learn.common.config import RunConfig
 from uavlds.learn.common.episodes import EPISODE_FIELDS, EpisodeTracker
@@ -145,6 +147,9 @@ class Trainer:
             raise CheckpointError(
                 f"{self.out}: holds a run already; pass --resume to continue it or pick a new --out"
             )
+        if t.init_from and self.env_step == 0:  # a resumed run has its networks already
+            src = warm_start(self.algo, t.init_from, run.algo, n)
+            log.info("networks from %s (%d env steps of %s)", t.init_from, src["steps"], src["algo"])
         self.out.mkdir(parents=True, exist_ok=True)
         (self.out / "config.yaml").write_text(
             yaml.safe_dump({**run.to_dict(), "seed": seed}, sort_keys=False)
