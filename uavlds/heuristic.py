@@ -164,9 +164,10 @@ def _heuristic_kernel(
     dest,
     actions,
     goals,
+    n_envs,
 ):
     p = params[0]
-    n_envs, n = pos.shape[0], pos.shape[1]
+    n = pos.shape[1]
     goal = np.zeros((n, 3))
     layer_of = np.zeros(n)
     lim = p.half_extent - 0.5  # the outermost cell centres
@@ -270,10 +271,12 @@ class HeuristicPolicy:
         self.goals = np.zeros((world.n_envs, world.n_agents, 3))
         """(E, N, 3) the goal point of each UAV at the last :meth:`act` (for pictures)."""
 
-    def act(self, obs: np.ndarray | None = None) -> np.ndarray:
-        """(E, N) int64 actions for the bound world's current state."""
+    def act(self, obs: np.ndarray | None = None, worlds: int | None = None) -> np.ndarray:
+        """(E, N) int64 actions for the bound world's current state; with ``worlds`` = k, only
+        the first k worlds are planned and (k, N) is returned (the trainer's demonstrations)."""
         s = self.world.state
-        actions = np.zeros((self.world.n_envs, self.world.n_agents), np.int64)
+        k = self.world.n_envs if worlds is None else worlds
+        actions = np.zeros((k, self.world.n_agents), np.int64)
         if self.goals.shape[0] != self.world.n_envs:
             self.goals = np.zeros((self.world.n_envs, self.world.n_agents, 3))
         _heuristic_kernel(
@@ -297,6 +300,7 @@ class HeuristicPolicy:
             s.dest,
             actions,
             self.goals,
+            k,
         )
         return actions
 

@@ -14,3 +14,19 @@ def test_heuristic_ships_every_box_on_most_seeds() -> None:
     assert (
         ep["ship_time_s"][ep["all_shipped"] == 1] < WorldConfig().episode_steps * WorldConfig().dt_s
     ).all()
+
+
+def test_planning_the_first_worlds_only_gives_their_moves() -> None:
+    import numpy as np
+
+    from uavlds.env import VectorEnv
+
+    env = VectorEnv(4, WorldConfig(), seed=3)
+    env.reset()
+    policy = HeuristicPolicy(env.world)
+    for _ in range(30):
+        every = policy.act()
+        first = policy.act(worlds=2)
+        assert first.shape == (2, 5)
+        np.testing.assert_array_equal(first, every[:2])
+        env.step(every)

@@ -239,7 +239,7 @@ class Trainer:
                 t0 = time.perf_counter()
                 actions = self.algo.act(self.obs, explore=True)
                 if self.demo is not None:
-                    actions[: t.demo_envs] = self.demo.act()[: t.demo_envs]
+                    actions[: t.demo_envs] = self.demo.act(worlds=t.demo_envs)
                 next_obs, rew, term, trunc, info = self.env.step(actions)
                 self.buffer.push(self.obs, actions, rew, info["final_obs"], term, trunc)
                 self.obs = next_obs
