@@ -16,7 +16,7 @@ import numpy as np
 
 from flightlink.errors import BundleRefused
 from uavlds.config import ConfigError, WorldConfig, config_from_dict
-from uavlds.layout import ACTION_DIRECTIONS, N_ACTIONS
+from uavlds.layout import ACTION_DIRECTIONS, N_ACTIONS, sample_moves
 
 log = logging.getLogger(__name__)
 
@@ -74,8 +74,6 @@ class Policy:
         """obs (D,) float32 -> logits and the action: greedy (argmax, first on ties, as the
         model's own), or for a sampling bundle a draw with the uniform ``u`` (default: the next
         of this vehicle's generator)."""
-        from policy_export.bundle import sample_moves
-
         logits = self._agent.logits(obs[None, :])[0]
         if not self.sampled:
             return Decision(logits, int(np.argmax(logits)))

@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 import onnxruntime as ort
 
-from uavlds.layout import N_ACTIONS, ObservationLayout
+from uavlds.layout import N_ACTIONS, ObservationLayout, sample_moves
 
 log = logging.getLogger(__name__)
 
@@ -283,16 +283,6 @@ class AgentPolicy:
             return self._logits1.copy(), self._act1.copy()
         logits, actions = self.session.run(list(OUTPUT_NAMES), {INPUT_NAME: self._check(obs)})
         return logits, actions
-
-
-def sample_moves(logits: np.ndarray, u: np.ndarray) -> np.ndarray:
-    """Draws from softmax(logits) by inverse CDF: logits (n, 7), uniforms u (n,) in [0, 1) -> (n,) int64.
-
-    One uniform per decision, so a logged u reproduces the move exactly (flightlink replay).
-    """
-    z = np.exp(logits - logits.max(axis=-1, keepdims=True), dtype=np.float64)
-    cdf = np.cumsum(z, axis=-1) / z.sum(axis=-1, keepdims=True)
-    return np.minimum((cdf <= np.asarray(u)[:, None]).sum(axis=-1), logits.shape[-1] - 1).astype(np.int64)
 
 
 class Bundle:

@@ -34,6 +34,20 @@ N_ACTIONS = len(ACTIONS)
 ACTION_DIRECTIONS = np.array([d for _, d in ACTIONS], dtype=np.float32)
 """(7, 3) float32: unit direction of each action; a move is ``speed * ACTION_DIRECTIONS[a]``."""
 
+
+def sample_moves(logits: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """Draws from softmax(logits) by inverse CDF: logits (n, 7), uniforms u (n,) in [0, 1) -> (n,) int64.
+
+    One uniform per decision, so a logged u reproduces the move exactly (flightlink replay).
+    Every policy that samples its moves outside training draws them here, from a numpy
+    generator, one uniform per world for agent 0, then agent 1, ...: a checkpoint's
+    ``uavlds eval --sample``, a sampling bundle and flightlink draw alike.
+    """
+    z = np.exp(logits - logits.max(axis=-1, keepdims=True), dtype=np.float64)
+    cdf = np.cumsum(z, axis=-1) / z.sum(axis=-1, keepdims=True)
+    return np.minimum((cdf <= np.asarray(u)[:, None]).sum(axis=-1), logits.shape[-1] - 1).astype(np.int64)
+
+
 N_RAYS = 9
 RAY_DIRECTIONS = np.array(
     [(np.cos(k * np.pi / 4), np.sin(k * np.pi / 4), 0.0) for k in range(8)] + [(0.0, 0.0, -1.0)],

@@ -253,7 +253,7 @@ def test_a_sampling_bundle_draws_its_moves_and_replays_them_exactly(
     the moves follow the policy's distribution, and replay reproduces every one from its u."""
     import numpy as np
 
-    from policy_export.bundle import sample_moves
+    from uavlds.layout import sample_moves
 
     bundle = bundle3_sampling
     policy = Policy(bundle, 1)

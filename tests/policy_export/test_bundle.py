@@ -253,3 +253,20 @@ def test_hashes_are_stable_across_processes(small_bundle: Path) -> None:
         seen.add(tuple(out.stdout.split()))
     expected = read_manifest(small_bundle)["files"]["agent_0.onnx"]["sha256"]
     assert seen == {(ObservationLayout(5).hash, expected)}
+
+
+def test_a_sampled_checkpoint_and_its_sampling_bundle_draw_the_same_moves(tmp_path: Path) -> None:
+    """``uavlds eval --sample --seed S`` on a checkpoint and on its ``export --sample`` bundle
+    fly the same moves (both draw through uavlds.layout.sample_moves in the same order)."""
+    from policy_export.export import export_bundle
+    from uavlds.config import WorldConfig
+    from uavlds.learn.checkpoint import load_actor, load_policy, write_untrained_checkpoint
+
+    write_untrained_checkpoint(tmp_path / "ckpt", "maac", WorldConfig(n_uavs=2, max_big=0), seed=3)
+    export_bundle(*load_actor(tmp_path / "ckpt"), tmp_path / "b", action_selection="sample")
+    obs = np.random.default_rng(2).uniform(-6, 6, (3000, 2, ObservationLayout(2).size)).astype(np.float32)
+    from_checkpoint = load_policy(tmp_path / "ckpt", sample_seed=5).act(obs)
+    from_bundle = load_bundle(tmp_path / "b", sample_seed=5).act(obs)
+    # fp32 ONNX and torch logits differ by rounding: a draw can flip only at a CDF edge.
+    assert np.mean(from_checkpoint == from_bundle) > 0.999
+    assert np.mean(from_checkpoint == load_policy(tmp_path / "ckpt", sample_seed=6).act(obs)) < 0.9

@@ -23,7 +23,7 @@ import numpy as np
 import torch
 
 from uavlds.config import WorldConfig, config_to_dict
-from uavlds.layout import N_ACTIONS, ObservationLayout
+from uavlds.layout import N_ACTIONS, ObservationLayout, sample_moves
 
 log = logging.getLogger(__name__)
 
@@ -217,29 +217,32 @@ class CheckpointPolicy:
 
     Greedy (each agent's most likely move, as flightlink flies a bundle) unless
     ``sample_seed`` is given; then each move is drawn from the policy's distribution, as in
-    training rollouts, from a generator seeded with it. A greedy policy that picks a move
+    training rollouts, by :func:`uavlds.layout.sample_moves` from a numpy generator seeded
+    with it: the same draws as the checkpoint's sampling bundle (``uavlds export --sample``)
+    with the same seed. A greedy policy that picks a move
     into an obstacle repeats it forever (the move does not happen, the observation stays the
     same); the sampled one shows what the exploring policy of training does.
     """
 
     def __init__(self, actor: torch.nn.Module, meta: dict[str, Any], sample_seed: int | None = None) -> None:
         self.actor, self.meta = actor, meta
-        self.generator = None if sample_seed is None else torch.Generator().manual_seed(sample_seed)
+        self.rng = None if sample_seed is None else np.random.default_rng(sample_seed)
 
     @torch.inference_mode()
     def act(self, obs: np.ndarray) -> np.ndarray:
-        from uavlds.learn.maac import sample_actions
-
         obs = np.ascontiguousarray(obs, dtype=np.float32)
         if obs.ndim != 3 or obs.shape[1:] != (self.meta["n_agents"], self.meta["obs_dim"]):
             raise CheckpointError(
                 f"observation shape {obs.shape} does not fit the checkpoint "
                 f"(E, {self.meta['n_agents']}, {self.meta['obs_dim']})"
             )
-        logits = self.actor(torch.from_numpy(obs))
-        if self.generator is None:
-            return logits.argmax(-1).numpy().astype(np.int64)
-        return sample_actions(logits, self.generator).numpy().astype(np.int64)
+        logits = self.actor(torch.from_numpy(obs)).numpy()
+        if self.rng is None:
+            return logits.argmax(-1).astype(np.int64)
+        actions = np.empty(obs.shape[:2], np.int64)
+        for i in range(actions.shape[1]):  # the draw order of Bundle.act
+            actions[:, i] = sample_moves(logits[:, i], self.rng.random(len(obs)))
+        return actions
 
 
 def load_policy(path: str | Path, sample_seed: int | None = None) -> CheckpointPolicy:
