@@ -8,6 +8,7 @@ the JSBSim vehicles of sim-bridge is in test_flight.py.
 from __future__ import annotations
 
 import multiprocessing as mp
+import queue
 import socket
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -46,12 +47,17 @@ def link_to(port: int, **kw) -> ms.Link:
 
 
 def commands(events: mp.Queue) -> list[int]:
+    """The commands the autopilot logged. A put to an mp.Queue reaches the reader a moment
+    later (a feeder thread writes it), so ``empty()`` can miss the last ones on a loaded
+    machine: read until nothing has come for half a second."""
     out = []
-    while not events.empty():
-        name, _, detail = events.get()
+    while True:
+        try:
+            name, _, detail = events.get(timeout=0.5)
+        except queue.Empty:
+            return out
         if name == "command":
             out.append(detail)
-    return out
 
 
 def test_full_checklist(tmp_path: Path) -> None:

@@ -38,6 +38,7 @@ def args(tmp_path, **kw) -> argparse.Namespace:
         config=str(path),
         eval_episodes=2,
         eval_seed=5,
+        sample=False,
         threads=1,
     )
     return argparse.Namespace(**{**base, **kw})
@@ -58,10 +59,13 @@ def test_plan_gives_every_run_the_budget_and_its_own_algorithm_section(tmp_path)
 def test_ablation_turns_each_switch_off_in_turn(tmp_path):
     jobs = plan(args(tmp_path, ablation=True, seeds=1))
     labels = [j.label for j in jobs]
-    assert labels == ["imahac", *(f"imahac-no_{s}" for s in ABLATION_SWITCHES)]
+    assert labels == ["imahac", *(f"imahac-no_{s}" for s in ABLATION_SWITCHES), "maac"]
     for j in jobs:
         off = {s for s in ABLATION_SWITCHES if not j.config["algo"][s]}
-        assert off == ({j.label.removeprefix("imahac-no_")} if "-no_" in j.label else set())
+        if j.label == "maac":
+            assert off == set(ABLATION_SWITCHES)  # MAAC: all four off
+        else:
+            assert off == ({j.label.removeprefix("imahac-no_")} if "-no_" in j.label else set())
 
 
 @pytest.mark.parametrize(
@@ -94,3 +98,11 @@ def test_compare_runs_reports_and_resumes_without_retraining(tmp_path, capsys):
     assert "2 already finished; 0 to train" in capsys.readouterr().out
     for run in plan_file["runs"]:
         assert len((out / "runs" / run / "attempts.jsonl").read_text().splitlines()) == 1
+    # --sample: every run is evaluated again, with moves drawn from its policy, not retrained
+    rows = {run: (out / "runs" / run / "train.csv").read_text() for run in plan_file["runs"]}
+    assert main([*argv, "--sample"]) == 0
+    assert "0 already finished; 2 to train" in capsys.readouterr().out
+    assert "evaluated with moves drawn from its policy" in (out / "README.md").read_text()
+    for run in plan_file["runs"]:
+        assert (out / "runs" / run / "train.csv").read_text() == rows[run]
+        assert json.loads((out / "runs" / run / "result.json").read_text())["job"]["eval_sample"] is True

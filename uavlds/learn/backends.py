@@ -53,6 +53,9 @@ class Job:
     eval_episodes: int
     """Final evaluation episodes, on the fixed seeds of ``eval_seed``."""
     eval_seed: int
+    eval_sample: bool = False
+    """Final evaluation with moves drawn from the policy (``uavlds eval --sample``, seeded by
+    ``eval_seed``) instead of its greedy moves."""
     threads: int = 1
     """torch threads of the run (one per worker keeps K workers on K cores)."""
     extra: dict[str, Any] = field(default_factory=dict)
@@ -112,7 +115,7 @@ def run_job(job: Job) -> dict[str, Any]:
         trainer.close()
     timing = {k: getattr(trainer, k) for k in ("env_step", "episode", "collect_s", "update_s", "wall_s")}
     ev = evaluate(
-        load_policy(run_dir),
+        load_policy(run_dir, sample_seed=job.eval_seed if job.eval_sample else None),
         run.world,
         job.eval_episodes,
         job.eval_seed,

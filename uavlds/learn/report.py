@@ -325,8 +325,9 @@ def _page(study_dir, plan, results, labels, summary, tests) -> str:
         f"{plan['budget']:,} env steps each ({train['n_envs']} parallel worlds, updates every "
         f"{train['steps_per_update']} steps). World: {world['n_uavs']} UAVs, {world['map_size']}×{world['map_size']} map, "
         f"{world['n_buildings']} buildings, {world['max_small']} small + {world['max_big']} big boxes, "
-        f"{world['episode_steps']}-step episodes. Every final checkpoint is evaluated greedily on the same "
-        f"{plan['eval_episodes']} worlds (evaluation seed {plan['eval_seed']}).",
+        f"{world['episode_steps']}-step episodes. Every final checkpoint is evaluated "
+        + ("with moves drawn from its policy (seeded)" if plan.get("eval_sample") else "greedily")
+        + f" on the same {plan['eval_episodes']} worlds (evaluation seed {plan['eval_seed']}).",
     ]
     if missing:
         lines += ["", f"**{missing} planned runs have no result yet**; the statistics below leave them out."]

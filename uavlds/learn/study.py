@@ -43,7 +43,9 @@ def register(commands) -> None:
         "--algos", default=DEFAULT_ALGOS, help=f"comma-separated algorithms (default {DEFAULT_ALGOS})"
     )
     p.add_argument(
-        "--ablation", action="store_true", help="IMAHAC with each of its four switches off in turn"
+        "--ablation",
+        action="store_true",
+        help="IMAHAC with each of its four switches off in turn, and MAAC (all four off)",
     )
     p.add_argument("--seeds", type=int, default=5, help="seeds per algorithm: 0 .. N-1")
     p.add_argument("--budget", type=int, default=None, help="env steps per run (default: train.total_steps)")
@@ -55,6 +57,12 @@ def register(commands) -> None:
     p.add_argument("--threads", type=int, default=1, help="torch threads per run")
     p.add_argument("--eval-episodes", type=int, default=10, help="final evaluation episodes per run")
     p.add_argument("--eval-seed", type=int, default=20_250_521, help="seed of the fixed evaluation worlds")
+    p.add_argument(
+        "--sample",
+        action="store_true",
+        help="final evaluation with moves drawn from each policy (seeded), as in training; "
+        "default: greedy. Changing it re-evaluates finished runs without retraining them",
+    )
     p.add_argument("--title", default=None, help="report title (default: the --out name)")
     p.add_argument(
         "--report-only",
@@ -69,8 +77,10 @@ def register(commands) -> None:
 def variants(algos: list[str], ablation: bool) -> list[tuple[str, str, dict[str, Any]]]:
     """(label, algorithm, algo overrides) of every row of the study."""
     if ablation:
-        return [(REFERENCE, REFERENCE, {})] + [
-            (f"{REFERENCE}-no_{s}", REFERENCE, {s: False}) for s in ABLATION_SWITCHES
+        return [
+            (REFERENCE, REFERENCE, {}),
+            *((f"{REFERENCE}-no_{s}", REFERENCE, {s: False}) for s in ABLATION_SWITCHES),
+            ("maac", "maac", {}),  # all four off: the parent IMAHAC is measured against
         ]
     return [(a, a, {}) for a in algos]
 
@@ -139,6 +149,7 @@ def plan(args: argparse.Namespace) -> list:
                     run_dir=str(runs / f"{label}_s{seed}"),
                     eval_episodes=args.eval_episodes,
                     eval_seed=args.eval_seed,
+                    eval_sample=args.sample,
                     threads=args.threads,
                     extra={"overrides": overrides},
                 )
@@ -220,6 +231,7 @@ def _compare(args: argparse.Namespace) -> int:
         "budget": jobs[0].config["train"]["total_steps"],
         "eval_episodes": args.eval_episodes,
         "eval_seed": args.eval_seed,
+        "eval_sample": args.sample,
         "reference": REFERENCE,
         "ablation": args.ablation,
         "configs": {j.label: j.config for j in jobs},
