@@ -89,6 +89,26 @@ def test_checkpoint_round_trip_restores_every_state(tiny_config, tmp_path):
     b.close()
 
 
+def test_a_run_checkpointed_before_a_config_field_existed_resumes(tiny_config, tmp_path):
+    """Fields added to the configs later (with defaults that mean "as before") must not stop
+    an older run from resuming: the stored config is read as this code reads it."""
+    run = load_run_config(tiny_config, "maac")
+    a = Trainer(run, seed=1, out=tmp_path / "a", progress=False)
+    a.train(200)
+    a.close()
+    file = tmp_path / "a" / "checkpoint.pt"
+    payload = torch.load(file, weights_only=False)
+    del payload["run_config"]["train"]["init_from"]  # as a checkpoint of an older version
+    del payload["run_config"]["world"]["rewards"]["travel_target"]
+    torch.save(payload, file)
+    b = Trainer(run, seed=1, out=tmp_path / "a", resume=True, progress=False)
+    assert b.env_step == 200
+    b.close()
+    other = load_run_config(tiny_config, "imahac")  # a different config is still refused
+    with pytest.raises(CheckpointError, match="another config"):
+        Trainer(other, seed=1, out=tmp_path / "a", resume=True, progress=False)
+
+
 def _nets_equal(a, b) -> bool:
     sa, sb = a.state_dict(), b.state_dict()
     return all(torch.equal(sa[k], sb[k]) for k in sa)

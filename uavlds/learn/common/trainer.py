@@ -99,6 +99,19 @@ class _Csv:
         self._f.close()
 
 
+def _normalised(run_config: dict[str, Any]) -> dict[str, Any] | None:
+    """A checkpoint's run config as this version of the code reads it: fields added since it
+    was written take their defaults (which is what they were then), so an upgrade does not
+    stop a run from resuming. None if this code cannot read it."""
+    from uavlds.learn.common.config import run_config_from_dict
+
+    try:
+        sections = {k: run_config[k] for k in ("train", "algo", "world")}
+        return run_config_from_dict(run_config["algo_name"], sections).to_dict()
+    except (KeyError, ConfigError):
+        return None
+
+
 class _Greedy:
     """The algorithm's greedy policy, in the shape ``uavlds.evaluation`` takes."""
 
@@ -204,7 +217,7 @@ class Trainer:
 
     def _restore(self) -> dict[str, int]:
         payload = load_checkpoint(self.out)
-        if payload["run_config"] != self.run.to_dict():
+        if _normalised(payload["run_config"]) != self.run.to_dict():
             raise CheckpointError(
                 f"{self.out}: the checkpoint was trained with another config; resume with the same one"
             )
