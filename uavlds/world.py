@@ -133,8 +133,10 @@ class Params(NamedTuple):
     r_pair_drop: float
     r_single_release: float
     r_travel_scale: float
-    r_travel_to_box: int
     r_collision: float
+    r_travel_to_box: int = 0
+    """1: a free UAV's travel target is the nearer waiting box (``travel_target: box``).
+    Fields added later go last, with a default, so worlds pickled before still load."""
 
     def record(self) -> np.ndarray:
         """The same numbers as a 1-element structured array: what the kernels take (numba
@@ -178,8 +180,8 @@ class Params(NamedTuple):
             r.pair_drop,
             r.single_release,
             r.travel_scale,
-            int(r.travel_target == "box"),
             r.collision,
+            int(r.travel_target == "box"),
         )
 
 
@@ -727,6 +729,19 @@ class World:
         self._peer_present = np.ones((n_envs, self.n_agents), np.bool_)
         self.seed(seed)
         self.reset()
+
+    def __getstate__(self) -> dict:
+        """Pickled (checkpoints hold their worlds) without the kernel parameters, which
+        :meth:`__setstate__` derives from the config again: a checkpoint written before a
+        parameter was added loads into this version with that parameter's default."""
+        state = self.__dict__.copy()
+        del state["params"], state["_p"]
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self.params = Params.from_config(self.config)
+        self._p = self.params.record()
 
     # -- lifecycle ------------------------------------------------------------------------------
 

@@ -398,3 +398,19 @@ def test_rules_on_true_positions_match_the_kinematic_step() -> None:
             b.state.__dict__.update({k: v.copy() for k, v in a.state.__dict__.items()})
     assert compared > 1000
     np.testing.assert_array_equal(a.observe(), b.observe())
+
+
+def test_a_pickled_world_rebuilds_its_kernel_parameters_and_steps_on_alike() -> None:
+    """Checkpoints pickle their worlds; the kernel parameters are derived from the config on
+    load (not pickled), so a checkpoint outlives a parameter added to a later version."""
+    import pickle
+
+    a = World(WorldConfig(), n_envs=2, seed=4)
+    assert "params" not in a.__getstate__() and "_p" not in a.__getstate__()
+    b = pickle.loads(pickle.dumps(a))
+    assert b.params == a.params and b._p.tobytes() == a._p.tobytes()
+    moves = np.random.default_rng(0).integers(0, 7, (20, 2, 5))
+    for m in moves:
+        ra, rb = a.step(m), b.step(m)
+        np.testing.assert_array_equal(ra.rewards, rb.rewards)
+    np.testing.assert_array_equal(a.state.pos, b.state.pos)
