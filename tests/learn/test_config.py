@@ -15,7 +15,7 @@ def _write(tmp_path, data):
 
 def test_shipped_configs_load(tmp_path):
     for algo in ("imahac", "maac"):
-        for name in ("paper", "paper-box", "quick"):
+        for name in ("paper", "paper-tuned", "quick"):
             run = load_run_config(f"configs/{name}.yaml", algo)
             assert run.algo_cfg.fusion_actor == (algo == "imahac")
             assert run.algo_cfg.tt_per == (algo == "imahac")
@@ -26,8 +26,8 @@ def test_shipped_configs_load(tmp_path):
         4,
     )
     assert (paper.world.n_uavs, paper.world.episode_steps, paper.train.steps_per_update) == (5, 1000, 250)
-    # paper-box.yaml: the paper's world and travel target; only the schedule and entropy differ.
-    box = load_run_config("configs/paper-box.yaml", "maac")
+    # paper-tuned.yaml: the paper world but for the travel target; the schedule and entropy differ.
+    box = load_run_config("configs/paper-tuned.yaml", "maac")
     assert box.world.rewards.travel_target == "box" and paper.world.rewards.travel_target == "hub"
     assert box.world == paper.world.__class__(**{**vars(paper.world), "rewards": box.world.rewards})
 

@@ -1,0 +1,39 @@
+# The paper's world (configs/paper.yaml) on a schedule under which the learners deliver within
+# a few hours of a CPU (results/README.md, "Session 4"). Use with --algo imahac or --algo maac.
+# What differs from paper.yaml, and what each did in our runs:
+#
+#   the small world's schedule   4 update rounds of batch 256 every 50 env steps (80 rounds per
+#       1000 steps instead of Table 2's 4 of batch 1024), tau 0.005, and one world in four
+#       flown by the scripted heuristic (train.demo_envs: demonstrations in the replay). The
+#       same as bundles/default.train.yaml.
+#   algo.reward_scale: 10        entropy weight 0.1 instead of the reference's 0.01: with 0.01
+#       the policies' entropy collapses to ~0.3 nats before they find a delivery.
+#   world.rewards.travel_target: box   the paper's reading of the travel reward ("before
+#       pickup, the target is the nearest package") instead of the reference code's nearest
+#       hub, 5 u below the box. A control run with the hub target learned as fast over its
+#       first 150k steps: it is not what made this config learn.
+#
+# Everything else is paper.yaml's: 5 UAVs, 3 buildings, 10 + 10 boxes, 1000-step episodes,
+# the networks' sizes, learning rates, gamma.
+train:
+  total_steps: 20000000
+  n_envs: 4
+  demo_envs: 1
+  steps_per_update: 50
+  buffer_size: 500000
+  eval_every: 100000
+  eval_episodes: 4
+  checkpoint_every: 50000
+  buffer_obs_dtype: float16
+algo:
+  batch_size: 256
+  num_updates: 4
+  tau: 0.005
+  reward_scale: 10.0
+world:
+  n_uavs: 5
+  n_buildings: 3
+  max_small: 10
+  max_big: 10
+  episode_steps: 1000
+  rewards: {travel_target: box}
