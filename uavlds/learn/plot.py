@@ -50,6 +50,32 @@ def _label(cfg: dict) -> str:
     return f"{name} ({', '.join(diff)})" if diff else name
 
 
+def _flat(d: dict, prefix: str = "") -> dict[str, object]:
+    out: dict[str, object] = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_flat(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def _distinguish(labels: dict[str, str], configs: dict[str, dict]) -> dict[str, str]:
+    """Groups that share a label (same algorithm and algo settings) get the world and train
+    settings in which they differ appended, e.g. ``maac (world.rewards.travel_target=hub)``."""
+    out = dict(labels)
+    for label in set(labels.values()):
+        keys = [k for k, v in labels.items() if v == label]
+        if len(keys) < 2:
+            continue
+        flats = {k: _flat({s: configs[k][s] for s in ("world", "train")}) for k in keys}
+        differ = sorted({f for k in keys for f in flats[k] if len({str(flats[j].get(f)) for j in keys}) > 1})
+        for k in keys:
+            diff = ", ".join(f"{f}={flats[k].get(f)}" for f in differ)
+            out[k] = f"{label} ({diff})"
+    return out
+
+
 def _smooth(y: np.ndarray, window: int) -> np.ndarray:
     if window <= 1 or len(y) < 2:
         return y
@@ -66,11 +92,13 @@ def plot_runs(runs: list[str], out: str, metrics: list[str], source: str = "eval
 
     groups: dict[str, list[dict[str, np.ndarray]]] = {}
     labels: dict[str, str] = {}
+    configs: dict[str, dict] = {}
     for run in runs:
         cfg, cols = _read_run(Path(run), source)
         key = json.dumps({k: cfg[k] for k in ("algo_name", "algo", "world", "train")}, sort_keys=True)
         groups.setdefault(key, []).append(cols)
-        labels[key] = _label(cfg)
+        labels[key], configs[key] = _label(cfg), cfg
+    labels = _distinguish(labels, configs)
     for m in metrics:
         for seeds in groups.values():
             if m not in seeds[0]:
