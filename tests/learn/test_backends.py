@@ -60,6 +60,38 @@ def test_a_failing_run_is_reported_not_raised(tmp_path):
     assert result is None and "nope" in error
 
 
+def test_a_killed_study_leaves_no_worker_training_on(tmp_path):
+    """kill -9 of the process running the local backend: its pool worker gets SIGTERM from
+    the kernel instead of training on as an orphan (which would then race the next attempt)."""
+    import subprocess
+    import sys
+    import time
+
+    job = tiny_job(tmp_path, "long", 10**7, checkpoint_every=10**6)
+    code = (
+        "import json, sys; from uavlds.learn.backends import Job, LocalBackend;"
+        "job = Job(**json.loads(sys.argv[1])); list(LocalBackend(1).run([job], lambda: None))"
+    )
+    parent = subprocess.Popen([sys.executable, "-c", code, json.dumps(job.__dict__)])
+    try:
+        deadline = time.monotonic() + 120
+        while not attempts(job) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert attempts(job), "the worker never started"
+        worker = attempts(job)[0]["pid"]
+        parent.kill()
+        parent.wait()
+        deadline = time.monotonic() + 30
+        while Path(f"/proc/{worker}").exists() and time.monotonic() < deadline:
+            time.sleep(0.2)
+        gone = (
+            not Path(f"/proc/{worker}").exists() or "Z" in Path(f"/proc/{worker}/stat").read_text().split()[2]
+        )
+        assert gone, "the worker outlived its parent"
+    finally:
+        parent.kill()
+
+
 @pytest.fixture
 def local_ray():
     ray = pytest.importorskip("ray")

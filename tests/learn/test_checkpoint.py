@@ -1,6 +1,7 @@
 """Checkpoints: round trip, the loaders other parts use, and resume after SIGKILL."""
 
 import csv
+import dataclasses
 import os
 import signal
 import subprocess
@@ -206,3 +207,23 @@ def test_resume_after_sigkill_equals_an_uninterrupted_run(tiny_config, tmp_path)
                 assert torch.equal(v, b["algo_state"][net][k]), f"{net}.{k} differs after resume"
     assert _rows(full / "train.csv") == _rows(killed / "train.csv")
     assert _rows(full / "eval.csv") == _rows(killed / "eval.csv")
+
+
+def test_a_second_trainer_in_the_same_run_directory_is_refused(tiny_config, tmp_path):
+    """Two trainers in one directory would interleave CSV rows and overwrite checkpoints."""
+    run = load_run_config(tiny_config, "maac")
+    first = Trainer(run, seed=0, out=tmp_path / "a", progress=False)
+    code = (
+        "import sys; from uavlds.learn.common.config import load_run_config;"
+        "from uavlds.learn.common.trainer import Trainer;"
+        f"Trainer(load_run_config({str(tiny_config)!r}, 'maac'), 0, {str(tmp_path / 'a')!r}, resume=True)"
+    )
+    other = subprocess.run([PY, "-c", code], capture_output=True, text=True)
+    assert other.returncode != 0 and f"another process (pid {os.getpid()})" in other.stderr
+    first.close()
+    Trainer(run, seed=0, out=tmp_path / "a", resume=True, progress=False).close()  # free again
+    # a run that cannot start leaves no directory behind
+    bad = dataclasses.replace(run, train=dataclasses.replace(run.train, init_from=str(tmp_path / "none")))
+    with pytest.raises(CheckpointError, match="init_from"):
+        Trainer(bad, seed=0, out=tmp_path / "b", progress=False)
+    assert not (tmp_path / "b").exists()

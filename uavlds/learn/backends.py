@@ -164,6 +164,19 @@ def _one_line(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {str(exc).strip().splitlines()[0] if str(exc).strip() else ''}"
 
 
+def _die_with_parent() -> None:
+    """Pool initializer: the kernel sends this worker SIGTERM when the study's process dies
+    (Linux ``PR_SET_PDEATHSIG``), so a killed ``uavlds compare`` leaves no orphan training on
+    (its runs resume from their checkpoints next time). Elsewhere a no-op."""
+    import ctypes
+    import signal
+    import sys
+
+    if sys.platform.startswith("linux"):
+        pr_set_pdeathsig = 1
+        ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, signal.SIGTERM)
+
+
 class LocalBackend:
     """A pool of ``workers`` spawned processes on this machine (spawn: no fork of a process
     that may hold threads or sockets). A job whose worker died is resubmitted, up to
@@ -178,7 +191,9 @@ class LocalBackend:
         queue, tries = list(jobs), {j.run_dir: 0 for j in jobs}
         while queue:
             with ProcessPoolExecutor(
-                min(self.workers, len(queue)), mp_context=mp.get_context("spawn")
+                min(self.workers, len(queue)),
+                mp_context=mp.get_context("spawn"),
+                initializer=_die_with_parent,
             ) as pool:
                 futures = {pool.submit(run_job, j): j for j in queue}
                 queue = []

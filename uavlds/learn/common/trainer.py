@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import csv
 import logging
+import os
 import pickle
 import time
 from pathlib import Path
@@ -99,6 +100,32 @@ class _Csv:
         self._f.close()
 
 
+def _lock_run_dir(out: Path):
+    """Create ``out`` and hold an exclusive lock on ``out/.lock`` for this trainer's life.
+
+    Two trainers in one run directory would interleave their CSV rows and overwrite each
+    other's checkpoints; the second gets a clear error instead. The lock goes with the
+    process (flock), so a run killed with -9 leaves nothing to clean up."""
+    import fcntl
+
+    out.mkdir(parents=True, exist_ok=True)
+    f = open(out / ".lock", "a+")  # noqa: SIM115 - held open for the trainer's life
+    try:
+        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        f.seek(0)
+        holder = f.read().strip() or "?"
+        f.close()
+        raise CheckpointError(
+            f"{out}: another process (pid {holder}) is training in this run directory; "
+            "wait for it to finish or stop it, or pick another --out"
+        ) from None
+    f.truncate(0)
+    f.write(f"{os.getpid()}\n")
+    f.flush()
+    return f
+
+
 def _normalised(run_config: dict[str, Any]) -> dict[str, Any] | None:
     """A checkpoint's run config as this version of the code reads it: fields added since it
     was written take their defaults (which is what they were then), so an upgrade does not
@@ -151,19 +178,16 @@ class Trainer:
         self.collect_s = self.update_s = self.wall_s = 0.0
         self.losses: dict[str, float] = {}
         self.chunks: list = []
-        rows: dict[str, int | None] = {"train": None, "eval": None, "demo": None}
-        if resume and (self.out / "checkpoint.pt").exists():
-            rows = self._restore()
-        elif resume:
-            log.info("no checkpoint in %s: starting afresh", self.out)
-        elif (self.out / "checkpoint.pt").exists():
-            raise CheckpointError(
-                f"{self.out}: holds a run already; pass --resume to continue it or pick a new --out"
-            )
-        if t.init_from and self.env_step == 0:  # a resumed run has its networks already
-            src = warm_start(self.algo, t.init_from, run.algo, n)
-            log.info("networks from %s (%d env steps of %s)", t.init_from, src["steps"], src["algo"])
-        self.out.mkdir(parents=True, exist_ok=True)
+        created = not self.out.exists()
+        self._lock = _lock_run_dir(self.out)
+        try:
+            rows = self._start(resume)
+        except BaseException:
+            self._lock.close()
+            if created:  # a run that could not start leaves no directory behind
+                (self.out / ".lock").unlink()
+                self.out.rmdir()
+            raise
         (self.out / "config.yaml").write_text(
             yaml.safe_dump({**run.to_dict(), "seed": seed}, sort_keys=False)
         )
@@ -175,6 +199,24 @@ class Trainer:
         from torch.utils.tensorboard import SummaryWriter
 
         self.tb = SummaryWriter(str(self.out / "tb"), purge_step=self.env_step if resume else None)
+
+    def _start(self, resume: bool) -> dict[str, int | None]:
+        """Restore the checkpoint (``resume``), or start afresh, warm-started with
+        ``train.init_from``; returns the CSV rows to keep."""
+        t = self.run.train
+        rows: dict[str, int | None] = {"train": None, "eval": None, "demo": None}
+        if resume and (self.out / "checkpoint.pt").exists():
+            rows = self._restore()
+        elif resume:
+            log.info("no checkpoint in %s: starting afresh", self.out)
+        elif (self.out / "checkpoint.pt").exists():
+            raise CheckpointError(
+                f"{self.out}: holds a run already; pass --resume to continue it or pick a new --out"
+            )
+        if t.init_from and self.env_step == 0:  # a resumed run has its networks already
+            src = warm_start(self.algo, t.init_from, self.run.algo, self.env.n_agents)
+            log.info("networks from %s (%d env steps of %s)", t.init_from, src["steps"], src["algo"])
+        return rows
 
     # --- checkpoints
 
@@ -344,3 +386,4 @@ class Trainer:
         if self.demo_csv:
             self.demo_csv.close()
         self.tb.close()
+        self._lock.close()
