@@ -24,6 +24,26 @@ def test_dissimilarity_weights_hand_computed():
     torch.testing.assert_close(w, expected)
 
 
+def test_dissimilarity_weights_gradient_matches_the_plain_formula():
+    """The Gram matrix's own backward (imahac._Gram) against autograd through the textbook
+    formula, and torch's gradcheck in float64."""
+    from uavlds.learn.imahac import _Gram
+
+    torch.manual_seed(1)
+    se = torch.randn(5, 7, 6, dtype=torch.float64, requires_grad=True)
+    assert torch.autograd.gradcheck(_Gram.apply, (se.detach().transpose(0, 1).requires_grad_(),))
+    g = torch.randn(7, 5, 5, dtype=torch.float64)
+
+    def plain(x):
+        dots = torch.einsum("ibh,jbh->bij", x, x)
+        norms = x.norm(dim=-1).transpose(0, 1)
+        return torch.relu(-dots / (norms.unsqueeze(2) * norms.unsqueeze(1)))
+
+    got = torch.autograd.grad((dissimilarity_weights(se).double() * g).sum(), se)[0]
+    expected = torch.autograd.grad((plain(se) * g).sum(), se)[0]
+    torch.testing.assert_close(got, expected, rtol=1e-5, atol=1e-6)
+
+
 def test_dissimilarity_layer_equals_a_loop_over_agents():
     torch.manual_seed(0)
     n, b, h, out = 4, 6, 8, 5
