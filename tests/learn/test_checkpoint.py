@@ -173,7 +173,11 @@ def _rows(path):
 
 
 @pytest.mark.slow
-def test_resume_after_sigkill_equals_an_uninterrupted_run(tiny_config, tmp_path):
+@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGINT])
+def test_resume_after_sigkill_equals_an_uninterrupted_run(tiny_config, tmp_path, sig):
+    """SIGKILL: the run resumes from its last checkpoint. SIGINT (Ctrl-C): it first saves a
+    checkpoint of the step it was in and exits cleanly. Either way the resumed run equals an
+    uninterrupted one."""
     steps = 1200
     full, killed = tmp_path / "full", tmp_path / "killed"
     subprocess.run(_train_cmd(tiny_config, full, steps), check=True, capture_output=True, timeout=240)
@@ -188,14 +192,18 @@ def test_resume_after_sigkill_equals_an_uninterrupted_run(tiny_config, tmp_path)
                 break
             time.sleep(0.05)
         assert proc.poll() is None, "the run ended before it could be killed"
-        os.kill(proc.pid, signal.SIGKILL)
-        proc.wait(timeout=30)
+        os.kill(proc.pid, sig)
+        proc.wait(timeout=60)
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
     killed_at = load_checkpoint(killed)["meta"]["steps"]
     assert 400 <= killed_at < steps
+    if sig == signal.SIGINT:
+        assert proc.returncode == 0 and b"stopping after this step" in proc.stderr.read()
+        last_row = int((killed / "train.csv").read_text().splitlines()[-1].split(",")[0])
+        assert killed_at >= last_row  # the checkpoint holds every episode logged
     subprocess.run(
         _train_cmd(tiny_config, killed, steps, resume=True), check=True, capture_output=True, timeout=240
     )

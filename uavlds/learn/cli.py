@@ -7,6 +7,8 @@ torch is imported inside the handlers only, so that ``uavlds eval --policy heuri
 from __future__ import annotations
 
 import argparse
+import signal
+import sys
 
 from uavlds.learn.registry import ALGORITHMS
 
@@ -66,6 +68,15 @@ def _train(args: argparse.Namespace) -> int:
     keep_freed_memory()
     run = load_run_config(args.config, args.algo)
     trainer = Trainer(run, args.seed, args.out, resume=args.resume, progress=not args.no_progress)
+
+    def stop(signum, frame) -> None:  # Ctrl-C or SIGTERM: finish the step, checkpoint, exit
+        if trainer.stop_requested:
+            raise KeyboardInterrupt  # a second one: stop now (the last checkpoint stays)
+        trainer.stop_requested = True
+        print("\nstopping after this step with a checkpoint (again to abort at once)", file=sys.stderr)
+
+    signal.signal(signal.SIGINT, stop)
+    signal.signal(signal.SIGTERM, stop)
     try:
         metrics = trainer.train(args.steps)
     finally:

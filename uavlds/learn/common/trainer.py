@@ -178,6 +178,9 @@ class Trainer:
         self.collect_s = self.update_s = self.wall_s = 0.0
         self.losses: dict[str, float] = {}
         self.chunks: list = []
+        self.stop_requested = False
+        """Set it (e.g. from a signal handler) to end :meth:`train` after the current step
+        with a checkpoint of that step: nothing trained is lost and ``--resume`` continues."""
         created = not self.out.exists()
         self._lock = _lock_run_dir(self.out)
         try:
@@ -320,9 +323,15 @@ class Trainer:
                 if self.env_step >= self.next_eval or self.env_step >= total:
                     self.next_eval += t.eval_every or total
                     last_eval = self.evaluate()
-                if self.env_step >= self.next_ckpt or self.env_step >= total:
+                saved = self.env_step >= self.next_ckpt or self.env_step >= total
+                if saved:
                     self.next_ckpt += t.checkpoint_every or total
                     self.save()
+                if self.stop_requested:
+                    if not saved:
+                        self.save()
+                    log.info("stopped at %d steps, checkpoint saved: continue with --resume", self.env_step)
+                    break
         finally:
             bar.close()
             self.tb.flush()
