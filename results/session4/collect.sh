@@ -5,11 +5,11 @@
 set -euo pipefail
 out=results/session4
 runs=()
-for r in runs/pbox_*_s? runs/phub_maac_s0; do
+for r in runs/pbox_*_s? runs/phub_maac_s0 runs/lnhead_imahac_s0; do
   name=$(basename "$r")
   mkdir -p "$out/$name"
   cp "$r/train.csv" "$r/eval.csv" "$r/demo.csv" "$r/config.yaml" "$out/$name/"
-  case $name in pbox_*) runs+=("$out/$name") ;; esac
+  case $name in pbox_imahac_s?|pbox_maac_s?) runs+=("$out/$name") ;; esac
 done
 .venv/bin/uavlds plot "${runs[@]}" --source train --smooth 20 --out $out/paper_tuned_curves_train.png \
   --metric score --metric small_delivered --metric big_delivered --metric uav_collisions

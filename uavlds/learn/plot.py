@@ -116,9 +116,11 @@ def plot_runs(runs: list[str], out: str, metrics: list[str], source: str = "eval
         ax.set_xlabel("env steps")
         ax.set_ylabel(LABELS.get(m, m))
         ax.grid(alpha=0.3)
-    axes[0][0].legend(fontsize=8)
+    # One legend under the panels: labels that name settings are too long for a panel.
+    handles, names = axes[0][0].get_legend_handles_labels()
+    fig.legend(handles, names, loc="lower center", ncol=1 if max(map(len, names)) > 60 else 3, fontsize=8)
     kind = "greedy evaluation episodes" if source == "eval" else "training episodes"
     fig.suptitle(f"Learning curves ({kind}; line: mean over seeds, band: min-max)", fontsize=10)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0.06 * len(names) if max(map(len, names)) > 60 else 0.1, 1, 1))
     fig.savefig(out, dpi=110)
     plt.close(fig)
