@@ -69,7 +69,8 @@ def _distinguish(labels: dict[str, str], configs: dict[str, dict]) -> dict[str, 
         if len(keys) < 2:
             continue
         flats = {k: _flat({s: configs[k][s] for s in ("world", "train")}) for k in keys}
-        differ = sorted({f for k in keys for f in flats[k] if len({str(flats[j].get(f)) for j in keys}) > 1})
+        fields = {f for k in keys for f in flats[k]}
+        differ = sorted(f for f in fields if len({str(flats[k].get(f)) for k in keys}) > 1)
         for k in keys:
             diff = ", ".join(f"{f}={flats[k].get(f)}" for f in differ)
             out[k] = f"{label} ({diff})"
@@ -118,9 +119,10 @@ def plot_runs(runs: list[str], out: str, metrics: list[str], source: str = "eval
         ax.grid(alpha=0.3)
     # One legend under the panels: labels that name settings are too long for a panel.
     handles, names = axes[0][0].get_legend_handles_labels()
-    fig.legend(handles, names, loc="lower center", ncol=1 if max(map(len, names)) > 60 else 3, fontsize=8)
+    one_per_row = max(map(len, names)) > 60
+    fig.legend(handles, names, loc="lower center", ncol=1 if one_per_row else 3, fontsize=8)
     kind = "greedy evaluation episodes" if source == "eval" else "training episodes"
     fig.suptitle(f"Learning curves ({kind}; line: mean over seeds, band: min-max)", fontsize=10)
-    fig.tight_layout(rect=(0, 0.06 * len(names) if max(map(len, names)) > 60 else 0.1, 1, 1))
+    fig.tight_layout(rect=(0, 0.06 * len(names) if one_per_row else 0.1, 1, 1))
     fig.savefig(out, dpi=110)
     plt.close(fig)
