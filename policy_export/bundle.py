@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 import onnxruntime as ort
 
-from uavlds.layout import N_ACTIONS, ObservationLayout, sample_moves
+from uavlds.layout import N_ACTIONS, ObservationLayout, sample_fleet_moves
 
 log = logging.getLogger(__name__)
 
@@ -322,14 +322,10 @@ class Bundle:
         """Fleet actions: obs (E, N, D) float32 -> (E, N) int64, agent i's model on ``obs[:, i]``."""
         if obs.ndim != 3 or obs.shape[1:] != (self.n_agents, self.layout.size):
             raise ValueError(f"obs: expected shape (E, {self.n_agents}, {self.layout.size}), got {obs.shape}")
-        actions = np.empty(obs.shape[:2], np.int64)
-        for i in range(self.n_agents):
-            if self.action_selection == "sample":
-                u = self.rng.random(len(obs))
-                actions[:, i] = sample_moves(self.agent(i).logits(obs[:, i]), u)
-            else:
-                actions[:, i] = self.agent(i).act(obs[:, i])
-        return actions
+        if self.action_selection == "sample":
+            logits = np.stack([self.agent(i).logits(obs[:, i]) for i in range(self.n_agents)], axis=1)
+            return sample_fleet_moves(logits, self.rng)
+        return np.stack([self.agent(i).act(obs[:, i]) for i in range(self.n_agents)], axis=1).astype(np.int64)
 
 
 def load_bundle(path: str | Path, threads: int = 1, variant: str = "fp32", sample_seed: int = 0) -> Bundle:

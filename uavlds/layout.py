@@ -39,13 +39,23 @@ def sample_moves(logits: np.ndarray, u: np.ndarray) -> np.ndarray:
     """Draws from softmax(logits) by inverse CDF: logits (n, 7), uniforms u (n,) in [0, 1) -> (n,) int64.
 
     One uniform per decision, so a logged u reproduces the move exactly (flightlink replay).
-    Every policy that samples its moves outside training draws them here, from a numpy
-    generator, one uniform per world for agent 0, then agent 1, ...: a checkpoint's
-    ``uavlds eval --sample``, a sampling bundle and flightlink draw alike.
+    Every policy that samples its moves outside training draws them here (fleets through
+    :func:`sample_fleet_moves`): a checkpoint's ``uavlds eval --sample``, a sampling bundle
+    and flightlink draw alike.
     """
     z = np.exp(logits - logits.max(axis=-1, keepdims=True), dtype=np.float64)
     cdf = np.cumsum(z, axis=-1) / z.sum(axis=-1, keepdims=True)
     return np.minimum((cdf <= np.asarray(u)[:, None]).sum(axis=-1), logits.shape[-1] - 1).astype(np.int64)
+
+
+def sample_fleet_moves(logits: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """(E, N, 7) logits of E worlds' N agents -> (E, N) int64 draws by :func:`sample_moves`,
+    one uniform per world for agent 0, then agent 1, ...: the draw order every fleet-level
+    sampler shares (a checkpoint's ``eval --sample``, ``Bundle.act``)."""
+    actions = np.empty(logits.shape[:2], np.int64)
+    for i in range(logits.shape[1]):
+        actions[:, i] = sample_moves(logits[:, i], rng.random(len(logits)))
+    return actions
 
 
 N_RAYS = 9

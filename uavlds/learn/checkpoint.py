@@ -23,7 +23,7 @@ import numpy as np
 import torch
 
 from uavlds.config import WorldConfig, config_to_dict
-from uavlds.layout import N_ACTIONS, ObservationLayout, sample_moves
+from uavlds.layout import N_ACTIONS, ObservationLayout, sample_fleet_moves
 
 log = logging.getLogger(__name__)
 
@@ -239,10 +239,7 @@ class CheckpointPolicy:
         logits = self.actor(torch.from_numpy(obs)).numpy()
         if self.rng is None:
             return logits.argmax(-1).astype(np.int64)
-        actions = np.empty(obs.shape[:2], np.int64)
-        for i in range(actions.shape[1]):  # the draw order of Bundle.act
-            actions[:, i] = sample_moves(logits[:, i], self.rng.random(len(obs)))
-        return actions
+        return sample_fleet_moves(logits, self.rng)
 
 
 def load_policy(path: str | Path, sample_seed: int | None = None) -> CheckpointPolicy:
