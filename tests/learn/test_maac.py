@@ -32,7 +32,10 @@ def _inputs(b=32, seed=0):
     return obs, act
 
 
-@pytest.mark.parametrize("switches", [{}, {"dissimilarity": True, "pre_ln": True}])
+@pytest.mark.parametrize(
+    "switches",
+    [{}, {"dissimilarity": True, "pre_ln": True}, {"pre_ln": True, "pre_ln_at": "attention"}],
+)
 def test_attention_never_attends_to_self(switches):
     critic = _critic(**switches)
     obs, act = _inputs()
@@ -51,6 +54,27 @@ def test_attention_never_attends_to_self(switches):
     weights = torch.softmax(scaled, dim=1)
     assert torch.all(weights[torch.arange(N), torch.arange(N)] == 0)
     torch.testing.assert_close(weights.sum(1), torch.ones(N, obs.shape[1], critic.heads))
+
+
+@pytest.mark.parametrize("pre_ln_at", ["head", "attention"])
+def test_pre_ln_normalises_where_it_says(pre_ln_at):
+    """Scaling both encoders by c > 0 scales their (LeakyReLU) outputs by c. A LayerNorm on the
+    attention's inputs makes the attention logits blind to that; one in the Q head does not."""
+    critic = _critic(pre_ln=True, pre_ln_at=pre_ln_at, precision="fp32")
+    assert (critic.ln is None) == (pre_ln_at == "attention")
+    assert (critic.sa_ln is None) == (critic.s_ln is None) == (pre_ln_at == "head")
+    obs, act = _inputs()
+    onehot = F.one_hot(act, 7).float()
+    _, logits = critic(obs, onehot)
+    with torch.no_grad():
+        for enc in (critic.sa_enc, critic.s_enc):
+            enc.weight.mul_(3.0)
+            enc.bias.mul_(3.0)
+    _, scaled = critic(obs, onehot)
+    if pre_ln_at == "attention":
+        torch.testing.assert_close(scaled, logits, atol=1e-3, rtol=1e-3)
+    else:
+        assert not torch.allclose(scaled, logits, atol=1e-2)
 
 
 def test_baseline_equals_sum_over_counterfactual_passes():

@@ -62,6 +62,27 @@ def test_new_slots_get_the_largest_priority_and_time_grows():
     np.testing.assert_array_equal(buf.time_t[:6], [1, 1, 1, 1, 2, 2])
 
 
+def test_new_slots_can_take_the_largest_priority_still_stored():
+    rng = np.random.default_rng(5)
+    buf = ReplayBuffer(10, 2, 3, PrioritySpec(new_priority="max_stored"))
+    _push(buf, 4, rng)
+    buf.update_priorities(np.arange(4), np.array([100.0, 0, 0, 0]))
+    buf.update_priorities(np.array([0]), np.array([4.0]))  # the spike is refreshed away
+    _push(buf, 2, rng)
+    buf.sample(1, rng)
+    stored_max = tt_per_priority(np.array([4.0]), np.array([1.0]), 0.95, 1e-4)[0] ** 0.6
+    np.testing.assert_allclose(buf.tree.leaves[4:6], stored_max)
+    assert buf.max_priority > 50  # the default rule would still have used the old spike
+
+
+def test_priority_from_the_absolute_td_error():
+    buf = ReplayBuffer(4, 2, 3, PrioritySpec(td="abs", time_unit_steps=1e9))
+    _push(buf, 4, np.random.default_rng(6))
+    buf.update_priorities(np.arange(4), np.array([9.0, 4.0, 1.0, 0.0]))  # δ² in, |δ| used
+    p = np.array([3.0, 2.0, 1.0, 0.0]) * (1 - np.exp(-0.95)) + 1e-4
+    np.testing.assert_allclose(buf.tree.leaves, p**0.6)
+
+
 def test_reward_statistics_follow_the_ring():
     rng = np.random.default_rng(3)
     buf = ReplayBuffer(50, 2, 3)
@@ -91,3 +112,17 @@ def test_last_returns_time_ordered_steps():
     np.testing.assert_array_equal(last["rew"][:, :, 0], [[4, 4], [5, 5], [6, 6]])
     with pytest.raises(ValueError):
         buf.last(6, 2)
+
+
+@pytest.mark.parametrize("beta", [0.4, 1.0])
+def test_importance_weights_are_n_p_to_the_minus_beta_over_the_batch_max(beta):
+    rng = np.random.default_rng(3)
+    buf = ReplayBuffer(32, 2, 3, PrioritySpec(importance_sampling=True, is_beta=beta))
+    _push(buf, 32, rng)
+    buf.update_priorities(np.arange(32), rng.random(32) * 4)
+    batch = buf.sample(64, rng)
+    prob = buf.tree.leaves[batch.index] / buf.tree.leaves.sum()
+    w = (32 * prob) ** -beta
+    np.testing.assert_allclose(batch.weight, w / w.max(), rtol=1e-6)
+    if beta == 1.0:  # full correction: weight x probability is the same for every slot
+        np.testing.assert_allclose(batch.weight * prob, (batch.weight * prob)[0], rtol=1e-6)

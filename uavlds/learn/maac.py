@@ -90,6 +90,10 @@ class MAACConfig:
     """IMAHAC: width of the dissimilarity layer's FC."""
     pre_ln: bool = False
     """IMAHAC: LayerNorm between the Q head's FC1 and FC2 (paper §4.4)."""
+    pre_ln_at: Literal["head", "attention"] = "head"
+    """Where pre_ln puts its LayerNorm: between the Q head's FC1 and FC2, or on the
+    encodings that enter the attention (the Pre-LN transformer's place: the keys, queries and
+    values see normalised encodings, the Q head the raw ones)."""
     tt_per: bool = False
     """IMAHAC: TT-PER replay (paper eqs. 3-4) instead of uniform replay."""
     tt_per_k: float = 0.95
@@ -100,6 +104,11 @@ class MAACConfig:
     """TT-PER: σ, the sampling exponent (0 = uniform)."""
     tt_per_time_unit_steps: float = 1000.0
     """TT-PER: env steps (summed over envs) per unit of T; T = 1 + floor(steps / unit)."""
+    tt_per_td: Literal["squared", "abs"] = "squared"
+    """TT-PER: the priority's error term: δ² (paper eq. 4) or |δ| (Schaul et al.'s PER)."""
+    tt_per_new_priority: Literal["max_seen", "max_stored"] = "max_seen"
+    """TT-PER: a new slot's priority: the largest ever assigned (standard PER) or the
+    largest among the slots stored now (a past spike stops counting once refreshed)."""
     importance_sampling: bool = False
     """TT-PER: weight the critic loss by importance-sampling weights (off: the paper has none)."""
     is_beta: float = 0.4
@@ -120,6 +129,14 @@ class MAACConfig:
         if self.reward_scale_anneal_updates < 0:
             raise ConfigError(
                 f"reward_scale_anneal_updates: must be >= 0, got {self.reward_scale_anneal_updates}"
+            )
+        if self.pre_ln_at not in ("head", "attention"):
+            raise ConfigError(f"pre_ln_at: must be head or attention, got {self.pre_ln_at!r}")
+        if self.tt_per_td not in ("squared", "abs"):
+            raise ConfigError(f"tt_per_td: must be squared or abs, got {self.tt_per_td!r}")
+        if self.tt_per_new_priority not in ("max_seen", "max_stored"):
+            raise ConfigError(
+                f"tt_per_new_priority: must be max_seen or max_stored, got {self.tt_per_new_priority!r}"
             )
         if not 0 < self.tau <= 1 or not 0 <= self.gamma <= 1:
             raise ConfigError("tau/gamma: need 0 < tau <= 1 and 0 <= gamma <= 1")
@@ -155,11 +172,16 @@ class AttentionCritic(nn.Module):
         self.dissim = DissimilarityLayer(n, h, cfg.dissim_dim) if cfg.dissimilarity else None
         head_in = 2 * h + (cfg.dissim_dim if cfg.dissimilarity else 0)
         self.fc1 = StackedLinear(n, head_in, h)
-        self.ln = StackedLayerNorm(n, h) if cfg.pre_ln else None
+        self.ln = StackedLayerNorm(n, h) if cfg.pre_ln and cfg.pre_ln_at == "head" else None
+        attn_ln = cfg.pre_ln and cfg.pre_ln_at == "attention"
+        self.sa_ln = StackedLayerNorm(n, h) if attn_ln else None
+        self.s_ln = StackedLayerNorm(n, h) if attn_ln else None
         self.fc2 = StackedLinear(n, h, n_actions)
         self.register_buffer("self_mask", torch.eye(n, dtype=torch.bool), persistent=False)
         # Parameters that every agent's loss reaches: their gradients are scaled by 1/N.
         shared = [self.key, self.query, self.value, self.sa_enc]
+        if attn_ln:
+            shared.append(self.sa_ln)  # on the keys' and values' path to every agent
         if cfg.dissimilarity:
             shared.append(self.s_enc)  # the others' state embeddings feed agent i's DV_i
         self.shared = [p for m in shared for p in m.parameters()]
@@ -173,9 +195,11 @@ class AttentionCritic(nn.Module):
         sa_in = torch.cat([obs.transpose(0, 1), act_onehot.transpose(0, 1)], dim=-1).transpose(0, 1)
         sa = leaky_relu(self.sa_enc(self.sa_norm(sa_in)))
         s = leaky_relu(self.s_enc(self.s_norm(obs)))
-        keys = self.key(sa).view(n, b, self.heads, self.d_k)
-        values = leaky_relu(self.value(sa)).view(n, b, self.heads, self.d_k)
-        queries = self.query(s).view(n, b, self.heads, self.d_k)
+        sa_attn = sa if self.sa_ln is None else self.sa_ln(sa)
+        s_attn = s if self.s_ln is None else self.s_ln(s)
+        keys = self.key(sa_attn).view(n, b, self.heads, self.d_k)
+        values = leaky_relu(self.value(sa_attn)).view(n, b, self.heads, self.d_k)
+        queries = self.query(s_attn).view(n, b, self.heads, self.d_k)
         # Logits laid out (i, j, B, heads): the softmax over j then runs over a strided axis,
         # which torch does ~20x faster than over a contiguous axis of length N - 1.
         logits = torch.einsum("ibhd,jbhd->ijbh", queries, keys).float()
@@ -300,6 +324,8 @@ class MAAC:
                 c.tt_per_time_unit_steps,
                 c.importance_sampling,
                 c.is_beta,
+                c.tt_per_new_priority,
+                c.tt_per_td,
             )
         return ReplayBuffer(capacity, n_agents, obs_dim, spec, obs_dtype)
 

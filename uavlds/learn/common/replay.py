@@ -10,8 +10,8 @@ TT-PER (paper eqs. 3-4): each slot has a priority ``p_i = δ_i² (1 - e^{-K T_i}
 sampled with probability ``p_i^σ / Σ_k p_k^σ`` from a :class:`SumTree`. ``T_i`` is the time
 at which the slot was written, ``1 + floor(env_steps_so_far / time_unit_steps)``: 1 for the
 first unit, growing during training, so that older experience weighs less (docs/learning.md
-on the choice of unit). New slots get the largest priority seen so far (standard PER), and the
-priorities of the sampled slots are refreshed after each update.
+on the choice of unit). New slots get the largest priority seen so far (standard PER; or the
+largest still stored), and the priorities of the sampled slots are refreshed after each update.
 """
 
 from __future__ import annotations
@@ -23,9 +23,10 @@ import numpy as np
 from uavlds.learn.common.sumtree import SumTree
 
 
-def tt_per_priority(td_sq: np.ndarray, time_t: np.ndarray, k: float, eps: float) -> np.ndarray:
-    """Paper eq. 4: ``p = δ² · (1 - exp(-K · T)) + ε`` (``td_sq`` is δ², shape (B,))."""
-    return td_sq * (1.0 - np.exp(-k * time_t)) + eps
+def tt_per_priority(err: np.ndarray, time_t: np.ndarray, k: float, eps: float) -> np.ndarray:
+    """Paper eq. 4: ``p = δ² · (1 - exp(-K · T)) + ε``; ``err`` (B,) is δ² (or |δ|, see
+    :attr:`PrioritySpec.td`)."""
+    return err * (1.0 - np.exp(-k * time_t)) + eps
 
 
 @dataclass(frozen=True)
@@ -38,6 +39,10 @@ class PrioritySpec:
     time_unit_steps: float = 1000.0
     importance_sampling: bool = False
     is_beta: float = 0.4
+    new_priority: str = "max_seen"
+    """A new slot's priority: ``max_seen`` (the largest ever assigned) or ``max_stored``."""
+    td: str = "squared"
+    """The error term of the priority: ``squared`` (δ², paper eq. 4) or ``abs`` (|δ|)."""
 
 
 @dataclass
@@ -138,18 +143,24 @@ class ReplayBuffer:
         )
 
     def _flush(self) -> None:
-        """Give the slots pushed since the last call the largest priority so far, in one
-        tree update (per-step tree updates cost more than the rest of a rollout step)."""
+        """Give the slots pushed since the last call the largest priority (``new_priority``),
+        in one tree update (per-step tree updates cost more than the rest of a rollout step)."""
         if self._fresh:
             idx = np.concatenate(self._fresh)
             self._fresh.clear()
-            self.tree.update(idx, np.full(len(idx), self.max_priority**self.priority.sigma))
+            value = self.max_priority**self.priority.sigma
+            if self.priority.new_priority == "max_stored":
+                value = float(self.tree.leaves[: len(self)].max()) or 1.0
+            self.tree.update(idx, np.full(len(idx), value))
 
     def update_priorities(self, idx: np.ndarray, td_sq: np.ndarray) -> None:
         """Refresh the sampled slots' TT-PER priorities from their squared TD errors (B,)."""
         self._flush()
         spec = self.priority
-        p = tt_per_priority(np.asarray(td_sq, np.float64), self.time_t[idx], spec.k, spec.eps)
+        err = np.asarray(td_sq, np.float64)
+        if spec.td == "abs":
+            err = np.sqrt(err)
+        p = tt_per_priority(err, self.time_t[idx], spec.k, spec.eps)
         self.max_priority = max(self.max_priority, float(p.max()))
         self.tree.update(idx, p**spec.sigma)
 
