@@ -1,0 +1,2 @@
+link:
+  link_lost_wall_s: 15.0
