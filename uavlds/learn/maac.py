@@ -154,7 +154,8 @@ class AttentionCritic(nn.Module):
     (j != i) with softmax(q·k / sqrt(d_k)). The Q head of agent i maps [s_i, x_i] (x_i the
     heads' attention values, concatenated) to Q_i for every action of agent i, so Q_i never
     sees a_i except through which output is read. IMAHAC: with ``dissimilarity`` the head's
-    input is [s_i, x_i, DV_i]; with ``pre_ln`` a LayerNorm sits between FC1 and FC2.
+    input is [s_i, x_i, DV_i]; with ``pre_ln`` a LayerNorm sits between FC1 and FC2, or with
+    ``pre_ln_at="attention"`` on the encodings that the keys, values and queries are made from.
     """
 
     def __init__(self, n: int, obs_dim: int, n_actions: int, cfg: MAACConfig) -> None:
@@ -318,14 +319,14 @@ class MAAC:
         spec = None
         if c.tt_per:
             spec = PrioritySpec(
-                c.tt_per_k,
-                c.tt_per_eps,
-                c.tt_per_sigma,
-                c.tt_per_time_unit_steps,
-                c.importance_sampling,
-                c.is_beta,
-                c.tt_per_new_priority,
-                c.tt_per_td,
+                k=c.tt_per_k,
+                eps=c.tt_per_eps,
+                sigma=c.tt_per_sigma,
+                time_unit_steps=c.tt_per_time_unit_steps,
+                importance_sampling=c.importance_sampling,
+                is_beta=c.is_beta,
+                new_priority=c.tt_per_new_priority,
+                td=c.tt_per_td,
             )
         return ReplayBuffer(capacity, n_agents, obs_dim, spec, obs_dtype)
 
