@@ -17,6 +17,7 @@ largest still stored), and the priorities of the sampled slots are refreshed aft
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 
@@ -39,9 +40,11 @@ class PrioritySpec:
     time_unit_steps: float = 1000.0
     importance_sampling: bool = False
     is_beta: float = 0.4
-    new_priority: str = "max_seen"
-    """A new slot's priority: ``max_seen`` (the largest ever assigned) or ``max_stored``."""
-    td: str = "squared"
+    new_priority: Literal["max_seen", "max_stored"] = "max_seen"
+    """A new slot's priority: ``max_seen`` (the largest ever assigned) or ``max_stored`` (the
+    largest leaf now: one O(n) pass per update round, ~0.2 ms for 5·10^5 slots; the tree
+    keeps no max)."""
+    td: Literal["squared", "abs"] = "squared"
     """The error term of the priority: ``squared`` (δ², paper eq. 4) or ``abs`` (|δ|)."""
 
 
