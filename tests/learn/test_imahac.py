@@ -57,20 +57,77 @@ def test_dissimilarity_layer_equals_a_loop_over_agents():
         torch.testing.assert_close(got[i], expected)
 
 
+def test_dissimilarity_layer_weighs_by_the_cosines_of_cos_of():
+    """With ``cos_of`` the weights come from it and the weighted vectors from ``se``."""
+    torch.manual_seed(0)
+    n, b, h, out = 3, 4, 6, 5
+    layer = DissimilarityLayer(n, h, out)
+    pre = torch.randn(n, b, h)
+    se = torch.nn.functional.leaky_relu(pre, 0.01)
+    got = layer(se, cos_of=pre)
+    w = dissimilarity_weights(pre)
+    assert (w > 0).any()
+    for i in range(n):
+        parts = [w[:, i, j : j + 1] * se[j] for j in range(n) if j != i]
+        expected = torch.nn.functional.leaky_relu(layer.fc.agent(i)(torch.cat(parts, dim=-1)), 0.01)
+        torch.testing.assert_close(got[i], expected)
+
+
+def test_critic_dissimilarity_from_pre_activation_weights_are_not_all_zero():
+    """After the encoder's LeakyReLU the embeddings point the same way (weights ~0); the
+    pre-activation reading gives the layer non-zero weights from the first step."""
+    from uavlds.learn.maac import AttentionCritic, MAACConfig
+
+    torch.manual_seed(0)
+    d = ObservationLayout(5).size
+    obs = torch.randn(5, 64, d)
+    act = torch.nn.functional.one_hot(torch.randint(0, 7, (5, 64)), 7).float()
+    fractions = {}
+    for cos_of in ("embedding", "pre_activation"):
+        critic = AttentionCritic(5, d, 7, MAACConfig(dissimilarity=True, dissim_cos_of=cos_of))
+        seen = {}
+        critic.dissim.register_forward_hook(
+            lambda m, args, kw, out, seen=seen: seen.update(kw), with_kwargs=True
+        )
+        critic(obs, act)
+        fractions[cos_of] = float((dissimilarity_weights(seen["cos_of"]) > 0).float().mean())
+    assert fractions["pre_activation"] > 0.2
+    assert fractions["pre_activation"] > 2 * fractions["embedding"]
+
+
 def test_fusion_actor_encodes_each_sensor_apart():
     layout = ObservationLayout(5)
-    actor = FusionActor(5, layout.size, 7).eval()
-    assert [e.weight.shape[1] for e in actor.encoders] == [27, 9, 48]
-    x = torch.randn(3, 5, layout.size)
-    logits = actor(x)
-    assert logits.shape == (3, 5, 7)
-    for i in range(5):
-        torch.testing.assert_close(actor.agent(i)(x[:, i]), logits[:, i])
+    for skip in (False, True):
+        actor = FusionActor(5, layout.size, 7, skip=skip).eval()
+        assert [e.weight.shape[1] for e in actor.encoders] == [27, 9, 48]
+        assert actor.fc1.weight.shape[1] == 3 * 64 + (layout.size if skip else 0)
+        x = torch.randn(3, 5, layout.size)
+        logits = actor(x)
+        assert logits.shape == (3, 5, 7)
+        for i in range(5):
+            torch.testing.assert_close(actor.agent(i)(x[:, i]), logits[:, i])
+
+
+def test_fusion_actor_skip_feeds_the_observation_to_fc1():
+    """With the skip, FC1's weights on the observation columns reach the logits directly:
+    zeroing every sensor encoder leaves logits that still depend on the observation."""
+    d = ObservationLayout(2).size
+    actor = FusionActor(2, d, 7, skip=True).eval()
+    with torch.no_grad():
+        for enc in actor.encoders:
+            enc.weight.zero_()
+            enc.bias.zero_()
+    x = torch.randn(4, 2, d)
+    assert not torch.allclose(actor(x), actor(x + 1.0))
 
 
 def test_actors_agent_i_sees_only_its_own_observation():
     d = ObservationLayout(3).size
-    for actor in (MLPActor(3, d, 7).eval(), FusionActor(3, d, 7).eval()):
+    for actor in (
+        MLPActor(3, d, 7).eval(),
+        FusionActor(3, d, 7).eval(),
+        FusionActor(3, d, 7, skip=True).eval(),
+    ):
         x = torch.randn(2, 3, d)
         y = actor(x)
         x2 = x.clone()

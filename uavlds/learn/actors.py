@@ -58,11 +58,20 @@ class FusionActor(StackedActor):
     The (batch-normalised, as in MAAC) observation is split into the paper's three sensor
     groups (ray-cast 27, INS 9, RADAR 48 for 5 UAVs), each group has its own encoder
     (FC -> LeakyReLU, ``sensor_hidden`` wide), the codes are concatenated, then
-    FC1 -> LeakyReLU -> FC2 gives the 7 logits.
+    FC1 -> LeakyReLU -> FC2 gives the 7 logits. With ``skip`` FC1 also sees the normalised
+    observation next to the codes (our addition, off by default: the per-sensor encoders alone
+    cannot combine sensors before FC1, e.g. the destination in RADAR with the own position
+    in INS).
     """
 
     def __init__(
-        self, n_agents: int, obs_dim: int, n_actions: int, hidden: int = 128, sensor_hidden: int = 64
+        self,
+        n_agents: int,
+        obs_dim: int,
+        n_actions: int,
+        hidden: int = 128,
+        sensor_hidden: int = 64,
+        skip: bool = False,
     ) -> None:
         super().__init__()
         layout = ObservationLayout(n_agents)
@@ -73,12 +82,16 @@ class FusionActor(StackedActor):
         self.encoders = nn.ModuleList(
             StackedLinear(n_agents, stop - start, sensor_hidden) for start, stop in self.sensors
         )
-        self.fc1 = StackedLinear(n_agents, sensor_hidden * len(self.sensors), hidden)
+        self.skip = skip
+        fc1_in = sensor_hidden * len(self.sensors) + (obs_dim if skip else 0)
+        self.fc1 = StackedLinear(n_agents, fc1_in, hidden)
         self.fc2 = StackedLinear(n_agents, hidden, n_actions)
 
     def forward_stacked(self, obs: torch.Tensor) -> torch.Tensor:
         x = self.norm(obs)
         codes = [leaky_relu(enc(x[..., a:b])) for enc, (a, b) in zip(self.encoders, self.sensors)]
+        if self.skip:
+            codes.append(x.to(codes[0].dtype))
         h = leaky_relu(self.fc1(torch.cat(codes, dim=-1)))
         return fp32_linear(self.fc2, h)
 
@@ -89,18 +102,21 @@ class FusionActor(StackedActor):
             self.sensors,
             self.fc1.agent(i),
             self.fc2.agent(i),
+            self.skip,
         ).eval()
 
 
 class _FusionAgent(nn.Module):
     """One agent's fusion actor, ``(B, D) -> (B, 7)``, standard layers only (for ONNX)."""
 
-    def __init__(self, norm, encoders, sensors, fc1, fc2) -> None:
+    def __init__(self, norm, encoders, sensors, fc1, fc2, skip: bool) -> None:
         super().__init__()
         self.norm, self.encoders, self.sensors = norm, nn.ModuleList(encoders), sensors
-        self.fc1, self.fc2, self.act = fc1, fc2, nn.LeakyReLU(0.01)
+        self.fc1, self.fc2, self.act, self.skip = fc1, fc2, nn.LeakyReLU(0.01), skip
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         x = self.norm(obs)
         codes = [self.act(enc(x[..., a:b])) for enc, (a, b) in zip(self.encoders, self.sensors)]
+        if self.skip:
+            codes.append(x)
         return self.fc2(self.act(self.fc1(torch.cat(codes, dim=-1))))

@@ -76,11 +76,14 @@ class DissimilarityLayer(nn.Module):
         self.register_buffer("slot", torch.tensor(slot, dtype=torch.long), persistent=False)
         self.fc = StackedLinear(n_agents, (n_agents - 1) * hidden, out_dim)
 
-    def forward(self, se: torch.Tensor) -> torch.Tensor:
-        """FC_i(concat_j w_ij SE_j) computed as sum_j w_ij (SE_j @ W_ij): one bmm, no gathers."""
+    def forward(self, se: torch.Tensor, cos_of: torch.Tensor | None = None) -> torch.Tensor:
+        """FC_i(concat_j w_ij SE_j) computed as sum_j w_ij (SE_j @ W_ij): one bmm, no gathers.
+
+        ``cos_of`` (N, B, H'): what the weights' cosines compare, ``se`` itself when None.
+        """
         n, b, h = se.shape
         out_dim = self.fc.weight.shape[-1]
-        w = dissimilarity_weights(se)  # (B, N_i, N_j)
+        w = dissimilarity_weights(se if cos_of is None else cos_of)  # (B, N_i, N_j)
         blocks = self.fc.weight.view(n, n - 1, h, out_dim)
         w_ij = blocks[torch.arange(n, device=se.device).unsqueeze(1), self.slot]  # (N_i, N_j, H, O)
         w_by_j = w_ij.permute(1, 2, 0, 3).reshape(n, h, n * out_dim).to(se.dtype)

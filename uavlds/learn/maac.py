@@ -84,10 +84,16 @@ class MAACConfig:
     """IMAHAC: per-sensor encoders in the actor (paper eq. 1) instead of MAAC's MLP."""
     sensor_hidden: int = 64
     """IMAHAC: width of each sensor encoder of the fusion actor."""
+    fusion_skip: bool = False
+    """IMAHAC: the fusion actor's FC1 also sees the normalised observation (our addition)."""
     dissimilarity: bool = False
     """IMAHAC: relu(-cos) dissimilarity layer joined into the Q head input (paper eq. 2)."""
     dissim_dim: int = 32
     """IMAHAC: width of the dissimilarity layer's FC."""
+    dissim_cos_of: Literal["embedding", "pre_activation"] = "embedding"
+    """IMAHAC: what the dissimilarity weights' cosines compare: the state embeddings SE
+    (eq. 2; after the encoder's LeakyReLU two embeddings almost never point apart, so the
+    weights are ~all 0) or the state encoder's output before its LeakyReLU (our addition)."""
     pre_ln: bool = False
     """IMAHAC: LayerNorm between the Q head's FC1 and FC2 (paper §4.4)."""
     pre_ln_at: Literal["head", "attention"] = "head"
@@ -130,6 +136,10 @@ class MAACConfig:
             raise ConfigError(
                 f"reward_scale_anneal_updates: must be >= 0, got {self.reward_scale_anneal_updates}"
             )
+        if self.dissim_cos_of not in ("embedding", "pre_activation"):
+            raise ConfigError(
+                f"dissim_cos_of: must be embedding or pre_activation, got {self.dissim_cos_of!r}"
+            )
         if self.pre_ln_at not in ("head", "attention"):
             raise ConfigError(f"pre_ln_at: must be head or attention, got {self.pre_ln_at!r}")
         if self.tt_per_td not in ("squared", "abs"):
@@ -171,6 +181,7 @@ class AttentionCritic(nn.Module):
         self.query = nn.Linear(h, h, bias=False)
         self.value = nn.Linear(h, h)
         self.dissim = DissimilarityLayer(n, h, cfg.dissim_dim) if cfg.dissimilarity else None
+        self.dissim_pre = cfg.dissim_cos_of == "pre_activation"
         head_in = 2 * h + (cfg.dissim_dim if cfg.dissimilarity else 0)
         self.fc1 = StackedLinear(n, head_in, h)
         self.ln = StackedLayerNorm(n, h) if cfg.pre_ln and cfg.pre_ln_at == "head" else None
@@ -195,7 +206,8 @@ class AttentionCritic(nn.Module):
         # (the batch norm then reads it in place).
         sa_in = torch.cat([obs.transpose(0, 1), act_onehot.transpose(0, 1)], dim=-1).transpose(0, 1)
         sa = leaky_relu(self.sa_enc(self.sa_norm(sa_in)))
-        s = leaky_relu(self.s_enc(self.s_norm(obs)))
+        s_pre = self.s_enc(self.s_norm(obs))
+        s = leaky_relu(s_pre)
         sa_attn = sa if self.sa_ln is None else self.sa_ln(sa)
         s_attn = s if self.s_ln is None else self.s_ln(s)
         keys = self.key(sa_attn).view(n, b, self.heads, self.d_k)
@@ -209,7 +221,7 @@ class AttentionCritic(nn.Module):
         attended = torch.einsum("ijbh,jbhd->ibhd", weights.to(values.dtype), values).reshape(n, b, -1)
         parts = [s, attended]
         if self.dissim is not None:
-            parts.append(self.dissim(s))
+            parts.append(self.dissim(s, cos_of=s_pre if self.dissim_pre else s))
         hid = leaky_relu(self.fc1(torch.cat(parts, dim=-1)))
         if self.ln is not None:
             hid = self.ln(hid)
@@ -291,7 +303,7 @@ class MAAC:
         self.gen = torch.Generator().manual_seed(seed + 1)
         self.rng = np.random.default_rng(seed + 2)  # replay sampling
         actor_cls = FusionActor if cfg.fusion_actor else MLPActor
-        actor_kw = {"sensor_hidden": cfg.sensor_hidden} if cfg.fusion_actor else {}
+        actor_kw = {"sensor_hidden": cfg.sensor_hidden, "skip": cfg.fusion_skip} if cfg.fusion_actor else {}
         self.actor: StackedActor = actor_cls(n_agents, obs_dim, n_actions, cfg.pol_hidden, **actor_kw)
         self.target_actor = actor_cls(n_agents, obs_dim, n_actions, cfg.pol_hidden, **actor_kw)
         self.critic = AttentionCritic(n_agents, obs_dim, n_actions, cfg)
