@@ -60,8 +60,8 @@ class FusionActor(StackedActor):
     (FC -> LeakyReLU, ``sensor_hidden`` wide), the codes are concatenated, then
     FC1 -> LeakyReLU -> FC2 gives the 7 logits. With ``skip`` FC1 also sees the normalised
     observation next to the codes (our addition, off by default: the per-sensor encoders alone
-    cannot combine sensors before FC1, e.g. the destination in RADAR with the own position
-    in INS).
+    cannot combine sensors before FC1, e.g. the cargo in INS with the boxes and hubs in
+    RADAR).
     """
 
     def __init__(

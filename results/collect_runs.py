@@ -1,0 +1,69 @@
+"""Copy training runs into a results folder and tabulate their Score per training episode.
+
+Usage: .venv/bin/python results/collect_runs.py OUT RUN_DIR...   (from the repository root)
+
+For every run: train.csv, eval.csv, demo.csv and config.yaml are copied to OUT/<run name>/,
+and the TensorBoard losses (entropy, Q mean, critic loss) are written there as losses.csv.
+Then OUT/score_by_steps.md gets one row per run in OUT: the mean Score per training episode
+in env-step buckets (empty where a bucket has fewer than 10 episodes) and the mean entropy
+and Q over 100k-150k steps, the window the sessions' comparisons use.
+"""
+
+import csv
+import shutil
+import sys
+from pathlib import Path
+
+EDGES = [0, 50_000, 100_000, 150_000, 200_000, 300_000, 400_000, 500_000, 700_000, 1_000_000]
+LOSS_TAGS = ["losses/entropy", "losses/q_mean", "losses/q_loss"]
+
+
+def copy_run(run: Path, out: Path) -> None:
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    dest = out / run.name
+    dest.mkdir(parents=True, exist_ok=True)
+    for name in ("train.csv", "eval.csv", "demo.csv", "config.yaml"):
+        if (run / name).is_file():
+            shutil.copy(run / name, dest / name)
+    ea = EventAccumulator(str(run / "tb"), size_guidance={"scalars": 0})
+    ea.Reload()
+    series = {t: {e.step: e.value for e in ea.Scalars(t)} for t in LOSS_TAGS}
+    with open(dest / "losses.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["env_step", "entropy", "q_mean", "q_loss"])
+        for step in sorted(series[LOSS_TAGS[0]]):
+            w.writerow([step] + [f"{series[t].get(step, float('nan')):.4g}" for t in LOSS_TAGS])
+
+
+def _rows(path: Path) -> list[dict[str, str]]:
+    with open(path) as f:
+        return list(csv.DictReader(f))
+
+
+def _mean(rows: list[dict[str, str]], key: str) -> str:
+    return f"{sum(float(r[key]) for r in rows) / len(rows):.2f}" if rows else ""
+
+
+def score_table(out: Path) -> str:
+    head = " | ".join(f"{a // 1000}–{b // 1000}k" for a, b in zip(EDGES, EDGES[1:]))
+    lines = [f"| run | {head} | entropy 100–150k | Q mean 100–150k |", "|---" * (len(EDGES) + 2) + "|"]
+    for d in sorted(p for p in out.iterdir() if (p / "losses.csv").is_file()):
+        rows = _rows(d / "train.csv")
+        cells = []
+        for a, b in zip(EDGES, EDGES[1:]):
+            bucket = [r for r in rows if a <= int(r["env_step"]) < b]
+            cells.append(_mean(bucket, "score") if len(bucket) >= 10 else "")
+        loss = [r for r in _rows(d / "losses.csv") if 100_000 <= int(r["env_step"]) < 150_000]
+        lines.append(
+            f"| {d.name} | " + " | ".join(cells) + f" | {_mean(loss, 'entropy')} | {_mean(loss, 'q_mean')} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+if __name__ == "__main__":
+    out = Path(sys.argv[1])
+    for run in sys.argv[2:]:
+        if (Path(run) / "train.csv").is_file():
+            copy_run(Path(run), out)
+    (out / "score_by_steps.md").write_text(score_table(out))
