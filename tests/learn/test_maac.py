@@ -171,6 +171,25 @@ def test_update_waits_for_a_full_batch():
     assert algo.update(buf) == {}
 
 
+def test_every_tt_per_field_reaches_the_buffer():
+    cfg = MAACConfig(
+        tt_per=True,
+        tt_per_k=0.5,
+        tt_per_eps=1e-3,
+        tt_per_sigma=0.3,
+        tt_per_time_unit_steps=77.0,
+        tt_per_td="abs",
+        tt_per_floor=1.0,
+        tt_per_new_priority="max_stored",
+        importance_sampling=True,
+        is_beta=0.9,
+    )
+    spec = MAAC(cfg, N, D, 7, seed=0).make_buffer(10, N, D).priority
+    assert (spec.k, spec.eps, spec.sigma, spec.time_unit_steps) == (0.5, 1e-3, 0.3, 77.0)
+    assert (spec.td, spec.floor, spec.new_priority) == ("abs", 1.0, "max_stored")
+    assert (spec.importance_sampling, spec.is_beta) == (True, 0.9)
+
+
 # The parameter and buffer layout of the paper config (5 UAVs, obs 84, hidden 128): what the
 # checkpoints of running trainings hold. Speed work fuses at compute time and keeps this.
 _CRITIC = {

@@ -83,6 +83,14 @@ def test_priority_from_the_absolute_td_error():
     np.testing.assert_allclose(buf.tree.leaves, p**0.6)
 
 
+def test_priority_floor_lifts_small_errors_only():
+    buf = ReplayBuffer(4, 2, 3, PrioritySpec(td="abs", floor=1.0, time_unit_steps=1e9))
+    _push(buf, 4, np.random.default_rng(7))
+    buf.update_priorities(np.arange(4), np.array([9.0, 4.0, 0.25, 0.0]))  # |δ| 3, 2, 0.5, 0
+    p = np.array([3.0, 2.0, 1.0, 1.0]) * (1 - np.exp(-0.95)) + 1e-4
+    np.testing.assert_allclose(buf.tree.leaves, p**0.6)
+
+
 def test_reward_statistics_follow_the_ring():
     rng = np.random.default_rng(3)
     buf = ReplayBuffer(50, 2, 3)

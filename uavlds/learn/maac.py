@@ -112,6 +112,9 @@ class MAACConfig:
     """TT-PER: env steps (summed over envs) per unit of T; T = 1 + floor(steps / unit)."""
     tt_per_td: Literal["squared", "abs"] = "squared"
     """TT-PER: the priority's error term: δ² (paper eq. 4) or |δ| (Schaul et al.'s PER)."""
+    tt_per_floor: float = 0.0
+    """TT-PER: lower bound of the error term (0: none, the paper; 1 with ``abs``: LAP's
+    max(|δ|, 1), our addition)."""
     tt_per_new_priority: Literal["max_seen", "max_stored"] = "max_seen"
     """TT-PER: a new slot's priority: the largest ever assigned (standard PER) or the
     largest among the slots stored now (a past spike stops counting once refreshed)."""
@@ -148,6 +151,8 @@ class MAACConfig:
             raise ConfigError(
                 f"tt_per_new_priority: must be max_seen or max_stored, got {self.tt_per_new_priority!r}"
             )
+        if self.tt_per_floor < 0:
+            raise ConfigError(f"tt_per_floor: must be >= 0, got {self.tt_per_floor}")
         if not 0 < self.tau <= 1 or not 0 <= self.gamma <= 1:
             raise ConfigError("tau/gamma: need 0 < tau <= 1 and 0 <= gamma <= 1")
 
@@ -339,6 +344,7 @@ class MAAC:
                 is_beta=c.is_beta,
                 new_priority=c.tt_per_new_priority,
                 td=c.tt_per_td,
+                floor=c.tt_per_floor,
             )
         return ReplayBuffer(capacity, n_agents, obs_dim, spec, obs_dtype)
 

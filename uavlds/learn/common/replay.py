@@ -46,6 +46,10 @@ class PrioritySpec:
     keeps no max)."""
     td: Literal["squared", "abs"] = "squared"
     """The error term of the priority: ``squared`` (δ², paper eq. 4) or ``abs`` (|δ|)."""
+    floor: float = 0.0
+    """Lower bound of the error term (0: none, the paper). With ``td="abs"`` and 1 this is
+    LAP's ``max(|δ|, 1)`` (Fujimoto et al., 2020): the many slots with small errors are
+    sampled alike and only the large errors more often."""
 
 
 @dataclass
@@ -163,6 +167,7 @@ class ReplayBuffer:
         err = np.asarray(td_sq, np.float64)
         if spec.td == "abs":
             err = np.sqrt(err)
+        err = np.maximum(err, spec.floor)
         p = tt_per_priority(err, self.time_t[idx], spec.k, spec.eps)
         self.max_priority = max(self.max_priority, float(p.max()))
         self.tree.update(idx, p**spec.sigma)
