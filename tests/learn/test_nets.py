@@ -6,6 +6,7 @@ from torch import nn
 
 from uavlds.learn.common.nets import (
     StackedBatchNorm,
+    StackedLayerNorm,
     StackedLinear,
     fast_kernels_,
     per_agent_clip_grad_norm_,
@@ -99,6 +100,27 @@ def test_fused_batchnorm_equals_the_plain_one(batch_major):
     torch.testing.assert_close(fused.running_var, plain.running_var)
     with torch.autocast("cpu", dtype=torch.bfloat16):  # hands the next layer its dtype
         assert fused(x).dtype == torch.bfloat16
+
+
+def test_layernorm_matches_layernorm_per_agent_and_its_bf16_output_rounds_only():
+    torch.manual_seed(0)
+    full, low = StackedLayerNorm(3, 8), StackedLayerNorm(3, 8, autocast_out=True)
+    with torch.no_grad():
+        full.weight.uniform_(0.5, 1.5)
+        full.bias.uniform_(-0.5, 0.5)
+    low.load_state_dict(full.state_dict())
+    x = torch.randn(3, 16, 8) * 3 + 1
+    for i in range(3):
+        ref = nn.LayerNorm(8)
+        with torch.no_grad():
+            ref.weight.copy_(full.weight[i, 0])
+            ref.bias.copy_(full.bias[i, 0])
+        torch.testing.assert_close(full(x)[i], ref(x[i]))
+    torch.testing.assert_close(low(x), full(x))  # outside autocast: the same float32 path
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        y_full, y_low = full(x), low(x)
+    assert y_full.dtype == torch.float32 and y_low.dtype == torch.bfloat16
+    torch.testing.assert_close(y_low.float(), y_full, rtol=2e-2, atol=2e-2)  # bf16 rounding
 
 
 def test_keep_freed_memory_reaches_glibc():

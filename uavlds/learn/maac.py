@@ -191,8 +191,9 @@ class AttentionCritic(nn.Module):
         self.fc1 = StackedLinear(n, head_in, h)
         self.ln = StackedLayerNorm(n, h) if cfg.pre_ln and cfg.pre_ln_at == "head" else None
         attn_ln = cfg.pre_ln and cfg.pre_ln_at == "attention"
-        self.sa_ln = StackedLayerNorm(n, h) if attn_ln else None
-        self.s_ln = StackedLayerNorm(n, h) if attn_ln else None
+        # Their outputs only feed the bf16 key, value and query projections.
+        self.sa_ln = StackedLayerNorm(n, h, autocast_out=True) if attn_ln else None
+        self.s_ln = StackedLayerNorm(n, h, autocast_out=True) if attn_ln else None
         self.fc2 = StackedLinear(n, h, n_actions)
         self.register_buffer("self_mask", torch.eye(n, dtype=torch.bool), persistent=False)
         # Parameters that every agent's loss reaches: their gradients are scaled by 1/N.
