@@ -52,3 +52,44 @@ def test_a_switch_can_be_turned_off_for_an_ablation(tmp_path):
 def test_bad_keys_and_values_name_the_field(tmp_path, data, message):
     with pytest.raises(ConfigError, match=message):
         load_run_config(_write(tmp_path, data), "imahac")
+
+
+def test_a_config_can_start_from_a_base_file(tmp_path):
+    (tmp_path / "sub").mkdir()
+    (tmp_path / "base.yaml").write_text(
+        yaml.safe_dump(
+            {
+                "train": {"n_envs": 3, "buffer_size": 5000},
+                "algo": {"batch_size": 64},
+                "world": {"n_uavs": 3, "rewards": {"travel_target": "box", "collision": -7.0}},
+            }
+        )
+    )
+    child = tmp_path / "sub" / "child.yaml"
+    child.write_text(
+        yaml.safe_dump(
+            {
+                "base": "../base.yaml",
+                "algo": {"pre_ln_at": "attention"},
+                "world": {"rewards": {"collision": -9.0}},
+            }
+        )
+    )
+    run = load_run_config(child, "imahac")
+    assert (run.train.n_envs, run.train.buffer_size, run.algo_cfg.batch_size) == (3, 5000, 64)
+    assert run.algo_cfg.pre_ln_at == "attention" and run.world.n_uavs == 3
+    # nested mappings merge key by key: the child's collision reward, the base's travel target
+    assert (run.world.rewards.collision, run.world.rewards.travel_target) == (-9.0, "box")
+
+
+def test_a_base_chain_that_loops_or_names_no_file_is_a_config_error(tmp_path):
+    (tmp_path / "a.yaml").write_text("base: b.yaml\n")
+    (tmp_path / "b.yaml").write_text("base: a.yaml\n")
+    with pytest.raises(ConfigError, match="comes back"):
+        load_run_config(tmp_path / "a.yaml", "maac")
+    (tmp_path / "c.yaml").write_text("base: missing.yaml\n")
+    with pytest.raises(ConfigError, match="missing.yaml: cannot read"):
+        load_run_config(tmp_path / "c.yaml", "maac")
+    (tmp_path / "d.yaml").write_text("base: [1, 2]\n")
+    with pytest.raises(ConfigError, match="base: expected a file name"):
+        load_run_config(tmp_path / "d.yaml", "maac")

@@ -103,22 +103,15 @@ def run_config_data(
 
 def plan(args: argparse.Namespace) -> list:
     """The study's jobs; every run config is validated here, before anything starts."""
-    import yaml
-
     from uavlds.cli import UserError
     from uavlds.config import ConfigError
     from uavlds.learn.backends import Job
-    from uavlds.learn.common.config import TrainConfig, run_config_from_dict
+    from uavlds.learn.common.config import TrainConfig, read_config_file, run_config_from_dict
     from uavlds.learn.registry import ALGORITHMS
 
     file_data: dict[str, Any] = {}
     if args.config:
-        try:
-            file_data = yaml.safe_load(Path(args.config).read_text()) or {}
-        except OSError as exc:
-            raise UserError(f"{args.config}: cannot read config ({exc.strerror})") from None
-        except yaml.YAMLError as exc:
-            raise UserError(f"{args.config}: not valid YAML ({exc})") from None
+        file_data = read_config_file(args.config)
         if not isinstance(file_data, dict):
             raise UserError(f"{args.config}: expected a mapping of sections")
     algos = [a.strip() for a in args.algos.split(",") if a.strip()]
