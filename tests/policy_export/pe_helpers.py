@@ -22,14 +22,15 @@ SMALL = WorldConfig(n_uavs=2)
 
 
 def untrained(
-    tmp_dir: Path, world: WorldConfig = SMALL, seed: int = 0, algo: str = "imahac"
+    tmp_dir: Path, world: WorldConfig = SMALL, seed: int = 0, algo: str = "imahac", **algo_overrides
 ) -> tuple[nn.Module, dict]:
     """(actor, meta) of a freshly initialised checkpoint, with non-trivial input statistics.
 
     An untrained actor normalises with mean 0, variance 1; the statistics are drawn at random
     (as after some training) so that the exported normalisation is exercised too.
     """
-    path = write_untrained_checkpoint(tmp_dir / f"{algo}-{world.n_uavs}-{seed}", algo, world, seed)
+    name = "-".join([algo, str(world.n_uavs), str(seed), *algo_overrides])
+    path = write_untrained_checkpoint(tmp_dir / name, algo, world, seed, algo_overrides)
     actor, meta = load_actor(path)
     gen = torch.Generator().manual_seed(seed)
     with torch.no_grad():

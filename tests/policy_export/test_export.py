@@ -47,6 +47,13 @@ def test_parity_on_random_observations(small_actor, small_bundle_master: Path) -
     _assert_parity(small_actor, small_bundle_master, random_obs(2, 3000, seed=7)["random"])
 
 
+def test_the_fusion_actor_with_its_skip_exports_with_parity(tmp_path: Path) -> None:
+    actor, meta = untrained(tmp_path, fusion_skip=True)
+    assert actor.skip
+    export_bundle(actor, meta, tmp_path / "skip", variants=())
+    _assert_parity(actor, tmp_path / "skip", random_obs(SMALL.n_uavs, n=500)["random"])
+
+
 def test_manifest_describes_the_bundle(small_bundle_master: Path) -> None:
     m = json.loads((small_bundle_master / "manifest.json").read_text())
     assert m["algorithm"] == "imahac" and m["seed"] == 0 and m["training_steps"] == 0

@@ -249,14 +249,19 @@ def load_policy(path: str | Path, sample_seed: int | None = None) -> CheckpointP
 
 
 def write_untrained_checkpoint(
-    path: str | Path, algo: str = "imahac", world: WorldConfig | None = None, seed: int = 0
+    path: str | Path,
+    algo: str = "imahac",
+    world: WorldConfig | None = None,
+    seed: int = 0,
+    algo_overrides: dict | None = None,
 ) -> Path:
-    """Save a freshly initialised model as a checkpoint (for tests of export and eval)."""
+    """Save a freshly initialised model as a checkpoint (for tests of export and eval);
+    ``algo_overrides`` are ``algo:`` fields of the run config."""
     from uavlds.learn.common.config import run_config_from_dict
     from uavlds.learn.registry import build
 
     world = world or WorldConfig()
-    run = run_config_from_dict(algo, {"world": config_to_dict(world)})
+    run = run_config_from_dict(algo, {"world": config_to_dict(world), "algo": algo_overrides or {}})
     layout = ObservationLayout(world.n_uavs)
     model = build(algo, run.algo_cfg, world.n_uavs, layout.size, N_ACTIONS, seed)
     payload = {
