@@ -15,7 +15,7 @@ def _write(tmp_path, data):
 
 def test_shipped_configs_load(tmp_path):
     for algo in ("imahac", "maac"):
-        for name in ("paper", "paper-tuned", "quick"):
+        for name in ("paper", "paper-tuned", "imahac-tuned", "quick"):
             run = load_run_config(f"configs/{name}.yaml", algo)
             assert run.algo_cfg.fusion_actor == (algo == "imahac")
             assert run.algo_cfg.tt_per == (algo == "imahac")
@@ -30,6 +30,18 @@ def test_shipped_configs_load(tmp_path):
     box = load_run_config("configs/paper-tuned.yaml", "maac")
     assert box.world.rewards.travel_target == "box" and paper.world.rewards.travel_target == "hub"
     assert box.world == paper.world.__class__(**{**vars(paper.world), "rewards": box.world.rewards})
+    # imahac-tuned.yaml: paper-tuned.yaml (its base) plus IMAHAC's tuned readings
+    tuned = load_run_config("configs/imahac-tuned.yaml", "imahac")
+    assert tuned.world == box.world and tuned.train == box.train
+    assert tuned.algo_cfg == box.algo_cfg.__class__(
+        **{
+            **vars(load_run_config("configs/paper-tuned.yaml", "imahac").algo_cfg),
+            "pre_ln_at": "attention",
+            "fusion_skip": True,
+            "tt_per_td": "abs",
+            "tt_per_floor": 1.0,
+        }
+    )
 
 
 def test_a_switch_can_be_turned_off_for_an_ablation(tmp_path):

@@ -1,0 +1,21 @@
+# IMAHAC on the paper world (configs/paper-tuned.yaml) with the readings of its switches that
+# learned best in our runs (results/README.md, "Session 6"). Use with --algo imahac; all four
+# switches stay on. What differs from the paper's and the issue's readings, and why
+# (docs/learning.md, "IMAHAC: four switches on MAAC"):
+#
+#   pre_ln_at: attention   the LayerNorms on the encodings that enter the attention (the Pre-LN
+#       transformer's place) instead of between the Q head's FC1 and FC2, which cut MAAC's
+#       deliveries by about 3x at 100k-150k steps.
+#   fusion_skip: true      the fusion actor's FC1 also sees the normalised observation: without
+#       it no unit combines two sensor groups before FC1 (MAAC + fusion actor: 1.8 -> 3.6 at
+#       150k-200k steps, MAAC's range).
+#   tt_per_td: abs, tt_per_floor: 1.0   priorities max(|δ|, 1) (LAP) instead of δ²: with δ² the
+#       critic overestimates and the policies' entropy falls early.
+#
+# The dissimilarity layer keeps eq. 2 (its cosine over the state embeddings).
+base: paper-tuned.yaml
+algo:
+  pre_ln_at: attention
+  fusion_skip: true
+  tt_per_td: abs
+  tt_per_floor: 1.0
