@@ -1,5 +1,5 @@
 # IMAHAC on the paper world (configs/paper-tuned.yaml) with the readings of its switches that
-# learned best in our runs (results/README.md, "Session 6"). Use with --algo imahac; all four
+# learned best in our runs (results/README.md, "Sessions 6 and 7"). Use with --algo imahac; all four
 # switches stay on. What differs from the paper's and the issue's readings, and why
 # (docs/learning.md, "IMAHAC: four switches on MAAC"):
 #
