@@ -95,6 +95,19 @@ def test_critic_dissimilarity_from_pre_activation_weights_are_not_all_zero():
     assert fractions["pre_activation"] > 2 * fractions["embedding"]
 
 
+def test_dissim_shared_grad_decides_whether_the_state_encoders_get_the_1_over_n():
+    """With the layer on, the state encoders join MAAC's shared parts (gradients scaled by
+    1/N) unless dissim_shared_grad is off; the attention's parts are shared either way."""
+    from uavlds.learn.maac import AttentionCritic, MAACConfig
+
+    d = ObservationLayout(5).size
+    for flag in (True, False):
+        critic = AttentionCritic(5, d, 7, MAACConfig(dissimilarity=True, dissim_shared_grad=flag))
+        shared = {id(p) for p in critic.shared}
+        assert [id(p) in shared for p in critic.s_enc.parameters()] == [flag, flag]
+        assert all(id(p) in shared for p in critic.key.parameters())
+
+
 def test_fusion_actor_encodes_each_sensor_apart():
     layout = ObservationLayout(5)
     for skip in (False, True):

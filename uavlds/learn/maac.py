@@ -94,6 +94,11 @@ class MAACConfig:
     """IMAHAC: what the dissimilarity weights' cosines compare: the state embeddings SE
     (eq. 2; after the encoder's LeakyReLU two embeddings almost never point apart, so the
     weights are ~all 0) or the state encoder's output before its LeakyReLU (our addition)."""
+    dissim_shared_grad: bool = True
+    """IMAHAC: scale the state encoders' gradients by 1/N, as MAAC's shared parts, since every
+    agent's DV_i reaches them. False leaves them unscaled, as without the layer (our
+    addition): with weights ~all 0 their gradient is agent j's own, and the 1/N makes the
+    critic's L2 weight decay 5x stronger on them, relative to it, than in MAAC."""
     pre_ln: bool = False
     """IMAHAC: LayerNorm between the Q head's FC1 and FC2 (paper §4.4)."""
     pre_ln_at: Literal["head", "attention"] = "head"
@@ -200,7 +205,7 @@ class AttentionCritic(nn.Module):
         shared = [self.key, self.query, self.value, self.sa_enc]
         if attn_ln:
             shared.append(self.sa_ln)  # on the keys' and values' path to every agent
-        if cfg.dissimilarity:
+        if cfg.dissimilarity and cfg.dissim_shared_grad:
             shared.append(self.s_enc)  # the others' state embeddings feed agent i's DV_i
         self.shared = [p for m in shared for p in m.parameters()]
 
