@@ -11,6 +11,10 @@
 #       150k-200k steps, MAAC's range).
 #   tt_per_td: abs, tt_per_floor: 1.0   priorities max(|δ|, 1) (LAP) instead of δ²: with δ² the
 #       critic overestimates and the policies' entropy falls early.
+#   dissim_shared_grad: false   the state encoders' gradients are not scaled by 1/N (as in
+#       MAAC): the dissimilarity layer's weights are ~all 0, so only agent j's own loss reaches
+#       SE_j, and the 1/N made the critic's L2 weight decay 5x stronger on them. It doubled
+#       IMAHAC's Score at 200k-500k steps (two seeds each).
 #
 # The dissimilarity layer keeps eq. 2 (its cosine over the state embeddings).
 base: paper-tuned.yaml
@@ -19,3 +23,4 @@ algo:
   fusion_skip: true
   tt_per_td: abs
   tt_per_floor: 1.0
+  dissim_shared_grad: false
