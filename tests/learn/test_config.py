@@ -40,6 +40,7 @@ def test_shipped_configs_load(tmp_path):
             "fusion_skip": True,
             "tt_per_td": "abs",
             "tt_per_floor": 1.0,
+            "dissim_shared_grad": False,
         }
     )
 
