@@ -13,8 +13,8 @@
 #       critic overestimates and the policies' entropy falls early.
 #   dissim_shared_grad: false   the state encoders' gradients are not scaled by 1/N (as in
 #       MAAC): the dissimilarity layer's weights are ~all 0, so only agent j's own loss reaches
-#       SE_j, and the 1/N made the critic's L2 weight decay 5x stronger on them. It doubled
-#       IMAHAC's Score at 200k-500k steps (two seeds each).
+#       SE_j, and the 1/N made the critic's L2 weight decay 5x stronger on them. It raised
+#       IMAHAC's Score by 60-75 % at 100k-300k steps (two seeds each).
 #
 # The dissimilarity layer keeps eq. 2 (its cosine over the state embeddings).
 base: paper-tuned.yaml
