@@ -106,3 +106,7 @@ def test_a_base_chain_that_loops_or_names_no_file_is_a_config_error(tmp_path):
     (tmp_path / "d.yaml").write_text("base: [1, 2]\n")
     with pytest.raises(ConfigError, match="base: expected a file name"):
         load_run_config(tmp_path / "d.yaml", "maac")
+    (tmp_path / "list.yaml").write_text("- a\n- b\n")
+    (tmp_path / "e.yaml").write_text("base: list.yaml\nalgo: {tau: 0.01}\n")
+    with pytest.raises(ConfigError, match="list.yaml: a base: file must be a mapping"):
+        load_run_config(tmp_path / "e.yaml", "maac")

@@ -154,7 +154,10 @@ def read_config_file(path: str | Path, seen: tuple[Path, ...] = ()) -> dict[str,
     base = data.pop("base")
     if not isinstance(base, str):
         raise ConfigError(f"{path}: base: expected a file name, got {base!r}")
-    return _merged(read_config_file(path.parent / base, (*seen, path.resolve())), data)
+    base_data = read_config_file(path.parent / base, (*seen, path.resolve()))
+    if not isinstance(base_data, dict):
+        raise ConfigError(f"{path.parent / base}: a base: file must be a mapping of sections")
+    return _merged(base_data, data)
 
 
 def load_run_config(path: str | Path, algo: str) -> RunConfig:
