@@ -2,7 +2,7 @@
 
 Usage: .venv/bin/python results/collect_runs.py OUT RUN_DIR...   (from the repository root)
 
-For every run: train.csv, eval.csv, demo.csv and config.yaml are copied to OUT/<run name>/,
+For every run: train.csv, eval.csv, eval_sampled.csv, demo.csv and config.yaml are copied to OUT/<run name>/,
 and the TensorBoard losses (entropy, Q mean, critic loss) are written there as losses.csv.
 Then OUT/score_by_steps.md gets one row per run in OUT: the mean Score per training episode
 in env-step buckets (empty where a bucket has fewer than 10 episodes) and the mean entropy
@@ -23,7 +23,7 @@ def copy_run(run: Path, out: Path) -> None:
 
     dest = out / run.name
     dest.mkdir(parents=True, exist_ok=True)
-    for name in ("train.csv", "eval.csv", "demo.csv", "config.yaml"):
+    for name in ("train.csv", "eval.csv", "eval_sampled.csv", "demo.csv", "config.yaml"):
         if (run / name).is_file():
             shutil.copy(run / name, dest / name)
     ea = EventAccumulator(str(run / "tb"), size_guidance={"scalars": 0})

@@ -13,6 +13,7 @@ import pytest
 import torch
 
 from uavlds.config import WorldConfig
+from uavlds.evaluation import evaluate
 from uavlds.layout import ObservationLayout
 from uavlds.learn.checkpoint import (
     CheckpointError,
@@ -115,6 +116,35 @@ def _nets_equal(a, b) -> bool:
     return all(torch.equal(sa[k], sb[k]) for k in sa)
 
 
+def test_sampled_evaluations_are_eval_sample_of_the_checkpoint_and_leave_training_alone(
+    tiny_config, tmp_path
+):
+    """train.eval_sampled: each evaluation also runs the policies drawing their moves, with
+    the draws of ``uavlds eval --checkpoint --sample --seed eval_seed``, into eval_sampled.csv;
+    switching it off changes nothing that is trained."""
+    run = load_run_config(tiny_config, "maac")
+    off = dataclasses.replace(run, train=dataclasses.replace(run.train, eval_sampled=False))
+    trainers = {}
+    for name, cfg in (("on", run), ("off", off)):
+        trainers[name] = Trainer(cfg, seed=3, out=tmp_path / name, progress=False)
+        trainers[name].train(400)  # one evaluation, at 400 steps, then the final checkpoint
+        trainers[name].close()
+    on, off_ = trainers["on"].algo, trainers["off"].algo
+    for net in ("actor", "critic", "target_actor", "target_critic"):
+        assert _nets_equal(getattr(on, net), getattr(off_, net)), net
+    assert _rows(tmp_path / "on" / "eval.csv") == _rows(tmp_path / "off" / "eval.csv")
+    assert not (tmp_path / "off" / "eval_sampled.csv").exists()
+    [row] = _rows(tmp_path / "on" / "eval_sampled.csv")
+    [greedy] = _rows(tmp_path / "on" / "eval.csv")
+    t = run.train
+    policy = load_policy(tmp_path / "on", sample_seed=t.eval_seed)
+    summary = evaluate(policy, run.world, t.eval_episodes, t.eval_seed).summary()
+    assert int(row["env_step"]) == 400
+    for key in ("return_sum", "score", "uav_collisions", "episode_steps"):
+        assert float(row[key]) == pytest.approx(summary[key]["mean"], rel=1e-5), key
+    assert row["return_sum"] != greedy["return_sum"]  # it samples: the greedy moves differ
+
+
 def test_warm_start_copies_the_networks_only_and_resume_keeps_its_own(tiny_config, tmp_path):
     import dataclasses
 
@@ -215,6 +245,7 @@ def test_resume_after_sigkill_equals_an_uninterrupted_run(tiny_config, tmp_path,
                 assert torch.equal(v, b["algo_state"][net][k]), f"{net}.{k} differs after resume"
     assert _rows(full / "train.csv") == _rows(killed / "train.csv")
     assert _rows(full / "eval.csv") == _rows(killed / "eval.csv")
+    assert _rows(full / "eval_sampled.csv") == _rows(killed / "eval_sampled.csv")
 
 
 def test_a_second_trainer_in_the_same_run_directory_is_refused(tiny_config, tmp_path):

@@ -60,6 +60,7 @@ def test_a_switch_can_be_turned_off_for_an_ablation(tmp_path):
         ({"algo": {"tt_per": 1}}, "algo.tt_per: must be true or false"),
         ({"algo": {"batch_size": 1.5}}, "algo.batch_size: must be an integer"),
         ({"train": {"n_envs": 0}}, "train.n_envs: must be positive"),
+        ({"train": {"eval_sampled": 1}}, "train.eval_sampled: must be true or false"),
     ],
 )
 def test_bad_keys_and_values_name_the_field(tmp_path, data, message):

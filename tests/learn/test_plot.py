@@ -3,11 +3,12 @@
 import dataclasses
 
 import pytest
+import yaml
 
 from uavlds.cli import UserError
 from uavlds.learn.common.config import load_run_config
 from uavlds.learn.common.trainer import Trainer
-from uavlds.learn.plot import _distinguish, plot_runs
+from uavlds.learn.plot import _distinguish, _read_run, plot_runs
 
 
 def test_runs_that_differ_in_the_world_are_two_labelled_groups(tiny_config, tmp_path):
@@ -43,3 +44,21 @@ def test_labels_name_the_settings_in_which_same_algorithm_groups_differ():
         "b": "maac (world.rewards.travel_target=box)",
         "c": "imahac",
     }
+
+
+def test_a_run_saved_before_a_config_field_existed_groups_with_later_seeds(tiny_config, tmp_path):
+    """config.yaml of an older run lacks fields added since (with defaults meaning "as
+    before"): it is read as this code reads it, so its curve joins the later seeds'."""
+    run = load_run_config(tiny_config, "maac")
+    for seed in (0, 1):
+        t = Trainer(run, seed=seed, out=tmp_path / f"s{seed}", progress=False)
+        t.train(120)
+        t.close()
+    old = tmp_path / "s1" / "config.yaml"
+    saved = yaml.safe_load(old.read_text())
+    del saved["train"]["eval_sampled"]
+    old.write_text(yaml.safe_dump(saved))
+    (a, _), (b, _) = (_read_run(tmp_path / f"s{seed}", "train") for seed in (0, 1))
+    sections = ("algo_name", "algo", "world", "train")
+    assert {k: a[k] for k in sections} == {k: b[k] for k in sections}
+    assert b["train"]["eval_sampled"] is True

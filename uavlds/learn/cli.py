@@ -10,6 +10,7 @@ import argparse
 import signal
 import sys
 
+from uavlds.learn.plot import SOURCES
 from uavlds.learn.registry import ALGORITHMS
 
 
@@ -40,7 +41,10 @@ def register(commands) -> None:
         help="eval.csv column(s) to plot (default: return_sum, score, building_collisions)",
     )
     p.add_argument(
-        "--source", choices=("eval", "train"), default="eval", help="greedy evaluations or training episodes"
+        "--source",
+        choices=tuple(SOURCES),
+        default="eval",
+        help="greedy evaluations (eval.csv), sampled ones (eval_sampled.csv) or training episodes",
     )
     p.add_argument("--smooth", type=int, default=1, help="moving-average window in points")
 

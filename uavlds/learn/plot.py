@@ -15,6 +15,14 @@ import numpy as np
 import yaml
 
 from uavlds.cli import UserError
+from uavlds.learn.common.config import normalised_run_config
+
+SOURCES = {
+    "eval": "greedy evaluation episodes",
+    "eval_sampled": "sampled evaluation episodes",
+    "train": "training episodes",
+}
+"""``--source``: the CSV of a run directory that a plot reads, and how its title names it."""
 
 LABELS = {
     "return_sum": "episode return (sum over UAVs)",
@@ -31,7 +39,10 @@ def _read_run(run: Path, source: str) -> tuple[dict, dict[str, np.ndarray]]:
     cfg_file, data_file = run / "config.yaml", run / f"{source}.csv"
     if not cfg_file.is_file() or not data_file.is_file():
         raise UserError(f"{run}: not a training run (needs config.yaml and {source}.csv)")
-    cfg = yaml.safe_load(cfg_file.read_text())
+    saved = yaml.safe_load(cfg_file.read_text())
+    # Read as this code version reads it, so runs written before a config field existed
+    # group with later seeds of the same settings.
+    cfg = normalised_run_config(saved) or saved
     with open(data_file) as f:
         rows = list(csv.DictReader(f))
     if not rows:
@@ -121,7 +132,7 @@ def plot_runs(runs: list[str], out: str, metrics: list[str], source: str = "eval
     handles, names = axes[0][0].get_legend_handles_labels()
     one_per_row = max(map(len, names)) > 60
     fig.legend(handles, names, loc="lower center", ncol=1 if one_per_row else 3, fontsize=8)
-    kind = "greedy evaluation episodes" if source == "eval" else "training episodes"
+    kind = SOURCES[source]
     fig.suptitle(f"Learning curves ({kind}; line: mean over seeds, band: min-max)", fontsize=10)
     fig.tight_layout(rect=(0, 0.06 * len(names) if one_per_row else 0.1, 1, 1))
     fig.savefig(out, dpi=110)

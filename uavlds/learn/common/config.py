@@ -42,6 +42,11 @@ class TrainConfig:
     """Episodes per evaluation, on the fixed seeds eval_seed, eval_seed + 1, ..."""
     eval_seed: int = 1_000_000
     """First seed of the evaluation worlds (apart from training seeds)."""
+    eval_sampled: bool = True
+    """Also run each evaluation with moves drawn from the policies (the same worlds; the draws
+    from a generator seeded with eval_seed, so every evaluation sees the same ones) into
+    eval_sampled.csv. Stochastic policies (MAAC, IMAHAC) often deliver only when sampling:
+    their greedy moves can repeat a blocked move forever."""
     checkpoint_every: int = 20_000
     """Env steps between checkpoints (and one at the end)."""
     buffer_obs_dtype: str = "float32"
@@ -63,6 +68,10 @@ class TrainConfig:
         for f in dataclasses.fields(self):
             value = getattr(self, f.name)
             if f.name in ("buffer_obs_dtype", "init_from"):
+                continue
+            if isinstance(f.default, bool):
+                if not isinstance(value, bool):
+                    raise ConfigError(f"train.{f.name}: must be true or false, got {value!r}")
                 continue
             if not isinstance(value, int) or isinstance(value, bool):
                 raise ConfigError(f"train.{f.name}: must be an integer, got {value!r}")
@@ -123,6 +132,18 @@ def run_config_from_dict(algo: str, data: dict[str, Any]) -> RunConfig:
     except TypeError as exc:  # pragma: no cover - dataclass signature mismatch
         raise ConfigError(f"algo: {exc}") from None
     return RunConfig(algo, train, algo_cfg, world)
+
+
+def normalised_run_config(run_config: dict[str, Any]) -> dict[str, Any] | None:
+    """A run's saved config (a checkpoint's or config.yaml's ``algo_name``, ``train``, ``algo``,
+    ``world``) as this version of the code reads it: fields added since it was written take
+    their defaults (which is what they were then), so an upgrade does not stop a run from
+    resuming, nor split its seeds in a plot. None if this code cannot read it."""
+    try:
+        sections = {k: run_config[k] for k in ("train", "algo", "world")}
+        return run_config_from_dict(run_config["algo_name"], sections).to_dict()
+    except (KeyError, TypeError, ConfigError):
+        return None
 
 
 def _merged(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:

@@ -33,6 +33,8 @@ import logging
 import os
 import pickle
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -46,19 +48,20 @@ from uavlds.heuristic import HeuristicPolicy
 from uavlds.learn.checkpoint import (
     FORMAT,
     CheckpointError,
+    CheckpointPolicy,
     load_checkpoint,
     make_meta,
     restore_buffer,
     save_checkpoint,
     warm_start,
 )
-from uavlds.learn.common.config import RunConfig
+from uavlds.learn.common.config import RunConfig, normalised_run_config
 from uavlds.learn.common.episodes import EPISODE_FIELDS, EpisodeTracker
 from uavlds.learn.common.replay import ReplayBuffer
 
 log = logging.getLogger(__name__)
 
-TRAIN_CSV, EVAL_CSV, DEMO_CSV = "train.csv", "eval.csv", "demo.csv"
+TRAIN_CSV, EVAL_CSV, EVAL_SAMPLED_CSV, DEMO_CSV = "train.csv", "eval.csv", "eval_sampled.csv", "demo.csv"
 TRAIN_COLUMNS = ("env_step", "episode", *EPISODE_FIELDS, "collect_s", "update_s", "wall_s")
 DEMO_COLUMNS = ("env_step", *EPISODE_FIELDS)
 EVAL_COLUMNS = ("env_step", "episode", *(key for key, _ in METRICS))
@@ -126,19 +129,6 @@ def _lock_run_dir(out: Path):
     return f
 
 
-def _normalised(run_config: dict[str, Any]) -> dict[str, Any] | None:
-    """A checkpoint's run config as this version of the code reads it: fields added since it
-    was written take their defaults (which is what they were then), so an upgrade does not
-    stop a run from resuming. None if this code cannot read it."""
-    from uavlds.learn.common.config import run_config_from_dict
-
-    try:
-        sections = {k: run_config[k] for k in ("train", "algo", "world")}
-        return run_config_from_dict(run_config["algo_name"], sections).to_dict()
-    except (KeyError, ConfigError):
-        return None
-
-
 class _Greedy:
     """The algorithm's greedy policy, in the shape ``uavlds.evaluation`` takes."""
 
@@ -147,6 +137,18 @@ class _Greedy:
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         return self.algo.act(obs, explore=False)
+
+
+@contextmanager
+def _eval_mode(module: torch.nn.Module) -> Iterator[None]:
+    """``module`` in eval mode for the block (running BatchNorm statistics, which an
+    evaluation must not move), then back in the mode it came in."""
+    was_training = module.training
+    module.eval()
+    try:
+        yield
+    finally:
+        module.train(was_training)
 
 
 class Trainer:
@@ -196,6 +198,11 @@ class Trainer:
         )
         self.train_csv = _Csv(self.out / TRAIN_CSV, TRAIN_COLUMNS, rows["train"])
         self.eval_csv = _Csv(self.out / EVAL_CSV, EVAL_COLUMNS, rows["eval"])
+        self.eval_sampled_csv = (
+            _Csv(self.out / EVAL_SAMPLED_CSV, EVAL_COLUMNS, rows.get("eval_sampled"))
+            if t.eval_sampled
+            else None
+        )
         # Demonstration worlds: the heuristic reads the (possibly restored) env's true state.
         self.demo = HeuristicPolicy(self.env.world) if t.demo_envs else None
         self.demo_csv = _Csv(self.out / DEMO_CSV, DEMO_COLUMNS, rows.get("demo")) if self.demo else None
@@ -207,7 +214,7 @@ class Trainer:
         """Restore the checkpoint (``resume``), or start afresh, warm-started with
         ``train.init_from``; returns the CSV rows to keep."""
         t = self.run.train
-        rows: dict[str, int | None] = {"train": None, "eval": None, "demo": None}
+        rows: dict[str, int | None] = {"train": None, "eval": None, "eval_sampled": None, "demo": None}
         if resume and (self.out / "checkpoint.pt").exists():
             rows = self._restore()
         elif resume:
@@ -251,6 +258,7 @@ class Trainer:
                 "csv_rows": {
                     "train": self.train_csv.rows,
                     "eval": self.eval_csv.rows,
+                    "eval_sampled": self.eval_sampled_csv.rows if self.eval_sampled_csv else None,
                     "demo": self.demo_csv.rows if self.demo_csv else None,
                 },
             },
@@ -262,7 +270,7 @@ class Trainer:
 
     def _restore(self) -> dict[str, int]:
         payload = load_checkpoint(self.out)
-        if _normalised(payload["run_config"]) != self.run.to_dict():
+        if normalised_run_config(payload["run_config"]) != self.run.to_dict():
             raise CheckpointError(
                 f"{self.out}: the checkpoint was trained with another config; resume with the same one"
             )
@@ -369,20 +377,33 @@ class Trainer:
 
     def evaluate(self) -> dict[str, float]:
         """Greedy episodes on the fixed evaluation worlds (``uavlds.evaluation.evaluate`` with
-        ``eval_seed``); the means go to eval.csv and TB ``eval/``."""
+        ``eval_seed``), their means to eval.csv and TB ``eval/``; with ``train.eval_sampled``
+        the same worlds again with sampled moves, to eval_sampled.csv and TB ``eval_sampled/``.
+        Returns the greedy means."""
         t = self.run.train
         if t.eval_episodes == 0:
             return {}
-        result = evaluate(
-            _Greedy(self.algo), self.run.world, t.eval_episodes, t.eval_seed, name=self.run.algo
-        )
+        metrics = self._evaluate_with(_Greedy(self.algo), self.eval_csv, "eval")
+        if self.eval_sampled_csv is not None:
+            # The policy of ``uavlds eval --checkpoint --sample --seed eval_seed``: its draws come
+            # from their own generator, so evaluating leaves training's random streams alone.
+            meta = {"n_agents": self.env.n_agents, "obs_dim": self.env.obs_size}
+            with _eval_mode(self.algo.actor):
+                sampled = CheckpointPolicy(self.algo.actor, meta, sample_seed=t.eval_seed)
+                self._evaluate_with(sampled, self.eval_sampled_csv, "eval_sampled")
+        return metrics
+
+    def _evaluate_with(self, policy: _Greedy | CheckpointPolicy, out: _Csv, tag: str) -> dict[str, float]:
+        t = self.run.train
+        result = evaluate(policy, self.run.world, t.eval_episodes, t.eval_seed, name=self.run.algo)
         metrics = {k: v["mean"] for k, v in result.summary().items()}
-        self.eval_csv.write({"env_step": self.env_step, "episode": self.episode, **metrics})
+        out.write({"env_step": self.env_step, "episode": self.episode, **metrics})
         for k, v in metrics.items():
             if np.isfinite(v):
-                self.tb.add_scalar(f"eval/{k}", v, self.env_step)
+                self.tb.add_scalar(f"{tag}/{k}", v, self.env_step)
         log.info(
-            "eval at %d steps: return %.1f, score %.1f",
+            "%s at %d steps: return %.1f, score %.1f",
+            tag.replace("_", " "),
             self.env_step,
             metrics["return_sum"],
             metrics["score"],
@@ -392,6 +413,8 @@ class Trainer:
     def close(self) -> None:
         self.train_csv.close()
         self.eval_csv.close()
+        if self.eval_sampled_csv:
+            self.eval_sampled_csv.close()
         if self.demo_csv:
             self.demo_csv.close()
         self.tb.close()
