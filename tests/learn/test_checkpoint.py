@@ -24,6 +24,7 @@ from uavlds.learn.checkpoint import (
 )
 from uavlds.learn.common.config import load_run_config
 from uavlds.learn.common.trainer import Trainer
+from uavlds.learn.plot import plot_runs
 
 PY = sys.executable
 
@@ -143,6 +144,9 @@ def test_sampled_evaluations_are_eval_sample_of_the_checkpoint_and_leave_trainin
     for key in ("return_sum", "score", "uav_collisions", "episode_steps"):
         assert float(row[key]) == pytest.approx(summary[key]["mean"], rel=1e-5), key
     assert row["return_sum"] != greedy["return_sum"]  # it samples: the greedy moves differ
+    png = tmp_path / "sampled.png"
+    plot_runs([str(tmp_path / "on")], str(png), ["score"], source="eval_sampled")
+    assert png.read_bytes()[:4] == b"\x89PNG"
 
 
 def test_warm_start_copies_the_networks_only_and_resume_keeps_its_own(tiny_config, tmp_path):
