@@ -25,6 +25,7 @@ from uavlds.learn.common.nets import (
     StackedBatchNorm,
     StackedLayerNorm,
     StackedLinear,
+    eval_mode,
     fast_kernels_,
     fp32_linear,
     leaky_relu,
@@ -290,12 +291,9 @@ def rollout_actions(
     A sample of π when exploring, its argmax otherwise. The actor runs in eval mode (rollouts
     use the running BatchNorm statistics) and is handed back in the mode it came in.
     """
-    was_training = actor.training
-    actor.eval()
-    with one_thread():
+    with one_thread(), eval_mode(actor):
         logits = actor.forward_stacked(torch.from_numpy(obs).transpose(0, 1))
         a = sample_actions(logits, generator) if explore else logits.argmax(-1)
-    actor.train(was_training)
     return a.transpose(0, 1).numpy().astype(np.int64)
 
 

@@ -207,6 +207,19 @@ def soft_update_(target: nn.Module, source: nn.Module, tau: float) -> None:
 
 
 @contextmanager
+def eval_mode(module: nn.Module) -> Iterator[None]:
+    """``module`` in eval mode for the block (BatchNorm uses, and does not move, its running
+    statistics), then back in the mode it came in: for rollouts and evaluations in the
+    middle of training."""
+    was_training = module.training
+    module.eval()
+    try:
+        yield
+    finally:
+        module.train(was_training)
+
+
+@contextmanager
 def one_thread() -> Iterator[None]:
     """Run the block on one torch thread.
 

@@ -33,8 +33,6 @@ import logging
 import os
 import pickle
 import time
-from collections.abc import Iterator
-from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -57,6 +55,7 @@ from uavlds.learn.checkpoint import (
 )
 from uavlds.learn.common.config import RunConfig, normalised_run_config
 from uavlds.learn.common.episodes import EPISODE_FIELDS, EpisodeTracker
+from uavlds.learn.common.nets import eval_mode
 from uavlds.learn.common.replay import ReplayBuffer
 
 log = logging.getLogger(__name__)
@@ -137,18 +136,6 @@ class _Greedy:
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         return self.algo.act(obs, explore=False)
-
-
-@contextmanager
-def _eval_mode(module: torch.nn.Module) -> Iterator[None]:
-    """``module`` in eval mode for the block (running BatchNorm statistics, which an
-    evaluation must not move), then back in the mode it came in."""
-    was_training = module.training
-    module.eval()
-    try:
-        yield
-    finally:
-        module.train(was_training)
 
 
 class Trainer:
@@ -388,7 +375,7 @@ class Trainer:
             # The policy of ``uavlds eval --checkpoint --sample --seed eval_seed``: its draws come
             # from their own generator, so evaluating leaves training's random streams alone.
             meta = {"n_agents": self.env.n_agents, "obs_dim": self.env.obs_size}
-            with _eval_mode(self.algo.actor):
+            with eval_mode(self.algo.actor):
                 sampled = CheckpointPolicy(self.algo.actor, meta, sample_seed=t.eval_seed)
                 self._evaluate_with(sampled, self.eval_sampled_csv, "eval_sampled")
         return metrics
