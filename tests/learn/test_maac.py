@@ -5,6 +5,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
+from uavlds.config import ConfigError
 from uavlds.layout import ObservationLayout
 from uavlds.learn.imahac import IMAHAC_SWITCHES
 from uavlds.learn.maac import (
@@ -14,6 +15,7 @@ from uavlds.learn.maac import (
     counterfactual_baseline,
     policy_loss,
     soft_q_target,
+    td_loss,
 )
 
 N = 5
@@ -101,6 +103,40 @@ def test_soft_q_target_formula():
     torch.testing.assert_close(y, torch.tensor([[1 + 0.9 * 3 + 0.1, 2 + 0 + 0.2]]))
 
 
+def test_huber_td_loss_with_lap_priorities_has_the_uniform_mse_gradient():
+    """2·Huber is δ² up to |δ| = 1 and 2|δ| - 1 beyond. Sampled with P(i) ∝ max(|δ_i|, 1) (LAP's
+    priorities, σ = 1) its expected gradient is uniform replay's MSE gradient, up to one
+    constant; the MSE under the same sampling weighs large errors |δ| times more."""
+    td = torch.tensor([-3.0, -0.5, 0.0, 0.25, 1.0, 4.0], dtype=torch.float64, requires_grad=True)
+    torch.testing.assert_close(
+        td_loss(td, "huber"), torch.tensor([5.0, 0.25, 0.0, 0.0625, 1.0, 7.0], dtype=torch.float64)
+    )
+    torch.testing.assert_close(td_loss(td, "mse"), td.square())
+    p = td.detach().abs().clamp(min=1.0)
+    p = p / p.sum()
+    uniform_mse = torch.autograd.grad(td_loss(td, "mse").mean(), td)[0]
+    lap_huber = torch.autograd.grad((p * td_loss(td, "huber")).sum(), td)[0]
+    lap_mse = torch.autograd.grad((p * td_loss(td, "mse")).sum(), td)[0]
+    ratio = lap_huber / uniform_mse
+    nonzero = td.detach() != 0
+    torch.testing.assert_close(ratio[nonzero], ratio[nonzero][:1].expand(int(nonzero.sum())))
+    assert not torch.allclose((lap_mse / uniform_mse)[nonzero], (lap_mse / uniform_mse)[nonzero][:1])
+
+
+@pytest.mark.parametrize(
+    ("field", "message"),
+    [
+        ({"critic_loss": "l1"}, "critic_loss: must be mse or huber"),
+        ({"huber_delta": 0.0}, "huber_delta: must be positive"),
+        ({"tt_per_td": "cubed"}, "tt_per_td: must be squared or abs"),
+        ({"attend_heads": 3}, "attend_heads: 3 does not divide critic_hidden"),
+    ],
+)
+def test_bad_algo_values_are_refused_when_the_learner_is_built(field, message):
+    with pytest.raises(ConfigError, match=message):
+        MAAC(MAACConfig(**field), N, D, 7, seed=0)
+
+
 def test_policy_loss_gradient_is_the_reference_one():
     logits = torch.randn(2, 4, 7, requires_grad=True)
     log_probs = torch.log_softmax(logits, -1)
@@ -115,7 +151,7 @@ def test_policy_loss_gradient_is_the_reference_one():
     torch.testing.assert_close(loss, expected)
 
 
-@pytest.mark.parametrize("switches", [{}, IMAHAC_SWITCHES])
+@pytest.mark.parametrize("switches", [{}, IMAHAC_SWITCHES, {**IMAHAC_SWITCHES, "critic_loss": "huber"}])
 @pytest.mark.parametrize("precision", ["bf16", "fp32"])
 def test_update_round_moves_every_network(switches, precision):
     cfg = MAACConfig(batch_size=64, num_updates=2, precision=precision, **switches)

@@ -69,6 +69,14 @@ class MAACConfig:
     """Gradient steps of that schedule (0: off)."""
     critic_weight_decay: float = 1e-3
     """Adam L2 weight decay of the critic (reference)."""
+    critic_loss: Literal["mse", "huber"] = "mse"
+    """The critic's loss on each TD error δ: δ² (reference), or δ² up to |δ| = huber_delta
+    and linear beyond (twice the Huber loss, so small errors weigh as in MSE; our addition).
+    With LAP's priorities (tt_per_td: abs, tt_per_floor: 1) the Huber loss is LAP's pairing:
+    a slot sampled |δ| times as often then gets a gradient |δ| times smaller, instead of the
+    MSE's |δ|-times-larger one, which makes prioritised replay overestimate."""
+    huber_delta: float = 1.0
+    """Where critic_loss: huber turns linear, in normalised reward units."""
     attend_reg: float = 1e-3
     """Weight of the attention-logit regulariser mean(logits²) (reference)."""
     policy_reg: float = 1e-3
@@ -157,6 +165,10 @@ class MAACConfig:
             raise ConfigError(
                 f"tt_per_new_priority: must be max_seen or max_stored, got {self.tt_per_new_priority!r}"
             )
+        if self.critic_loss not in ("mse", "huber"):
+            raise ConfigError(f"critic_loss: must be mse or huber, got {self.critic_loss!r}")
+        if self.huber_delta <= 0:
+            raise ConfigError(f"huber_delta: must be positive, got {self.huber_delta}")
         if self.tt_per_floor < 0:
             raise ConfigError(f"tt_per_floor: must be >= 0, got {self.tt_per_floor}")
         if not 0 < self.tau <= 1 or not 0 <= self.gamma <= 1:
@@ -258,6 +270,14 @@ def soft_q_target(
 ) -> torch.Tensor:
     """y = r + γ Q'(o', a') (1 - done) - log π'(a'|o') / reward_scale; all (N, B), done (B,)."""
     return rew + gamma * next_q * (1.0 - done) - next_log_pi / reward_scale
+
+
+def td_loss(td: torch.Tensor, kind: str = "mse", delta: float = 1.0) -> torch.Tensor:
+    """Per-element critic loss of TD errors (any shape): δ², or 2·Huber(δ) = δ² for
+    |δ| <= delta and 2·delta·|δ| - delta² beyond (the same value and slope at |δ| = delta)."""
+    if kind == "mse":
+        return td.square()
+    return 2.0 * F.huber_loss(td, torch.zeros_like(td), reduction="none", delta=delta)
 
 
 def counterfactual_baseline(all_q: torch.Tensor, probs: torch.Tensor) -> torch.Tensor:
@@ -436,11 +456,10 @@ class MAAC:
             all_q, logits = self.critic(obs, self._onehot(act))
         q = all_q.gather(-1, act.unsqueeze(-1)).squeeze(-1)
         td = q - q_target
+        per_item = td_loss(td, c.critic_loss, c.huber_delta)
         if batch.weight is not None:
-            mse = (torch.from_numpy(batch.weight) * td.square()).mean(1)
-        else:
-            mse = td.square().mean(1)
-        q_loss = mse.sum() + c.attend_reg * self.critic.attention_penalty(logits)
+            per_item = torch.from_numpy(batch.weight) * per_item
+        q_loss = per_item.mean(1).sum() + c.attend_reg * self.critic.attention_penalty(logits)
         self.critic_opt.zero_grad(set_to_none=True)
         q_loss.backward()
         with torch.no_grad():
