@@ -57,6 +57,42 @@ def test_dissimilarity_layer_equals_a_loop_over_agents():
         torch.testing.assert_close(got[i], expected)
 
 
+def _plain_layer(layer, se, cos_of):
+    """The layer as eq. 2 writes it: concat_j w_ij SE_j, FC_i, LeakyReLU; (N, B, O)."""
+    w = dissimilarity_weights(cos_of)
+    n = se.shape[0]
+    outs = []
+    for i in range(n):
+        parts = [w[:, i, j : j + 1] * se[j] for j in range(n) if j != i]
+        x = torch.cat(parts, dim=-1)
+        outs.append(torch.nn.functional.leaky_relu(x @ layer.fc.weight[i] + layer.fc.bias[i], 0.01))
+    return torch.stack(outs)
+
+
+def test_dissimilarity_layer_skips_samples_whose_weights_are_all_zero_exactly():
+    """Samples with all weights 0 skip the FC: values and gradients (SE, cos_of, FC weight and
+    bias) equal eq. 2's, in a batch that mixes both kinds and in one with no active sample."""
+    torch.manual_seed(0)
+    n, b, h, out = 4, 6, 8, 5
+    layer = DissimilarityLayer(n, h, out)
+    pre = torch.randn(n, b, h)
+    pre[:, ::2] = pre[:, ::2].abs()  # even samples: all embeddings in one orthant, weights 0
+    for cos_of in (pre, pre[:, ::2]):
+        cos_of = cos_of.clone().requires_grad_()
+        se = torch.nn.functional.leaky_relu(cos_of.detach(), 0.01).requires_grad_()
+        active = dissimilarity_weights(cos_of).flatten(1).any(1)
+        assert 0 < active.sum() < b if cos_of.shape[1] == b else not active.any()
+        g = torch.randn(n, cos_of.shape[1], out)
+        grads = []
+        for forward in (layer, lambda s, cos_of: _plain_layer(layer, s, cos_of)):
+            y = forward(se, cos_of=cos_of)
+            inputs = (se, cos_of, layer.fc.weight, layer.fc.bias)
+            grads.append((y, *torch.autograd.grad((y * g).sum(), inputs)))
+        for got, expected in zip(*grads):
+            torch.testing.assert_close(got, expected)
+        assert grads[0][3] is not None  # FC's weight gets a (zero) gradient: weight decay acts
+
+
 def test_dissimilarity_layer_weighs_by_the_cosines_of_cos_of():
     """With ``cos_of`` the weights come from it and the weighted vectors from ``se``."""
     torch.manual_seed(0)

@@ -80,13 +80,23 @@ class DissimilarityLayer(nn.Module):
         """FC_i(concat_j w_ij SE_j) computed as sum_j w_ij (SE_j @ W_ij): one bmm, no gathers.
 
         ``cos_of`` (N, B, H'): what the weights' cosines compare, ``se`` itself when None.
+
+        Only the samples with some w_ij > 0 go through the FC. In a sample whose weights are all
+        0 (after the encoders' LeakyReLU the embeddings almost never point apart: 0-0.1 % of
+        the samples of trained critics have a non-zero weight) DV_i is LeakyReLU(bias) and no
+        gradient reaches SE or W, so leaving it out changes no value and no gradient. FC's
+        weight still gets a (zero) gradient, so Adam's weight decay acts on it as before.
         """
         n, b, h = se.shape
         out_dim = self.fc.weight.shape[-1]
-        w = dissimilarity_weights(se if cos_of is None else cos_of)  # (B, N_i, N_j)
+        src = se if cos_of is None else cos_of
+        with torch.no_grad():
+            rows = dissimilarity_weights(src).flatten(1).any(1).nonzero().squeeze(1)  # (R,)
+        w = dissimilarity_weights(src[:, rows])  # (R, N_i, N_j)
         blocks = self.fc.weight.view(n, n - 1, h, out_dim)
         w_ij = blocks[torch.arange(n, device=se.device).unsqueeze(1), self.slot]  # (N_i, N_j, H, O)
         w_by_j = w_ij.permute(1, 2, 0, 3).reshape(n, h, n * out_dim).to(se.dtype)
-        p = torch.bmm(se, w_by_j).view(n, b, n, out_dim)  # SE_j @ W_ij: (N_j, B, N_i, O)
-        dv = (p * w.permute(2, 0, 1).unsqueeze(-1).to(p.dtype)).sum(0)  # (B, N_i, O)
+        p = torch.bmm(se[:, rows], w_by_j).view(n, len(rows), n, out_dim)  # SE_j @ W_ij: (N_j, R, N_i, O)
+        dv_rows = (p * w.permute(2, 0, 1).unsqueeze(-1).to(p.dtype)).sum(0)  # (R, N_i, O)
+        dv = dv_rows.new_zeros(b, n, out_dim).index_copy(0, rows, dv_rows)
         return leaky_relu(dv.transpose(0, 1) + self.fc.bias.to(dv.dtype))
