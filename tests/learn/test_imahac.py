@@ -86,11 +86,13 @@ def test_dissimilarity_layer_skips_samples_whose_weights_are_all_zero_exactly():
         grads = []
         for forward in (layer, lambda s, cos_of: _plain_layer(layer, s, cos_of)):
             y = forward(se, cos_of=cos_of)
-            inputs = (se, cos_of, layer.fc.weight, layer.fc.bias)
-            grads.append((y, *torch.autograd.grad((y * g).sum(), inputs)))
+            loss = (y * g).sum()
+            # SE and cos_of need not be in the graph when no sample is active (a critic uses SE
+            # elsewhere too); FC's weight must be, so that Adam's weight decay acts on it.
+            d_in = torch.autograd.grad(loss, (se, cos_of), retain_graph=True, materialize_grads=True)
+            grads.append((y, *d_in, *torch.autograd.grad(loss, (layer.fc.weight, layer.fc.bias))))
         for got, expected in zip(*grads):
             torch.testing.assert_close(got, expected)
-        assert grads[0][3] is not None  # FC's weight gets a (zero) gradient: weight decay acts
 
 
 def test_dissimilarity_layer_weighs_by_the_cosines_of_cos_of():

@@ -76,6 +76,24 @@ class DissimilarityLayer(nn.Module):
         self.register_buffer("slot", torch.tensor(slot, dtype=torch.long), persistent=False)
         self.fc = StackedLinear(n_agents, (n_agents - 1) * hidden, out_dim)
 
+    @torch.no_grad()
+    def active_samples(self, x: torch.Tensor) -> torch.Tensor:
+        """Indices (R,) of the samples of ``x`` (N, B, H) where some pair's cosine may be < 0.
+
+        Conservative: a pair counts when its dot product is below 1e-4·|x_i||x_j|, far above
+        float32 rounding of either product, so no sample with a non-zero weight is missed (and
+        a sample let in by the margin only gets its weights, exactly 0, computed). Elementwise
+        products per pair: cheaper here than the Gram matrix's bmm of B products of 5 x H by
+        H x 5.
+        """
+        x = x.float()
+        norms = x.square().sum(-1).sqrt()  # (N, B)
+        active = torch.zeros(x.shape[1], dtype=torch.bool, device=x.device)
+        for i in range(x.shape[0] - 1):  # agent i against every j > i: (N - 1 - i, B)
+            dots = (x[i] * x[i + 1 :]).sum(-1)
+            active |= (dots < 1e-4 * norms[i] * norms[i + 1 :]).any(0)
+        return active.nonzero().squeeze(1)
+
     def forward(self, se: torch.Tensor, cos_of: torch.Tensor | None = None) -> torch.Tensor:
         """FC_i(concat_j w_ij SE_j) computed as sum_j w_ij (SE_j @ W_ij): one bmm, no gathers.
 
@@ -90,8 +108,10 @@ class DissimilarityLayer(nn.Module):
         n, b, h = se.shape
         out_dim = self.fc.weight.shape[-1]
         src = se if cos_of is None else cos_of
-        with torch.no_grad():
-            rows = dissimilarity_weights(src).flatten(1).any(1).nonzero().squeeze(1)  # (R,)
+        rows = self.active_samples(src)
+        if len(rows) == 0:  # every weight is 0; the 0·ΣW gives W its zero gradient
+            dv = self.fc.bias + 0.0 * self.fc.weight.sum()
+            return leaky_relu(dv.to(se.dtype)).expand(n, b, out_dim)
         w = dissimilarity_weights(src[:, rows])  # (R, N_i, N_j)
         blocks = self.fc.weight.view(n, n - 1, h, out_dim)
         w_ij = blocks[torch.arange(n, device=se.device).unsqueeze(1), self.slot]  # (N_i, N_j, H, O)
