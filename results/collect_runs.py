@@ -6,13 +6,16 @@ For every run: train.csv, eval.csv, eval_sampled.csv, demo.csv and config.yaml a
 and the TensorBoard losses (entropy, Q mean, critic loss) are written there as losses.csv.
 Then OUT/score_by_steps.md gets one row per run in OUT: the mean Score per training episode
 in env-step buckets (empty where a bucket has fewer than 10 episodes) and the mean entropy
-and Q over 100k-150k steps, the window the sessions' comparisons use.
+and Q over 100k-150k steps (the window the early comparisons use) and 300k-500k steps (where
+the seeds that stall have split from those that learn, results/README.md "Session 9").
 """
 
 import csv
 import shutil
 import sys
 from pathlib import Path
+
+from uavlds.learn.plot import read_losses
 
 EDGES = [
     0,
@@ -29,25 +32,22 @@ EDGES = [
     1_600_000,
     2_000_000,
 ]
-LOSS_TAGS = ["losses/entropy", "losses/q_mean", "losses/q_loss"]
+LOSS_NAMES = ["entropy", "q_mean", "q_loss"]
+LOSS_WINDOWS = [(100_000, 150_000), (300_000, 500_000)]
 
 
 def copy_run(run: Path, out: Path) -> None:
-    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
-
     dest = out / run.name
     dest.mkdir(parents=True, exist_ok=True)
     for name in ("train.csv", "eval.csv", "eval_sampled.csv", "demo.csv", "config.yaml"):
         if (run / name).is_file():
             shutil.copy(run / name, dest / name)
-    ea = EventAccumulator(str(run / "tb"), size_guidance={"scalars": 0})
-    ea.Reload()
-    series = {t: {e.step: e.value for e in ea.Scalars(t)} for t in LOSS_TAGS}
+    losses = read_losses(run)
     with open(dest / "losses.csv", "w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(["env_step", "entropy", "q_mean", "q_loss"])
-        for step in sorted(series[LOSS_TAGS[0]]):
-            w.writerow([step] + [f"{series[t].get(step, float('nan')):.4g}" for t in LOSS_TAGS])
+        w.writerow(["env_step", *LOSS_NAMES])
+        for i, step in enumerate(losses["env_step"]):
+            w.writerow([int(step)] + [f"{losses[name][i]:.4g}" for name in LOSS_NAMES])
 
 
 def _rows(path: Path) -> list[dict[str, str]]:
@@ -61,17 +61,21 @@ def _mean(rows: list[dict[str, str]], key: str) -> str:
 
 def score_table(out: Path) -> str:
     head = " | ".join(f"{a // 1000}–{b // 1000}k" for a, b in zip(EDGES, EDGES[1:]))
-    lines = [f"| run | {head} | entropy 100–150k | Q mean 100–150k |", "|---" * (len(EDGES) + 2) + "|"]
+    windows = [f"{a // 1000}–{b // 1000}k" for a, b in LOSS_WINDOWS]
+    loss_head = " | ".join(f"entropy {w} | Q mean {w}" for w in windows)
+    n_cols = len(EDGES) + 2 * len(LOSS_WINDOWS)
+    lines = [f"| run | {head} | {loss_head} |", "|---" * n_cols + "|"]
     for d in sorted(p for p in out.iterdir() if (p / "losses.csv").is_file()):
         rows = _rows(d / "train.csv")
         cells = []
         for a, b in zip(EDGES, EDGES[1:]):
             bucket = [r for r in rows if a <= int(r["env_step"]) < b]
             cells.append(_mean(bucket, "score") if len(bucket) >= 10 else "")
-        loss = [r for r in _rows(d / "losses.csv") if 100_000 <= int(r["env_step"]) < 150_000]
-        lines.append(
-            f"| {d.name} | " + " | ".join(cells) + f" | {_mean(loss, 'entropy')} | {_mean(loss, 'q_mean')} |"
-        )
+        losses = _rows(d / "losses.csv")
+        for a, b in LOSS_WINDOWS:
+            window = [r for r in losses if a <= int(r["env_step"]) < b]
+            cells += [_mean(window, "entropy"), _mean(window, "q_mean")]
+        lines.append(f"| {d.name} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 

@@ -1,14 +1,16 @@
 """``uavlds plot``: groups runs by configuration, names what tells groups apart, writes a PNG."""
 
 import dataclasses
+import shutil
 
+import numpy as np
 import pytest
 import yaml
 
 from uavlds.cli import UserError
 from uavlds.learn.common.config import load_run_config
 from uavlds.learn.common.trainer import Trainer
-from uavlds.learn.plot import _distinguish, _read_run, plot_runs
+from uavlds.learn.plot import _distinguish, _read_run, plot_runs, read_losses
 
 
 def test_runs_that_differ_in_the_world_are_two_labelled_groups(tiny_config, tmp_path):
@@ -62,3 +64,33 @@ def test_a_run_saved_before_a_config_field_existed_groups_with_later_seeds(tiny_
     sections = ("algo_name", "algo", "world", "train")
     assert {k: a[k] for k in sections} == {k: b[k] for k in sections}
     assert b["train"]["eval_sampled"] is True
+
+
+def test_losses_source_reads_the_runs_tensorboard_or_a_copied_losses_csv(tiny_config, tmp_path):
+    run = load_run_config(tiny_config, "maac")
+    t = Trainer(run, seed=0, out=tmp_path / "s0", progress=False)
+    t.train(240)
+    last = dict(t.losses)
+    t.close()
+    losses = read_losses(tmp_path / "s0")
+    assert {"env_step", "entropy", "q_mean", "q_loss"} <= set(losses)
+    # one row per update round that updated, in step order, the last one the trainer's last
+    assert np.all(np.diff(losses["env_step"]) > 0) and len(losses["env_step"]) > 3
+    for name in ("entropy", "q_mean", "q_loss"):
+        assert losses[name][-1] == pytest.approx(last[name], rel=1e-6)
+    out = tmp_path / "losses.png"
+    plot_runs([str(tmp_path / "s0")], str(out), ["entropy", "q_mean"], source="losses")
+    assert out.read_bytes()[:4] == b"\x89PNG"
+    # a results/ copy: config.yaml and losses.csv, no tb/
+    copy = tmp_path / "copy"
+    copy.mkdir()
+    shutil.copy(tmp_path / "s0" / "config.yaml", copy)
+    with open(copy / "losses.csv", "w") as f:
+        f.write(
+            "env_step,entropy\n"
+            + "".join(f"{s},{e}\n" for s, e in zip(losses["env_step"], losses["entropy"]))
+        )
+    _, cols = _read_run(copy, "losses")
+    np.testing.assert_allclose(cols["entropy"], losses["entropy"])
+    with pytest.raises(UserError, match="needs config.yaml and tb/ or losses.csv"):
+        _read_run(tmp_path, "losses")

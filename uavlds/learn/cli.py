@@ -38,13 +38,15 @@ def register(commands) -> None:
         "--metric",
         action="append",
         default=None,
-        help="eval.csv column(s) to plot (default: return_sum, score, building_collisions)",
+        help="column(s) of the --source to plot (default: return_sum, score, building_collisions; "
+        "for --source losses: entropy, q_mean)",
     )
     p.add_argument(
         "--source",
         choices=tuple(SOURCES),
         default="eval",
-        help="greedy evaluations (eval.csv), sampled ones (eval_sampled.csv) or training episodes",
+        help="greedy evaluations (eval.csv), sampled ones (eval_sampled.csv), training episodes "
+        "(train.csv), or the learner's losses (tb/: --metric entropy, q_mean, q_loss, ...)",
     )
     p.add_argument("--smooth", type=int, default=1, help="moving-average window in points")
 
@@ -97,7 +99,10 @@ def _train(args: argparse.Namespace) -> int:
 def _plot(args: argparse.Namespace) -> int:
     from uavlds.learn.plot import plot_runs
 
-    metrics = args.metric or ["return_sum", "score", "building_collisions"]
+    default = (
+        ["entropy", "q_mean"] if args.source == "losses" else ["return_sum", "score", "building_collisions"]
+    )
+    metrics = args.metric or default
     plot_runs(args.runs, args.out, metrics, source=args.source, smooth=args.smooth)
     print(f"wrote {args.out}")
     return 0

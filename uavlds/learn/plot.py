@@ -21,8 +21,11 @@ SOURCES = {
     "eval": "greedy evaluation episodes",
     "eval_sampled": "sampled evaluation episodes",
     "train": "training episodes",
+    "losses": "the learner's losses per update round",
 }
-"""``--source``: the CSV of a run directory that a plot reads, and how its title names it."""
+"""``--source``: the CSV of a run directory that a plot reads, and how its title names it.
+``losses`` reads the run's TensorBoard ``losses/`` scalars (entropy, q_mean, q_loss, ...), or a
+losses.csv where there is no tb/ (the copies under results/)."""
 
 LABELS = {
     "return_sum": "episode return (sum over UAVs)",
@@ -32,17 +35,43 @@ LABELS = {
     "big_delivered": "big boxes delivered",
     "building_collisions": "building collisions",
     "uav_collisions": "UAV-UAV collisions",
+    "entropy": "policy entropy (nats, mean over UAVs)",
+    "q_mean": "mean Q of the replayed actions",
 }
+
+
+def read_losses(run: Path) -> dict[str, np.ndarray]:
+    """A run's TensorBoard ``losses/<name>`` scalars as columns ``env_step``, ``<name>``...
+
+    Every tag is written at the same steps (one row per update round); a step written twice
+    (a resumed run's overlap) keeps its last value."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    ea = EventAccumulator(str(run / "tb"), size_guidance={"scalars": 0})
+    ea.Reload()
+    tags = [t for t in ea.Tags()["scalars"] if t.startswith("losses/")]
+    if not tags:
+        raise UserError(f"{run / 'tb'}: no losses/ scalars (has the run done an update round yet?)")
+    series = {t.removeprefix("losses/"): {e.step: e.value for e in ea.Scalars(t)} for t in tags}
+    steps = sorted(next(iter(series.values())))
+    cols = {"env_step": np.array(steps, dtype=float)}
+    for name, values in series.items():
+        cols[name] = np.array([values.get(step, np.nan) for step in steps])
+    return cols
 
 
 def _read_run(run: Path, source: str) -> tuple[dict, dict[str, np.ndarray]]:
     cfg_file, data_file = run / "config.yaml", run / f"{source}.csv"
-    if not cfg_file.is_file() or not data_file.is_file():
-        raise UserError(f"{run}: not a training run (needs config.yaml and {source}.csv)")
+    from_tb = source == "losses" and (run / "tb").is_dir()
+    if not cfg_file.is_file() or not (from_tb or data_file.is_file()):
+        need = "tb/ or losses.csv" if source == "losses" else f"{source}.csv"
+        raise UserError(f"{run}: not a training run (needs config.yaml and {need})")
     saved = yaml.safe_load(cfg_file.read_text())
     # Read as this code version reads it, so runs written before a config field existed
     # group with later seeds of the same settings.
     cfg = normalised_run_config(saved) or saved
+    if from_tb:
+        return cfg, read_losses(run)
     with open(data_file) as f:
         rows = list(csv.DictReader(f))
     if not rows:
