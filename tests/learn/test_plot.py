@@ -28,8 +28,16 @@ def test_runs_that_differ_in_the_world_are_two_labelled_groups(tiny_config, tmp_
         t.close()
         dirs.append(str(tmp_path / name))
     out = tmp_path / "curves.png"
-    plot_runs(dirs, str(out), ["score", "return_sum"], source="train")
+    names = plot_runs(dirs, str(out), ["score", "return_sum"], source="train")
     assert out.stat().st_size > 10_000 and out.read_bytes()[:4] == b"\x89PNG"
+    box_label, hub_label = sorted(names)
+    assert box_label.endswith("(world.rewards.travel_target=box) (1 seed)")
+    assert hub_label.endswith("(world.rewards.travel_target=hub) (2 seeds)")
+    assert plot_runs(dirs, str(out), ["score"], source="train", per_run=True) == [
+        "hub_s0",
+        "hub_s1",
+        "box_s0",
+    ]
     with pytest.raises(UserError, match="nope: no such column"):
         plot_runs(dirs, str(out), ["nope"], source="train")
 

@@ -49,6 +49,11 @@ def register(commands) -> None:
         "(train.csv), or the learner's losses (tb/: --metric entropy, q_mean, q_loss, ...)",
     )
     p.add_argument("--smooth", type=int, default=1, help="moving-average window in points")
+    p.add_argument(
+        "--per-run",
+        action="store_true",
+        help="one line per run (named by its directory) instead of per config",
+    )
 
     p = commands.add_bench(
         "learn", "update rounds/s, rollout steps/s and seconds per 1000-step episode of a learner", _bench
@@ -103,7 +108,7 @@ def _plot(args: argparse.Namespace) -> int:
         ["entropy", "q_mean"] if args.source == "losses" else ["return_sum", "score", "building_collisions"]
     )
     metrics = args.metric or default
-    plot_runs(args.runs, args.out, metrics, source=args.source, smooth=args.smooth)
+    plot_runs(args.runs, args.out, metrics, source=args.source, smooth=args.smooth, per_run=args.per_run)
     print(f"wrote {args.out}")
     return 0
 

@@ -124,8 +124,17 @@ def _smooth(y: np.ndarray, window: int) -> np.ndarray:
     return np.convolve(y, kernel, "same") / np.convolve(np.ones_like(y), kernel, "same")
 
 
-def plot_runs(runs: list[str], out: str, metrics: list[str], source: str = "eval", smooth: int = 1) -> None:
-    """Write a PNG with one panel per metric and one line (mean, min-max band) per group."""
+def plot_runs(
+    runs: list[str],
+    out: str,
+    metrics: list[str],
+    source: str = "eval",
+    smooth: int = 1,
+    per_run: bool = False,
+) -> list[str]:
+    """Write a PNG with one panel per metric and one line (mean, min-max band) per group;
+    with ``per_run`` one line per run instead, named by its directory (to tell seeds apart).
+    Returns the legend's names."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -137,9 +146,12 @@ def plot_runs(runs: list[str], out: str, metrics: list[str], source: str = "eval
     for run in runs:
         cfg, cols = _read_run(Path(run), source)
         key = json.dumps({k: cfg[k] for k in ("algo_name", "algo", "world", "train")}, sort_keys=True)
+        if per_run:
+            key = run
         groups.setdefault(key, []).append(cols)
-        labels[key], configs[key] = _label(cfg), cfg
-    labels = _distinguish(labels, configs)
+        labels[key], configs[key] = (Path(run).name if per_run else _label(cfg)), cfg
+    if not per_run:
+        labels = _distinguish(labels, configs)
     for m in metrics:
         for seeds in groups.values():
             if m not in seeds[0]:
@@ -151,7 +163,8 @@ def plot_runs(runs: list[str], out: str, metrics: list[str], source: str = "eval
             end = min(s["env_step"][-1] for s in seeds)
             x = np.unique(np.concatenate([s["env_step"][s["env_step"] <= end] for s in seeds]))
             ys = np.stack([_smooth(np.interp(x, s["env_step"], s[m]), smooth) for s in seeds])
-            line = ax.plot(x, ys.mean(0), label=f"{labels[key]} ({len(seeds)} seed{'s' * (len(seeds) > 1)})")
+            name = labels[key] if per_run else f"{labels[key]} ({len(seeds)} seed{'s' * (len(seeds) > 1)})"
+            line = ax.plot(x, ys.mean(0), label=name)
             if len(seeds) > 1:
                 ax.fill_between(x, ys.min(0), ys.max(0), color=line[0].get_color(), alpha=0.2, linewidth=0)
         ax.set_xlabel("env steps")
@@ -162,7 +175,9 @@ def plot_runs(runs: list[str], out: str, metrics: list[str], source: str = "eval
     one_per_row = max(map(len, names)) > 60
     fig.legend(handles, names, loc="lower center", ncol=1 if one_per_row else 3, fontsize=8)
     kind = SOURCES[source]
-    fig.suptitle(f"Learning curves ({kind}; line: mean over seeds, band: min-max)", fontsize=10)
+    lines = "one line per run" if per_run else "line: mean over seeds, band: min-max"
+    fig.suptitle(f"Learning curves ({kind}; {lines})", fontsize=10)
     fig.tight_layout(rect=(0, 0.06 * len(names) if one_per_row else 0.1, 1, 1))
     fig.savefig(out, dpi=110)
     plt.close(fig)
+    return names
