@@ -2,9 +2,10 @@
 
 Usage: .venv/bin/python results/collect_runs.py OUT RUN_DIR...   (from the repository root)
 
-For every run: train.csv, eval.csv, eval_sampled.csv, demo.csv and config.yaml are copied to OUT/<run name>/,
-and the TensorBoard losses (entropy, Q mean, critic loss) are written there as losses.csv.
-Then OUT/score_by_steps.md gets one row per run in OUT: the mean Score per training episode
+For every run with a tb/ (a run directory under runs/): train.csv, eval.csv, eval_sampled.csv,
+demo.csv and config.yaml are copied to OUT/<run name>/, and the TensorBoard losses (entropy, Q
+mean, critic loss) are written there as losses.csv; a run without one (a copy already under
+results/) is read where it is. Then OUT/score_by_steps.md gets one row per run: the mean Score per training episode
 in env-step buckets (empty where a bucket has fewer than 10 episodes) and the mean entropy
 and Q over 100k-150k steps (the window the early comparisons use) and 300k-500k steps (where
 the seeds that stall have split from those that learn, results/README.md "Session 9").
@@ -59,13 +60,13 @@ def _mean(rows: list[dict[str, str]], key: str) -> str:
     return f"{sum(float(r[key]) for r in rows) / len(rows):.2f}" if rows else ""
 
 
-def score_table(out: Path) -> str:
+def score_table(runs: list[Path]) -> str:
     head = " | ".join(f"{a // 1000}–{b // 1000}k" for a, b in zip(EDGES, EDGES[1:]))
     windows = [f"{a // 1000}–{b // 1000}k" for a, b in LOSS_WINDOWS]
     loss_head = " | ".join(f"entropy {w} | Q mean {w}" for w in windows)
     n_cols = len(EDGES) + 2 * len(LOSS_WINDOWS)
     lines = [f"| run | {head} | {loss_head} |", "|---" * n_cols + "|"]
-    for d in sorted(p for p in out.iterdir() if (p / "losses.csv").is_file()):
+    for d in runs:
         rows = _rows(d / "train.csv")
         cells = []
         for a, b in zip(EDGES, EDGES[1:]):
@@ -81,7 +82,10 @@ def score_table(out: Path) -> str:
 
 if __name__ == "__main__":
     out = Path(sys.argv[1])
-    for run in sys.argv[2:]:
-        if (Path(run) / "train.csv").is_file():
-            copy_run(Path(run), out)
-    (out / "score_by_steps.md").write_text(score_table(out))
+    runs = []
+    for run in map(Path, sys.argv[2:]):
+        if (run / "tb").is_dir():
+            copy_run(run, out)
+            run = out / run.name
+        runs.append(run)
+    (out / "score_by_steps.md").write_text(score_table(runs))
