@@ -73,8 +73,8 @@ class MAACConfig:
     """The critic's loss on each TD error δ: δ² (reference), or δ² up to |δ| = huber_delta
     and linear beyond (twice the Huber loss, so small errors weigh as in MSE; our addition).
     With LAP's priorities (tt_per_td: abs, tt_per_floor: 1) the Huber loss is LAP's pairing:
-    a slot sampled |δ| times as often then gets a gradient |δ| times smaller, instead of the
-    MSE's |δ|-times-larger one, which makes prioritised replay overestimate."""
+    a slot sampled |δ| times as often then gets a gradient |δ| times smaller than the squared
+    error's, so large errors pull on the critic as under uniform replay (docs/learning.md)."""
     huber_delta: float = 1.0
     """Where critic_loss: huber turns linear, in normalised reward units."""
     attend_reg: float = 1e-3
