@@ -44,19 +44,6 @@ def test_dissimilarity_weights_gradient_matches_the_plain_formula():
     torch.testing.assert_close(got, expected, rtol=1e-5, atol=1e-6)
 
 
-def test_dissimilarity_layer_equals_a_loop_over_agents():
-    torch.manual_seed(0)
-    n, b, h, out = 4, 6, 8, 5
-    layer = DissimilarityLayer(n, h, out)
-    se = torch.randn(n, b, h)
-    got = layer(se)
-    w = dissimilarity_weights(se)
-    for i in range(n):
-        parts = [w[:, i, j : j + 1] * se[j] for j in range(n) if j != i]
-        expected = torch.nn.functional.leaky_relu(layer.fc.agent(i)(torch.cat(parts, dim=-1)), 0.01)
-        torch.testing.assert_close(got[i], expected)
-
-
 def _plain_layer(layer, se, cos_of):
     """The layer as eq. 2 writes it: concat_j w_ij SE_j, FC_i, LeakyReLU; (N, B, O)."""
     w = dissimilarity_weights(cos_of)
@@ -67,6 +54,14 @@ def _plain_layer(layer, se, cos_of):
         x = torch.cat(parts, dim=-1)
         outs.append(torch.nn.functional.leaky_relu(x @ layer.fc.weight[i] + layer.fc.bias[i], 0.01))
     return torch.stack(outs)
+
+
+def test_dissimilarity_layer_equals_a_loop_over_agents():
+    torch.manual_seed(0)
+    n, b, h, out = 4, 6, 8, 5
+    layer = DissimilarityLayer(n, h, out)
+    se = torch.randn(n, b, h)
+    torch.testing.assert_close(layer(se), _plain_layer(layer, se, se))
 
 
 def test_dissimilarity_layer_skips_samples_whose_weights_are_all_zero_exactly():
@@ -102,13 +97,8 @@ def test_dissimilarity_layer_weighs_by_the_cosines_of_cos_of():
     layer = DissimilarityLayer(n, h, out)
     pre = torch.randn(n, b, h)
     se = torch.nn.functional.leaky_relu(pre, 0.01)
-    got = layer(se, cos_of=pre)
-    w = dissimilarity_weights(pre)
-    assert (w > 0).any()
-    for i in range(n):
-        parts = [w[:, i, j : j + 1] * se[j] for j in range(n) if j != i]
-        expected = torch.nn.functional.leaky_relu(layer.fc.agent(i)(torch.cat(parts, dim=-1)), 0.01)
-        torch.testing.assert_close(got[i], expected)
+    assert (dissimilarity_weights(pre) > 0).any()
+    torch.testing.assert_close(layer(se, cos_of=pre), _plain_layer(layer, se, pre))
 
 
 def test_critic_dissimilarity_from_pre_activation_weights_are_not_all_zero():

@@ -74,7 +74,8 @@ class MAACConfig:
     and linear beyond (twice the Huber loss, so small errors weigh as in MSE; our addition).
     With LAP's priorities (tt_per_td: abs, tt_per_floor: 1) the Huber loss is LAP's pairing:
     a slot sampled |δ| times as often then gets a gradient |δ| times smaller than the squared
-    error's, so large errors pull on the critic as under uniform replay (docs/learning.md)."""
+    error's, so large errors pull on the critic no more than under uniform replay (exactly as
+    much with tt_per_sigma 1; docs/learning.md)."""
     huber_delta: float = 1.0
     """Where critic_loss: huber turns linear, in normalised reward units."""
     attend_reg: float = 1e-3
