@@ -10,6 +10,7 @@ from uavlds.learn.common.nets import (
     StackedLinear,
     fast_kernels_,
     per_agent_clip_grad_norm_,
+    shared_batch_norm,
 )
 
 
@@ -100,6 +101,69 @@ def test_fused_batchnorm_equals_the_plain_one(batch_major):
     torch.testing.assert_close(fused.running_var, plain.running_var)
     with torch.autocast("cpu", dtype=torch.bfloat16):  # hands the next layer its dtype
         assert fused(x).dtype == torch.bfloat16
+
+
+@pytest.mark.parametrize("fused", [False, True])
+def test_cat_of_parts_is_the_batchnorm_of_their_concatenation(fused):
+    whole, parts = StackedBatchNorm(3, 7), StackedBatchNorm(3, 7)
+    if fused:
+        fast_kernels_(whole)
+        fast_kernels_(parts)
+    torch.manual_seed(0)
+    for _ in range(3):
+        a, b = (torch.randn(16, 3, 5) * 3 + 1).transpose(0, 1), torch.randn(3, 16, 2) * 2 - 1
+        torch.testing.assert_close(parts.cat([a, b]), whole(torch.cat([a, b], -1)))
+    torch.testing.assert_close(parts.running_mean, whole.running_mean)
+    torch.testing.assert_close(parts.running_var, whole.running_var)
+    parts.eval(), whole.eval()
+    torch.testing.assert_close(parts.cat([a, b]), whole(torch.cat([a, b], -1)))
+
+
+@pytest.mark.parametrize("fused", [False, True])
+def test_shared_batch_norm_normalises_a_batch_once_and_moves_every_running_estimate(fused):
+    torch.manual_seed(0)
+    # as in MAAC's critic and actor: one norm sees x twice, one sees it next to the actions
+    norms = [StackedBatchNorm(3, 6), StackedBatchNorm(3, 8), StackedBatchNorm(3, 6)]
+    alone = [StackedBatchNorm(3, 6), StackedBatchNorm(3, 8), StackedBatchNorm(3, 6)]
+    for m in norms + alone:
+        if fused:
+            fast_kernels_(m)
+
+    def use(m, x, act):
+        return [m[0](x), m[1].cat([x, act])[..., :6], m[2](x), m[0](x)]
+
+    for _ in range(2):
+        x, act = torch.randn(3, 16, 6) * 3 + 1, torch.randn(3, 16, 2)
+        expected = use(alone, x, act)
+        with shared_batch_norm():
+            got = use(norms, x, act)
+            assert got[2] is got[0] and got[3] is got[0]  # computed once
+        for g, e in zip(got, expected):
+            torch.testing.assert_close(g, e)
+    for m, ref in zip(norms, alone):
+        torch.testing.assert_close(m.running_mean, ref.running_mean)
+        torch.testing.assert_close(m.running_var, ref.running_var)
+    with shared_batch_norm():
+        y = norms[0](x)
+        x.mul_(2)  # changed in place: not the batch normalised above
+        torch.testing.assert_close(norms[2](x), alone[2](x))
+        assert norms[2](x) is not y
+    assert norms[0](x) is not norms[2](x)  # outside the block nothing is shared
+    with pytest.raises(ValueError, match="8 features"):
+        norms[1].cat([x, x])
+
+
+def test_shared_batch_norm_does_not_share_inputs_that_require_grad():
+    torch.manual_seed(0)
+    a, b = StackedBatchNorm(2, 4), StackedBatchNorm(2, 4)
+    x = (torch.randn(2, 8, 4) * 3).requires_grad_()
+    w = torch.randn(2, 8, 4)
+    with shared_batch_norm():
+        ya, yb = a(x), b(x)
+    assert ya is not yb
+    (grad,) = torch.autograd.grad((ya * w).sum() + (yb * w).sum(), x)
+    (one,) = torch.autograd.grad((StackedBatchNorm(2, 4)(x) * w).sum(), x)
+    torch.testing.assert_close(grad, 2 * one)
 
 
 def test_layernorm_matches_layernorm_per_agent_and_its_bf16_output_rounds_only():

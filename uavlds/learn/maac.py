@@ -31,6 +31,7 @@ from uavlds.learn.common.nets import (
     leaky_relu,
     one_thread,
     per_agent_clip_grad_norm_,
+    shared_batch_norm,
     soft_update_,
 )
 from uavlds.learn.common.replay import Batch, PrioritySpec, ReplayBuffer
@@ -227,11 +228,10 @@ class AttentionCritic(nn.Module):
         """obs (N, B, D), act_onehot (N, B, A) -> (Q for every action (N, B, A) fp32,
         attention logits (N_i, N_j, B, heads), unscaled, self entries meaningless)."""
         n, b, _ = obs.shape
-        # [o_i, a_i] built batch-major, the layout of the replay batch the inputs are views of
-        # (the batch norm then reads it in place).
-        sa_in = torch.cat([obs.transpose(0, 1), act_onehot.transpose(0, 1)], dim=-1).transpose(0, 1)
-        sa = leaky_relu(self.sa_enc(self.sa_norm(sa_in)))
         s_pre = self.s_enc(self.s_norm(obs))
+        # BN([o_i, a_i]) as [BN(o_i), BN(a_i)]: the same per-feature statistics, and BN(o_i)
+        # is the one s_norm just computed inside a shared_batch_norm block.
+        sa = leaky_relu(self.sa_enc(self.sa_norm.cat([obs, act_onehot])))
         s = leaky_relu(s_pre)
         sa_attn = sa if self.sa_ln is None else self.sa_ln(sa)
         s_attn = s if self.s_ln is None else self.s_ln(s)
@@ -430,11 +430,13 @@ class MAAC:
         """(N, B) -> (N, B, A) float, an agent-major view of batch-major storage."""
         return F.one_hot(a.transpose(0, 1), self.n_actions).float().transpose(0, 1)
 
+    @shared_batch_norm()
     def update_step(self, batch: Batch) -> tuple[dict[str, float], np.ndarray]:
         """Critic step, policy step, soft target update on one batch.
 
         Returns the logs and each transition's squared TD error averaged over agents (B,),
-        which TT-PER turns into priorities.
+        which TT-PER turns into priorities. The eight batch norms that see the batch's
+        observations normalise them twice in all (``shared_batch_norm``).
         """
         c = self.cfg
         reward_scale = self.reward_scale()

@@ -73,30 +73,74 @@ class StackedBatchNorm(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if not self.training:
             return (x - self.running_mean) * torch.rsqrt(self.running_var + self.eps)
+        return self._train(x, 0)
+
+    def cat(self, parts: list[torch.Tensor]) -> torch.Tensor:
+        """``self(torch.cat(parts, -1))``, normalised part by part.
+
+        The statistics are per feature, so this is the same normalisation; a part that
+        another batch norm has already normalised in a :func:`shared_batch_norm` block (the
+        observations, next to the actions in MAAC's state-action input) is then reused.
+        """
+        width = sum(x.shape[-1] for x in parts)
+        if width != self.running_mean.shape[-1]:
+            raise ValueError(
+                f"parts of {width} features for a batch norm of {self.running_mean.shape[-1]} features"
+            )
+        if not self.training:
+            return self(torch.cat(parts, -1))
+        outs, start = [], 0
+        for x in parts:
+            outs.append(self._train(x, start))
+            start += x.shape[-1]
+        return torch.cat(outs, -1)
+
+    def _train(self, x: torch.Tensor, start: int) -> torch.Tensor:
+        """Training-mode normalisation of features ``start : start + dim`` (x's last axis)."""
+        dim = x.shape[-1]
+        running_mean = self.running_mean[..., start : start + dim]
+        running_var = self.running_var[..., start : start + dim]
+        key = (x, x._version, self.eps, torch.is_autocast_enabled("cpu"), torch.get_autocast_dtype("cpu"))
+        entry = _shared_norm_entry(key)
+        if entry is not None:  # the same batch, normalised before in this block
+            if entry.stats is None:
+                n, b, d = x.shape
+                mean, var = torch.batch_norm_update_stats(
+                    x.transpose(0, 1).reshape(b, n * d), None, None, 0.0
+                )
+                entry.stats = mean.view(n, 1, d), var.view(n, 1, d)
+            self._move_running(running_mean, running_var, *entry.stats, x.shape[1])
+            return entry.out
         if not self.fused:
             # mean and biased variance over the batch axis; torch.var_mean over a middle
             # axis is ~30x slower on CPU than these two reductions.
             mean = x.mean(1, keepdim=True)
             var = (x - mean).square().mean(1, keepdim=True)
-            with torch.no_grad():
-                b = x.shape[1]
-                unbiased = var * (b / max(b - 1, 1))
-                self.running_mean.lerp_(mean, self.momentum)
-                self.running_var.lerp_(unbiased, self.momentum)
-            return (x - mean) * torch.rsqrt(var + self.eps)
+            self._move_running(running_mean, running_var, mean.detach(), var.detach(), x.shape[1])
+            out, stats = (x - mean) * torch.rsqrt(var + self.eps), (mean.detach(), var.detach())
+        else:
+            out, stats = self._fused(x, running_mean, running_var), None
+        _share_norm(key, out, stats)
+        return out
+
+    def _fused(self, x: torch.Tensor, running_mean: torch.Tensor, running_var: torch.Tensor) -> torch.Tensor:
         # One call of torch's fused kernel over the batch-major (B, N * dim) layout, which
         # is free when x is an agent-major view of batch-major storage (as sampled from the
         # replay); it moves the running estimates in place. 4x faster than the statistics
         # from reductions and elementwise ops over the agent-major tensor.
         n, b, d = x.shape
+        flat_mean, flat_var = running_mean.reshape(-1), running_var.reshape(-1)  # copies for a part
         y = F.batch_norm(
             x.transpose(0, 1).reshape(b, n * d),
-            self.running_mean.view(-1),
-            self.running_var.view(-1),
+            flat_mean,
+            flat_var,
             training=True,
             momentum=self.momentum,
             eps=self.eps,
         )
+        if flat_mean.data_ptr() != running_mean.data_ptr():
+            running_mean.copy_(flat_mean.view_as(running_mean))
+            running_var.copy_(flat_var.view_as(running_var))
         # Back to agent-major in one copy, already in the autocast dtype that the next
         # layer (always a StackedLinear) would cast it to.
         y = y.view(b, n, d).transpose(0, 1)
@@ -104,9 +148,71 @@ class StackedBatchNorm(nn.Module):
             return y.contiguous()
         return y.to(torch.get_autocast_dtype("cpu"), memory_format=torch.contiguous_format)
 
+    def _move_running(
+        self,
+        running_mean: torch.Tensor,
+        running_var: torch.Tensor,
+        mean: torch.Tensor,
+        var: torch.Tensor,
+        b: int,
+    ) -> None:
+        """Move the running estimates towards a batch's mean and biased variance (N, 1, dim)."""
+        with torch.no_grad():
+            running_mean.lerp_(mean, self.momentum)
+            running_var.lerp_(var * (b / max(b - 1, 1)), self.momentum)
+
     def agent(self, i: int) -> nn.Module:
         """Agent ``i``'s normalisation with the running estimates (eval semantics)."""
         return Normalize(self.running_mean[i, 0], self.running_var[i, 0], self.eps)
+
+
+class _SharedNorm:
+    """A batch normalised in a :func:`shared_batch_norm` block: its output, and its batch
+    mean and biased variance (N, 1, dim) once a second batch norm needs them."""
+
+    def __init__(
+        self, key: tuple, out: torch.Tensor, stats: tuple[torch.Tensor, torch.Tensor] | None
+    ) -> None:
+        self.key, self.out, self.stats = key, out, stats
+
+
+_shared_norms: list[_SharedNorm] | None = None
+
+
+def _shared_norm_entry(key: tuple) -> _SharedNorm | None:
+    if _shared_norms is None or key[0].requires_grad:
+        return None
+    for entry in _shared_norms:
+        if entry.key[0] is key[0] and entry.key[1:] == key[1:]:
+            return entry
+    return None
+
+
+def _share_norm(key: tuple, out: torch.Tensor, stats: tuple[torch.Tensor, torch.Tensor] | None) -> None:
+    if _shared_norms is not None and not key[0].requires_grad:
+        _shared_norms.append(_SharedNorm(key, out, stats))
+
+
+@contextmanager
+def shared_batch_norm() -> Iterator[None]:
+    """Normalise each input batch once in the block, however many batch norms see it.
+
+    MAAC gives every network its own BatchNorm on its input, as the reference does, and one
+    update step feeds the same observations to five of them (the critic twice, the actor)
+    and the next observations to three (the target actor and critic). In training mode their
+    outputs are identical: all normalise with the batch's statistics. Inside this block a
+    :class:`StackedBatchNorm` in training mode that meets a tensor already normalised in the
+    block (the same object, unmodified, same eps and autocast state) returns that output and
+    only moves its own running estimates, so they end where they would have (to float
+    rounding). Only data is shared: a tensor that requires grad is normalised every time.
+    2.5 ms of MAAC's 37 ms update step (2 threads).
+    """
+    global _shared_norms
+    outer, _shared_norms = _shared_norms, []
+    try:
+        yield
+    finally:
+        _shared_norms = outer
 
 
 class Normalize(nn.Module):
