@@ -134,3 +134,13 @@ def test_importance_weights_are_n_p_to_the_minus_beta_over_the_batch_max(beta):
     np.testing.assert_allclose(batch.weight, w / w.max(), rtol=1e-6)
     if beta == 1.0:  # full correction: weight x probability is the same for every slot
         np.testing.assert_allclose(batch.weight * prob, (batch.weight * prob)[0], rtol=1e-6)
+
+
+def test_float16_storage_samples_the_stored_rows_as_float32():
+    rng = np.random.default_rng(4)
+    buf = ReplayBuffer(40, 2, 3, obs_dtype="float16")
+    _push(buf, 40, rng)
+    batch = buf.sample(16, rng)
+    for got, stored in ((batch.obs, buf.obs), (batch.next_obs, buf.next_obs)):
+        assert stored.dtype == np.float16 and got.dtype == np.float32
+        np.testing.assert_array_equal(got, stored[batch.index].astype(np.float32))

@@ -37,8 +37,8 @@ class MLPActor(StackedActor):
         self.fc3 = StackedLinear(n_agents, hidden, n_actions)
 
     def forward_stacked(self, obs: torch.Tensor) -> torch.Tensor:
-        h = leaky_relu(self.fc1(self.norm(obs)))
-        h = leaky_relu(self.fc2(h))
+        h = leaky_relu(self.fc1(self.norm(obs)), inplace=True)
+        h = leaky_relu(self.fc2(h), inplace=True)
         return fp32_linear(self.fc3, h)
 
     def agent(self, i: int) -> nn.Module:
@@ -89,10 +89,12 @@ class FusionActor(StackedActor):
 
     def forward_stacked(self, obs: torch.Tensor) -> torch.Tensor:
         x = self.norm(obs)
-        codes = [leaky_relu(enc(x[..., a:b])) for enc, (a, b) in zip(self.encoders, self.sensors)]
+        codes = [
+            leaky_relu(enc(x[..., a:b]), inplace=True) for enc, (a, b) in zip(self.encoders, self.sensors)
+        ]
         if self.skip:
             codes.append(x.to(codes[0].dtype))
-        h = leaky_relu(self.fc1(torch.cat(codes, dim=-1)))
+        h = leaky_relu(self.fc1(torch.cat(codes, dim=-1)), inplace=True)
         return fp32_linear(self.fc2, h)
 
     def agent(self, i: int) -> nn.Module:

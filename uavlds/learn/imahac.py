@@ -119,4 +119,4 @@ class DissimilarityLayer(nn.Module):
         p = torch.bmm(se[:, rows], w_by_j).view(n, len(rows), n, out_dim)  # SE_j @ W_ij: (N_j, R, N_i, O)
         dv_rows = (p * w.permute(2, 0, 1).unsqueeze(-1).to(p.dtype)).sum(0)  # (R, N_i, O)
         dv = dv_rows.new_zeros(b, n, out_dim).index_copy(0, rows, dv_rows)
-        return leaky_relu(dv.transpose(0, 1) + self.fc.bias.to(dv.dtype))
+        return leaky_relu(dv.transpose(0, 1) + self.fc.bias.to(dv.dtype), inplace=True)

@@ -231,12 +231,12 @@ class AttentionCritic(nn.Module):
         s_pre = self.s_enc(self.s_norm(obs))
         # BN([o_i, a_i]) as [BN(o_i), BN(a_i)]: the same per-feature statistics, and BN(o_i)
         # is the one s_norm just computed inside a shared_batch_norm block.
-        sa = leaky_relu(self.sa_enc(self.sa_norm.cat([obs, act_onehot])))
-        s = leaky_relu(s_pre)
+        sa = leaky_relu(self.sa_enc(self.sa_norm.cat([obs, act_onehot])), inplace=True)
+        s = leaky_relu(s_pre, inplace=not self.dissim_pre)  # the pre-activation cosines read s_pre
         sa_attn = sa if self.sa_ln is None else self.sa_ln(sa)
         s_attn = s if self.s_ln is None else self.s_ln(s)
         keys = self.key(sa_attn).view(n, b, self.heads, self.d_k)
-        values = leaky_relu(self.value(sa_attn)).view(n, b, self.heads, self.d_k)
+        values = leaky_relu(self.value(sa_attn), inplace=True).view(n, b, self.heads, self.d_k)
         queries = self.query(s_attn).view(n, b, self.heads, self.d_k)
         # Logits laid out (i, j, B, heads): the softmax over j then runs over a strided axis,
         # which torch does ~20x faster than over a contiguous axis of length N - 1.
@@ -247,7 +247,7 @@ class AttentionCritic(nn.Module):
         parts = [s, attended]
         if self.dissim is not None:
             parts.append(self.dissim(s, cos_of=s_pre if self.dissim_pre else s))
-        hid = leaky_relu(self.fc1(torch.cat(parts, dim=-1)))
+        hid = leaky_relu(self.fc1(torch.cat(parts, dim=-1)), inplace=True)
         if self.ln is not None:
             hid = self.ln(hid)
         return fp32_linear(self.fc2, hid), logits

@@ -205,7 +205,8 @@ def shared_batch_norm() -> Iterator[None]:
     block (the same object, unmodified, same eps and autocast state) returns that output and
     only moves its own running estimates, so they end where they would have (to float
     rounding). Only data is shared: a tensor that requires grad is normalised every time.
-    2.5 ms of MAAC's 37 ms update step (2 threads).
+    The networks must then only read their batch norms' outputs, never modify them in place.
+    1.5–2.5 ms of MAAC's 37 ms update step (2 threads).
     """
     global _shared_norms
     outer, _shared_norms = _shared_norms, []
@@ -275,9 +276,14 @@ def fast_kernels_(module: nn.Module, cols: int = 16) -> None:
             m.fused = True
 
 
-def leaky_relu(x: torch.Tensor) -> torch.Tensor:
-    """The nonlinearity of every MAAC network (slope 0.01, torch's default)."""
-    return F.leaky_relu(x, 0.01)
+def leaky_relu(x: torch.Tensor, inplace: bool = False) -> torch.Tensor:
+    """The nonlinearity of every MAAC network (slope 0.01, torch's default).
+
+    ``inplace`` overwrites ``x``: for a layer's output that nothing else reads. The values
+    and gradients are the same (the backward reads the sign from the output), and one
+    (N, B, hidden) buffer fewer per layer is 0.6 ms of MAAC's update step.
+    """
+    return F.leaky_relu(x, 0.01, inplace=inplace)
 
 
 def fp32_linear(layer: StackedLinear, x: torch.Tensor) -> torch.Tensor:

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
+import torch
 
 from uavlds.learn.common.sumtree import SumTree
 
@@ -28,6 +29,13 @@ def tt_per_priority(err: np.ndarray, time_t: np.ndarray, k: float, eps: float) -
     """Paper eq. 4: ``p = δ² · (1 - exp(-K · T)) + ε``; ``err`` (B,) is δ² (or |δ|, see
     :attr:`PrioritySpec.td`)."""
     return err * (1.0 - np.exp(-k * time_t)) + eps
+
+
+def _float32(a: np.ndarray) -> np.ndarray:
+    """``a`` as float32. float16 rows are widened by torch, to the same values: 28 µs for a
+    batch of 1024 x 5 x 84 against 420 µs for numpy's ``astype`` (2 threads), which was a
+    third of the time to sample a batch."""
+    return a if a.dtype == np.float32 else torch.from_numpy(a).float().numpy()
 
 
 @dataclass(frozen=True)
@@ -140,10 +148,10 @@ class ReplayBuffer:
             mean, std = self.reward_stats()
             rew = ((rew - mean) / np.where(std > 0, std, 1.0)).astype(np.float32)
         return Batch(
-            obs=self.obs[idx].astype(np.float32, copy=False),
+            obs=_float32(self.obs[idx]),
             act=self.act[idx].astype(np.int64),
             rew=rew,
-            next_obs=self.next_obs[idx].astype(np.float32, copy=False),
+            next_obs=_float32(self.next_obs[idx]),
             done=self.done[idx].astype(np.float32),
             index=idx,
             weight=weight,
