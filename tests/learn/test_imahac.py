@@ -176,3 +176,24 @@ def test_actors_agent_i_sees_only_its_own_observation():
         y2 = actor(x2)
         torch.testing.assert_close(y2[:, [0, 2]], y[:, [0, 2]])
         assert not torch.allclose(y2[:, 1], y[:, 1])
+
+
+def test_active_samples_finds_every_sample_with_a_non_zero_weight_in_bfloat16():
+    """Embeddings in bfloat16 (as under autocast), half of them with a pair close to
+    orthogonal on either side: every sample where eq. 2's float32 weights are not all 0 is
+    active, and the samples whose embeddings all point the same way are not."""
+    torch.manual_seed(0)
+    n, b, h = 5, 4096, 128
+    layer = DissimilarityLayer(n, h, 8)
+    x = torch.randn(n, b, h).abs()
+    # odd samples: agent 1 = agent 0 without its part along agent 2, plus a tiny +/- share
+    # of it, so cos(SE_1, SE_2) is just above or just below 0
+    odd = x[:, 1::2]
+    u = odd[2] / odd[2].norm(dim=-1, keepdim=True)
+    odd[1] = odd[0] - (odd[0] * u).sum(-1, keepdim=True) * u + torch.randn(b // 2, 1) * 1e-3 * u
+    x = x.bfloat16()
+    needed = set(dissimilarity_weights(x.float()).flatten(1).any(1).nonzero().squeeze(1).tolist())
+    found = set(layer.active_samples(x).tolist())
+    assert 0.2 * b < len(needed) < 0.5 * b  # the construction gives both kinds
+    assert needed <= found
+    assert all(i % 2 == 1 for i in found)
