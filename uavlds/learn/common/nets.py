@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 from collections.abc import Iterator
 from contextlib import contextmanager
+from dataclasses import dataclass
 
 import torch
 import torch.nn.functional as F
@@ -166,14 +167,14 @@ class StackedBatchNorm(nn.Module):
         return Normalize(self.running_mean[i, 0], self.running_var[i, 0], self.eps)
 
 
+@dataclass
 class _SharedNorm:
     """A batch normalised in a :func:`shared_batch_norm` block: its output, and its batch
     mean and biased variance (N, 1, dim) once a second batch norm needs them."""
 
-    def __init__(
-        self, key: tuple, out: torch.Tensor, stats: tuple[torch.Tensor, torch.Tensor] | None
-    ) -> None:
-        self.key, self.out, self.stats = key, out, stats
+    key: tuple
+    out: torch.Tensor
+    stats: tuple[torch.Tensor, torch.Tensor] | None
 
 
 _shared_norms: list[_SharedNorm] | None = None
