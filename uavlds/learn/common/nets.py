@@ -101,8 +101,9 @@ class StackedBatchNorm(nn.Module):
         dim = x.shape[-1]
         running_mean = self.running_mean[..., start : start + dim]
         running_var = self.running_var[..., start : start + dim]
-        key = (x, x._version, self.eps, torch.is_autocast_enabled("cpu"), torch.get_autocast_dtype("cpu"))
-        entry = _shared_norm_entry(key)
+        shared = None if x.requires_grad else _shared_norms  # only data is shared
+        key = (x._version, self.eps, torch.is_autocast_enabled("cpu"), torch.get_autocast_dtype("cpu"))
+        entry = next((e for e in shared or () if e.x is x and e.key == key), None)
         if entry is not None:  # the same batch, normalised before in this block
             if entry.stats is None:
                 n, b, d = x.shape
@@ -121,7 +122,8 @@ class StackedBatchNorm(nn.Module):
             out, stats = (x - mean) * torch.rsqrt(var + self.eps), (mean.detach(), var.detach())
         else:
             out, stats = self._fused(x, running_mean, running_var), None
-        _share_norm(key, out, stats)
+        if shared is not None:
+            shared.append(_SharedNorm(x, key, out, stats))
         return out
 
     def _fused(self, x: torch.Tensor, running_mean: torch.Tensor, running_var: torch.Tensor) -> torch.Tensor:
@@ -169,29 +171,18 @@ class StackedBatchNorm(nn.Module):
 
 @dataclass
 class _SharedNorm:
-    """A batch normalised in a :func:`shared_batch_norm` block: its output, and its batch
-    mean and biased variance (N, 1, dim) once a second batch norm needs them."""
+    """A batch ``x`` normalised in a :func:`shared_batch_norm` block: what else its output
+    depends on (x's version, eps, the autocast state), the output, and the batch mean and
+    biased variance (N, 1, dim) once a second batch norm needs them."""
 
+    x: torch.Tensor
     key: tuple
     out: torch.Tensor
     stats: tuple[torch.Tensor, torch.Tensor] | None
 
 
 _shared_norms: list[_SharedNorm] | None = None
-
-
-def _shared_norm_entry(key: tuple) -> _SharedNorm | None:
-    if _shared_norms is None or key[0].requires_grad:
-        return None
-    for entry in _shared_norms:
-        if entry.key[0] is key[0] and entry.key[1:] == key[1:]:
-            return entry
-    return None
-
-
-def _share_norm(key: tuple, out: torch.Tensor, stats: tuple[torch.Tensor, torch.Tensor] | None) -> None:
-    if _shared_norms is not None and not key[0].requires_grad:
-        _shared_norms.append(_SharedNorm(key, out, stats))
+"""The entries of the innermost :func:`shared_batch_norm` block; None outside one."""
 
 
 @contextmanager
