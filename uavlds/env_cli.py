@@ -101,10 +101,21 @@ def _policies(args: argparse.Namespace, sample: bool = False) -> dict[str, objec
     for path in listed(args.checkpoint):
         if not path.exists():
             raise UserError(f"--checkpoint {path}: no such file")
-        from uavlds.learn.checkpoint import load_policy
+        from uavlds.learn.checkpoint import BEST_NAME, load_policy
 
-        label = f"checkpoint:{path.name}" + (" (sampled)" if sample else "")
-        out[label] = load_policy(path, sample_seed=args.seed if sample else None)
+        name = f"{path.parent.name}/{path.name}" if path.name == BEST_NAME else path.name  # run/best.pt
+        label = f"checkpoint:{name}" + (" (sampled)" if sample else "")
+        if label in out:  # two runs' files of one name: tell them apart by their paths
+            label = f"checkpoint:{path}" + (" (sampled)" if sample else "")
+        out[label] = policy = load_policy(path, sample_seed=args.seed if sample else None)
+        chosen = policy.meta.get("chosen_on")  # best.pt: chosen by its training's evaluations
+        if chosen and chosen["eval_seed"] == args.seed:
+            print(
+                f"note: {path} is the best of its run's evaluations on the worlds of --seed "
+                f"{args.seed}, so its Score on them is optimistic; report it on other worlds "
+                "(another --seed)",
+                file=sys.stderr,
+            )
     for path in listed(args.bundle):
         if not path.is_dir():
             raise UserError(f"--bundle {path}: not a directory")

@@ -191,6 +191,51 @@ def test_warm_start_from_a_mismatched_checkpoint_is_a_user_error(tmp_path, algo,
         Trainer(run_config_from_dict(algo, data), seed=0, out=tmp_path / "run", progress=False)
 
 
+def test_best_pt_holds_the_networks_of_the_best_sampled_evaluation(tiny_config, tmp_path, capsys):
+    """train.keep_best: best.pt is the run's networks at its best sampled evaluation (the
+    first of equal ones), evaluates to that evaluation's numbers, and says which worlds chose
+    it, so that ``uavlds eval`` on those worlds warns that its Score there is optimistic.
+    (This run's Scores are all 0 and its returns differ: the first evaluation is the best,
+    not the last nor the one of the highest return.)"""
+    from uavlds.cli import main
+
+    run = load_run_config(tiny_config, "maac")
+    run = dataclasses.replace(run, train=dataclasses.replace(run.train, eval_every=200))
+    t = run.train
+    trainer = Trainer(run, seed=5, out=tmp_path / "a", progress=False)
+    trainer.train(1200)
+    trainer.close()
+    rows = _rows(tmp_path / "a" / "eval_sampled.csv")
+    assert len(rows) == 6
+    scores = [float(r["score"]) for r in rows]
+    row = rows[scores.index(max(scores))]
+    best = load_checkpoint(tmp_path / "a" / "best.pt")
+    assert "trainer" not in best and best["meta"]["steps"] == int(row["env_step"]) < 1200
+    assert best["meta"]["chosen_on"] == {
+        "score": max(scores),
+        "sampled": True,
+        "eval_seed": t.eval_seed,
+        "episodes": t.eval_episodes,
+    }
+    policy = load_policy(tmp_path / "a" / "best.pt", sample_seed=t.eval_seed)
+    summary = evaluate(policy, run.world, t.eval_episodes, t.eval_seed).summary()
+    assert summary["return_sum"]["mean"] == pytest.approx(float(row["return_sum"]), rel=1e-5)
+    assert summary["return_sum"]["mean"] != pytest.approx(float(rows[-1]["return_sum"]), rel=1e-5)
+
+    argv = ["eval", "--checkpoint", str(tmp_path / "a" / "best.pt"), "--episodes", "1", "--json"]
+    assert main([*argv, "--seed", str(t.eval_seed), "--sample"]) == 0
+    out, err = capsys.readouterr()
+    assert "optimistic" in err and "checkpoint:a/best.pt (sampled)" in out
+    assert main([*argv, "--seed", "7"]) == 0
+    assert "optimistic" not in capsys.readouterr().err
+
+    off = dataclasses.replace(run, train=dataclasses.replace(t, keep_best=False))
+    trainer = Trainer(off, seed=5, out=tmp_path / "off", progress=False)
+    trainer.train(400)
+    trainer.close()
+    assert not (tmp_path / "off" / "best.pt").exists()
+
+
 def _train_cmd(config, out, steps, resume=False):
     cmd = [PY, "-m", "uavlds.cli", "train", "--algo", "imahac", "--config", str(config), "--seed", "3"]
     cmd += ["--steps", str(steps), "--out", str(out), "--threads", "1", "--no-progress"]
@@ -250,6 +295,10 @@ def test_resume_after_sigkill_equals_an_uninterrupted_run(tiny_config, tmp_path,
     assert _rows(full / "train.csv") == _rows(killed / "train.csv")
     assert _rows(full / "eval.csv") == _rows(killed / "eval.csv")
     assert _rows(full / "eval_sampled.csv") == _rows(killed / "eval_sampled.csv")
+    best_a, best_b = load_checkpoint(full / "best.pt"), load_checkpoint(killed / "best.pt")
+    assert best_a["meta"]["chosen_on"] == best_b["meta"]["chosen_on"]
+    for k, v in best_a["algo_state"]["actor"].items():
+        assert torch.equal(v, best_b["algo_state"]["actor"][k]), f"best.pt's actor.{k} differs after resume"
 
 
 def test_a_second_trainer_in_the_same_run_directory_is_refused(tiny_config, tmp_path):

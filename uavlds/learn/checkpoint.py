@@ -1,14 +1,15 @@
 """Checkpoints: atomic, resumable, and the entry points that other parts load policies with.
 
 A run directory holds ``checkpoint.pt`` (networks, optimizers, RNG states, trainer counters,
-the replay buffer's small state) and ``buffer/`` (the replay rows, saved incrementally: each
-checkpoint writes only the rows pushed since the previous one, as one chunk file). Every file
+the replay buffer's small state), ``buffer/`` (the replay rows, saved incrementally: each
+checkpoint writes only the rows pushed since the previous one, as one chunk file) and
+``best.pt`` (the networks of the best evaluation so far, ``train.keep_best``). Every file
 is written to a temporary name and moved into place with ``os.replace``, chunks first and
 ``checkpoint.pt`` last, so a run killed at any instant (kill -9 included) leaves the previous
 complete checkpoint.
 
 ``load_policy(path)`` (``uavlds eval --checkpoint``) and ``load_actor(path)`` (policy export)
-accept either a run directory or a ``checkpoint.pt`` file.
+accept either a run directory (its ``checkpoint.pt``) or a checkpoint file (``best.pt``).
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ log = logging.getLogger(__name__)
 
 FORMAT = 1
 CHECKPOINT_NAME = "checkpoint.pt"
+BEST_NAME = "best.pt"
 BUFFER_DIR = "buffer"
 
 
@@ -67,6 +69,12 @@ def _atomic_write(path: Path, write) -> None:
         f.flush()
         os.fsync(f.fileno())
     os.replace(tmp, path)
+
+
+def save_networks(path: Path, payload: dict[str, Any]) -> None:
+    """Write a checkpoint without trainer state or buffer (``best.pt``, an untrained model)
+    atomically: it can be evaluated, exported and warm-started from, not resumed."""
+    _atomic_write(path, lambda f: torch.save(payload, f))
 
 
 def save_checkpoint(run_dir: Path, payload: dict[str, Any], buffer=None, chunks: list | None = None) -> list:
@@ -274,5 +282,5 @@ def write_untrained_checkpoint(
     if path.suffix != ".pt":
         path.mkdir(parents=True, exist_ok=True)
     file = checkpoint_path(path)
-    _atomic_write(file, lambda f: torch.save(payload, f))
+    save_networks(file, payload)
     return file

@@ -98,6 +98,11 @@ def _train(args: argparse.Namespace) -> int:
             f"score {metrics['score']:.2f}, deliveries {metrics['small_delivered']:.1f}+{metrics['big_delivered']:.1f}, "
             f"collisions {metrics['building_collisions']:.1f} building / {metrics['uav_collisions']:.1f} UAV"
         )
+    if trainer.best_score > float("-inf"):
+        print(
+            f"best evaluation: score {trainer.best_score:.2f}, networks in {args.out}/best.pt "
+            "(report it with uavlds eval --seed other than train.eval_seed)"
+        )
     return 0
 
 

@@ -39,14 +39,21 @@ class TrainConfig:
     eval_every: int = 20_000
     """Env steps between deterministic evaluations (0: only at the end)."""
     eval_episodes: int = 3
-    """Episodes per evaluation, on the fixed seeds eval_seed, eval_seed + 1, ..."""
+    """Episodes per evaluation, on the same fixed worlds every time (those of
+    ``uavlds eval --seed eval_seed``)."""
     eval_seed: int = 1_000_000
-    """First seed of the evaluation worlds (apart from training seeds)."""
+    """Seed of the evaluation worlds (apart from training seeds)."""
     eval_sampled: bool = True
     """Also run each evaluation with moves drawn from the policies (the same worlds; the draws
     from a generator seeded with eval_seed, so every evaluation sees the same ones) into
     eval_sampled.csv. Stochastic policies (MAAC, IMAHAC) often deliver only when sampling:
     their greedy moves can repeat a blocked move forever."""
+    keep_best: bool = True
+    """Keep the networks of the best evaluation so far in ``best.pt`` in the run directory:
+    the highest Score, of the sampled evaluation if eval_sampled, else of the greedy one. A
+    run that learns and then forgets keeps what it learned. The evaluation worlds chose it,
+    so its Score on them is optimistic: report it on others (``uavlds eval --seed`` other than
+    eval_seed)."""
     checkpoint_every: int = 20_000
     """Env steps between checkpoints (and one at the end)."""
     buffer_obs_dtype: str = "float32"

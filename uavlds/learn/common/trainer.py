@@ -23,13 +23,15 @@ worlds take the scripted heuristic's moves instead (demonstrations in the replay
 ``train.init_from`` a fresh run starts from another checkpoint's networks. A
 checkpoint holds the env itself (its worlds and RNG streams), the algorithm, the buffer and
 the trainer's counters, so ``--resume`` continues as if never stopped; the CSV files are cut
-back to the checkpoint's rows and TensorBoard purges later events.
+back to the checkpoint's rows and TensorBoard purges later events. With ``train.keep_best``
+each evaluation that beats every earlier one's Score also writes the networks to ``best.pt``.
 """
 
 from __future__ import annotations
 
 import csv
 import logging
+import math
 import os
 import pickle
 import time
@@ -44,6 +46,7 @@ from uavlds.config import ConfigError
 from uavlds.evaluation import METRICS, evaluate
 from uavlds.heuristic import HeuristicPolicy
 from uavlds.learn.checkpoint import (
+    BEST_NAME,
     FORMAT,
     CheckpointError,
     CheckpointPolicy,
@@ -51,6 +54,7 @@ from uavlds.learn.checkpoint import (
     make_meta,
     restore_buffer,
     save_checkpoint,
+    save_networks,
     warm_start,
 )
 from uavlds.learn.common.config import RunConfig, normalised_run_config
@@ -165,6 +169,8 @@ class Trainer:
         self.next_eval = t.eval_every or t.total_steps
         self.next_ckpt = t.checkpoint_every or t.total_steps
         self.collect_s = self.update_s = self.wall_s = 0.0
+        self.best_score = -math.inf
+        """The Score of the evaluation in best.pt (train.keep_best)."""
         self.losses: dict[str, float] = {}
         self.chunks: list = []
         self.stop_requested = False
@@ -217,12 +223,18 @@ class Trainer:
 
     # --- checkpoints
 
-    def _payload(self) -> dict[str, Any]:
+    def _networks(self) -> dict[str, Any]:
+        """What evaluation, export and warm starts read from a checkpoint."""
         return {
             "format": FORMAT,
             "meta": make_meta(self.run.algo, self.seed, self.env_step, self.run.world),
             "run_config": self.run.to_dict(),
             "algo_state": self.algo.state_dict(),
+        }
+
+    def _payload(self) -> dict[str, Any]:
+        return {
+            **self._networks(),
             "trainer": {
                 "env": pickle.dumps(self.env),
                 "obs": self.obs,
@@ -238,6 +250,7 @@ class Trainer:
                         "collect_s",
                         "update_s",
                         "wall_s",
+                        "best_score",
                     )
                 },
                 "losses": dict(self.losses),
@@ -366,18 +379,29 @@ class Trainer:
         """Greedy episodes on the fixed evaluation worlds (``uavlds.evaluation.evaluate`` with
         ``eval_seed``), their means to eval.csv and TB ``eval/``; with ``train.eval_sampled``
         the same worlds again with sampled moves, to eval_sampled.csv and TB ``eval_sampled/``.
-        Returns the greedy means."""
+        Then best.pt (``train.keep_best``). Returns the greedy means."""
         t = self.run.train
         if t.eval_episodes == 0:
             return {}
-        metrics = self._evaluate_with(_Greedy(self.algo), self.eval_csv, "eval")
+        metrics = chosen = self._evaluate_with(_Greedy(self.algo), self.eval_csv, "eval")
         if self.eval_sampled_csv is not None:
             # The policy of ``uavlds eval --checkpoint --sample --seed eval_seed``: its draws come
             # from their own generator, so evaluating leaves training's random streams alone.
             meta = {"n_agents": self.env.n_agents, "obs_dim": self.env.obs_size}
             with eval_mode(self.algo.actor):
                 sampled = CheckpointPolicy(self.algo.actor, meta, sample_seed=t.eval_seed)
-                self._evaluate_with(sampled, self.eval_sampled_csv, "eval_sampled")
+                chosen = self._evaluate_with(sampled, self.eval_sampled_csv, "eval_sampled")
+        if t.keep_best and chosen["score"] > self.best_score:
+            self.best_score = chosen["score"]
+            best = self._networks()
+            best["meta"]["chosen_on"] = {
+                "score": chosen["score"],
+                "sampled": self.eval_sampled_csv is not None,
+                "eval_seed": t.eval_seed,
+                "episodes": t.eval_episodes,
+            }
+            save_networks(self.out / BEST_NAME, best)
+            log.info("best evaluation so far (score %.2f): networks in %s", chosen["score"], BEST_NAME)
         return metrics
 
     def _evaluate_with(self, policy: _Greedy | CheckpointPolicy, out: _Csv, tag: str) -> dict[str, float]:
