@@ -8,7 +8,9 @@ mean, critic loss) are written there as losses.csv; a run without one (a copy al
 results/) is read where it is. Then OUT/score_by_steps.md gets one row per run: the mean Score per training episode
 in env-step buckets (empty where a bucket has fewer than 10 episodes) and the mean entropy
 and Q over 100k-150k steps (the window the early comparisons use) and 300k-500k steps (where
-the seeds that stall have split from those that learn, results/README.md "Session 9").
+the seeds that stall have split from those that learn, results/README.md "Session 9"), and
+OUT/q_loss_by_steps.md the mean critic loss in the same buckets (results/README.md,
+"Session 11": it climbs in every IMAHAC run that stalls or forgets).
 """
 
 import csv
@@ -60,18 +62,25 @@ def _mean(rows: list[dict[str, str]], key: str) -> str:
     return f"{sum(float(r[key]) for r in rows) / len(rows):.2f}" if rows else ""
 
 
+def _by_steps(rows: list[dict[str, str]], key: str) -> list[str]:
+    """The mean of ``key`` in each env-step bucket of EDGES ("" where fewer than 10 rows)."""
+    cells = []
+    for a, b in zip(EDGES, EDGES[1:]):
+        bucket = [r for r in rows if a <= int(r["env_step"]) < b]
+        cells.append(_mean(bucket, key) if len(bucket) >= 10 else "")
+    return cells
+
+
+BUCKETS = " | ".join(f"{a // 1000}–{b // 1000}k" for a, b in zip(EDGES, EDGES[1:]))
+
+
 def score_table(runs: list[Path]) -> str:
-    head = " | ".join(f"{a // 1000}–{b // 1000}k" for a, b in zip(EDGES, EDGES[1:]))
     windows = [f"{a // 1000}–{b // 1000}k" for a, b in LOSS_WINDOWS]
     loss_head = " | ".join(f"entropy {w} | Q mean {w}" for w in windows)
     n_cols = len(EDGES) + 2 * len(LOSS_WINDOWS)
-    lines = [f"| run | {head} | {loss_head} |", "|---" * n_cols + "|"]
+    lines = [f"| run | {BUCKETS} | {loss_head} |", "|---" * n_cols + "|"]
     for d in runs:
-        rows = _rows(d / "train.csv")
-        cells = []
-        for a, b in zip(EDGES, EDGES[1:]):
-            bucket = [r for r in rows if a <= int(r["env_step"]) < b]
-            cells.append(_mean(bucket, "score") if len(bucket) >= 10 else "")
+        cells = _by_steps(_rows(d / "train.csv"), "score")
         losses = _rows(d / "losses.csv")
         for a, b in LOSS_WINDOWS:
             window = [r for r in losses if a <= int(r["env_step"]) < b]
@@ -89,3 +98,6 @@ if __name__ == "__main__":
             run = out / run.name
         runs.append(run)
     (out / "score_by_steps.md").write_text(score_table(runs))
+    lines = [f"| run | {BUCKETS} |", "|---" * len(EDGES) + "|"]
+    lines += [f"| {d.name} | " + " | ".join(_by_steps(_rows(d / "losses.csv"), "q_loss")) + " |" for d in runs]
+    (out / "q_loss_by_steps.md").write_text("\n".join(lines) + "\n")
