@@ -15,10 +15,19 @@
 #       MAAC): the dissimilarity layer's weights are ~all 0, so only agent j's own loss reaches
 #       SE_j, and the 1/N made the critic's L2 weight decay 5x stronger on them. It raised
 #       IMAHAC's Score by 60-75 % at 100k-300k steps (two seeds each).
+#   importance_sampling: true, is_beta: 1.0   the critic's loss weighted by TT-PER's full
+#       importance-sampling correction (n P(i))^-1, so that in expectation it is uniform
+#       replay's squared error. Without it a slot with a large |δ| is replayed |δ|^0.6 times
+#       as often and weighs that much more, and the critic diverged in every seed that
+#       stalled or forgot what it had learned (4 of 8 runs); with it the two seeds that had
+#       stalled learned as the best ones did (session 11; the six-seed table of session 10 is
+#       of this file without these two lines).
 #
 # The dissimilarity layer keeps eq. 2 (its cosine over the state embeddings).
 base: paper-tuned.yaml
 algo:
+  importance_sampling: true
+  is_beta: 1.0
   pre_ln_at: attention
   fusion_skip: true
   tt_per_td: abs

@@ -41,6 +41,8 @@ def test_shipped_configs_load(tmp_path):
             "tt_per_td": "abs",
             "tt_per_floor": 1.0,
             "dissim_shared_grad": False,
+            "importance_sampling": True,
+            "is_beta": 1.0,
         }
     )
 
