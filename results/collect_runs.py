@@ -89,6 +89,13 @@ def score_table(runs: list[Path]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def q_loss_table(runs: list[Path]) -> str:
+    lines = [f"| run | {BUCKETS} |", "|---" * len(EDGES) + "|"]
+    for d in runs:
+        lines.append(f"| {d.name} | " + " | ".join(_by_steps(_rows(d / "losses.csv"), "q_loss")) + " |")
+    return "\n".join(lines) + "\n"
+
+
 if __name__ == "__main__":
     out = Path(sys.argv[1])
     runs = []
@@ -98,6 +105,4 @@ if __name__ == "__main__":
             run = out / run.name
         runs.append(run)
     (out / "score_by_steps.md").write_text(score_table(runs))
-    lines = [f"| run | {BUCKETS} |", "|---" * len(EDGES) + "|"]
-    lines += [f"| {d.name} | " + " | ".join(_by_steps(_rows(d / "losses.csv"), "q_loss")) + " |" for d in runs]
-    (out / "q_loss_by_steps.md").write_text("\n".join(lines) + "\n")
+    (out / "q_loss_by_steps.md").write_text(q_loss_table(runs))
