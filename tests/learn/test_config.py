@@ -5,6 +5,7 @@ import yaml
 
 from uavlds.config import ConfigError
 from uavlds.learn.common.config import load_run_config
+from uavlds.learn.maac import native_bf16
 
 
 def _write(tmp_path, data):
@@ -63,6 +64,7 @@ def test_a_switch_can_be_turned_off_for_an_ablation(tmp_path):
         ({"algo": {"batch_size": 1.5}}, "algo.batch_size: must be an integer"),
         ({"train": {"n_envs": 0}}, "train.n_envs: must be positive"),
         ({"train": {"eval_sampled": 1}}, "train.eval_sampled: must be true or false"),
+        ({"algo": {"precision": "fp16"}}, "algo.precision: must be one of auto, bf16, fp32"),
     ],
 )
 def test_bad_keys_and_values_name_the_field(tmp_path, data, message):
@@ -113,3 +115,13 @@ def test_a_base_chain_that_loops_or_names_no_file_is_a_config_error(tmp_path):
     (tmp_path / "e.yaml").write_text("base: list.yaml\nalgo: {tau: 0.01}\n")
     with pytest.raises(ConfigError, match="list.yaml: a base: file must be a mapping"):
         load_run_config(tmp_path / "e.yaml", "maac")
+
+
+def test_precision_auto_becomes_what_this_cpu_multiplies_natively(tmp_path):
+    """auto is resolved when the config is built, so config.yaml records what a run used."""
+    run = load_run_config(_write(tmp_path, {}), "imahac")
+    assert run.algo_cfg.precision == ("bf16" if native_bf16() else "fp32")
+    assert run.to_dict()["algo"]["precision"] == run.algo_cfg.precision
+    for explicit in ("bf16", "fp32"):
+        run = load_run_config(_write(tmp_path, {"algo": {"precision": explicit}}), "imahac")
+        assert run.algo_cfg.precision == explicit

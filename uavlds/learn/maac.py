@@ -38,6 +38,16 @@ from uavlds.learn.common.replay import Batch, PrioritySpec, ReplayBuffer
 from uavlds.learn.imahac import DissimilarityLayer
 
 
+def native_bf16() -> bool:
+    """Whether this CPU multiplies bfloat16 in hardware (AVX512-BF16 or AMX tiles), which
+    is where bf16 autocast is faster than fp32."""
+    cpu = torch.cpu
+    return any(
+        getattr(cpu, name, lambda: False)()
+        for name in ("_is_avx512_bf16_supported", "_is_amx_tile_supported")
+    )
+
+
 @dataclass(frozen=True)
 class MAACConfig:
     """Hyper-parameters. Defaults: the paper's Table 2 and the reference's main.py."""
@@ -89,8 +99,12 @@ class MAACConfig:
     """Gradient-norm clip of each policy (reference)."""
     norm_rewards: bool = True
     """Normalise sampled rewards by the buffer's per-agent mean and std (reference buffer)."""
-    precision: Literal["bf16", "fp32"] = "bf16"
-    """Matmul precision: bf16 (autocast, fp32 weights, fp32 output layers) or fp32."""
+    precision: Literal["auto", "bf16", "fp32"] = "auto"
+    """Matmul precision: bf16 (autocast, fp32 weights, fp32 output layers) or fp32. ``auto``
+    becomes bf16 where the CPU multiplies bfloat16 natively (AVX512-BF16 or AMX) and fp32
+    where it does not (there bf16 is emulated: 34 against 178 GFLOP/s on an Ice Lake core).
+    It is resolved when the config is built, so a run's config.yaml and checkpoints record
+    the precision it trained with and a resume elsewhere keeps it."""
     fusion_actor: bool = False
     """IMAHAC: per-sensor encoders in the actor (paper eq. 1) instead of MAAC's MLP."""
     sensor_hidden: int = 64
@@ -139,13 +153,17 @@ class MAACConfig:
     is_beta: float = 0.4
     """TT-PER: importance-sampling exponent β."""
 
+    def __post_init__(self) -> None:
+        if self.precision == "auto":
+            object.__setattr__(self, "precision", "bf16" if native_bf16() else "fp32")
+
     def validate(self, n_agents: int) -> None:
         from uavlds.config import ConfigError
 
         if self.critic_hidden % self.attend_heads:
             raise ConfigError(f"attend_heads: {self.attend_heads} does not divide critic_hidden")
         if self.precision not in ("bf16", "fp32"):
-            raise ConfigError(f"precision: must be bf16 or fp32, got {self.precision!r}")
+            raise ConfigError(f"precision: must be auto, bf16 or fp32, got {self.precision!r}")
         for name in ("batch_size", "num_updates", "critic_hidden", "pol_hidden", "sensor_hidden"):
             if getattr(self, name) <= 0:
                 raise ConfigError(f"{name}: must be positive, got {getattr(self, name)}")

@@ -10,7 +10,7 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal, get_args, get_origin, get_type_hints
 
 from uavlds.config import ConfigError
 
@@ -86,9 +86,13 @@ def algo_config(name: str, overrides: dict[str, Any] | None = None) -> Any:
     spec = get_spec(name)
     values = {**spec.preset, **(overrides or {})}
     fields = {f.name: f for f in dataclasses.fields(spec.config_cls)}
+    types = get_type_hints(spec.config_cls)
     for key, value in values.items():
         if key not in fields:
             raise ConfigError(f"algo.{key}: unknown field for {name} (known: {', '.join(sorted(fields))})")
+        if get_origin(types[key]) is Literal and value not in get_args(types[key]):
+            choices = ", ".join(map(str, get_args(types[key])))
+            raise ConfigError(f"algo.{key}: must be one of {choices}, got {value!r}")
         default = fields[key].default
         if isinstance(default, bool) and not isinstance(value, bool):
             raise ConfigError(f"algo.{key}: must be true or false, got {value!r}")
