@@ -1,5 +1,7 @@
 """MAAC's critic, losses and update: the reference's formulas, checked by brute force."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
@@ -7,6 +9,7 @@ import torch.nn.functional as F
 
 from uavlds.config import ConfigError
 from uavlds.layout import ObservationLayout
+from uavlds.learn.common.replay import Batch
 from uavlds.learn.imahac import IMAHAC_SWITCHES
 from uavlds.learn.maac import (
     MAAC,
@@ -179,6 +182,30 @@ def test_update_round_moves_every_network(switches, precision):
         assert moved, f"{k} did not change"
     actions = algo.act(rng.normal(size=(3, N, D)).astype(np.float32), explore=True)
     assert actions.shape == (3, N) and actions.dtype == np.int64 and actions.min() >= 0 and actions.max() < 7
+
+
+def test_td_sq_is_the_unweighted_squared_error_that_q_loss_weights():
+    """td_sq = Σ_i mean_B δ², what q_loss is without weights or the attention penalty; with
+    importance-sampling weights q_loss weighs each sample's δ² and td_sq does not."""
+    rng = np.random.default_rng(0)
+    b = 32
+    batch = Batch(
+        obs=rng.normal(size=(b, N, D)).astype(np.float32),
+        act=rng.integers(0, 7, (b, N)),
+        rew=rng.normal(size=(b, N)).astype(np.float32),
+        next_obs=rng.normal(size=(b, N, D)).astype(np.float32),
+        done=np.zeros(b, np.float32),
+        index=np.arange(b),
+    )
+    weight = np.linspace(0.1, 1.0, b).astype(np.float32)
+    logs = {}
+    for name, w in (("plain", None), ("weighted", weight)):
+        algo = MAAC(MAACConfig(batch_size=b, attend_reg=0.0, precision="fp32"), N, D, 7, seed=0)
+        logs[name], td_sq_per_item = algo.update_step(dataclasses.replace(batch, weight=w))
+    assert logs["plain"]["td_sq"] == pytest.approx(logs["plain"]["q_loss"], rel=1e-5)
+    assert logs["weighted"]["td_sq"] == pytest.approx(logs["plain"]["td_sq"], rel=1e-5)
+    assert logs["weighted"]["td_sq"] == pytest.approx(N * td_sq_per_item.mean(), rel=1e-5)
+    assert logs["weighted"]["q_loss"] < 0.9 * logs["weighted"]["td_sq"]
 
 
 def test_reward_scale_anneals_geometrically_then_holds():

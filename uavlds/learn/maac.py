@@ -510,8 +510,10 @@ class MAAC:
         soft_update_(self.target_actor, self.actor, c.tau)
         self.updates += 1
         entropy = -(probs * log_probs).sum(-1).mean()
+        td_sq = td.detach().square()
         logs = {
             "q_loss": float(q_loss.detach()),
+            "td_sq": float(td_sq.mean(1).sum()),
             "pol_loss": float(pi_loss.detach()) / self.n,
             "q_grad_norm": float(q_grad),
             "pi_grad_norm": float(pi_grad.mean()),
@@ -519,4 +521,4 @@ class MAAC:
             "q_mean": float(q.detach().mean()),
             "reward_scale": reward_scale,
         }
-        return logs, td.detach().square().mean(0).numpy()
+        return logs, td_sq.mean(0).numpy()
