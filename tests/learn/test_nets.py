@@ -192,3 +192,18 @@ def test_keep_freed_memory_reaches_glibc():
     from uavlds.learn.common.nets import keep_freed_memory
 
     assert keep_freed_memory() is True
+
+
+def test_setup_cpu_flushes_denormals_and_sets_the_threads():
+    from uavlds.learn.common.nets import setup_cpu
+
+    threads = torch.get_num_threads()
+    try:
+        torch.set_flush_denormal(False)
+        tiny = torch.tensor([1e-39], dtype=torch.float32)  # below float32's smallest normal, 1.2e-38
+        assert (tiny * 1.0).item() > 0
+        setup_cpu(1)
+        assert (tiny * 1.0).item() == 0.0 and torch.get_num_threads() == 1
+    finally:
+        torch.set_num_threads(threads)
+        torch.set_flush_denormal(True)  # as conftest.py sets it for every learner test

@@ -90,14 +90,13 @@ def run_job(job: Job) -> dict[str, Any]:
     done = read_result(job)
     if done is not None:
         return done
-    import torch
-
     from uavlds.evaluation import evaluate
     from uavlds.learn.checkpoint import load_policy
     from uavlds.learn.common.config import run_config_from_dict
+    from uavlds.learn.common.nets import setup_cpu
     from uavlds.learn.common.trainer import Trainer
 
-    torch.set_num_threads(job.threads)
+    setup_cpu(job.threads)
     run_dir = Path(job.run_dir)
     run = run_config_from_dict(job.algo, job.config)
     trainer = Trainer(run, job.seed, run_dir, resume=True, progress=False)

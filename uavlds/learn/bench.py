@@ -27,7 +27,7 @@ import numpy as np
 import torch
 
 from uavlds.learn.common.config import load_run_config
-from uavlds.learn.common.nets import keep_freed_memory
+from uavlds.learn.common.nets import setup_cpu
 
 DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "configs" / "paper.yaml"
 
@@ -109,8 +109,7 @@ def run_bench(args: argparse.Namespace) -> int:
     from uavlds.layout import ObservationLayout
     from uavlds.learn.registry import build
 
-    torch.set_num_threads(args.threads)
-    keep_freed_memory()
+    setup_cpu(args.threads)
     run = load_run_config(args.config or DEFAULT_CONFIG, args.algo)
     world = run.world
     d = ObservationLayout(world.n_uavs).size

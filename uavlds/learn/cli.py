@@ -67,16 +67,12 @@ def register(commands) -> None:
 def _train(args: argparse.Namespace) -> int:
     import logging
 
-    import torch
-
     from uavlds.learn.common.config import load_run_config
-    from uavlds.learn.common.nets import keep_freed_memory
+    from uavlds.learn.common.nets import setup_cpu
     from uavlds.learn.common.trainer import Trainer
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
-    if args.threads:
-        torch.set_num_threads(args.threads)
-    keep_freed_memory()
+    setup_cpu(args.threads)
     run = load_run_config(args.config, args.algo)
     trainer = Trainer(run, args.seed, args.out, resume=args.resume, progress=not args.no_progress)
 

@@ -342,6 +342,23 @@ def one_thread() -> Iterator[None]:
         torch.set_num_threads(prev)
 
 
+def setup_cpu(threads: int | None) -> None:
+    """Process-wide settings for training on a CPU, set by everything that trains or times
+    training (``uavlds train``, ``compare``'s jobs, ``bench learn``).
+
+    ``threads`` torch threads (None keeps torch's default), freed memory kept
+    (:func:`keep_freed_memory`), and denormal floats flushed to zero: after some training a
+    network's fp32 activations and gradients hold values below 1e-38, and on CPUs without
+    hardware bfloat16 each costs a microcode assist (an IMAHAC update step of
+    imahac-tuned.yaml at 50k steps: 178 ms with them, 70 ms flushed, on an Ice Lake core).
+    Flushing changes only numbers 1e31 times smaller than the losses' float32 resolution.
+    """
+    if threads:
+        torch.set_num_threads(threads)
+    keep_freed_memory()
+    torch.set_flush_denormal(True)
+
+
 def keep_freed_memory() -> bool:
     """Ask glibc to keep freed blocks instead of returning them to the kernel.
 
