@@ -1,7 +1,6 @@
-"""A tiny training config shared by the trainer and checkpoint tests; denormals flushed."""
+"""A tiny training config shared by the trainer and checkpoint tests."""
 
 import pytest
-import torch
 import yaml
 
 TINY = {
@@ -39,11 +38,3 @@ def tiny_config(tmp_path):
     path = tmp_path / "tiny.yaml"
     path.write_text(yaml.safe_dump(TINY))
     return path
-
-
-@pytest.fixture(autouse=True, scope="session")
-def flush_denormals():
-    """As nets.setup_cpu sets it in every training process. run_job calls setup_cpu in-process,
-    so without this the learner tests after test_backends would see other numerics than
-    the ones before it."""
-    torch.set_flush_denormal(True)

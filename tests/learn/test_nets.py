@@ -206,4 +206,4 @@ def test_setup_cpu_flushes_denormals_and_sets_the_threads():
         assert (tiny * 1.0).item() == 0.0 and torch.get_num_threads() == 1
     finally:
         torch.set_num_threads(threads)
-        torch.set_flush_denormal(True)  # as conftest.py sets it for every learner test
+        torch.set_flush_denormal(False)  # the default, which hypothesis needs

@@ -1,0 +1,3 @@
+base: ../configs/imahac-tuned.yaml
+algo:
+  precision: fp32
