@@ -37,8 +37,8 @@ LABELS = {
     "uav_collisions": "UAV-UAV collisions",
     "entropy": "policy entropy (nats, mean over UAVs)",
     "q_mean": "mean Q of the replayed actions",
-    "q_loss": "critic loss (as minimised: weighted, with the attention penalty)",
-    "td_sq": "squared TD error of the replayed batch (unweighted, summed over UAVs)",
+    "q_loss": "critic loss (weighted, as minimised)",
+    "td_sq": "squared TD error (unweighted)",
 }
 
 
