@@ -351,7 +351,7 @@ def setup_cpu(threads: int | None) -> None:
     network's fp32 activations and gradients hold values below 1e-38, and on CPUs without
     hardware bfloat16 each costs a microcode assist (an IMAHAC update step of
     imahac-tuned.yaml at 50k steps: 178 ms with them, 70 ms flushed, on an Ice Lake core).
-    Flushing changes only numbers 1e31 times smaller than the losses' float32 resolution.
+    Flushing changes only numbers below 1.2e-38, far under what any loss or weight resolves.
     """
     if threads:
         torch.set_num_threads(threads)
