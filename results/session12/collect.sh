@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Copy session 12's runs into results/session12/ and draw them (results/README.md, "Session 12"):
 # seeds 0 and 2 of configs/imahac-tuned.yaml (with the importance-sampling correction) in fp32
-# (runs/p12_fp32.yaml, a copy here: this session's CPU has no bf16 units), against seeds 1 and 3
+# (p12_fp32.yaml here: this session's CPU has no bf16 units), against seeds 1 and 3
 # of the same file (session 11, bf16), the six seeds without the correction, and MAAC.
 # Usage: results/session12/collect.sh   (from the repository root)
 set -euo pipefail
