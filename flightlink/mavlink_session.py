@@ -45,6 +45,7 @@ from flightlink.errors import (  # noqa: E402
     FlightlinkConfigError,
     LinkTimeout,
 )
+from uavlds.mavlink_signing import ClockSigning, SignedMAVLink  # noqa: E402
 
 log = logging.getLogger(__name__)
 
@@ -262,7 +263,7 @@ class Link:
         self.autopilot = AUTOPILOTS[cfg.autopilot]
         deadline = time.monotonic() + cfg.heartbeat_timeout_wall_s
         self._transport = _Transport(cfg.connect, deadline)
-        self.mav = mavlink.MAVLink(self._transport, srcSystem=cfg.system_id, srcComponent=cfg.component_id)
+        self.mav = SignedMAVLink(self._transport, srcSystem=cfg.system_id, srcComponent=cfg.component_id)
         self.mav.robust_parsing = True
         self._send_lock = threading.Lock()
         self.telemetry = Telemetry()
@@ -280,13 +281,11 @@ class Link:
     # -- signing ---------------------------------------------------------------------------
 
     def _setup_signing(self, path: Path, allow_unsigned: bool) -> None:
-        """MAVLink 2 signing (as pymavlink's ``setup_signing``): sign ours, reject unsigned theirs."""
-        key = load_signing_key(path)
-        s = self.mav.signing
-        s.secret_key = key
-        s.sign_outgoing = True
-        s.link_id = 0
-        s.timestamp = int((max(time.time(), 1420070400) - 1420070400) * 100_000)  # 10 us since 2015
+        """MAVLink 2 signing: sign ours with the clock's timestamps, reject unsigned or forged theirs.
+
+        (:mod:`uavlds.mavlink_signing`: a forged frame cannot move the accepted timestamp.)
+        """
+        s = self.mav.signing = ClockSigning(load_signing_key(path))
         s.allow_unsigned_callback = (lambda _mav, _msgid: True) if allow_unsigned else None
         log.info("MAVLink 2 signing on (key %s%s)", path, ", unsigned accepted" if allow_unsigned else "")
 
@@ -556,7 +555,7 @@ def command(
             acks = link.telemetry.acks
             for item in list(acks):
                 wall, ack = item
-                if ack.command != cmd or wall < sent:
+                if ack.command != cmd or wall < sent or not _ack_for_us(link, ack):
                     continue
                 acks.remove(item)
                 if ack.result == mavlink.MAV_RESULT_IN_PROGRESS:
@@ -580,6 +579,19 @@ def command(
         drain(link, backoff)
         backoff *= 2
     raise LinkTimeout(f"{name}: {last} after {cfg.command_retries} tries of {cfg.command_timeout_wall_s:g} s")
+
+
+def _ack_for_us(link: Link, ack: Any) -> bool:
+    """A COMMAND_ACK from the autopilot's own component, addressed to us.
+
+    ArduPilot and PX4 address an ACK to the command's sender (``target_system``/``_component``,
+    MAVLink 2 extension fields); an autopilot that leaves them 0 addresses no one in particular
+    and is taken at its word. An ACK for another client (a ground station's refused command) is
+    not ours and must not end our checklist.
+    """
+    target = (ack.target_system, ack.target_component)
+    ours = (link.mav.srcSystem, link.mav.srcComponent)
+    return ack.get_srcComponent() == link.target_component and target in ((0, 0), ours)
 
 
 def drain(link: Link, seconds: float) -> None:

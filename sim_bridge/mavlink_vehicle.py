@@ -4,9 +4,10 @@ What an onboard process sees here is what it would see on ArduCopter SITL (DESIG
 client written against the bridge works on the real autopilot:
 
 - TCP server (ArduPilot SITL's serial0: port 5760 + 10 i), any number of clients at once, a
-  client may connect late or reconnect. Only HEARTBEAT (1 Hz) is sent until a client asks for
-  streams with MAV_CMD_SET_MESSAGE_INTERVAL or REQUEST_DATA_STREAM; rates belong to the port
-  (like an ArduPilot channel) and survive reconnects.
+  client may connect late or reconnect (:mod:`sim_bridge.mavlink_link`). Only HEARTBEAT (1 Hz)
+  is sent until a client asks for streams with MAV_CMD_SET_MESSAGE_INTERVAL or
+  REQUEST_DATA_STREAM; rates belong to the client that asked. COMMAND_ACKs and replies go to
+  the client that sent the command.
 - Modes (custom_mode): STABILIZE 0, GUIDED 4, LOITER 5, RTL 6, LAND 9, by SET_MODE (acked with
   command id 11, as ArduPilot does) or MAV_CMD_DO_SET_MODE. GUIDED, LOITER and RTL need a
   position estimate ("Mode change to GUIDED failed: requires position"); GUIDED is accepted
@@ -23,15 +24,21 @@ client written against the bridge works on the real autopilot:
   ``handle_message_set_position_target_local_ned``: ignored outside GUIDED; frames LOCAL_NED,
   LOCAL_OFFSET_NED, BODY_NED, BODY_OFFSET_NED; position, velocity, position+velocity or
   acceleration by the ignore bits (3576, 3527, 3520, ...); force set with acceleration, an
-  unsupported frame, a non-finite or > 1000 velocity or any other combination "stops" the
-  vehicle (``mode_guided.init(true)``: hold where it is). No COMMAND_ACK: it is not a command.
-  Position targets hold indefinitely; velocity and acceleration targets expire after
-  GUID_TIMEOUT seconds of vehicle time, after which the vehicle brakes and holds.
+  unsupported frame, any other combination, or a used field that is not sane (not finite, a
+  velocity or acceleration above 1000 as in ArduCopter's ``sane_vel_or_acc_vector``, a position
+  beyond :data:`MAX_TARGET_M`, a yaw beyond 2 pi) "stops" the vehicle (``mode_guided.init(true)``:
+  hold where it is). No COMMAND_ACK: it is not a command. Acceleration targets are limited
+  to what the position controller may command; a yaw rate to the vehicle's maximum.
+  Position targets hold indefinitely; velocity and acceleration targets (and any yaw rate)
+  expire after GUID_TIMEOUT seconds of vehicle time, after which the vehicle brakes and holds.
 - Parameters over the parameter protocol: SYSID_THISMAV, GUID_TIMEOUT, DISARM_DELAY, FENCE_*,
-  WPNAV_SPEED*, RTL_ALT, LAND_SPEED, ANGLE_MAX. SYSID_THISMAV takes effect on restart, as on
-  ArduPilot.
+  WPNAV_SPEED*, RTL_ALT, LAND_SPEED, ANGLE_MAX, each with ArduPilot's documented range
+  (:data:`PARAM_RANGES`); a PARAM_SET outside it is refused with the old value echoed.
+  SYSID_THISMAV takes effect on restart, as on ArduPilot.
+- Commands with a parameter that is not a number the command can use (NaN where an integer is
+  needed, an altitude beyond :data:`MAX_TARGET_M`) are refused with MAV_RESULT_DENIED.
 - MAVLink 2 signing (``signing_key``): every incoming message must carry a valid signature,
-  unsigned ones are dropped; outgoing messages are signed.
+  unsigned and forged ones are dropped; outgoing messages are signed (:mod:`sim_bridge.mavlink_link`).
 - Malformed bytes, garbage and half messages are parsed away and never stop the vehicle.
 
 All MAVLink timestamps are vehicle (simulated) time since the fleet started. The local NED
@@ -45,11 +52,8 @@ import logging
 import math
 import os
 import random
-import selectors
-import socket
-import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 os.environ["MAVLINK20"] = "1"
@@ -59,8 +63,10 @@ from sim_bridge.airframe import (  # noqa: E402
     SKID_HEIGHT_M,
     Airframe,
     Controller,
+    ControllerGains,
     Setpoint,
 )
+from sim_bridge.mavlink_link import MavlinkEndpoint, PortInUseError  # noqa: E402, F401  (PortInUseError: re-exported)
 
 log = logging.getLogger(__name__)
 
@@ -173,6 +179,59 @@ def default_params(index: int) -> dict[str, float]:
 
 _INT_PARAMS = {"SYSID_THISMAV", "DISARM_DELAY", "FENCE_ENABLE", "FENCE_TYPE", "FENCE_ACTION", "ARMING_CHECK"}
 
+PARAM_RANGES: dict[str, tuple[float, float]] = {
+    "SYSID_THISMAV": (1, 255),
+    "GUID_TIMEOUT": (0.1, 5.0),  # s
+    "DISARM_DELAY": (0, 127),  # s
+    "FENCE_ENABLE": (0, 1),
+    "FENCE_TYPE": (0, 15),  # bitmask: altitude, circle, polygon, minimum altitude
+    "FENCE_ACTION": (0, 7),
+    "FENCE_ALT_MAX": (10, 1000),  # m
+    "FENCE_RADIUS": (30, 10000),  # m
+    "FENCE_MARGIN": (1, 10),  # m
+    "WPNAV_SPEED": (10, 2000),  # cm/s
+    "WPNAV_SPEED_UP": (10, 1000),  # cm/s
+    "WPNAV_SPEED_DN": (10, 500),  # cm/s
+    "RTL_ALT": (30, 300000),  # cm
+    "LAND_SPEED": (30, 200),  # cm/s
+    "ANGLE_MAX": (1000, 8000),  # cdeg
+    "ARMING_CHECK": (0, (1 << 24) - 1),  # bitmask
+}
+"""Each parameter's @Range in ArduCopter's parameter documentation: a PARAM_SET outside is refused."""
+
+MAX_TARGET_M = 10_000.0
+"""Largest position or altitude target (m from the local origin) a setpoint or takeoff may ask
+for. Beyond it a local NED target means nothing to this small-area autopilot (the flat-earth
+mapping alone is off by d^2 / 2R, 8 m at 10 km), so it is refused, not flown towards."""
+SANE_VEL_ACC = 1000.0
+"""ArduCopter's ``sane_vel_or_acc_vector``: a velocity (m/s) or acceleration (m/s^2) component above it is refused."""
+_GAINS = ControllerGains()
+ACCEL_XY_MAX_MSS = _GAINS.accel_xy_max_mss
+"""A setpoint's horizontal acceleration is limited to what the position controller commands (5 m/s^2)."""
+ACCEL_Z_MAX_MSS = 2.5
+"""...and its vertical acceleration to what the altitude loop commands (the z sqrt controller's 2.5 m/s^2)."""
+YAW_RATE_MAX_RPS = _GAINS.yaw_rate_max_rps
+"""A setpoint's yaw rate is limited to the attitude controller's (90 deg/s)."""
+
+
+def param_refusal(name: str, value: float) -> str:
+    """Why ``value`` cannot be set for parameter ``name`` ('' if it can)."""
+    lo, hi = PARAM_RANGES[name]
+    if not math.isfinite(value) or not lo <= value <= hi:
+        return f"{name} {value:g} outside {lo:g}..{hi:g}"
+    return ""
+
+
+class ParamError(ValueError):
+    """A parameter given at start-up (``--param``) is unknown or out of range."""
+
+    user_error = True
+
+
+def _finite_int(x: float) -> int | None:
+    """``int(x)`` for a command parameter (a float on the wire), None when it is not finite."""
+    return int(x) if math.isfinite(x) else None
+
 
 def load_signing_key(path: str | Path) -> bytes:
     """32-byte MAVLink signing key from a file.
@@ -194,28 +253,10 @@ def load_signing_key(path: str | Path) -> bytes:
     return hashlib.sha256(text).digest()
 
 
-def signing_timestamp() -> int:
-    """MAVLink 2 signing timestamp now: 10 us units since 2015-01-01 (wall time, not vehicle time)."""
-    return int((time.time() - 1420070400) * 100_000)
-
-
 class SigningKeyError(ValueError):
     """The signing key file cannot be used."""
 
     user_error = True
-
-
-@dataclass
-class _Client:
-    sock: socket.socket
-    parser: mavlink.MAVLink
-    addr: str
-    pending: bytearray = field(default_factory=bytearray)
-    dropped: int = 0
-
-
-MAX_PENDING_BYTES = 1 << 18
-"""Per-client output queue limit (256 KiB, ~10 s of a full telemetry set); beyond it messages drop."""
 
 
 @dataclass
@@ -259,13 +300,16 @@ class MavlinkVehicle:
         self.airframe = airframe
         self.controller = Controller()
         self.params = default_params(index)
-        self.params.update(params or {})
+        for name, value in (params or {}).items():
+            if name not in self.params:
+                raise ParamError(f"unknown parameter {name} (known: {', '.join(self.params)})")
+            if why := param_refusal(name, value):
+                raise ParamError(f"parameter {why}")
+            self.params[name] = value
         self.sysid = int(self.params["SYSID_THISMAV"])
-        self.port = port
         self.ekf_ready_s = ekf_ready_s
         self.ray_source = ray_source
         self.ray_max_m = ray_max_m
-        self.signing_key = signing_key
         self.epoch_s = wall_clock_epoch_s
         self.noise = noise or SensorNoise()
         self._noise_rng = random.Random(self.noise.seed * 1000 + index)
@@ -285,134 +329,21 @@ class MavlinkVehicle:
         self.fence_breached = False
         self._landed_since: float | None = 0.0
         self._armed_landed_since: float | None = None
-        self._after_ack: list[Callable[[MavlinkVehicle], None]] = []
-        self._intervals: dict[int, float] = {}
-        self._next_due: dict[int, float] = {}
+        self._after_ack: list[Callable[[MavlinkVehicle], MavMessages]] = []
         self._next_heartbeat = 0.0
-        self.stats = {"rx": 0, "bad": 0, "clients": 0}
-        self._tx = mavlink.MAVLink(self, srcSystem=self.sysid, srcComponent=1)
-        self._tx.robust_parsing = True
-        if signing_key is not None:
-            self._tx.signing.secret_key = signing_key
-            self._tx.signing.sign_outgoing = True
-            self._tx.signing.link_id = 0
-            # signing timestamps are wall time (10 us units since 2015), as receivers require
-            self._tx.signing.timestamp = signing_timestamp()
-        self._server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-        self._server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        try:
-            self._server.bind((bind, port))
-        except OSError as exc:
-            self._server.close()
-            raise PortInUseError(
-                f"vehicle {index}: cannot listen on {bind}:{port} ({exc.strerror})"
-            ) from None
-        self._server.listen(4)
-        self._server.setblocking(False)
-        self.port = self._server.getsockname()[1]
-        self._clients: list[_Client] = []
-        self._sel = selectors.DefaultSelector()
-        self._sel.register(self._server, selectors.EVENT_READ, None)
+        self.link = MavlinkEndpoint(self.sysid, port, self.handle, bind, signing_key, name=f"vehicle {index}")
+        self.port = self.link.port
+        self.stats = self.link.stats
+        self.mav = mavlink.MAVLink(None, srcSystem=self.sysid, srcComponent=1)
+        """Builds messages (``*_encode``); the link packs and signs them per client."""
         self.controller.reset(airframe.state.euler_rad[2])
 
-    # ------------------------------------------------------------------ sockets
-    def write(self, buf: bytes) -> None:
-        """pymavlink's output file: queue for every client; :meth:`flush` sends (one syscall a tick)."""
-        for c in self._clients:
-            if len(c.pending) < MAX_PENDING_BYTES:
-                c.pending += buf
-            else:
-                c.dropped += 1  # a client that does not read loses messages, as over a UART
-
-    def flush(self) -> None:
-        """Send what is queued; keep what the kernel did not take; drop a dead client."""
-        for c in list(self._clients):
-            if not c.pending:
-                continue
-            try:
-                sent = c.sock.send(c.pending)
-            except BlockingIOError:
-                continue
-            except OSError:
-                self._drop(c)
-                continue
-            del c.pending[:sent]
-
     def poll(self) -> None:
-        """Accept new clients and handle whatever arrived (non-blocking; one epoll call when idle)."""
-        ready = {key.fileobj for key, _ in self._sel.select(0)}
-        if not ready:
-            return
-        if self._server in ready:
-            self._accept()
-        for c in list(self._clients):
-            if c.sock in ready:
-                self._receive(c)
-        self.flush()  # ACKs and replies go out at once
-
-    def _accept(self) -> None:
-        while True:
-            try:
-                sock, addr = self._server.accept()
-            except (BlockingIOError, InterruptedError):
-                break
-            except OSError:
-                break
-            sock.setblocking(False)
-            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-            parser = mavlink.MAVLink(None, srcSystem=self.sysid, srcComponent=1)
-            parser.robust_parsing = True
-            if self.signing_key is not None:
-                parser.signing.secret_key = self.signing_key
-                parser.signing.timestamp = signing_timestamp()
-                parser.signing.allow_unsigned_callback = None  # unsigned -> "Invalid signature"
-            client = _Client(sock, parser, f"{addr[0]}:{addr[1]}")
-            self._clients.append(client)
-            self._sel.register(sock, selectors.EVENT_READ, client)
-            self.stats["clients"] += 1
-            log.info("vehicle %d: client %s connected on port %d", self.index, addr, self.port)
-
-    def _receive(self, c: _Client) -> None:
-        try:
-            data = c.sock.recv(65536)
-        except (BlockingIOError, InterruptedError):
-            return
-        except OSError:
-            self._drop(c)
-            return
-        if not data:
-            self._drop(c)
-            return
-        try:
-            msgs = c.parser.parse_buffer(data) or []
-        except Exception as exc:  # pymavlink can raise on pathological input; never stop
-            log.debug("vehicle %d: parser error %s", self.index, exc)
-            self.stats["bad"] += 1
-            c.parser.buf = bytearray()
-            c.parser.buf_index = 0
-            return
-        for msg in msgs:
-            if msg.get_type() == "BAD_DATA":
-                self.stats["bad"] += 1
-                continue
-            self.stats["rx"] += 1
-            try:
-                self.handle(msg)
-            except Exception:  # a handler bug must not ground the fleet
-                log.exception("vehicle %d: error handling %s", self.index, msg.get_type())
-
-    def _drop(self, c: _Client) -> None:
-        if c in self._clients:
-            self._clients.remove(c)
-            self._sel.unregister(c.sock)
-        c.sock.close()
-        log.info("vehicle %d: client %s gone", self.index, c.addr)
+        """Accept new clients and handle what arrived (see :meth:`MavlinkEndpoint.poll`)."""
+        self.link.poll()
 
     def close(self) -> None:
-        for c in list(self._clients):
-            self._drop(c)
-        self._sel.close()
-        self._server.close()
+        self.link.close()
 
     # ------------------------------------------------------------------ helpers
     @property
@@ -424,17 +355,18 @@ class MavlinkVehicle:
         return self.time_s >= self.ekf_ready_s
 
     def send(self, msg: mavlink.MAVLink_message) -> None:
-        if self._clients:
-            self._tx.send(msg)
+        """To every client."""
+        self.link.send(msg)
 
     def text(self, severity: int, text: str) -> None:
         log.info("vehicle %d: %s", self.index, text)
-        self.send(self._tx.statustext_encode(severity, text.encode()[:50]))
+        self.send(self.mav.statustext_encode(severity, text.encode()[:50]))
 
-    def ack(self, command: int, result: int, msg: mavlink.MAVLink_message | None = None) -> None:
-        ts = getattr(msg, "get_srcSystem", lambda: 0)() if msg is not None else 0
-        tc = getattr(msg, "get_srcComponent", lambda: 0)() if msg is not None else 0
-        self.send(self._tx.command_ack_encode(command, result, 0, 0, ts, tc))
+    def ack(self, command: int, result: int, msg: mavlink.MAVLink_message) -> None:
+        """COMMAND_ACK to the command's sender only, addressed to it (as ArduPilot fills it in)."""
+        self.link.reply(
+            self.mav.command_ack_encode(command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent())
+        )
 
     def _for_me(self, msg: mavlink.MAVLink_message) -> bool:
         """Addressed to this autopilot (or broadcast): target system and component, where present."""
@@ -444,14 +376,23 @@ class MavlinkVehicle:
 
     # ------------------------------------------------------------------ incoming
     def handle(self, msg: mavlink.MAVLink_message) -> None:
-        """Dispatch one incoming message (already signature-checked)."""
+        """Dispatch one incoming message (already signature-checked); replies go to its sender."""
         t = msg.get_type()
         if t == "HEARTBEAT" or not self._for_me(msg):
             return
         if t in ("COMMAND_LONG", "COMMAND_INT"):
-            self.ack(msg.command, self.command(msg.command, msg), msg)
-            for send in self._after_ack:  # requested messages follow the ACK, as on ArduPilot
-                send(self)
+            try:
+                result = self.command(msg.command, msg)
+            except Exception as exc:  # a command this code did not foresee still gets its answer
+                log.warning(
+                    "vehicle %d: command %d failed: %s: %s", self.index, msg.command, type(exc).__name__, exc
+                )
+                result = M.MAV_RESULT_FAILED
+                self._after_ack.clear()
+            self.ack(msg.command, result, msg)
+            for build in self._after_ack:  # requested messages follow the ACK, as on ArduPilot
+                for m in _as_list(build(self)):
+                    self.link.reply(m)
             self._after_ack.clear()
         elif t == "SET_MODE":
             if msg.base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
@@ -468,54 +409,74 @@ class MavlinkVehicle:
                     mid, 1.0 / msg.req_message_rate if msg.start_stop and msg.req_message_rate else -1
                 )
         elif t == "MISSION_REQUEST_LIST":  # no missions (GUIDED only): an empty list, so a GCS stops asking
-            self.send(
-                self._tx.mission_count_encode(
+            self.link.reply(
+                self.mav.mission_count_encode(
                     msg.get_srcSystem(), msg.get_srcComponent(), 0, msg.mission_type
                 )
             )
         elif t == "PARAM_REQUEST_LIST":
-            for i, name in enumerate(self.params):
-                self.send_param(name, i)
+            for name in self.params:
+                self.link.reply(self._param_value(name))
         elif t == "PARAM_REQUEST_READ":
             names = list(self.params)
-            name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode(errors="replace")
-            if msg.param_index >= 0 and msg.param_index < len(names):
+            name = _param_name(msg.param_id)
+            if 0 <= msg.param_index < len(names):
                 name = names[msg.param_index]
             if name in self.params:
-                self.send_param(name, names.index(name))
+                self.link.reply(self._param_value(name))
         elif t == "PARAM_SET":
-            name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode(errors="replace")
-            if name in self.params and math.isfinite(msg.param_value):
-                value = float(round(msg.param_value)) if name in _INT_PARAMS else float(msg.param_value)
-                self.params[name] = value
-                self.send_param(name, list(self.params).index(name))
+            self.set_param(_param_name(msg.param_id), msg.param_value)
 
-    def send_param(self, name: str, index: int) -> None:
+    def set_param(self, name: str, value: float) -> None:
+        """PARAM_SET: within the parameter's range it is set and every client hears the new
+        value; outside it is refused, the sender hears the old value and why (as ArduPilot
+        answers a refused write). Unknown names are ignored."""
+        if name not in self.params:
+            return
+        if why := param_refusal(name, value):
+            self.text(M.MAV_SEVERITY_WARNING, f"Param write denied: {why}")
+            self.link.reply(self._param_value(name))
+            return
+        self.params[name] = float(round(value)) if name in _INT_PARAMS else float(value)
+        self.send(self._param_value(name))
+
+    def _param_value(self, name: str) -> mavlink.MAVLink_message:
         ptype = M.MAV_PARAM_TYPE_INT8 if name in _INT_PARAMS else M.MAV_PARAM_TYPE_REAL32
-        self.send(
-            self._tx.param_value_encode(name.encode(), self.params[name], ptype, len(self.params), index)
-        )
+        index = list(self.params).index(name)
+        return self.mav.param_value_encode(name.encode(), self.params[name], ptype, len(self.params), index)
 
     def command(self, cmd: int, msg: mavlink.MAVLink_message) -> int:
-        """Execute a COMMAND_LONG/INT; returns the MAV_RESULT to ack."""
+        """Execute a COMMAND_LONG/INT; returns the MAV_RESULT to ack.
+
+        A parameter the command needs that is not a usable number (NaN where an integer or an
+        altitude is needed) is MAV_RESULT_DENIED, before anything changes.
+        """
         if cmd == M.MAV_CMD_COMPONENT_ARM_DISARM:
-            if msg.param1 > 0.5:
-                return self.arm(force=int(msg.param2) == FORCE_ARM_MAGIC)
-            return self.disarm(force=int(msg.param2) == FORCE_DISARM_MAGIC)
+            force = _finite_int(msg.param2)
+            if msg.param1 == 1:
+                return self.arm(force=force == FORCE_ARM_MAGIC)
+            if msg.param1 == 0:
+                return self.disarm(force=force == FORCE_DISARM_MAGIC)
+            return M.MAV_RESULT_DENIED
         if cmd == M.MAV_CMD_DO_SET_MODE:
-            if not int(msg.param1) & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            base, mode = _finite_int(msg.param1), _finite_int(msg.param2)
+            if base is None or mode is None or not base & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
                 return M.MAV_RESULT_DENIED
-            return M.MAV_RESULT_ACCEPTED if self.set_mode(int(msg.param2)) else M.MAV_RESULT_FAILED
+            return M.MAV_RESULT_ACCEPTED if self.set_mode(mode) else M.MAV_RESULT_FAILED
         if cmd == M.MAV_CMD_NAV_TAKEOFF:
-            alt = msg.z if msg.get_type() == "COMMAND_INT" else msg.param7
-            return M.MAV_RESULT_ACCEPTED if self.takeoff(float(alt)) else M.MAV_RESULT_FAILED
+            alt = float(msg.z if msg.get_type() == "COMMAND_INT" else msg.param7)
+            if not (math.isfinite(alt) and abs(alt) <= MAX_TARGET_M):
+                return M.MAV_RESULT_DENIED
+            return M.MAV_RESULT_ACCEPTED if self.takeoff(alt) else M.MAV_RESULT_FAILED
         if cmd == M.MAV_CMD_NAV_LAND:
             return M.MAV_RESULT_ACCEPTED if self.set_mode(LAND) else M.MAV_RESULT_FAILED
         if cmd == M.MAV_CMD_NAV_RETURN_TO_LAUNCH:
             return M.MAV_RESULT_ACCEPTED if self.set_mode(RTL) else M.MAV_RESULT_FAILED
         if cmd == M.MAV_CMD_SET_MESSAGE_INTERVAL:
-            mid, interval_us = int(msg.param1), msg.param2
-            if mid not in _SENDERS:
+            mid, interval_us = _finite_int(msg.param1), msg.param2
+            if mid is None or not math.isfinite(interval_us):
+                return M.MAV_RESULT_DENIED
+            if mid not in _BUILDERS:
                 return M.MAV_RESULT_FAILED
             if interval_us == 0:
                 interval = _DEFAULT_INTERVAL_S
@@ -526,27 +487,25 @@ class MavlinkVehicle:
             self.set_interval(mid, interval)
             return M.MAV_RESULT_ACCEPTED
         if cmd == M.MAV_CMD_REQUEST_MESSAGE:
-            mid = int(msg.param1)
-            if mid not in _SENDERS:
+            mid = _finite_int(msg.param1)
+            if mid is None:
+                return M.MAV_RESULT_DENIED
+            if mid not in _BUILDERS:
                 return M.MAV_RESULT_FAILED
-            self._after_ack.append(_SENDERS[mid])
+            self._after_ack.append(_BUILDERS[mid])
             return M.MAV_RESULT_ACCEPTED
         if cmd == M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
-            self._after_ack.append(_send_autopilot_version)
+            self._after_ack.append(_autopilot_version)
             return M.MAV_RESULT_ACCEPTED
         if cmd == M.MAV_CMD_GET_HOME_POSITION:
-            self._after_ack.append(_send_home)
+            self._after_ack.append(_home_position)
             return M.MAV_RESULT_ACCEPTED
         return M.MAV_RESULT_UNSUPPORTED
 
     def set_interval(self, msg_id: int, interval_s: float) -> None:
-        """Stream ``msg_id`` every ``interval_s`` of vehicle time (negative: stop)."""
-        if interval_s < 0:
-            self._intervals.pop(msg_id, None)
-            self._next_due.pop(msg_id, None)
-        else:
-            self._intervals[msg_id] = max(interval_s, 1e-3)
-            self._next_due[msg_id] = self.time_s
+        """Stream ``msg_id`` every ``interval_s`` of vehicle time (negative: stop) to the client
+        that asked (called in-process, outside a message: to every client connected now)."""
+        self.link.set_interval(msg_id, interval_s, self.time_s)
 
     # ------------------------------------------------------------------ modes, arming
     def set_mode(self, mode: int) -> bool:
@@ -632,18 +591,35 @@ class MavlinkVehicle:
 
     # ------------------------------------------------------------------ setpoints
     def set_position_target(self, msg: mavlink.MAVLink_message) -> None:
-        """SET_POSITION_TARGET_LOCAL_NED, as ArduCopter's handler treats it."""
+        """SET_POSITION_TARGET_LOCAL_NED, as ArduCopter's handler treats it, stricter on values.
+
+        ArduCopter refuses (stops on) a velocity that is not finite or above 1000; here every
+        field the mask uses must be sane (:func:`_insane_fields`), so that no NaN, infinity or
+        absurd number reaches the controller. Acceleration and yaw rate are then limited to
+        what the controller may command (as ArduPilot's position and attitude controllers do).
+        """
         if self.mode != GUIDED:
             return
         s = self.airframe.state
         here = s.pos_ned_m
         mask, frame = msg.type_mask, msg.coordinate_frame
-        if frame not in SUPPORTED_FRAMES:
-            self._stop()
-            return
         pos_ignore, vel_ignore = bool(mask & POS_IGNORE), bool(mask & VEL_IGNORE)
         acc_ignore = bool(mask & ACC_IGNORE)
-        if mask & FORCE_SET and not acc_ignore:
+        if not pos_ignore and not vel_ignore:
+            kind = "posvel"
+        elif pos_ignore and not vel_ignore:
+            kind = "vel"
+        elif pos_ignore and vel_ignore and not acc_ignore:
+            kind = "accel"
+        elif not pos_ignore and vel_ignore and acc_ignore:
+            kind = "pos"
+        else:
+            kind = ""  # no supported combination
+        if frame not in SUPPORTED_FRAMES or (mask & FORCE_SET and not acc_ignore) or not kind:
+            self._stop()
+            return
+        if bad := _insane_fields(msg, mask):
+            log.info("vehicle %d: setpoint refused (%s): stopping", self.index, bad)
             self._stop()
             return
         body = frame in (mavlink.MAV_FRAME_BODY_NED, mavlink.MAV_FRAME_BODY_OFFSET_NED)
@@ -659,34 +635,24 @@ class MavlinkVehicle:
         if not pos_ignore:
             x, y = rotate(msg.x, msg.y)
             pos = (x + here[0], y + here[1], msg.z + here[2]) if offset else (x, y, msg.z)
-        vel = (0.0, 0.0, 0.0)
-        if not vel_ignore:
-            v = (msg.vx, msg.vy, msg.vz)
-            if not all(math.isfinite(c) and abs(c) <= 1000 for c in v):
+            if any(abs(c) > MAX_TARGET_M for c in pos):
+                log.info(
+                    "vehicle %d: setpoint refused (position beyond %g m): stopping", self.index, MAX_TARGET_M
+                )
                 self._stop()
                 return
-            vel = (*rotate(v[0], v[1]), v[2])
+        vel = (0.0, 0.0, 0.0)
+        if not vel_ignore:
+            vel = (*rotate(msg.vx, msg.vy), msg.vz)
         accel = (0.0, 0.0, 0.0)
         if not acc_ignore:
-            accel = (*rotate(msg.afx, msg.afy), msg.afz)
+            accel = _limit_accel((*rotate(msg.afx, msg.afy), msg.afz))
         target_yaw = None
         if not mask & YAW_IGNORE:
             target_yaw = msg.yaw + (yaw if body else 0.0)
-        yaw_rate = 0.0 if mask & YAW_RATE_IGNORE else msg.yaw_rate
-        if not pos_ignore and not vel_ignore:
-            kind = "posvel"
-        elif pos_ignore and not vel_ignore:
-            kind = "vel"
-        elif pos_ignore and vel_ignore and not acc_ignore:
-            kind = "accel"
-        elif not pos_ignore and vel_ignore and acc_ignore:
-            kind = "pos"
-        else:
-            self._stop()
-            return
-        if pos is not None and not all(math.isfinite(c) for c in pos):
-            self._stop()
-            return
+        yaw_rate = 0.0
+        if not mask & YAW_RATE_IGNORE:
+            yaw_rate = max(-YAW_RATE_MAX_RPS, min(YAW_RATE_MAX_RPS, msg.yaw_rate))
         self.guided = GuidedTarget(kind, pos, vel, accel, target_yaw, yaw_rate, mask, self.time_s)
 
     # ------------------------------------------------------------------ the control tick
@@ -705,7 +671,7 @@ class MavlinkVehicle:
         self._check_fence(s)
         self._report_state(s, dt_s)
         self._telemetry()
-        self.flush()
+        self.link.flush()
 
     def _report_state(self, s, dt_s: float) -> None:
         """Position/velocity as telemetry reports them: true, plus the optional GPS-like noise."""
@@ -787,6 +753,8 @@ class MavlinkVehicle:
         g = self.guided
         timeout = self.params["GUID_TIMEOUT"]
         expired = self.time_s - g.updated_s > timeout
+        if expired:
+            g.yaw_rate = 0.0  # ArduPilot stops rotating after GUID_TIMEOUT, whatever the target
         lim = self._limits()
         if g.kind == "takeoff":
             if s.pos_ned_m[2] <= g.pos[2] + 0.25:  # takeoff complete: hold the target
@@ -805,10 +773,13 @@ class MavlinkVehicle:
                 g.kind, g.vel, g.accel = "brake", (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
                 log.info("vehicle %d: velocity target expired (GUID_TIMEOUT %.1f s)", self.index, timeout)
             else:
-                if g.kind == "accel":
-                    g.vel = tuple(v + a * dt_s for v, a in zip(g.vel, g.accel))
+                accel = g.accel
+                if g.kind == "accel":  # the velocity follows the acceleration up to the speed limits
+                    g.vel, accel = _within_speed_limits(
+                        tuple(v + a * dt_s for v, a in zip(g.vel, g.accel)), g.accel, lim
+                    )
                 return Setpoint(
-                    vel_ned_mps=g.vel, accel_ned_mss=g.accel, yaw_rad=g.yaw, yaw_rate_rps=g.yaw_rate, **lim
+                    vel_ned_mps=g.vel, accel_ned_mss=accel, yaw_rad=g.yaw, yaw_rate_rps=g.yaw_rate, **lim
                 )
         # brake: stop, then hold where it stopped
         if math.hypot(*s.vel_ned_mps) < 0.2:
@@ -833,17 +804,17 @@ class MavlinkVehicle:
 
     # ------------------------------------------------------------------ telemetry
     def _telemetry(self) -> None:
-        if not self._clients:
-            return
+        """HEARTBEAT to everyone at 1 Hz, then each client's due streams (vehicle time)."""
         t = self.time_s
         if t >= self._next_heartbeat:
-            _send_heartbeat(self)
+            self.send(_heartbeat(self))
             self._next_heartbeat = max(self._next_heartbeat + 1.0, t - 1.0)
-        for mid, due in self._next_due.items():
-            if t + 1e-9 >= due:
-                interval = self._intervals[mid]
-                self._next_due[mid] = due + interval if due + interval > t else t + interval
-                _SENDERS[mid](self)
+        built: dict[int, list[mavlink.MAVLink_message]] = {}  # one build per message per tick
+        for client, mid in self.link.due(t):
+            if mid not in built:
+                built[mid] = _as_list(_BUILDERS[mid](self))
+            for msg in built[mid]:
+                self.link.send_to(client, msg)
 
     def landed_state(self) -> int:
         if self.landed:
@@ -868,16 +839,59 @@ class SensorNoise:
     seed: int = 0
 
 
-class PortInUseError(OSError):
-    """A vehicle's TCP port is taken."""
-
-    user_error = True
-
-
 _DEFAULT_INTERVAL_S = 0.25
 
+MavMessages = mavlink.MAVLink_message | list[mavlink.MAVLink_message]
+"""What a message builder returns: one message, or several (the 9 DISTANCE_SENSOR rays)."""
 
-def _send_heartbeat(v: MavlinkVehicle) -> None:
+
+def _as_list(built: MavMessages) -> list[mavlink.MAVLink_message]:
+    return built if isinstance(built, list) else [built]
+
+
+def _param_name(param_id: bytes | str) -> str:
+    return param_id if isinstance(param_id, str) else param_id.decode(errors="replace")
+
+
+def _insane_fields(msg: mavlink.MAVLink_message, mask: int) -> str:
+    """Which fields of a SET_POSITION_TARGET_LOCAL_NED that ``mask`` uses are not sane ('' if none)."""
+    checks = (
+        (POS_IGNORE, "position", (msg.x, msg.y, msg.z), MAX_TARGET_M),
+        (VEL_IGNORE, "velocity", (msg.vx, msg.vy, msg.vz), SANE_VEL_ACC),
+        (ACC_IGNORE, "acceleration", (msg.afx, msg.afy, msg.afz), SANE_VEL_ACC),
+        (YAW_IGNORE, "yaw", (msg.yaw,), 2 * math.pi),
+        (YAW_RATE_IGNORE, "yaw rate", (msg.yaw_rate,), SANE_VEL_ACC),
+    )
+    bad = [
+        name
+        for bits, name, values, limit in checks
+        if not mask & bits and not all(math.isfinite(c) and abs(c) <= limit for c in values)
+    ]
+    return ", ".join(bad)
+
+
+def _limit_accel(a: tuple[float, float, float]) -> tuple[float, float, float]:
+    """An acceleration target within what the position controller commands (NED m/s^2)."""
+    xy = math.hypot(a[0], a[1])
+    k = ACCEL_XY_MAX_MSS / xy if xy > ACCEL_XY_MAX_MSS else 1.0
+    return a[0] * k, a[1] * k, max(-ACCEL_Z_MAX_MSS, min(ACCEL_Z_MAX_MSS, a[2]))
+
+
+def _within_speed_limits(
+    vel: tuple[float, float, float], accel: tuple[float, float, float], lim: dict[str, float]
+) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    """``vel`` held within WPNAV_SPEED / _UP / _DN; the acceleration feed-forward dropped on an axis at its limit."""
+    vn, ve, vd = vel
+    an, ae, ad = accel
+    xy, xy_max = math.hypot(vn, ve), lim["speed_xy_max_mps"]
+    if xy > xy_max:
+        vn, ve, an, ae = vn * xy_max / xy, ve * xy_max / xy, 0.0, 0.0
+    if not -lim["speed_up_mps"] <= vd <= lim["speed_down_mps"]:
+        vd, ad = max(-lim["speed_up_mps"], min(lim["speed_down_mps"], vd)), 0.0
+    return (vn, ve, vd), (an, ae, ad)
+
+
+def _heartbeat(v: MavlinkVehicle) -> mavlink.MAVLink_message:
     base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | M.MAV_MODE_FLAG_STABILIZE_ENABLED
     base |= M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
     if v.mode in POSITION_MODES:
@@ -885,12 +899,12 @@ def _send_heartbeat(v: MavlinkVehicle) -> None:
     if v.armed:
         base |= M.MAV_MODE_FLAG_SAFETY_ARMED
     status = M.MAV_STATE_ACTIVE if v.armed else M.MAV_STATE_STANDBY
-    v.send(
-        v._tx.heartbeat_encode(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_ARDUPILOTMEGA, base, v.mode, status, 3)
+    return v.mav.heartbeat_encode(
+        M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_ARDUPILOTMEGA, base, v.mode, status, 3
     )
 
 
-def _send_sys_status(v: MavlinkVehicle) -> None:
+def _sys_status(v: MavlinkVehicle) -> mavlink.MAVLink_message:
     sensors = (
         M.MAV_SYS_STATUS_SENSOR_3D_GYRO
         | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL
@@ -910,7 +924,7 @@ def _send_sys_status(v: MavlinkVehicle) -> None:
     fence = M.MAV_SYS_STATUS_GEOFENCE
     enabled = sensors | (fence if v.params["FENCE_ENABLE"] else 0)
     health |= 0 if v.fence_breached else fence
-    v.send(v._tx.sys_status_encode(sensors | fence, enabled, health, 100, 12600, 0, 100, 0, 0, 0, 0, 0, 0))
+    return v.mav.sys_status_encode(sensors | fence, enabled, health, 100, 12600, 0, 100, 0, 0, 0, 0, 0, 0)
 
 
 def _geodetic(v: MavlinkVehicle) -> tuple[int, int, int]:
@@ -918,120 +932,114 @@ def _geodetic(v: MavlinkVehicle) -> tuple[int, int, int]:
     return int(lat * 1e7), int(lon * 1e7), int(alt * 1000)
 
 
-def _send_gps_raw(v: MavlinkVehicle) -> None:
+def _gps_raw(v: MavlinkVehicle) -> mavlink.MAVLink_message:
     lat, lon, alt = _geodetic(v)
     vn, ve, _ = v.reported_vel_ned_mps
     cog = int((math.degrees(math.atan2(ve, vn)) % 360) * 100)
     fix = M.GPS_FIX_TYPE_3D_FIX if v.ekf_ready else M.GPS_FIX_TYPE_NO_FIX
     usec = int((v.epoch_s + v.time_s) * 1e6)
-    v.send(
-        v._tx.gps_raw_int_encode(usec, fix, lat, lon, alt, 121, 200, int(math.hypot(vn, ve) * 100), cog, 10)
+    return v.mav.gps_raw_int_encode(
+        usec, fix, lat, lon, alt, 121, 200, int(math.hypot(vn, ve) * 100), cog, 10
     )
 
 
-def _send_global_position(v: MavlinkVehicle) -> None:
+def _global_position(v: MavlinkVehicle) -> mavlink.MAVLink_message:
     s = v.airframe.state
     lat, lon, alt = _geodetic(v)
     rel = int((v.home_ned_m[2] - v.reported_pos_ned_m[2]) * 1000)
     hdg = int((math.degrees(s.euler_rad[2]) % 360) * 100)
     vn, ve, vd = (int(c * 100) for c in v.reported_vel_ned_mps)
-    v.send(v._tx.global_position_int_encode(v.time_boot_ms, lat, lon, alt, rel, vn, ve, vd, hdg))
+    return v.mav.global_position_int_encode(v.time_boot_ms, lat, lon, alt, rel, vn, ve, vd, hdg)
 
 
-def _send_local_position(v: MavlinkVehicle) -> None:
-    v.send(v._tx.local_position_ned_encode(v.time_boot_ms, *v.reported_pos_ned_m, *v.reported_vel_ned_mps))
+def _local_position(v: MavlinkVehicle) -> mavlink.MAVLink_message:
+    return v.mav.local_position_ned_encode(v.time_boot_ms, *v.reported_pos_ned_m, *v.reported_vel_ned_mps)
 
 
-def _send_attitude(v: MavlinkVehicle) -> None:
+def _attitude(v: MavlinkVehicle) -> mavlink.MAVLink_message:
     s = v.airframe.state
-    v.send(v._tx.attitude_encode(v.time_boot_ms, *s.euler_rad, *s.rates_rps))
+    return v.mav.attitude_encode(v.time_boot_ms, *s.euler_rad, *s.rates_rps)
 
 
-def _send_vfr_hud(v: MavlinkVehicle) -> None:
+def _vfr_hud(v: MavlinkVehicle) -> mavlink.MAVLink_message:
     s = v.airframe.state
     speed = math.hypot(s.vel_ned_mps[0], s.vel_ned_mps[1])
     hdg = int(math.degrees(s.euler_rad[2]) % 360)
     alt = v.airframe.origin.alt_m - s.pos_ned_m[2]
     throttle = 0 if not v.armed else (10 if v.landed else 50)
-    v.send(v._tx.vfr_hud_encode(speed, speed, hdg, throttle, alt, -s.vel_ned_mps[2]))
+    return v.mav.vfr_hud_encode(speed, speed, hdg, throttle, alt, -s.vel_ned_mps[2])
 
 
-def _send_extended_sys_state(v: MavlinkVehicle) -> None:
-    v.send(v._tx.extended_sys_state_encode(M.MAV_VTOL_STATE_UNDEFINED, v.landed_state()))
+def _extended_sys_state(v: MavlinkVehicle) -> mavlink.MAVLink_message:
+    return v.mav.extended_sys_state_encode(M.MAV_VTOL_STATE_UNDEFINED, v.landed_state())
 
 
-def _send_position_target(v: MavlinkVehicle) -> None:
+def _position_target(v: MavlinkVehicle) -> mavlink.MAVLink_message:
     g = v.guided
     pos = g.pos or (0.0, 0.0, 0.0)
     yaw = g.yaw if g.yaw is not None else v.airframe.state.euler_rad[2]
-    v.send(
-        v._tx.position_target_local_ned_encode(
-            v.time_boot_ms, M.MAV_FRAME_LOCAL_NED, g.type_mask, *pos, *g.vel, *g.accel, yaw, g.yaw_rate
-        )
+    return v.mav.position_target_local_ned_encode(
+        v.time_boot_ms, M.MAV_FRAME_LOCAL_NED, g.type_mask, *pos, *g.vel, *g.accel, yaw, g.yaw_rate
     )
 
 
-def _send_home(v: MavlinkVehicle) -> None:
+def _home_position(v: MavlinkVehicle) -> mavlink.MAVLink_message:
     lat, lon, alt = v.airframe.origin.to_geodetic(*v.home_ned_m)
-    v.send(
-        v._tx.home_position_encode(
-            int(lat * 1e7),
-            int(lon * 1e7),
-            int(alt * 1000),
-            *v.home_ned_m,
-            (1.0, 0.0, 0.0, 0.0),
-            0.0,
-            0.0,
-            0.0,
-            int(v.time_s * 1e6),
-        )
+    return v.mav.home_position_encode(
+        int(lat * 1e7),
+        int(lon * 1e7),
+        int(alt * 1000),
+        *v.home_ned_m,
+        (1.0, 0.0, 0.0, 0.0),
+        0.0,
+        0.0,
+        0.0,
+        int(v.time_s * 1e6),
     )
 
 
-def _send_gps_global_origin(v: MavlinkVehicle) -> None:
+def _gps_global_origin(v: MavlinkVehicle) -> mavlink.MAVLink_message:
     """The EKF origin: the world origin for every bridge vehicle (its LOCAL_POSITION_NED origin)."""
     o = v.airframe.origin
-    v.send(
-        v._tx.gps_global_origin_encode(
-            int(o.lat_deg * 1e7), int(o.lon_deg * 1e7), int(o.alt_m * 1000), int(v.time_s * 1e6)
-        )
+    return v.mav.gps_global_origin_encode(
+        int(o.lat_deg * 1e7), int(o.lon_deg * 1e7), int(o.alt_m * 1000), int(v.time_s * 1e6)
     )
 
 
-def _send_ekf_status(v: MavlinkVehicle) -> None:
+def _ekf_status(v: MavlinkVehicle) -> mavlink.MAVLink_message:
     flags = EKF_READY_FLAGS if v.ekf_ready else EKF_WAITING_FLAGS
     var = 0.05 if v.ekf_ready else 1.0
-    v.send(v._tx.ekf_status_report_encode(flags, var, var, var, var, 0.0))
+    return v.mav.ekf_status_report_encode(flags, var, var, var, var, 0.0)
 
 
-def _send_system_time(v: MavlinkVehicle) -> None:
-    v.send(v._tx.system_time_encode(int((v.epoch_s + v.time_s) * 1e6), v.time_boot_ms))
+def _system_time(v: MavlinkVehicle) -> mavlink.MAVLink_message:
+    return v.mav.system_time_encode(int((v.epoch_s + v.time_s) * 1e6), v.time_boot_ms)
 
 
-def _send_distance_sensors(v: MavlinkVehicle) -> None:
+def _distance_sensors(v: MavlinkVehicle) -> list[mavlink.MAVLink_message]:
     if v.ray_source is None:
-        return
+        return []
     dists = v.ray_source(v.airframe.state.pos_ned_m)
     if dists is None:
-        return
+        return []
     max_cm = int(v.ray_max_m * 100)
     yaw = v.airframe.state.euler_rad[2]
-    for k, d in enumerate(dists):
-        v.send(
-            v._tx.distance_sensor_encode(
-                v.time_boot_ms,
-                1,
-                max_cm,
-                int(round(d * 100)),
-                M.MAV_DISTANCE_SENSOR_LASER,
-                k,
-                ray_orientation(k, yaw),
-                0,
-            )
+    return [
+        v.mav.distance_sensor_encode(
+            v.time_boot_ms,
+            1,
+            max_cm,
+            int(round(d * 100)),
+            M.MAV_DISTANCE_SENSOR_LASER,
+            k,
+            ray_orientation(k, yaw),
+            0,
         )
+        for k, d in enumerate(dists)
+    ]
 
 
-def _send_autopilot_version(v: MavlinkVehicle) -> None:
+def _autopilot_version(v: MavlinkVehicle) -> mavlink.MAVLink_message:
     caps = (
         M.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
         | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
@@ -1040,24 +1048,24 @@ def _send_autopilot_version(v: MavlinkVehicle) -> None:
         | M.MAV_PROTOCOL_CAPABILITY_MISSION_INT
     )
     version = (4 << 24) | (7 << 16) | (0 << 8) | 255  # 4.7.0 official
-    v.send(v._tx.autopilot_version_encode(caps, version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, v.sysid))
+    return v.mav.autopilot_version_encode(caps, version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, v.sysid)
 
 
-_SENDERS: dict[int, Callable[[MavlinkVehicle], None]] = {
-    M.MAVLINK_MSG_ID_HEARTBEAT: _send_heartbeat,
-    M.MAVLINK_MSG_ID_SYS_STATUS: _send_sys_status,
-    M.MAVLINK_MSG_ID_GPS_RAW_INT: _send_gps_raw,
-    M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: _send_global_position,
-    M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: _send_local_position,
-    M.MAVLINK_MSG_ID_ATTITUDE: _send_attitude,
-    M.MAVLINK_MSG_ID_VFR_HUD: _send_vfr_hud,
-    M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: _send_extended_sys_state,
-    M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED: _send_position_target,
-    M.MAVLINK_MSG_ID_HOME_POSITION: _send_home,
-    M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: _send_gps_global_origin,
-    M.MAVLINK_MSG_ID_EKF_STATUS_REPORT: _send_ekf_status,
-    M.MAVLINK_MSG_ID_SYSTEM_TIME: _send_system_time,
-    M.MAVLINK_MSG_ID_DISTANCE_SENSOR: _send_distance_sensors,
-    M.MAVLINK_MSG_ID_AUTOPILOT_VERSION: _send_autopilot_version,
+_BUILDERS: dict[int, Callable[[MavlinkVehicle], MavMessages]] = {
+    M.MAVLINK_MSG_ID_HEARTBEAT: _heartbeat,
+    M.MAVLINK_MSG_ID_SYS_STATUS: _sys_status,
+    M.MAVLINK_MSG_ID_GPS_RAW_INT: _gps_raw,
+    M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: _global_position,
+    M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: _local_position,
+    M.MAVLINK_MSG_ID_ATTITUDE: _attitude,
+    M.MAVLINK_MSG_ID_VFR_HUD: _vfr_hud,
+    M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: _extended_sys_state,
+    M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED: _position_target,
+    M.MAVLINK_MSG_ID_HOME_POSITION: _home_position,
+    M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: _gps_global_origin,
+    M.MAVLINK_MSG_ID_EKF_STATUS_REPORT: _ekf_status,
+    M.MAVLINK_MSG_ID_SYSTEM_TIME: _system_time,
+    M.MAVLINK_MSG_ID_DISTANCE_SENSOR: _distance_sensors,
+    M.MAVLINK_MSG_ID_AUTOPILOT_VERSION: _autopilot_version,
 }
-"""Messages a client may stream or request, and how each is built."""
+"""Messages a client may stream or request, and how each is built (sent by the caller)."""
