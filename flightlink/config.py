@@ -3,7 +3,7 @@
 A fleet file holds the settings every vehicle shares at top level and per-vehicle overrides
 under ``vehicles: {ID: {...}}`` (the MAVLink URL, the vehicle's local origin, its Zenoh
 endpoints). Unknown keys and bad values raise :class:`FlightlinkConfigError` naming the
-field (``safety.min_separation_u: must be a number``), so a typo never falls back to a default.
+field (``safety.min_separation_u: must be a finite number``), so a typo never falls back to a default.
 
 Lengths ending in ``_u`` are world units, ``_m`` metres, ``_s`` seconds of the *vehicle's*
 clock unless a name says ``wall``.
@@ -12,6 +12,7 @@ clock unless a name says ``wall``.
 from __future__ import annotations
 
 import dataclasses
+import math
 import types
 import typing
 from dataclasses import dataclass, field
@@ -47,6 +48,13 @@ class LinkConfig:
     """Wall seconds for the climb to the takeoff altitude."""
     link_lost_wall_s: float = 3.0
     """No autopilot HEARTBEAT for this long (wall seconds) while flying: stop commanding."""
+    telemetry_rerequest_wall_s: float = 2.0
+    """While LOCAL_POSITION_NED is missing (HEARTBEAT still coming: someone may have switched
+    the stream off), ask for it again at most this often, wall seconds."""
+    clock_jump_s: float = 10.0
+    """A ``time_boot_ms`` step forward by more than this beyond what the wall clock allows
+    (vehicle seconds) is a clock jump: logged and counted, the decision schedule restarts
+    from it (no skipped ticks counted). A step back is logged as an autopilot reboot."""
     signing_key: str | None = None
     """MAVLink 2 signing key file (64 hex digits, or a passphrase: its SHA-256); None: no signing."""
     allow_unsigned: bool = False
@@ -63,6 +71,9 @@ class SetpointConfig:
     """``velocity``: type_mask 3527 (vx, vy, vz); ``position``: type_mask 3576 (x, y, z)."""
     rate_wall_hz: float = 20.0
     """Stream rate of the setpoint loop (wall clock; 10-20 Hz), repeating the last command."""
+    velocity_valid_s: float = 1.5
+    """A velocity setpoint is repeated for at most this long (vehicle seconds; three decision
+    periods): if no decision replaces it, the stream sends zero velocity instead (hover)."""
 
 
 @dataclass(frozen=True)
@@ -97,6 +108,16 @@ class SafetyConfig:
     """A peer's state older than this (vehicle seconds since it arrived) is absent."""
     world_timeout_s: float = 5.0
     """No world snapshot for this long (vehicle seconds): the world server is gone, hold position."""
+    position_timeout_s: float = 2.0
+    """No LOCAL_POSITION_NED for this long (vehicle seconds, from the wall clock and the
+    vehicle clock's rate): blind, hold with a zero-velocity setpoint (never an old position)."""
+    stale_wall_s: float = 10.0
+    """Whatever the vehicle clock's rate says, a position, peer state or world snapshot older
+    than this many wall seconds is stale (a backstop against a wrong rate estimate)."""
+    max_peer_speed_u_per_s: float = 10.0
+    """A peer state faster than this (u/s; 20 m/s at 2 m/u, beyond the airframes) is implausible: dropped."""
+    world_margin_u: float = 5.0
+    """Peer positions and world snapshot coordinates must lie within the world box grown by this, u."""
     on_exit: Literal["hold", "land"] = "hold"
     """On SIGINT/SIGTERM or when the episode ends for good: hold position or land."""
 
@@ -122,13 +143,19 @@ class ZenohConfig:
     password_dictionary_file: str | None = None
     """Listening side of user-password authentication: a file of ``user:password`` lines it accepts."""
     tls_root_ca: str | None = None
-    """TLS: root CA certificate (``tls/`` endpoints)."""
+    """Mutual TLS (``tls/`` endpoints; all three or none): the fleet's CA certificate."""
     tls_certificate: str | None = None
-    """TLS: this node's certificate (listen and, with mTLS, connect)."""
+    """Mutual TLS: this node's certificate, signed by that CA (shown listening and connecting)."""
     tls_private_key: str | None = None
-    """TLS: this node's private key."""
-    tls_mutual: bool = False
-    """TLS: require client certificates (mTLS)."""
+    """Mutual TLS: this node's private key."""
+    fleet_key: str | None = None
+    """Payload signing: key file (64 hex digits or a passphrase, its SHA-256). With it, every
+    VehicleState and WorldSnapshot sent is signed (HMAC-SHA256) and unsigned ones are dropped."""
+    replay_window_wall_s: float = 5.0
+    """A payload stamped (sender's wall clock, UTC) further than this from ours is dropped, as
+    is one not newer than the last from the same sender (replay), wall seconds."""
+    insecure: bool = False
+    """Allow endpoints beyond loopback without transport authentication and a fleet key."""
     options: dict[str, Any] = field(default_factory=dict)
     """Any other Zenoh config entries, ``path: value`` (passed through with ``Config.insert_json5``)."""
 
@@ -177,6 +204,13 @@ def _validate(cfg: FlightlinkConfig) -> None:
         "safety.decision_deadline_wall_ms": cfg.safety.decision_deadline_wall_ms,
         "safety.peer_timeout_s": cfg.safety.peer_timeout_s,
         "safety.world_timeout_s": cfg.safety.world_timeout_s,
+        "safety.position_timeout_s": cfg.safety.position_timeout_s,
+        "safety.stale_wall_s": cfg.safety.stale_wall_s,
+        "safety.max_peer_speed_u_per_s": cfg.safety.max_peer_speed_u_per_s,
+        "setpoints.velocity_valid_s": cfg.setpoints.velocity_valid_s,
+        "link.telemetry_rerequest_wall_s": cfg.link.telemetry_rerequest_wall_s,
+        "link.clock_jump_s": cfg.link.clock_jump_s,
+        "zenoh.replay_window_wall_s": cfg.zenoh.replay_window_wall_s,
     }
     for name, value in positive.items():
         if not value > 0:
@@ -187,6 +221,7 @@ def _validate(cfg: FlightlinkConfig) -> None:
         "close_separation_u",
         "keepout_margin_u",
         "reaction_s",
+        "world_margin_u",
     ):
         if getattr(cfg.safety, name) < 0:
             raise FlightlinkConfigError(f"safety.{name}: must be >= 0, got {getattr(cfg.safety, name)!r}")
@@ -235,8 +270,8 @@ def _coerce(value: Any, hint: Any, where: str) -> Any:
             raise FlightlinkConfigError(f"{where}: must be a mapping, got {value!r}")
         return dict(value)
     if hint is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise FlightlinkConfigError(f"{where}: must be a number, got {value!r}")
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise FlightlinkConfigError(f"{where}: must be a finite number, got {value!r}")
         return float(value)
     if hint is int:
         if isinstance(value, bool) or not isinstance(value, int):

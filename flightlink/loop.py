@@ -38,38 +38,59 @@ from flightlink.errors import LinkLost, ModeTakenAway
 from flightlink.frames import EnuU, Frames, NedM
 from flightlink.log import DECISIONS, TLOG, DecisionLog, run_dir
 from flightlink.observe import Observer, rays_from_distance_sensors
-from flightlink.peers import FleetLink, with_loopback_defaults
+from flightlink.peers import FleetLink, check_exposure, with_loopback_defaults
+from flightlink.plausibility import Bounds
 from flightlink.policy import Policy
 from flightlink.safety import Fence, big_box_partners, check_move
-from flightlink.setpoints import Setpoint, SetpointStreamer
+from flightlink.setpoints import HOVER, Setpoint, SetpointStreamer
 from uavlds.config import config_to_dict as world_to_dict
 from uavlds.wire import VehicleState
 
 log = logging.getLogger(__name__)
+
+STAGING_ARRIVE_U = 0.2
+"""Staging: closer than this to the spawn point, a position setpoint on it finishes the approach."""
 
 
 class VehicleClock:
     """The vehicle's clock (telemetry ``time_boot_ms``) and its rate against our wall clock.
 
     The rate (vehicle seconds per wall second: 1 on a real vehicle, the speedup in a fast
-    simulator) turns wall-clock ages, such as a peer state's, into vehicle seconds.
+    simulator) turns wall-clock ages, such as a peer state's, into vehicle seconds. The clock
+    must run forwards at about that rate: :meth:`update` says when a sample does not.
     """
 
-    def __init__(self, window_wall_s: float = 2.0) -> None:
+    RATE_RANGE = (0.01, 1000.0)
+    """Bounds on the estimated rate (a wild clock never makes every age zero or infinite)."""
+
+    def __init__(self, window_wall_s: float = 2.0, jump_s: float = 10.0) -> None:
         self._samples: collections.deque[tuple[float, float]] = collections.deque()
         self.window = window_wall_s
+        self.jump_s = jump_s
         self.rate = 1.0
 
-    def update(self, vehicle_s: float, wall: float) -> None:
+    def update(self, vehicle_s: float, wall: float) -> str:
+        """Take a sample; returns ``ok``, ``late`` (up to 1 s older than the last one: a reordered
+        sample, not used), ``reboot`` (further back: the autopilot's clock started again) or
+        ``jump`` (forward by more than ``jump_s`` beyond what the wall clock allows). After a
+        reboot or a jump the rate estimate starts again from the new time (the old rate kept)."""
         s = self._samples
-        if s and vehicle_s < s[-1][1]:  # the autopilot rebooted: its clock started again
-            s.clear()
+        if s:
+            last_wall, last_s = s[-1]
+            step = vehicle_s - last_s
+            if -1.0 <= step < 0.0:
+                return "late"
+            if step < 0.0 or step > self.jump_s + 4.0 * self.rate * max(wall - last_wall, 0.0):
+                s.clear()
+                s.append((wall, vehicle_s))
+                return "reboot" if step < 0.0 else "jump"
         s.append((wall, vehicle_s))
         while len(s) > 2 and wall - s[0][0] > self.window:
             s.popleft()
         dw = s[-1][0] - s[0][0]
         if dw > 0.2:
-            self.rate = max((s[-1][1] - s[0][1]) / dw, 1e-3)
+            self.rate = float(np.clip((s[-1][1] - s[0][1]) / dw, *self.RATE_RANGE))
+        return "ok"
 
 
 @dataclass(frozen=True)
@@ -107,10 +128,18 @@ class DecisionLoop:
         self.world = w
         self.me = cfg.vehicle_id
         self.frames = Frames(w.unit_m, cfg.origin_enu_u)
-        self.observer = Observer(w, policy.n_agents, self.me, cfg.safety.peer_timeout_s)
+        self.observer = Observer(
+            w, policy.n_agents, self.me, cfg.safety.peer_timeout_s, cfg.safety.stale_wall_s
+        )
         self.fence = Fence.from_world(w.half_extent_u, w.ceiling_u, cfg.safety.fence_margin_u)
         self.dt_ms = round(w.dt_s * 1000)
-        self.clock = VehicleClock()
+        self.clock = VehicleClock(jump_s=cfg.link.clock_jump_s)
+        self._blind_since: float | None = None
+        """Wall time (monotonic) the position telemetry went stale; None while it is fresh."""
+        self._rerequested = 0.0
+        self._world_lost = False
+        self._failures = 0
+        """Decisions in a row that raised (the first is logged, the rest counted)."""
         self.counters: collections.Counter[str] = collections.Counter()
         """Decisions, each safety intervention, skipped ticks, phases."""
         self.seq = 0
@@ -146,6 +175,7 @@ class DecisionLoop:
                 self._give_up(
                     ModeTakenAway("vehicle disarmed (by a pilot or its failsafe): stopped commanding")
                 )
+            self._watch_position()
             tick = self._tick(msgs)
             if tick is not None:
                 self.decide(tick)
@@ -165,6 +195,8 @@ class DecisionLoop:
 
         Decisions fall on multiples of ``dt_s`` of the vehicle clock: the first sample at or
         after each multiple triggers one (exactly on it when the telemetry rate divides it).
+        Multiples passed without a sample are counted (``skipped_ticks``); a clock jump or an
+        autopilot reboot (:meth:`VehicleClock.update`) restarts the schedule instead.
         """
         wall = self.link.telemetry.local_position_wall
         tick = None
@@ -172,8 +204,13 @@ class DecisionLoop:
             if lp.get_type() != "LOCAL_POSITION_NED":
                 continue
             t_ms = lp.time_boot_ms
-            self.clock.update(t_ms / 1000.0, wall)
-            if t_ms < self._last_ms or self._next_ms is None:  # first sample, or the autopilot rebooted
+            event = self.clock.update(t_ms / 1000.0, wall)
+            if event == "late":
+                self.counters["telemetry_late"] += 1
+                continue
+            if event != "ok":
+                self._clock_event(event, self._last_ms, t_ms)
+            if event != "ok" or self._next_ms is None:  # first sample, a reboot or a jump
                 self._next_ms = -(-t_ms // self.dt_ms) * self.dt_ms
             self._last_ms = t_ms
             if tick is not None or t_ms < self._next_ms:
@@ -187,33 +224,147 @@ class DecisionLoop:
             tick = Tick(t_ms, wall, pos, vel)
         return tick
 
+    def _clock_event(self, event: str, old_ms: int, new_ms: int) -> None:
+        """Log (the first few of each kind) and count a vehicle clock that jumped or went back."""
+        name = f"clock_{event}"
+        self.counters[name] += 1
+        what = "went back (autopilot reboot?)" if event == "reboot" else "jumped forward"
+        if self.counters[name] in (1, 10, 100) or self.counters[name] % 1000 == 0:
+            log.warning(
+                "vehicle clock %s from %.3f s to %.3f s: decision schedule restarted (%d so far)",
+                what,
+                old_ms / 1000.0,
+                new_ms / 1000.0,
+                self.counters[name],
+            )
+        if self.dlog is not None:
+            self.dlog.write(
+                {"kind": "event", "what": name, "from_s": old_ms / 1000.0, "to_s": new_ms / 1000.0}
+            )
+
+    # -- watchdogs -----------------------------------------------------------------------------
+
+    def position_stale(self) -> bool:
+        """No LOCAL_POSITION_NED for ``position_timeout_s`` (vehicle s, at the clock's rate) or ``stale_wall_s``."""
+        t = self.link.telemetry
+        if t.local_position is None:
+            return True
+        age_wall = time.monotonic() - t.local_position_wall
+        safety = self.cfg.safety
+        return age_wall * self.clock.rate > safety.position_timeout_s or age_wall > safety.stale_wall_s
+
+    def _watch_position(self) -> None:
+        """Blind (position stale, HEARTBEAT still coming): hover once, say so once, ask for the stream again."""
+        now = time.monotonic()
+        if not self.position_stale():
+            if self._blind_since is not None:
+                log.warning(
+                    "position telemetry back after %.1f s (wall): deciding again", now - self._blind_since
+                )
+                self._event("position_back")
+                self._blind_since = None
+            return
+        if self._blind_since is None:
+            self._blind_since = now
+            self.counters["position_lost"] += 1
+            log.warning(
+                "no LOCAL_POSITION_NED for %.1f s of vehicle time while HEARTBEAT goes on: holding with "
+                "zero velocity (no decisions, no old setpoint) and asking for the stream again",
+                self.cfg.safety.position_timeout_s,
+            )
+            self._event("position_lost")
+            self.streamer.command(HOVER)
+        if now - self._rerequested >= self.cfg.link.telemetry_rerequest_wall_s:
+            self._rerequested = now
+            self.counters["telemetry_rerequest"] += 1
+            link = self.link
+            for msg_id in (ms.mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, ms.mavlink.MAVLINK_MSG_ID_ATTITUDE):
+                interval_us = 1e6 / (
+                    self.cfg.link.telemetry_rate_hz if msg_id == 32 else ms.TELEMETRY["ATTITUDE"]
+                )
+                link.send(
+                    link.mav.command_long_encode(
+                        link.target_system,
+                        link.target_component,
+                        ms.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+                        0,
+                        msg_id,
+                        interval_us,
+                        0,
+                        0,
+                        0,
+                        0,
+                        0,
+                    )
+                )  # no wait for the ACK: this thread keeps watching the link
+
+    def _event(self, what: str, **fields: Any) -> None:
+        if self.dlog is not None:
+            self.dlog.write({"kind": "event", "what": what, **fields})
+
     # -- one decision --------------------------------------------------------------------------
 
     def decide(self, tick: Tick) -> None:
-        """Observe, decide, check, command; publish our state; log the record."""
+        """One decision (:meth:`_decide`); any exception on the way holds the vehicle (hover).
+
+        The first failure of a run of them is logged, the rest counted (``decision_error``).
+        """
+        try:
+            self._decide(tick)
+            if self._failures:
+                log.warning("decisions back after %d failed ones", self._failures)
+                self._failures = 0
+        except Exception as exc:
+            self.streamer.command(HOVER)
+            self.counters["decision_error"] += 1
+            self.counters["decisions"] += 1
+            self.seq += 1
+            self._prev_vel = np.zeros(3, np.float32)
+            if not self._failures:
+                log.warning("decision failed, holding (zero velocity): %s: %s", type(exc).__name__, exc)
+            self._failures += 1
+
+    def _world_phase(self) -> tuple[Any, str]:
+        """The latest snapshot and its phase, or ``no_world`` / ``world_lost`` (say so once)."""
         heard = self.fleet.world()
-        snap = heard.value if heard is not None else None
-        phase = snap.phase if snap is not None else "no_world"
-        if (
-            heard is not None
-            and (time.monotonic() - heard.wall) * self.clock.rate > self.cfg.safety.world_timeout_s
-        ):
-            phase = "world_lost"  # the world server stopped publishing: its boxes and phase are stale
+        if heard is None:
+            return None, "no_world"
+        age_wall = time.monotonic() - heard.wall
+        lost = (
+            age_wall * self.clock.rate > self.cfg.safety.world_timeout_s
+            or age_wall > self.cfg.safety.stale_wall_s
+        )
+        if lost != self._world_lost:
+            self._world_lost = lost
+            if lost:
+                log.warning("no world snapshot for %.1f s (wall): holding position", age_wall)
+            else:
+                log.warning("world snapshots back")
+            self._event("world_lost" if lost else "world_back")
+        # world_lost: the world server stopped publishing: its boxes and phase are stale
+        return heard.value, "world_lost" if lost else heard.value.phase
+
+    def _decide(self, tick: Tick) -> None:
+        """Observe, decide, check, command; publish our state; log the record."""
+        snap, phase = self._world_phase()
         elapsed_s = (tick.t_ms - self._prev_t_ms) / 1000.0 if self._prev_t_ms is not None else self.world.dt_s
         self._prev_t_ms = tick.t_ms
         rec: dict[str, Any] = {"kind": "decision", "seq": self.seq, "t_s": tick.t_ms / 1000.0, "phase": phase}
         overrides: list[str] = []
         cargo = 0
+        vel = np.zeros(3, np.float32)
         if phase == "running":
             vel, cargo = self._policy_move(tick, snap, elapsed_s, rec, overrides)
             sp = self._move_setpoint(tick.pos, vel)
-        else:
-            target = tick.pos
-            if phase == "staging" and self.me in snap.spawn:
-                target = np.clip(np.array(snap.spawn[self.me]), self.fence.lo, self.fence.hi)
-            vel = np.zeros(3, np.float32)
-            sp = Setpoint.position(self.frames.pos_to_ned(EnuU.of(target)))
-        self.streamer.command(sp)
+        elif phase == "staging" and self.me in snap.spawn:
+            target, move = self._staging_move(tick, snap, elapsed_s, overrides)
+            if move is None:
+                sp = Setpoint.position(self.frames.pos_to_ned(EnuU.of(target)))
+            else:
+                vel, sp = move, self._move_setpoint(tick.pos, move)
+        else:  # no world, done, world lost: hold here (the position just measured)
+            sp = Setpoint.position(self.frames.pos_to_ned(EnuU.of(tick.pos)))
+        self.streamer.command(sp, self._valid_wall_s(sp))
         latency_ms = (time.monotonic() - tick.wall) * 1000.0
         self.latencies_ms.append(latency_ms)
         self._prev_vel = vel
@@ -242,6 +393,53 @@ class DecisionLoop:
             )
             self.dlog.write(rec)
         self.seq += 1
+
+    def _valid_wall_s(self, sp: Setpoint) -> float | None:
+        """How long the stream may repeat ``sp``: a velocity ``velocity_valid_s`` (in wall seconds
+        at the clock's rate, at most ``stale_wall_s``), a position for good."""
+        if sp.type_mask != ms.TYPE_MASK_VELOCITY:
+            return None
+        return min(self.cfg.setpoints.velocity_valid_s / self.clock.rate, self.cfg.safety.stale_wall_s)
+
+    def _staging_move(
+        self, tick: Tick, snap: Any, elapsed_s: float, overrides: list[str]
+    ) -> tuple[np.ndarray, np.ndarray | None]:
+        """Towards this vehicle's spawn point: (target, velocity through the safety layer), or
+        (target, None) once within :data:`STAGING_ARRIVE_U` (then a position setpoint on it).
+
+        The approach runs at up to the world's speed, slowing over the last unit (1 u/s per u),
+        through the same rules as a policy move; the separation limit towards a peer is at most
+        how far apart the two spawn points are (less 0.05 u, at least UAV contact), so that
+        every vehicle can reach its own."""
+        spawn = snap.spawn
+        target = np.clip(np.array(spawn[self.me], np.float64), self.fence.lo, self.fence.hi)
+        d = target - tick.pos
+        dist = float(np.linalg.norm(d))
+        if dist < STAGING_ARRIVE_U:
+            return target, None
+        want = d / dist * min(self.world.speed_u_per_s, dist)
+        fresh = self.observer.fresh_peers(self.fleet.peers(), time.monotonic(), self.clock.rate)
+        mine = np.array(spawn[self.me], np.float64)
+        gaps = np.array(
+            [np.linalg.norm(mine - np.array(spawn[int(j)])) if int(j) in spawn else np.inf for j in fresh.ids]
+        )
+        contact = 2.0 * self.world.uav_radius_u
+        checked = check_move(
+            tick.pos,
+            want,
+            self._prev_vel,
+            elapsed_s,
+            self.world.dt_s,
+            self.fence,
+            np.array(snap.buildings, np.float64).reshape(-1, 6),
+            fresh.pos,
+            self.cfg.safety,
+            peer_vel=fresh.vel,
+            own_vel=tick.vel,
+            separation_u=np.maximum(gaps - 0.05, contact),
+        )
+        overrides.extend(checked.interventions)
+        return target, checked.vel
 
     def _policy_move(
         self, tick: Tick, snap: Any, elapsed_s: float, rec: dict[str, Any], overrides: list[str]
@@ -284,7 +482,6 @@ class DecisionLoop:
             log.warning("decision %d failed, hovering: %s: %s", self.seq, type(exc).__name__, exc)
             rec.update(error=f"{type(exc).__name__}: {exc}")
             overrides.append("policy_error")
-        buildings = np.array(snap.buildings, np.float64).reshape(-1, 6)
         checked = check_move(
             tick.pos,
             vel,
@@ -292,7 +489,7 @@ class DecisionLoop:
             elapsed_s,
             self.world.dt_s,
             self.fence,
-            buildings,
+            np.array(snap.buildings, np.float64).reshape(-1, 6),
             fresh,
             self.cfg.safety,
             peer_vel=fresh_vel,
@@ -311,10 +508,13 @@ class DecisionLoop:
         return Setpoint.position(self.frames.pos_to_ned(EnuU.of(pos + vel * self.world.dt_s)))
 
     def hold_here(self) -> None:
-        """Position setpoint at the current position (ArduPilot GUIDED holds it indefinitely)."""
+        """Hold: a position setpoint at the current position if it is fresh (ArduPilot GUIDED
+        holds it indefinitely), else zero velocity (never a flight back to an old position)."""
         lp = self.link.telemetry.local_position
-        if lp is not None:
+        if lp is not None and not self.position_stale():
             self.streamer.command(Setpoint.position(NedM(lp.x, lp.y, lp.z)))
+        else:
+            self.streamer.command(HOVER)
 
     def summary(self) -> dict[str, Any]:
         """Every counter, the latency percentiles and the setpoint stream's jitter."""
@@ -373,8 +573,14 @@ def fly(
             "world": world_to_dict(policy.world),
         },
     )
+    zenoh = with_loopback_defaults(cfg.zenoh, cfg.vehicle_id, policy.n_agents)
+    check_exposure(zenoh)  # refuse an unauthenticated fleet beyond loopback before anything opens
     fleet = FleetLink(
-        with_loopback_defaults(cfg.zenoh, cfg.vehicle_id, policy.n_agents), cfg.fleet, cfg.vehicle_id
+        zenoh,
+        cfg.fleet,
+        cfg.vehicle_id,
+        bounds=Bounds.of(policy.world, cfg.safety, policy.n_agents),
+        world_timeout_wall_s=cfg.safety.stale_wall_s,
     )
     link = heartbeat = streamer = loop = None
     try:

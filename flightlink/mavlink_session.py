@@ -254,7 +254,9 @@ class Link:
 
     ``pump()`` reads and decodes (one reader thread); ``send(msg)`` may be called from any
     thread. Messages from other systems than the autopilot are counted as ``foreign`` and
-    dropped; malformed bytes as ``bad_data``; signature failures as ``bad_signature``.
+    dropped; malformed bytes as ``bad_data``; signature failures as ``bad_signature``; a
+    LOCAL_POSITION_NED or ATTITUDE with NaN, inf or absurd numbers as ``implausible_position``
+    / ``implausible_attitude`` (the decision loop never sees it).
     """
 
     def __init__(self, cfg: LinkConfig, tlog_path: Path | None = None) -> None:
@@ -363,8 +365,12 @@ class Link:
             if msg.get_srcComponent() == self.target_component:
                 t.heartbeat, t.heartbeat_wall = msg, wall
         elif kind == "LOCAL_POSITION_NED":
+            if not _plausible(msg, ("x", "y", "z"), MAX_POSITION_M, ("vx", "vy", "vz"), MAX_SPEED_MPS):
+                return self._implausible("position", msg)
             t.local_position, t.local_position_wall = msg, wall
         elif kind == "ATTITUDE":
+            if not _plausible(msg, ("roll", "pitch", "yaw"), 10.0, (), 0.0):
+                return self._implausible("attitude", msg)
             t.attitude = msg
         elif kind == "EKF_STATUS_REPORT":
             t.ekf_flags = msg.flags
@@ -383,6 +389,14 @@ class Link:
             t.acks.append((wall, msg))
         self.counters["messages"] += 1
         return True
+
+    def _implausible(self, what: str, msg: Any) -> bool:
+        """Drop and count a message whose numbers cannot be true (NaN, inf, absurd)."""
+        name = f"implausible_{what}"
+        self.counters[name] += 1
+        if self.counters[name] in (1, 10, 100, 1000):
+            log.warning("dropped an implausible %s (%d so far): %s", msg.get_type(), self.counters[name], msg)
+        return False
 
     def close(self) -> None:
         self._transport.close()
@@ -432,6 +446,17 @@ class Link:
                 0.0,
             )
         )
+
+
+MAX_POSITION_M = 1e5
+"""LOCAL_POSITION_NED farther than this from the origin (100 km) is not a position: dropped."""
+MAX_SPEED_MPS = 300.0
+"""LOCAL_POSITION_NED faster than this (per axis) is not a multirotor's velocity: dropped."""
+
+
+def _plausible(msg: Any, a: tuple[str, ...], a_max: float, b: tuple[str, ...], b_max: float) -> bool:
+    """Fields ``a`` within ``a_max`` and ``b`` within ``b_max`` in magnitude (so all finite)."""
+    return all(abs(getattr(msg, f)) <= a_max for f in a) and all(abs(getattr(msg, f)) <= b_max for f in b)
 
 
 def _is_autopilot(msg: Any) -> bool:

@@ -68,11 +68,55 @@ class Observed:
     cargo: int
 
 
+@dataclass(frozen=True)
+class FreshPeers:
+    """The peers whose state is younger than the timeout, for the observation and the safety layer."""
+
+    pos: np.ndarray
+    """(K, 3) positions extrapolated to now with their velocity, u."""
+    vel: np.ndarray
+    """(K, 3) velocities, u/s."""
+    ids: np.ndarray
+    """(K,) vehicle ids."""
+    ages_s: dict[int, float]
+    """Vehicle seconds since each heard peer's state arrived (fresh or not)."""
+
+
 class Observer:
     """Builds this vehicle's observation; holds the fixed parts (world config, own slot)."""
 
-    def __init__(self, world: WorldConfig, n_agents: int, vehicle_id: int, peer_timeout_s: float) -> None:
-        self.world, self.n, self.me, self.peer_timeout_s = world, n_agents, vehicle_id, peer_timeout_s
+    def __init__(
+        self,
+        world: WorldConfig,
+        n_agents: int,
+        vehicle_id: int,
+        peer_timeout_s: float,
+        stale_wall_s: float = float("inf"),
+    ) -> None:
+        self.world, self.n, self.me = world, n_agents, vehicle_id
+        self.peer_timeout_s, self.stale_wall_s = peer_timeout_s, stale_wall_s
+
+    def fresh_peers(
+        self, peers: dict[int, Heard], wall_now: float, vehicle_s_per_wall_s: float
+    ) -> FreshPeers:
+        """The peers younger than ``peer_timeout_s`` vehicle seconds (and ``stale_wall_s`` wall seconds)."""
+        ages: dict[int, float] = {}
+        rows = []
+        for vid, heard in sorted(peers.items()):
+            wall_age = max(wall_now - heard.wall, 0.0)
+            ages[vid] = age = wall_age * vehicle_s_per_wall_s
+            if (
+                0 <= vid < self.n
+                and vid != self.me
+                and age <= self.peer_timeout_s
+                and wall_age <= self.stale_wall_s
+            ):
+                s = heard.value
+                rows.append(
+                    (*np.add(s.pos_enu_u, np.multiply(s.vel_enu_u_per_s, age)), *s.vel_enu_u_per_s, vid)
+                )
+        arr = np.array(rows, np.float64).reshape(-1, 7)
+        return FreshPeers(arr[:, :3], arr[:, 3:6], arr[:, 6].astype(np.int64), ages)
 
     def observe(
         self,
@@ -92,22 +136,15 @@ class Observer:
         all_vel = np.zeros((n, 3), np.float32)
         cargo = np.zeros(n, np.int64)
         present = np.zeros(n, bool)
-        ages: dict[int, float] = {}
-        fresh = []
-        for vid, heard in peers.items():
-            age = max(wall_now - heard.wall, 0.0) * vehicle_s_per_wall_s
-            ages[vid] = age
-            if 0 <= vid < n and vid != me and age <= self.peer_timeout_s:
-                s = heard.value
-                all_pos[vid], all_vel[vid], cargo[vid], present[vid] = (
-                    s.pos_enu_u,
-                    s.vel_enu_u_per_s,
-                    s.cargo,
-                    True,
-                )
-                fresh.append(
-                    (*(np.add(s.pos_enu_u, np.multiply(s.vel_enu_u_per_s, age))), *s.vel_enu_u_per_s, vid)
-                )
+        fresh = self.fresh_peers(peers, wall_now, vehicle_s_per_wall_s)
+        for vid in fresh.ids:
+            s = peers[int(vid)].value
+            all_pos[vid], all_vel[vid], cargo[vid], present[vid] = (
+                s.pos_enu_u,
+                s.vel_enu_u_per_s,
+                s.cargo,
+                True,
+            )
         all_pos[me], all_vel[me], present[me] = pos, vel, True
         own = snap.payloads.get(me)
         cargo[me] = own.cargo if own is not None else 0
@@ -141,13 +178,12 @@ class Observer:
             self.world.box_visible_range_u,
             peer_present=present,
         )[me]
-        fresh_arr = np.array(fresh, np.float64).reshape(-1, 7)
         return Observed(
             obs,
-            ages,
-            fresh_arr[:, :3].astype(np.float32),
-            fresh_arr[:, 3:6].astype(np.float32),
-            fresh_arr[:, 6].astype(np.int64),
+            fresh.ages_s,
+            fresh.pos.astype(np.float32),
+            fresh.vel.astype(np.float32),
+            fresh.ids,
             rays_from,
             int(cargo[me]),
         )

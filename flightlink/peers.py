@@ -14,17 +14,16 @@ from __future__ import annotations
 
 import collections
 import dataclasses
-import json
 import logging
 import threading
 import time
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 from flightlink.config import ZenohConfig
 from flightlink.errors import FlightlinkConfigError, FlightlinkError
-from uavlds import wire
+from flightlink.plausibility import Bounds, state_problem, world_problem
+from uavlds import wire, zenoh_net
 
 log = logging.getLogger(__name__)
 
@@ -52,60 +51,53 @@ def with_loopback_defaults(cfg: ZenohConfig, vehicle_id: int, n_vehicles: int) -
 
 
 def zenoh_config(cfg: ZenohConfig) -> Any:
-    """A ``zenoh.Config`` from ours: explicit endpoints, scouting off, TLS and user-password passed through."""
-    import zenoh
+    """A ``zenoh.Config`` from ours (:func:`uavlds.zenoh_net.session_config`: explicit endpoints,
+    scouting off, mutual TLS and user-password as configured)."""
+    try:
+        return zenoh_net.session_config(
+            mode=cfg.mode,
+            listen=cfg.listen,
+            connect=cfg.connect,
+            multicast_scouting=cfg.multicast_scouting,
+            user=cfg.user,
+            password_file=cfg.password_file,
+            password_dictionary_file=cfg.password_dictionary_file,
+            tls_root_ca=cfg.tls_root_ca,
+            tls_certificate=cfg.tls_certificate,
+            tls_private_key=cfg.tls_private_key,
+            options=cfg.options,
+        )
+    except zenoh_net.ZenohSetupError as exc:
+        raise FlightlinkConfigError(str(exc)) from None
 
-    entries: dict[str, Any] = {
-        "mode": cfg.mode,
-        "listen/endpoints": list(cfg.listen),
-        "connect/endpoints": list(cfg.connect),
-        "scouting/multicast/enabled": cfg.multicast_scouting,
-        "scouting/gossip/enabled": False,
-    }
-    if cfg.user is not None or cfg.password_file is not None:
-        if cfg.user is None or cfg.password_file is None:
-            raise FlightlinkConfigError("zenoh.user/zenoh.password_file: give both or neither")
-        try:
-            password = Path(cfg.password_file).read_text().strip()
-        except OSError as exc:
-            raise FlightlinkConfigError(
-                f"zenoh.password_file: cannot read {cfg.password_file} ({exc.strerror})"
-            ) from None
-        entries["transport/auth/usrpwd/user"] = cfg.user
-        entries["transport/auth/usrpwd/password"] = password
-    if cfg.password_dictionary_file is not None:
-        entries["transport/auth/usrpwd/dictionary_file"] = cfg.password_dictionary_file
-    tls = {
-        "root_ca_certificate": cfg.tls_root_ca,
-        "listen_certificate": cfg.tls_certificate,
-        "listen_private_key": cfg.tls_private_key,
-        "connect_certificate": cfg.tls_certificate if cfg.tls_mutual else None,
-        "connect_private_key": cfg.tls_private_key if cfg.tls_mutual else None,
-    }
-    for key, value in tls.items():
-        if value is not None:
-            entries[f"transport/link/tls/{key}"] = value
-    if cfg.tls_mutual:
-        entries["transport/link/tls/enable_mtls"] = True
-    entries.update(cfg.options)
-    conf = zenoh.Config()
-    for key, value in entries.items():
-        try:
-            conf.insert_json5(key, json.dumps(value))
-        except Exception as exc:  # zenoh.ZError: unknown key or bad value
-            raise FlightlinkConfigError(f"zenoh: {key} = {value!r} rejected by Zenoh ({exc})") from None
-    return conf
+
+def transport_authenticated(cfg: ZenohConfig) -> bool:
+    """Whether Zenoh itself authenticates every node (user-password, or mutual TLS)."""
+    return (cfg.user is not None and cfg.password_file is not None) or cfg.tls_certificate is not None
+
+
+def check_exposure(cfg: ZenohConfig) -> None:
+    """Refuse endpoints beyond loopback without authentication and a fleet key (unless ``insecure``)."""
+    try:
+        zenoh_net.check_exposure(
+            cfg.listen,
+            cfg.connect,
+            cfg.multicast_scouting,
+            transport_authenticated(cfg),
+            cfg.fleet_key is not None,
+            cfg.insecure,
+            "flightlink",
+        )
+    except zenoh_net.ZenohSetupError as exc:
+        raise FlightlinkConfigError(str(exc)) from None
 
 
 def open_session(cfg: ZenohConfig) -> Any:
     """Open a Zenoh session, turning Zenoh's errors (bad endpoint, port in use) into one line."""
-    import zenoh
-
-    conf = zenoh_config(cfg)
     try:
-        return zenoh.open(conf)
-    except Exception as exc:
-        raise FlightlinkError(f"zenoh: cannot open a session (listen {list(cfg.listen)}): {exc}") from None
+        return zenoh_net.open_session(zenoh_config(cfg), cfg.listen)
+    except zenoh_net.ZenohSetupError as exc:
+        raise FlightlinkError(str(exc)) from None
 
 
 @dataclass(frozen=True, slots=True)
@@ -117,13 +109,38 @@ class Heard:
 
 
 class FleetLink:
-    """This vehicle's Zenoh presence: publishes its state, hears the fleet and the world."""
+    """This vehicle's Zenoh presence: publishes its state, hears the fleet and the world.
 
-    def __init__(self, cfg: ZenohConfig, fleet: str, vehicle_id: int, session: Any | None = None) -> None:
-        self.fleet, self.vehicle_id = fleet, vehicle_id
+    Every payload heard passes, in order: the seal (with a fleet key: signed with it), the
+    decoder, the key's id, plausibility (:mod:`flightlink.plausibility`, with ``bounds``), the
+    sender's wall-clock stamp within ``replay_window_wall_s`` of ours, and a stamp newer than
+    the same sender's last (replay). Each failure is dropped and counted by its reason.
+    """
+
+    def __init__(
+        self,
+        cfg: ZenohConfig,
+        fleet: str,
+        vehicle_id: int,
+        session: Any | None = None,
+        bounds: Bounds | None = None,
+        world_timeout_wall_s: float = 10.0,
+    ) -> None:
+        self.fleet, self.vehicle_id, self.bounds = fleet, vehicle_id, bounds
+        self.key = zenoh_net.load_fleet_key(cfg.fleet_key) if cfg.fleet_key else None
+        self.window_s = cfg.replay_window_wall_s
+        self.world_timeout_wall_s = world_timeout_wall_s
+        self.trusted_world = (
+            self.key is not None
+            or transport_authenticated(cfg)
+            or all(zenoh_net.is_loopback(ep) for ep in (*cfg.listen, *cfg.connect))
+        )
+        """Whether a world snapshot's sender is authenticated (signed, Zenoh-authenticated, or
+        on this machine): only then may its ``done`` phase hold the fleet."""
         self.session = session if session is not None else open_session(cfg)
         self._lock = threading.Lock()
         self._peers: dict[int, Heard] = {}
+        self._last_sent: dict[int, float] = {}
         self._world: Heard | None = None
         self.alive: set[int] = set()
         """Vehicle ids whose liveliness token is up (their process is running and reachable)."""
@@ -132,40 +149,59 @@ class FleetLink:
         s = self.session
         import zenoh
 
+        self._state_key = wire.vehicle_state_key(fleet, vehicle_id)
+        self._world_key = wire.world_state_key(fleet)
         # REMOTE: our own subscriber need not hear our state (a local echo costs a callback per put)
-        self._pub = s.declare_publisher(
-            wire.vehicle_state_key(fleet, vehicle_id), allowed_destination=zenoh.Locality.REMOTE
-        )
+        self._pub = s.declare_publisher(self._state_key, allowed_destination=zenoh.Locality.REMOTE)
         self._token = s.liveliness().declare_token(wire.alive_key(fleet, vehicle_id))
         self._subs = [
             s.declare_subscriber(wire.vehicle_state_wildcard(fleet), self._on_state),
-            s.declare_subscriber(wire.world_state_key(fleet), self._on_world),
+            s.declare_subscriber(self._world_key, self._on_world),
             s.liveliness().declare_subscriber(wire.alive_wildcard(fleet), self._on_alive, history=True),
         ]
 
     # -- out ---------------------------------------------------------------------------------
 
     def publish(self, state: wire.VehicleState) -> None:
-        self._pub.put(state.encode())
+        body = state.encode()
+        self._pub.put(body if self.key is None else wire.seal(body, self.key, self._state_key))
 
     # -- in ----------------------------------------------------------------------------------
 
+    def _stamp_problem(self, sender: int, sent: float) -> str | None:
+        """The freshness and replay rule on a sender's wall-clock stamp (called under the lock)."""
+        if abs(sent - time.time()) > self.window_s:
+            return "state_stale" if sender >= 0 else "world_stale"
+        if sent <= self._last_sent.get(sender, -1.0):
+            return "state_replayed" if sender >= 0 else "world_replayed"
+        self._last_sent[sender] = sent
+        return None
+
     def _on_state(self, sample: Any) -> None:
         try:
-            state = wire.VehicleState.decode(sample.payload.to_bytes())
-            key_id = str(sample.key_expr).split("/")[-2]
-            if key_id != str(state.vehicle_id):
+            key = str(sample.key_expr)
+            state = wire.VehicleState.decode(wire.unseal(sample.payload.to_bytes(), self.key, key))
+            if key.split("/")[-2] != str(state.vehicle_id):
                 self.counters["state_foreign"] += 1  # an id in the payload that is not its key's
                 return
             if state.vehicle_id == self.vehicle_id:
                 self.counters["state_own_id"] += 1  # a second vehicle configured with our id
+                return
+            why = state_problem(state, self.bounds) if self.bounds is not None else None
+            if why is not None:
+                self._drop("state_implausible", why)
                 return
             with self._lock:
                 old = self._peers.get(state.vehicle_id)
                 if old is not None and old.value.seq == state.seq and old.value.time_s == state.time_s:
                     self.counters["state_duplicate"] += 1
                     return
-                self._peers[state.vehicle_id] = Heard(state, time.monotonic())
+                problem = self._stamp_problem(state.vehicle_id, state.sent_unix_s)
+                if problem is None:
+                    self._peers[state.vehicle_id] = Heard(state, time.monotonic())
+            if problem is not None:
+                self._drop(problem, f"vehicle {state.vehicle_id} stamped {state.sent_unix_s:.3f}")
+                return
             self.counters["state_ok"] += 1
         except wire.WireError as exc:
             self._drop("state_malformed", exc)
@@ -174,9 +210,29 @@ class FleetLink:
 
     def _on_world(self, sample: Any) -> None:
         try:
-            snap = wire.WorldSnapshot.decode(sample.payload.to_bytes())
+            snap = wire.WorldSnapshot.decode(
+                wire.unseal(sample.payload.to_bytes(), self.key, self._world_key)
+            )
+            if snap.phase == "done" and not self.trusted_world:
+                self._drop("world_untrusted_done", "a 'done' from an unauthenticated source")
+                return
             with self._lock:
-                self._world = Heard(snap, time.monotonic())
+                prev = self._world
+                fresh = prev is not None and time.monotonic() - prev.wall < self.world_timeout_wall_s
+                why = None
+                if self.bounds is not None:
+                    why = world_problem(snap, prev.value if fresh else None, self.bounds)
+                if why is None:
+                    if not fresh:
+                        self._last_sent.pop(-1, None)  # a restarted world server's clock may differ
+                    why = self._stamp_problem(-1, snap.sent_unix_s)
+                    if why is not None:
+                        self._drop(why, f"world stamped {snap.sent_unix_s:.3f}")
+                        return
+                    self._world = Heard(snap, time.monotonic())
+            if why is not None:
+                self._drop("world_implausible", why)
+                return
             self.counters["world_ok"] += 1
         except Exception as exc:
             self._drop("world_malformed", exc)
@@ -193,11 +249,11 @@ class FleetLink:
         else:
             self.alive.add(vid)
 
-    def _drop(self, counter: str, exc: Exception) -> None:
+    def _drop(self, counter: str, why: object) -> None:
         self.counters[counter] += 1
         n = self.counters[counter]
         if n in (1, 10, 100) or n % 1000 == 0:
-            log.warning("dropped a %s payload (%d so far): %s", counter.split("_")[0], n, exc)
+            log.warning("dropped a %s payload (%s, %d so far): %s", *counter.split("_", 1), n, why)
 
     # -- reads for the decision loop ---------------------------------------------------------
 

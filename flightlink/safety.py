@@ -26,6 +26,11 @@ each named in the returned interventions when it changed the move:
 
 Policy failures (an exception, NaN logits, a missed deadline) are turned into hover by the
 decision loop before this layer runs, and counted there. Pure functions on numpy arrays.
+
+Bounded whatever the input: a non-finite own position, velocity or command is hover
+(``nan``); peers with a non-finite state are ignored, faster ones are taken at
+``max_peer_speed_u_per_s``; the tracks stop at :data:`MAX_TRACK_STEPS`; the result is finite
+and no faster than ``max_speed_u_per_s``.
 """
 
 from __future__ import annotations
@@ -45,6 +50,9 @@ KEEPOUT_CLEAR_U = 0.02
 """A move sideways out of a building's margin aims this far beyond it."""
 NOT_CLOSER_TOL_U = 1e-6
 """A move is "closer than braking" only beyond this (float noise of equal tracks)."""
+MAX_TRACK_STEPS = 400
+"""Cap on the predicted tracks' length (20 s at :data:`TRACK_STEP_S`): whatever the inputs,
+one check costs at most (400 + 1) x (3 K + 2) x 3 floats and as many steps."""
 
 
 @dataclass(frozen=True)
@@ -163,6 +171,7 @@ def separation_violations(
     mirror = peer_vel - towards * extra[:, None]
     speed = max(np.linalg.norm(vel), np.linalg.norm(cmd), np.linalg.norm(mirror, axis=1).max())
     n_steps = int(np.ceil((cfg.reaction_s + horizon_s + speed / cfg.brake_accel_u_per_s2) / TRACK_STEP_S)) + 1
+    n_steps = min(n_steps, MAX_TRACK_STEPS)
     zeros, hold = np.zeros((k, 3)), np.full(k, horizon_s)
     # rows: own move, own braking, then the peers holding their velocity, braking, mirroring us
     tracks = predict_tracks(
@@ -305,6 +314,7 @@ def check_move(
     peer_vel: np.ndarray | None = None,
     own_vel: np.ndarray | None = None,
     partner: np.ndarray | None = None,
+    separation_u: np.ndarray | None = None,
 ) -> Checked:
     """Apply the rules to one move.
 
@@ -321,11 +331,20 @@ def check_move(
         peer_vel: (K, 3) their velocities, u/s (None: they hold still).
         own_vel: (3,) own measured velocity, u/s (None: ``prev_vel``, the last command).
         partner: (K,) True for the big-box partner (see :func:`big_box_partners`); None: none.
+        separation_u: (K,) a smaller separation limit per peer, u (staging: how far apart the
+            two spawn points are); None: the configured limits.
     """
-    pos = np.asarray(pos, dtype=np.float64)
-    cmd = np.asarray(vel, dtype=np.float64).copy()
-    prev_vel = np.asarray(prev_vel, dtype=np.float64)
+    pos = np.asarray(pos, dtype=np.float64).reshape(3)
+    cmd = np.asarray(vel, dtype=np.float64).reshape(3).copy()
+    own = np.asarray(prev_vel if own_vel is None else own_vel, np.float64).reshape(3)
+    prev_vel = _capped(np.nan_to_num(np.asarray(prev_vel, np.float64).reshape(3)), cfg.max_speed_u_per_s)
     hit: list[str] = []
+    if not (
+        np.all(np.isfinite(pos)) and np.all(np.isfinite(own)) and np.isfinite(horizon_s) and horizon_s > 0
+    ):
+        return Checked(np.zeros(3, np.float32), ("nan",))  # nowhere or no time to reason about: hover
+    own = _capped(own, cfg.max_peer_speed_u_per_s)
+    elapsed_s = float(np.clip(elapsed_s, 0.0, 10.0 * horizon_s)) if np.isfinite(elapsed_s) else horizon_s
     if not np.all(np.isfinite(cmd)):  # internal callers hover on NaN already; stay safe anyway
         cmd[:] = 0.0
         hit.append("nan")
@@ -335,16 +354,21 @@ def check_move(
         hit.append("speed")
         cmd *= cfg.max_speed_u_per_s / speed
 
-    own = prev_vel if own_vel is None else np.asarray(own_vel, np.float64)
     buildings = np.asarray(buildings, dtype=np.float64).reshape(-1, 6)
+    buildings = buildings[np.all(np.isfinite(buildings), axis=1)]
     grown = buildings + np.array([-1, -1, -1, 1, 1, 1]) * cfg.keepout_margin_u
     cmd = _limit_to_fence_and_buildings(pos, own, cmd, horizon_s, fence, grown, cfg, hit)
 
     peers = np.asarray(peers, dtype=np.float64).reshape(-1, 3)
+    pv = np.zeros_like(peers) if peer_vel is None else np.asarray(peer_vel, np.float64).reshape(-1, 3)
+    limit = np.full(len(peers), cfg.min_separation_u)
+    if partner is not None:
+        limit = np.where(np.asarray(partner, bool), cfg.close_separation_u, limit)
+    if separation_u is not None:
+        limit = np.minimum(limit, np.nan_to_num(np.asarray(separation_u, np.float64), nan=0.0))
+    known = np.all(np.isfinite(peers), axis=1) & np.all(np.isfinite(pv), axis=1)
+    peers, pv, limit = peers[known], _capped(pv[known], cfg.max_peer_speed_u_per_s), limit[known]
     if len(peers) and np.any(cmd != 0.0):
-        pv = np.zeros_like(peers) if peer_vel is None else np.asarray(peer_vel, np.float64).reshape(-1, 3)
-        is_partner = np.zeros(len(peers), bool) if partner is None else np.asarray(partner, bool)
-        limit = np.where(is_partner, cfg.close_separation_u, cfg.min_separation_u)
         bad = separation_violations(pos, own, cmd, horizon_s, peers, pv, limit, cfg)
         if np.any(bad):
             hit.append("separation")
@@ -365,4 +389,17 @@ def check_move(
         hit.append("accel")
         cmd = prev_vel + dv * (max_dv / dv_norm)
 
+    if not np.all(np.isfinite(cmd)):  # overflow on absurd but finite inputs
+        cmd, hit = np.zeros(3), [*hit, "nan"]
+    speed = float(np.linalg.norm(cmd))
+    if speed > cfg.max_speed_u_per_s:  # the fence's pull-back from far outside
+        cmd *= cfg.max_speed_u_per_s / speed
+        hit += [] if "speed" in hit else ["speed"]
     return Checked(cmd.astype(np.float32), tuple(hit))
+
+
+def _capped(v: np.ndarray, limit: float) -> np.ndarray:
+    """Vectors ``v`` (..., 3) scaled down to norm ``limit`` where longer."""
+    norm = np.linalg.norm(v, axis=-1, keepdims=True)
+    with np.errstate(invalid="ignore", over="ignore"):
+        return np.where(norm > limit, v * (limit / np.maximum(norm, 1e-300)), v)

@@ -3,7 +3,9 @@
 Autopilots drop out of guided/offboard control when setpoints stop (PX4 needs > 2 Hz; ArduPilot
 stops a velocity command after GUID_TIMEOUT), so the stream runs on its own thread, apart from
 the decision loop. A new command (:meth:`SetpointStreamer.command`) goes on the wire at once,
-so decision latency does not include the stream period; the thread then repeats it.
+so decision latency does not include the stream period; the thread then repeats it, a
+velocity only until it expires (``valid_wall_s``): then zero velocity (hover), so a decision
+loop that stops deciding never leaves an old velocity flying.
 
 The autopilot's POSITION_TARGET_LOCAL_NED echo, where it sends one, is checked against what
 we sent: a mismatch (a setpoint the autopilot read differently) is counted and logged.
@@ -46,6 +48,10 @@ class Setpoint:
         return (self.ned.north_m, self.ned.east_m, self.ned.down_m)
 
 
+HOVER = Setpoint.velocity(NedM(0.0, 0.0, 0.0))
+"""Zero velocity: the autopilot brakes and holds where its own estimate says it is."""
+
+
 class SetpointStreamer:
     """Sends the current :class:`Setpoint` every ``1 / rate_wall_hz`` s until stopped."""
 
@@ -53,6 +59,7 @@ class SetpointStreamer:
         self.link, self.period = link, 1.0 / rate_wall_hz
         self._lock = threading.Lock()
         self._current: Setpoint | None = None
+        self._expires: float | None = None
         self._recent: collections.deque[Setpoint] = collections.deque(maxlen=8)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="setpoints", daemon=True)
@@ -65,10 +72,11 @@ class SetpointStreamer:
         self._thread.start()
         return self
 
-    def command(self, sp: Setpoint) -> None:
-        """Make ``sp`` the current command and send it now."""
+    def command(self, sp: Setpoint, valid_wall_s: float | None = None) -> None:
+        """Make ``sp`` the current command and send it now; repeat it for ``valid_wall_s`` (None: for good)."""
         with self._lock:
             self._current = sp
+            self._expires = None if valid_wall_s is None else time.monotonic() + valid_wall_s
             self._send(sp)
 
     def stop(self) -> None:
@@ -88,6 +96,8 @@ class SetpointStreamer:
         next_wall = time.monotonic()
         while not self._stop.is_set():
             with self._lock:
+                if self._expires is not None and time.monotonic() > self._expires:
+                    self._expire()
                 if self._current is not None and not self._stop.is_set():
                     self._send(self._current)
                     self.send_walls.append(time.monotonic())
@@ -97,6 +107,16 @@ class SetpointStreamer:
                 self.counters["late"] += 1
                 next_wall, delay = time.monotonic(), 0.0
             self._stop.wait(delay)
+
+    def _expire(self) -> None:
+        """The current setpoint outlived its validity: zero velocity from now on (under the lock)."""
+        self._current, self._expires = HOVER, None
+        self.counters["expired"] += 1
+        if self.counters["expired"] in (1, 10, 100, 1000):
+            log.warning(
+                "no new setpoint in time: the stream sends zero velocity (hover) (%d times so far)",
+                self.counters["expired"],
+            )
 
     def _on_message(self, msg: Any, _wall: float) -> None:
         """Compare a POSITION_TARGET_LOCAL_NED echo with the setpoints sent lately."""

@@ -41,7 +41,7 @@ def test_fleet_file_merges_vehicle_overrides(tmp_path: Path) -> None:
     ("text", "message"),
     [
         ("safety: {min_separaton_u: 1}", "safety.min_separaton_u: unknown field"),
-        ("safety: {min_separation_u: near}", "safety.min_separation_u: must be a number"),
+        ("safety: {min_separation_u: near}", "safety.min_separation_u: must be a finite number"),
         ("setpoints: {mode: accel}", "setpoints.mode: must be one of"),
         ("setpoints: {rate_wall_hz: 2}", "setpoints.rate_wall_hz: must be within"),
         ("origin_enu_u: [1, 2]", "origin_enu_u: must hold 3 values"),

@@ -104,18 +104,18 @@ def test_other_fleet_is_not_heard() -> None:
 def test_security_options_are_passed_through(tmp_path) -> None:
     pw = tmp_path / "pw"
     pw.write_text("s3cret\n")
+    for name in ("ca.pem", "me.pem", "me.key"):
+        (tmp_path / name).write_text("x")
     cfg = ZenohConfig(
         user="uav",
         password_file=str(pw),
-        tls_root_ca="/etc/ca.pem",
-        tls_certificate="/etc/me.pem",
-        tls_private_key="/etc/me.key",
-        tls_mutual=True,
+        tls_root_ca=str(tmp_path / "ca.pem"),
+        tls_certificate=str(tmp_path / "me.pem"),
+        tls_private_key=str(tmp_path / "me.key"),
         options={"transport/unicast/max_links": 2},
     )
-    conf = zenoh_config(cfg)
-    text = str(conf)
-    for needle in ("s3cret", "/etc/ca.pem", "/etc/me.key", "enable_mtls", "max_links"):
+    text = str(zenoh_config(cfg))
+    for needle in ("s3cret", "ca.pem", "me.key", "connect_certificate", "enable_mtls", "max_links"):
         assert needle in text, needle
 
 
@@ -124,6 +124,10 @@ def test_bad_options_name_the_entry(tmp_path) -> None:
         zenoh_config(ZenohConfig(options={"transport/nonsense": 1}))
     with pytest.raises(FlightlinkConfigError, match="give both or neither"):
         zenoh_config(ZenohConfig(user="x"))
+    with pytest.raises(FlightlinkConfigError, match="TLS is mutual"):  # a CA alone is not authentication
+        zenoh_config(ZenohConfig(tls_root_ca=str(tmp_path)))
+    with pytest.raises(FlightlinkConfigError, match="zenoh.password_file: cannot read"):
+        zenoh_config(ZenohConfig(user="x", password_file=str(tmp_path / "missing")))
     with pytest.raises(Exception, match="cannot open a session"):
         open_session(ZenohConfig(listen=("tcp/999.1.1.1:1",)))
 
@@ -163,62 +167,69 @@ def test_user_password_authentication(tmp_path) -> None:
         a.close()
 
 
+def _openssl(d, *args: str) -> None:
+    import subprocess
+
+    subprocess.run(["openssl", *args], cwd=d, check=True, capture_output=True, timeout=60)
+
+
+def _ca(d, name: str) -> None:
+    _openssl(d, "req", "-x509", "-newkey", "rsa:2048", "-nodes", "-keyout", f"{name}.key", "-out", f"{name}.pem",
+             "-days", "2", "-subj", f"/CN={name}")  # fmt: skip
+
+
+def _node(d, name: str, ca: str) -> None:
+    _openssl(d, "req", "-newkey", "rsa:2048", "-nodes", "-keyout", f"{name}.key", "-out", f"{name}.csr",
+             "-subj", "/CN=localhost")  # fmt: skip
+    (d / "ext.cnf").write_text("subjectAltName=DNS:localhost,IP:127.0.0.1\n")
+    _openssl(d, "x509", "-req", "-in", f"{name}.csr", "-CA", f"{ca}.pem", "-CAkey", f"{ca}.key", "-CAcreateserial",
+             "-out", f"{name}.pem", "-days", "2", "-extfile", "ext.cnf")  # fmt: skip
+
+
 @pytest.fixture
 def certs(tmp_path):
-    """A CA and a node certificate for localhost (openssl), for TLS endpoints."""
+    """The fleet CA with two node certificates for localhost, and a stranger CA's node (openssl)."""
     import shutil
-    import subprocess
 
     if shutil.which("openssl") is None:
         pytest.skip("openssl is not installed")
-    d = tmp_path
-
-    def run(*args: str) -> None:
-        subprocess.run(["openssl", *args], cwd=d, check=True, capture_output=True, timeout=60)
-
-    run(
-        "req",
-        "-x509",
-        "-newkey",
-        "rsa:2048",
-        "-nodes",
-        "-keyout",
-        "ca.key",
-        "-out",
-        "ca.pem",
-        "-days",
-        "2",
-        "-subj",
-        "/CN=test-ca",
-    )
-    run(
-        "req",
-        "-newkey",
-        "rsa:2048",
-        "-nodes",
-        "-keyout",
-        "node.key",
-        "-out",
-        "node.csr",
-        "-subj",
-        "/CN=localhost",
-    )
-    (d / "ext.cnf").write_text("subjectAltName=DNS:localhost,IP:127.0.0.1\n")
-    run("x509", "-req", "-in", "node.csr", "-CA", "ca.pem", "-CAkey", "ca.key", "-CAcreateserial", "-out", "node.pem", "-days", "2", "-extfile", "ext.cnf")  # fmt: skip
-    return d
+    _ca(tmp_path, "ca")
+    _node(tmp_path, "node", "ca")
+    _node(tmp_path, "peer", "ca")
+    _ca(tmp_path, "stranger-ca")
+    _node(tmp_path, "stranger", "stranger-ca")
+    return tmp_path
 
 
-def test_tls_endpoints(certs) -> None:
+def test_tls_is_mutual(certs) -> None:
+    """A node with a certificate of the fleet CA connects; one holding only the public CA
+    certificate (server-authenticated TLS, the audit's forger) or a stranger CA's does not."""
+    import zenoh
+
     port = free_port()
     ep = (f"tls/localhost:{port}",)
-    node = {"tls_certificate": str(certs / "node.pem"), "tls_private_key": str(certs / "node.key")}
-    a = FleetLink(ZenohConfig(listen=ep, tls_root_ca=str(certs / "ca.pem"), **node), "t", 0)
-    trusted = FleetLink(ZenohConfig(connect=ep, tls_root_ca=str(certs / "ca.pem")), "t", 1)
-    untrusted = FleetLink(ZenohConfig(connect=ep), "t", 2)  # does not know the CA: no connection
+
+    def node(name: str, ca: str = "ca", **kw) -> ZenohConfig:
+        files = {
+            "tls_certificate": f"{name}.pem",
+            "tls_private_key": f"{name}.key",
+            "tls_root_ca": f"{ca}.pem",
+        }
+        return ZenohConfig(**{k: str(certs / v) for k, v in files.items()}, **kw)
+
+    a = FleetLink(node("node", listen=ep), "t", 0)
+    member = FleetLink(node("peer", connect=ep), "t", 1)
+    stranger = FleetLink(node("stranger", "stranger-ca", connect=ep), "t", 2)
+    conf = zenoh.Config()  # server-authenticated TLS only: the CA certificate, no client certificate
+    for key, value in (("mode", '"peer"'), ("connect/endpoints", f'["{ep[0]}"]'),
+                       ("scouting/multicast/enabled", "false"),
+                       ("transport/link/tls/root_ca_certificate", f'"{certs / "ca.pem"}"')):  # fmt: skip
+        conf.insert_json5(key, value)
+    forger = FleetLink(ZenohConfig(), "t", 3, session=zenoh.open(conf))
     try:
-        assert _heard(a, trusted, 1, 10)
-        assert not _heard(a, untrusted, 2, 1.5)
+        assert _heard(a, member, 1, 10)
+        assert not _heard(a, stranger, 2, 1.5)
+        assert not _heard(a, forger, 3, 1.5)
     finally:
-        untrusted.close()
-        trusted.close()
-        a.close()
+        for link in (forger, stranger, member, a):
+            link.close()
