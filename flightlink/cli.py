@@ -13,6 +13,8 @@ import os
 import sys
 from typing import Any
 
+from uavlds.zenoh_net import add_security_arguments
+
 EXIT_USER, EXIT_FLIGHT = 2, 3
 
 
@@ -28,7 +30,9 @@ def _overrides(args: argparse.Namespace) -> dict[str, Any]:
         link["signing_key"] = args.signing_key
     if link:
         out["link"] = link
-    zenoh: dict[str, Any] = {}
+    from uavlds.zenoh_net import security_from_arguments
+
+    zenoh: dict[str, Any] = security_from_arguments(args)
     if args.zenoh_listen:
         zenoh["listen"] = args.zenoh_listen
     if args.zenoh_connect:
@@ -120,6 +124,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--origin", type=float, nargs=3, metavar=("X", "Y", "Z"), help="world ENU (u) of LOCAL_NED origin"
     )
     run.add_argument("--signing-key", help="MAVLink 2 signing key file (64 hex digits or a passphrase)")
+    add_security_arguments(run)
     run.add_argument("--log-dir", help="where run folders go (default runs/flightlink)")
     run.add_argument("--max-decisions", type=int, help="end the flight (hold/land) after this many decisions")
     run.set_defaults(func=cmd_run)

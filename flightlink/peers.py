@@ -86,7 +86,6 @@ def check_exposure(cfg: ZenohConfig) -> None:
             transport_authenticated(cfg),
             cfg.fleet_key is not None,
             cfg.insecure,
-            "flightlink",
         )
     except zenoh_net.ZenohSetupError as exc:
         raise FlightlinkConfigError(str(exc)) from None

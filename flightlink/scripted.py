@@ -48,6 +48,14 @@ class Script:
     """Behave like PX4 instead: PX4 mode packing (main << 16 | sub << 24), HOME_POSITION
     instead of EKF_STATUS_REPORT, OFFBOARD refused unless setpoints have streamed for 1 s,
     and no takeoff command: an armed OFFBOARD vehicle goes to the position setpoint's altitude."""
+    faults: dict[int, str] = field(default_factory=dict)
+    """LOCAL_POSITION_NED number, counted from the first setpoint received (the flight's start),
+    -> a fault injected there: ``nan`` (that message's position is NaN), ``clock_max`` (that
+    message's time_boot_ms is 2^32 - 1), ``clock_back`` (the clock steps back 60 s for good),
+    ``position_off`` (LOCAL_POSITION_NED stops while HEARTBEAT goes on, as after a third party's
+    SET_MESSAGE_INTERVAL(32, -1), until it is asked for again), ``position_dead`` (stops for good)."""
+    start_ms: int = 0
+    """The vehicle clock's first value (a clock that can step back 60 s starts later)."""
 
 
 PX4_OFFBOARD = 6 << 16
@@ -80,7 +88,7 @@ def serve(port: int, script: Script, events: Any = None) -> None:
         mav.signing.secret_key = load_signing_key(script.signing_key)
         mav.signing.sign_outgoing = True
         mav.signing.timestamp = int((time.time() - 1420070400) * 100_000)  # 10 us units since 2015
-    state = {"mode": 0, "armed": False, "z": 0.0, "t_ms": 0}
+    state = {"mode": 0, "armed": False, "z": 0.0, "t_ms": script.start_ms, "position_on": True}
     tries: dict[int, int] = {}
     seen_heartbeat = False
     end = time.monotonic() + script.duration_wall_s
@@ -109,7 +117,18 @@ def serve(port: int, script: Script, events: Any = None) -> None:
                     mav.home_position_send(0, 0, 0, 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0)
                 else:
                     mav.ekf_status_report_send(EKF_REQUIRED, 0, 0, 0, 0, 0)
-            mav.local_position_ned_send(state["t_ms"], 0.0, 0.0, state["z"], 0.0, 0.0, 0.0)
+            fault = None
+            if "first_setpoint" in state:
+                state["n_flying"] = state.get("n_flying", -1) + 1
+                fault = script.faults.get(state["n_flying"])
+            if fault == "clock_back":
+                state["t_ms"] -= 60_000
+            elif fault in ("position_off", "position_dead"):
+                state["position_on"], state["position_dead"] = False, fault == "position_dead"
+            t_ms = 2**32 - 1 if fault == "clock_max" else state["t_ms"]
+            x = float("nan") if fault == "nan" else 0.0
+            if state["position_on"]:
+                mav.local_position_ned_send(t_ms, x, 0.0, state["z"], 0.0, 0.0, 0.0)
             n_sent += 1
         try:
             data = conn.recv(65536)
@@ -152,6 +171,9 @@ def _answer(mav: Any, msg: Any, state: dict, tries: dict[int, int], script: Scri
             mav.command_ack_send(cmd, result)
         if result != mavlink.MAV_RESULT_IN_PROGRESS:
             return
+    lp = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+    if cmd == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL and msg.param1 == lp and not state.get("position_dead"):
+        state["position_on"] = msg.param2 > 0
     if cmd == mavlink.MAV_CMD_DO_SET_MODE:
         mode = (int(msg.param2) << 16 | int(msg.param3) << 24) if script.px4 else int(msg.param2)
         streamed = time.monotonic() - state.get("first_setpoint", time.monotonic())

@@ -17,6 +17,7 @@ import signal
 import sys
 
 from uavlds.cli import UserError, run
+from uavlds.zenoh_net import add_security_arguments
 
 _MODULES = ("sim_bridge.eval",)
 """Other modules that add subcommands (this one adds ``vehicles``, ``sitl``, ``world``, ``bench``)."""
@@ -156,14 +157,18 @@ def install_stop_handlers() -> list[bool]:
 
 
 def _vehicles(args: argparse.Namespace) -> int:
+    session = follower = None
+    if args.zenoh_connect:  # first: a refused session opens no vehicle port
+        from sim_bridge.world_server import BuildingsFollower, zenoh_session
+        from uavlds.zenoh_net import load_fleet_key, security_from_arguments
+
+        security = security_from_arguments(args)
+        key = load_fleet_key(security.get("fleet_key"))
+        session = zenoh_session(connect=args.zenoh_connect, security=security)
     fleet = fleet_from_args(args)
     stop = install_stop_handlers()
-    session = follower = None
-    if args.zenoh_connect:
-        from sim_bridge.world_server import BuildingsFollower, zenoh_session
-
-        session = zenoh_session(connect=args.zenoh_connect)
-        follower = BuildingsFollower(session, args.fleet, fleet)
+    if session is not None:
+        follower = BuildingsFollower(session, args.fleet, fleet, key)
     with fleet:
         speed = "as fast as possible" if args.speedup == 0 else f"{args.speedup:g}x real time"
         print(f"sim-bridge: {len(fleet.vehicles)} vehicles, {speed}, MAVLink 2 over TCP on {args.bind}")
@@ -202,6 +207,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="follow a world server's buildings (e.g. tcp/127.0.0.1:7447) for DISTANCE_SENSOR",
     )
     p.add_argument("--fleet", default="sim", help="fleet name of the world server to follow (default 'sim')")
+    add_security_arguments(p)
     p.set_defaults(func=_vehicles)
 
     p = sub.add_parser(
@@ -251,6 +257,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--zenoh-connect", nargs="*", default=[], help="Zenoh endpoints to connect to")
     p.add_argument("--episodes", type=int, default=1, help="episodes to run (default 1)")
     add_fleet_arguments(p)
+    add_security_arguments(p)
     p.set_defaults(func=_world)
 
     p = sub.add_parser(
@@ -349,6 +356,7 @@ def _world(args: argparse.Namespace) -> int:
     )
     from uavlds import wire
     from uavlds.config import WorldConfig, load_config
+    from uavlds.zenoh_net import load_fleet_key, security_from_arguments
 
     world = load_config(args.world) if args.world else WorldConfig()
     if args.source == "fleet" and args.n != world.n_uavs:
@@ -357,16 +365,22 @@ def _world(args: argparse.Namespace) -> int:
         raise UserError(
             f"--connect: give one MAVLink URL per vehicle ({world.n_uavs}), got {len(args.connect or [])}"
         )
-    session = zenoh_session(args.zenoh_listen, args.zenoh_connect)
+    security = security_from_arguments(args)
+    session = zenoh_session(args.zenoh_listen, args.zenoh_connect, security)
     key = wire.world_state_key(args.fleet)
     publisher = session.declare_publisher(key)
+    fleet_key = load_fleet_key(security.get("fleet_key"))
+
+    def publish(body: bytes) -> None:
+        publisher.put(body if fleet_key is None else wire.seal(body, fleet_key, key))
+
     stop = install_stop_handlers()
     fleet = None
     server = WorldServer(
         world,
         episodes=args.episodes,
         seed=args.seed,
-        publish=publisher.put,
+        publish=publish,
         on_episode=lambda b: fleet.set_buildings(b) if fleet is not None else None,
         report=lambda table: print(f"\nepisode finished:\n{table}\n", flush=True),
         name=args.source,

@@ -29,18 +29,17 @@ Where the true positions come from (``sim-bridge world --source``):
 
 from __future__ import annotations
 
-import json
 import logging
 import os
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from sim_bridge.airframe import GeoOrigin
-from uavlds import wire
+from uavlds import wire, zenoh_net
 from uavlds.config import WorldConfig
 from uavlds.evaluation import METRICS, EvalResult, episode_record, episode_seeds, format_table
 from uavlds.world import EVENTS, World
@@ -48,23 +47,21 @@ from uavlds.world import EVENTS, World
 log = logging.getLogger(__name__)
 
 
-def zenoh_session(listen: Sequence[str] = (), connect: Sequence[str] = ()) -> Any:
-    """A Zenoh peer session on explicit endpoints (e.g. ``tcp/127.0.0.1:7447``), scouting off."""
-    import zenoh
+def zenoh_session(
+    listen: Sequence[str] = (), connect: Sequence[str] = (), security: Mapping[str, Any] | None = None
+) -> Any:
+    """A Zenoh peer session on explicit endpoints (e.g. ``tcp/127.0.0.1:7447``), scouting off.
 
-    conf = zenoh.Config()
-    for key, value in (
-        ("mode", "peer"),
-        ("listen/endpoints", list(listen)),
-        ("connect/endpoints", list(connect)),
-        ("scouting/multicast/enabled", False),
-        ("scouting/gossip/enabled", False),
-    ):
-        conf.insert_json5(key, json.dumps(value))
-    try:
-        return zenoh.open(conf)
-    except Exception as exc:  # zenoh.ZError: port taken, bad endpoint
-        raise WorldServerError(f"zenoh: cannot open a session (listen {list(listen)}): {exc}") from None
+    ``security``: flightlink's Zenoh security fields (``user``, ``password_file``,
+    ``password_dictionary_file``, ``tls_root_ca``, ``tls_certificate``, ``tls_private_key``,
+    ``fleet_key``, ``insecure``; :func:`uavlds.zenoh_net.security_from_arguments`), under the
+    same rule: beyond loopback only with transport authentication and a fleet key, or insecure.
+    """
+    sec = dict(security or {})
+    signed, insecure = sec.pop("fleet_key", None) is not None, bool(sec.pop("insecure", False))
+    authenticated = sec.get("tls_certificate") is not None or sec.get("password_file") is not None
+    zenoh_net.check_exposure(listen, connect, False, authenticated, signed, insecure)
+    return zenoh_net.open_session(zenoh_net.session_config(listen=listen, connect=connect, **sec), listen)
 
 
 class WorldServerError(Exception):
@@ -219,18 +216,21 @@ class BuildingsFollower:
     """Keeps a fleet's DISTANCE_SENSOR buildings equal to the world server's (separate processes).
 
     Subscribes to ``uavlds/<fleet>/world/state``; every snapshot whose buildings differ from the
-    fleet's replaces them. Malformed payloads are dropped and counted.
+    fleet's replaces them. Malformed payloads, and with a fleet ``key`` unsigned or badly signed
+    ones, are dropped and counted.
     """
 
-    def __init__(self, session: Any, fleet_name: str, fleet: Any) -> None:
+    def __init__(self, session: Any, fleet_name: str, fleet: Any, key: bytes | None = None) -> None:
         self.fleet = fleet
+        self.key = key
         self.dropped = 0
         self.updates = 0
-        self._sub = session.declare_subscriber(wire.world_state_key(fleet_name), self._on_sample)
+        self._key_expr = wire.world_state_key(fleet_name)
+        self._sub = session.declare_subscriber(self._key_expr, self._on_sample)
 
     def _on_sample(self, sample: Any) -> None:
         try:
-            snap = wire.WorldSnapshot.decode(bytes(sample.payload))
+            snap = wire.WorldSnapshot.decode(wire.unseal(bytes(sample.payload), self.key, self._key_expr))
         except wire.WireError:
             self.dropped += 1
             return

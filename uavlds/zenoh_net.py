@@ -159,12 +159,8 @@ def check_exposure(
     transport_auth: bool,
     signed: bool,
     insecure: bool,
-    who: str,
 ) -> None:
-    """Refuse a session reachable beyond loopback without transport authentication and a fleet key.
-
-    ``who`` names the program in the message (``flightlink``, ``sim-bridge world``).
-    """
+    """Refuse a session reachable beyond loopback without transport authentication and a fleet key."""
     exposed = [ep for ep in (*listen, *connect) if not is_loopback(ep)]
     if multicast_scouting:
         exposed.append("multicast scouting")
@@ -177,7 +173,7 @@ def check_exposure(
         missing.append("a fleet key (payload signing)")
     if missing:
         raise ZenohSetupError(
-            f"{who}: Zenoh reaches beyond loopback ({', '.join(exposed[:3])}) without "
+            f"Zenoh reaches beyond loopback ({', '.join(exposed[:3])}) without "
             f"{' and '.join(missing)}: configure them, or pass --insecure to accept forged peers and worlds"
         )
 

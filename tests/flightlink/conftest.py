@@ -125,3 +125,18 @@ def steer2(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("bundles") / "steer2"
     export_bundle(steering_actor(WORLD2.n_uavs), meta, out, parity_obs={"random": obs})
     return out
+
+
+@pytest.fixture(scope="session")
+def compiled_kernels(bundle3: Path) -> None:
+    """Run the observation builder once, so a numba compile does not stall the first decision
+    (the ``flightlink`` CLI runs these kernels uncompiled; here they run in the test process)."""
+    import numpy as np
+
+    from flightlink.observe import Observer
+    from flightlink.policy import Policy
+    from uavlds.wire import WorldSnapshot
+
+    policy = Policy(bundle3, 0)
+    snap = WorldSnapshot(0.0, 0, 0, ((0, 0, 0), (1, 1, 0)), None, None, ((2, 2, 0, 3, 3, 1),))
+    Observer(policy.world, 3, 0, 1.5).observe(np.zeros(3), np.zeros(3), snap, {}, 0.0, 1.0, None)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import multiprocessing as mp
 import os
 import signal
 import subprocess
@@ -14,6 +15,8 @@ from collections.abc import Callable
 from pathlib import Path
 
 from sim_bridge.eval import free_port, free_port_block
+
+CTX = mp.get_context("spawn")
 
 
 def wait_for(cond: Callable[[], object], timeout_s: float = 10.0, step_s: float = 0.02) -> bool:
@@ -216,3 +219,39 @@ class Observer:
 
     def close(self) -> None:
         self.link.close()
+
+
+# ---------------------------------------------------------------------------------------------
+# In-process flights against the scripted autopilot (its own spawned process)
+# ---------------------------------------------------------------------------------------------
+
+
+def start_pilot(script, events=None) -> tuple[int, mp.Process]:
+    """The scripted autopilot (``flightlink.scripted.serve``) in a spawned process; its port."""
+    from flightlink.scripted import serve
+
+    port = free_port()
+    proc = CTX.Process(target=serve, args=(port, script, events), daemon=True)
+    proc.start()
+    return port, proc
+
+
+def fly_here(tmp_path: Path, bundle: Path, port: int, world: StandInWorld, n: int, stop=None, **cfg) -> dict:
+    """``flightlink.loop.fly`` in this process for ``n`` decisions (``cfg``: config overrides)."""
+    from flightlink import loop
+    from flightlink.config import load_fleet_config
+
+    overrides = {
+        "fleet": world.fleet,
+        "log_dir": str(tmp_path / "logs"),
+        "link": {"connect": f"tcp:127.0.0.1:{port}"},
+        "zenoh": {"connect": [world.endpoint]},
+        **cfg,
+    }
+    return loop.fly(load_fleet_config(None, 0, overrides), bundle, stop or threading.Event(), max_decisions=n)
+
+
+def records(tmp_path: Path) -> list[dict]:
+    """Every record of the one decision log under ``tmp_path / "logs"``."""
+    (run,) = (tmp_path / "logs").iterdir()
+    return [json.loads(line) for line in (run / "decisions.jsonl").read_text().splitlines()]

@@ -5,52 +5,17 @@ from __future__ import annotations
 
 import json
 import math
-import multiprocessing as mp
 import subprocess
 import threading
 from pathlib import Path
 
 import pytest
-from flhelpers import BIN, StandInWorld, free_port
+from flhelpers import BIN, StandInWorld, fly_here, free_port, records, start_pilot
 
-from flightlink import loop
-from flightlink.config import load_fleet_config
 from flightlink.policy import Policy
-from flightlink.scripted import Script, serve
+from flightlink.scripted import Script
 
-CTX = mp.get_context("spawn")
-
-
-@pytest.fixture(autouse=True, scope="module")
-def _compiled_kernels(bundle3: Path) -> None:
-    """Run the observation builder once, so a numba compile does not stall the first decision
-    (the ``flightlink`` CLI runs these kernels uncompiled; here they run in the test process)."""
-    import numpy as np
-
-    from flightlink.observe import Observer
-    from uavlds.wire import WorldSnapshot
-
-    policy = Policy(bundle3, 0)
-    snap = WorldSnapshot(0.0, 0, 0, ((0, 0, 0), (1, 1, 0)), None, None, ((2, 2, 0, 3, 3, 1),))
-    Observer(policy.world, 3, 0, 1.5).observe(np.zeros(3), np.zeros(3), snap, {}, 0.0, 1.0, None)
-
-
-def start_pilot(script: Script) -> tuple[int, mp.Process]:
-    port = free_port()
-    proc = CTX.Process(target=serve, args=(port, script, None), daemon=True)
-    proc.start()
-    return port, proc
-
-
-def fly_here(tmp_path: Path, bundle: Path, port: int, world: StandInWorld, n: int, **cfg) -> dict:
-    overrides = {
-        "fleet": world.fleet,
-        "log_dir": str(tmp_path / "logs"),
-        "link": {"connect": f"tcp:127.0.0.1:{port}"},
-        "zenoh": {"connect": [world.endpoint]},
-        **cfg,
-    }
-    return loop.fly(load_fleet_config(None, 0, overrides), bundle, threading.Event(), max_decisions=n)
+pytestmark = pytest.mark.usefixtures("compiled_kernels")
 
 
 def fly_and_log(tmp_path: Path, bundle: Path, fleet: str, n: int = 10) -> Path:
@@ -65,11 +30,6 @@ def fly_and_log(tmp_path: Path, bundle: Path, fleet: str, n: int = 10) -> Path:
         world.close()
     (run,) = (tmp_path / "logs").iterdir()
     return run
-
-
-def records(tmp_path: Path) -> list[dict]:
-    (run,) = (tmp_path / "logs").iterdir()
-    return [json.loads(line) for line in (run / "decisions.jsonl").read_text().splitlines()]
 
 
 def test_decisions_follow_the_vehicle_clock(tmp_path: Path, bundle3: Path) -> None:
