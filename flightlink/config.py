@@ -37,14 +37,15 @@ class LinkConfig:
     """Rate requested for LOCAL_POSITION_NED (and the others we read) by MAV_CMD_SET_MESSAGE_INTERVAL."""
     heartbeat_timeout_wall_s: float = 15.0
     """Wall seconds to wait for the autopilot's first HEARTBEAT."""
-    ready_timeout_wall_s: float = 60.0
-    """Wall seconds to wait for the EKF (estimator) to report a usable position."""
+    ready_timeout_s: float = 90.0
+    """Vehicle seconds to wait for the EKF (estimator) to report a usable position (ArduCopter
+    SITL from a wiped eeprom: about 43 s)."""
     command_timeout_wall_s: float = 1.5
     """Wall seconds to wait for one COMMAND_ACK before resending."""
     command_retries: int = 4
     """Tries per command (resend on timeout, back off on a temporary refusal)."""
-    takeoff_timeout_wall_s: float = 60.0
-    """Wall seconds for the climb to the takeoff altitude."""
+    takeoff_timeout_s: float = 60.0
+    """Vehicle seconds for the climb to the takeoff altitude."""
     link_lost_wall_s: float = 3.0
     """No autopilot HEARTBEAT for this long (wall seconds) while flying: stop commanding."""
     signing_key: str | None = None
@@ -166,9 +167,9 @@ def _validate(cfg: FlightlinkConfig) -> None:
         "takeoff_alt_u": cfg.takeoff_alt_u,
         "link.telemetry_rate_hz": cfg.link.telemetry_rate_hz,
         "link.heartbeat_timeout_wall_s": cfg.link.heartbeat_timeout_wall_s,
-        "link.ready_timeout_wall_s": cfg.link.ready_timeout_wall_s,
+        "link.ready_timeout_s": cfg.link.ready_timeout_s,
         "link.command_timeout_wall_s": cfg.link.command_timeout_wall_s,
-        "link.takeoff_timeout_wall_s": cfg.link.takeoff_timeout_wall_s,
+        "link.takeoff_timeout_s": cfg.link.takeoff_timeout_s,
         "link.link_lost_wall_s": cfg.link.link_lost_wall_s,
         "link.command_retries": cfg.link.command_retries,
         "safety.max_speed_u_per_s": cfg.safety.max_speed_u_per_s,

@@ -382,7 +382,7 @@ def fly(
         ms.wait_heartbeat(link, cfg.link.heartbeat_timeout_wall_s)
         heartbeat = ms.HeartbeatSender(link).start()
         ms.request_telemetry(link, cfg.link.telemetry_rate_hz)
-        ms.wait_ready(link, cfg.link.ready_timeout_wall_s)
+        ms.wait_ready(link, cfg.link.ready_timeout_s)
         if stop.is_set():  # a signal before arming: nothing to undo
             log.info("stopped before arming")
             return {"kind": "summary", "stopped": "before arming"}
@@ -392,7 +392,7 @@ def fly(
         if link.autopilot.takeoff_command:  # ArduPilot: GUIDED, arm, MAV_CMD_NAV_TAKEOFF, then stream
             ms.set_mode(link, link.autopilot.guided)
             ms.arm(link)
-            ms.takeoff(link, takeoff_alt_m, cfg.link.takeoff_timeout_wall_s)
+            ms.takeoff(link, takeoff_alt_m, cfg.link.takeoff_timeout_s)
             loop.hold_here()
             streamer.start()
         else:  # PX4: stream the climb setpoint for over a second, then OFFBOARD, arm, climb
@@ -402,7 +402,7 @@ def fly(
             ms.drain(link, 1.2)
             ms.set_mode(link, link.autopilot.guided)
             ms.arm(link)
-            ms.wait_altitude(link, 0.9 * takeoff_alt_m, cfg.link.takeoff_timeout_wall_s)
+            ms.wait_altitude(link, 0.9 * takeoff_alt_m, cfg.link.takeoff_timeout_s)
         dlog.write({"kind": "event", "what": "airborne"})
         reason = loop.run(stop, max_decisions)
         _finish(cfg, link, loop, reason)

@@ -234,6 +234,9 @@ class Telemetry:
     """(wall time, severity, text) of recent STATUSTEXT messages."""
     acks: collections.deque = field(default_factory=lambda: collections.deque(maxlen=50))
     """COMMAND_ACK messages not yet consumed by a command."""
+    vehicle_ms: int | None = None
+    """The autopilot's clock: the latest ``time_boot_ms`` it sent (any message that carries one)."""
+    vehicle_ms_wall: float = 0.0
 
     @property
     def armed(self) -> bool:
@@ -381,6 +384,9 @@ class Link:
             log.info("autopilot: %s", msg.text)
         elif kind == "COMMAND_ACK":
             t.acks.append((wall, msg))
+        boot_ms = getattr(msg, "time_boot_ms", None)
+        if boot_ms is not None and msg.get_srcComponent() == self.target_component:
+            t.vehicle_ms, t.vehicle_ms_wall = boot_ms, wall
         self.counters["messages"] += 1
         return True
 
@@ -497,16 +503,56 @@ def connect(cfg: LinkConfig, tlog_path: Path | None = None) -> Link:
     return link
 
 
-def _wait(link: Link, timeout_s: float, what: str, done) -> None:
-    """Pump telemetry until ``done()`` or raise :class:`LinkTimeout` naming ``what``."""
-    deadline = time.monotonic() + timeout_s
+class VehicleTimer:
+    """Seconds on the vehicle's clock since it was made: the checklist's deadlines.
+
+    The clock is the autopilot's ``time_boot_ms`` (:attr:`Telemetry.vehicle_ms`); until it has
+    sent one, the wall clock. A simulator slower than real time (a loaded host, lock-step
+    physics) thus gets the whole timeout, a faster one ends sooner, a real vehicle is the same.
+    """
+
+    def __init__(self, link: Link) -> None:
+        self.t = link.telemetry
+        self.wall0 = time.monotonic()
+        self.ms0 = self.t.vehicle_ms
+
+    @property
+    def on_vehicle_clock(self) -> bool:
+        return self.t.vehicle_ms is not None
+
+    def elapsed_s(self) -> float:
+        ms = self.t.vehicle_ms
+        if ms is None:
+            return time.monotonic() - self.wall0
+        if self.ms0 is None or ms < self.ms0:  # first timed message, or the autopilot rebooted
+            self.ms0 = ms
+        return (ms - self.ms0) / 1000.0
+
+    def stalled_wall_s(self) -> float:
+        """Wall seconds since the vehicle's clock last moved (0 while it has none)."""
+        if self.t.vehicle_ms is None:
+            return 0.0
+        return time.monotonic() - max(self.t.vehicle_ms_wall, self.wall0)
+
+
+def _wait(link: Link, timeout_s: float, what: str, done, timer: VehicleTimer | None = None) -> None:
+    """Pump telemetry until ``done()``, else :class:`LinkTimeout` naming ``what``.
+
+    ``timeout_s`` counts on the vehicle's clock (:class:`VehicleTimer`, from ``timer`` when given,
+    else from now). A clock that stands still for the link's ``heartbeat_timeout_wall_s``
+    ends the wait as well: the autopilot stopped.
+    """
+    timer = timer or VehicleTimer(link)
+    stall_s = link.cfg.heartbeat_timeout_wall_s
     while not done():
-        left = deadline - time.monotonic()
-        if left <= 0:
-            raise LinkTimeout(f"{what}: not within {timeout_s:g} s")
+        if timer.elapsed_s() >= timeout_s:
+            clock = " of vehicle time" if timer.on_vehicle_clock else ""
+            raise LinkTimeout(f"{what}: not within {timeout_s:g} s{clock}")
+        if timer.stalled_wall_s() > stall_s:
+            raise LinkTimeout(f"{what}: the vehicle's clock stood still for {stall_s:g} wall seconds")
         if link.closed:
             raise LinkTimeout(f"{what}: the autopilot closed the link ({link.cfg.connect})")
-        link.pump(min(left, 0.05))
+        link.pump(0.05)
 
 
 def wait_heartbeat(link: Link, timeout_s: float) -> None:
@@ -637,11 +683,12 @@ def wait_ready(link: Link, timeout_s: float) -> None:
 
 
 def set_mode(link: Link, custom_mode: int, timeout_s: float = 5.0) -> None:
-    """MAV_CMD_DO_SET_MODE, confirmed by HEARTBEAT.custom_mode (resent until it shows)."""
+    """MAV_CMD_DO_SET_MODE, confirmed by HEARTBEAT.custom_mode (resent until it shows), within
+    ``timeout_s`` of vehicle time."""
     t = link.telemetry
-    deadline = time.monotonic() + timeout_s
+    timer = VehicleTimer(link)
     while t.custom_mode != custom_mode:
-        if time.monotonic() > deadline:
+        if timer.elapsed_s() > timeout_s:
             raise LinkTimeout(
                 f"mode {custom_mode} not shown in HEARTBEAT within {timeout_s:g} s (now {t.custom_mode})"
             )
@@ -656,16 +703,33 @@ def set_mode(link: Link, custom_mode: int, timeout_s: float = 5.0) -> None:
     log.info("mode %d confirmed by HEARTBEAT", custom_mode)
 
 
-def arm(link: Link, timeout_s: float = 5.0) -> None:
-    """MAV_CMD_COMPONENT_ARM_DISARM(1); FAILED is retried while pre-arm checks settle; confirmed by HEARTBEAT."""
-    command(
-        link,
-        mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
-        (1.0,),
-        retry_on=(mavlink.MAV_RESULT_TEMPORARILY_REJECTED, mavlink.MAV_RESULT_FAILED),
-    )
-    _wait(link, timeout_s, "armed flag not shown in HEARTBEAT", lambda: link.telemetry.armed)
+def arm(link: Link, timeout_s: float = 20.0) -> None:
+    """MAV_CMD_COMPONENT_ARM_DISARM(1), confirmed by HEARTBEAT's armed flag, within ``timeout_s``
+    of vehicle time: FAILED (pre-arm checks still settling: ArduPilot's "Accels inconsistent")
+    and TEMPORARILY_REJECTED are retried until then, once a vehicle second."""
+    timer = VehicleTimer(link)
+    retry_on = (mavlink.MAV_RESULT_TEMPORARILY_REJECTED, mavlink.MAV_RESULT_FAILED)
+    while True:
+        try:
+            command(link, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,), retry_on=retry_on)
+            break
+        except CommandDenied as exc:
+            if exc.result not in [enum_name("MAV_RESULT", r) for r in retry_on]:
+                raise
+            if timer.elapsed_s() + 1.0 > timeout_s:
+                raise CommandDenied(
+                    exc.command, f"{exc.result} for {timeout_s:g} s", exc.statustext
+                ) from None
+            log.info("arming refused (%s); retrying", exc.statustext or exc.result)
+            wait_vehicle_s(link, 1.0)
+    _wait(link, timeout_s, "armed flag not shown in HEARTBEAT", lambda: link.telemetry.armed, timer)
     log.info("armed")
+
+
+def wait_vehicle_s(link: Link, seconds: float) -> None:
+    """Keep reading telemetry for ``seconds`` of vehicle time."""
+    timer = VehicleTimer(link)
+    _wait(link, float("inf"), "wait", lambda: timer.elapsed_s() >= seconds)
 
 
 def takeoff(link: Link, alt_m: float, timeout_s: float) -> None:

@@ -226,6 +226,16 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--world", metavar="FILE", help="world config YAML (unit_m, map) for start positions")
     p.add_argument("--workdir", help="root of the per-instance working directories (default: a temp dir)")
+    p.add_argument(
+        "--instance",
+        type=int,
+        default=0,
+        metavar="I",
+        help="ArduPilot: first instance number; vehicle k is -I I+k on TCP 5760 + 10 (I+k) (default 0)",
+    )
+    p.add_argument(
+        "--speedup", type=float, default=1.0, metavar="X", help="ArduPilot: simulation speed-up (default 1)"
+    )
     p.set_defaults(func=_sitl)
 
     p = sub.add_parser(
@@ -293,50 +303,73 @@ def _sitl(args: argparse.Namespace) -> int:
 
     if args.n < 1:
         raise UserError(f"--n: need at least one instance, got {args.n}")
+    if args.instance < 0:
+        raise UserError(f"--instance: must be >= 0, got {args.instance}")
     binary = find_binary(args.autopilot, args.binary)
     world = load_config(args.world) if args.world else WorldConfig()
     origin = GeoOrigin()
     workroot = Path(args.workdir) if args.workdir else Path(tempfile.mkdtemp(prefix="uavlds-sitl-"))
     backends: list[JsonBackend] = []
+    starts = ground_positions(args.n, np.zeros((0, 6)), world)
     if args.autopilot == "ardupilot":
         json_host = "127.0.0.1" if args.physics == "jsbsim" else None
-        instances = ardupilot_instances(binary, args.n, workroot, origin, json_host)
-        if json_host:
-            starts = ground_positions(args.n, np.zeros((0, 6)), world)
-            for inst, start in zip(instances, starts):
-                backends.append(JsonBackend(origin, enu_u_to_ned_m(start, world.unit_m), inst.json_port))
+        instances = ardupilot_instances(
+            binary,
+            args.n,
+            workroot,
+            origin,
+            json_host,
+            args.instance,
+            [enu_u_to_ned_m(s, world.unit_m) for s in starts],
+        )
+        for inst in instances:
+            inst.argv += ["--speedup", f"{args.speedup:g}"]
+        try:
+            backends = [
+                JsonBackend(inst.home, (0.0, 0.0, 0.0), inst.json_port) for inst in instances if json_host
+            ]
+        except OSError as exc:
+            for b in backends:
+                b.close()
+            raise UserError(f"JSON backend: cannot bind its UDP port ({exc.strerror})") from None
     else:
         instances = px4_instances(binary, args.n, workroot, origin)
     launcher = Launcher(instances)
     stop = install_stop_handlers()
-    launcher.start()
     try:
+        launcher.start()
         print(
             f"sim-bridge: {args.n} {args.autopilot} SITL instances from {binary}, working dirs under {workroot}"
         )
-        for inst in instances:
+        for k, inst in enumerate(instances):
             extra = f"  JSON physics on udp:{inst.json_port}" if inst.json_port else ""
-            print(f"  instance {inst.index}: sysid {inst.index + 1}  {inst.mavlink}{extra}")
+            where = ""
+            if args.autopilot == "ardupilot":
+                where = "  flightlink --origin " + " ".join(f"{c:g}" for c in starts[k])
+            print(f"  instance {inst.index}: sysid {k + 1}  {inst.mavlink}{extra}{where}")
         if args.autopilot == "ardupilot":
             print(
                 "sim-bridge: warning: ArduPilot SITL binds its TCP ports on ALL interfaces; "
-                "firewall them on a shared network. The simulation starts when a client connects."
+                "firewall them on a shared network. The simulation starts when a client connects "
+                "to the first port; the second (5762 + 10 i) opens after that."
             )
         sys.stdout.flush()
 
+        problems: list[str] = []
+
         def should_stop() -> bool:
-            if not all(launcher.alive()):
-                dead = [i for i, a in enumerate(launcher.alive()) if not a]
-                print(f"sim-bridge: SITL instance(s) {dead} exited; see sitl.log in their working dirs")
-                return True
-            return stop[0]
+            problem = launcher.problem()
+            if problem:
+                problems.append(problem)
+                print(f"sim-bridge: {problem}", file=sys.stderr)
+            return stop[0] or bool(problem)
 
         serve_backends(backends, should_stop)
     finally:
         launcher.stop()
         for b in backends:
             b.close()
-    return 0
+    return 1 if problems else 0
 
 
 def _world(args: argparse.Namespace) -> int:

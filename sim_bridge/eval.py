@@ -52,6 +52,7 @@ from typing import Any
 
 import numpy as np
 
+from sim_bridge.processes import log_tail, signal_group, spawn_child
 from uavlds.config import WorldConfig, config_from_dict, config_to_dict, load_config
 from uavlds.evaluation import EvalResult, format_table
 
@@ -93,31 +94,22 @@ class Child:
 
     def tail(self, lines: int = 5) -> str:
         """The last lines of its output (for a death report)."""
-        try:
-            text = self.log_path.read_text(errors="replace").strip().splitlines()
-        except OSError:
-            return ""
-        return "\n".join(f"    | {line}" for line in text[-lines:])
+        return log_tail(self.log_path, lines)
 
 
 class Children:
-    """Every process the harness starts. :meth:`stop` ends them all; it also runs at exit."""
+    """Every process the harness starts. :meth:`stop` ends them all; it also runs at exit, and
+    the kernel kills them if the harness itself dies (:func:`sim_bridge.processes.spawn_child`)."""
 
     def __init__(self) -> None:
         self.items: list[Child] = []
         atexit.register(self.kill)
 
     def start(self, name: str, argv: list[str], log_path: Path, env: dict[str, str] | None = None) -> Child:
-        log_path.parent.mkdir(parents=True, exist_ok=True)
-        with open(log_path, "wb") as out:
-            popen = subprocess.Popen(
-                argv,
-                stdin=subprocess.DEVNULL,
-                stdout=out,
-                stderr=subprocess.STDOUT,
-                env={**os.environ, **(env or {})},
-                start_new_session=True,  # own process group: Ctrl-C reaches the harness only
-            )
+        try:
+            popen = spawn_child(argv, log_path, env=env)
+        except OSError as exc:
+            raise EvalError(f"cannot start {name} ({argv[0]}): {exc.strerror or exc}") from None
         child = Child(name, popen, log_path)
         self.items.append(child)
         log.info("started %s (pid %d): %s", name, popen.pid, " ".join(argv))
@@ -129,7 +121,7 @@ class Children:
     def stop(self, keep_alive: Callable[[], None] = lambda: None) -> None:
         """SIGTERM every group, call ``keep_alive`` (step the vehicles) while they exit, then SIGKILL."""
         for c in self.items:
-            _signal_group(c.popen, signal.SIGTERM)
+            signal_group(c.popen, signal.SIGTERM)
         deadline = time.monotonic() + STOP_GRACE_WALL_S
         while time.monotonic() < deadline and any(c.popen.poll() is None for c in self.items):
             keep_alive()
@@ -137,15 +129,9 @@ class Children:
 
     def kill(self) -> None:
         for c in self.items:
-            _signal_group(c.popen, signal.SIGKILL)
+            signal_group(c.popen, signal.SIGKILL)
             with contextlib.suppress(subprocess.TimeoutExpired):
                 c.popen.wait(5)
-
-
-def _signal_group(popen: subprocess.Popen, sig: int) -> None:
-    """Signal the child's process group (the child and anything it started)."""
-    with contextlib.suppress(ProcessLookupError, PermissionError):
-        os.killpg(popen.pid, sig)
 
 
 def free_port() -> int:
@@ -247,12 +233,13 @@ class HarnessRun:
 
     # -- flightlink processes ---------------------------------------------------------------------
 
-    def start_flightlinks(self, urls: list[str], world_endpoint: str, autopilot: str) -> None:
+    def start_flightlinks(self, source: _Source, world_endpoint: str) -> None:
         self.flightlink_config = write_flightlink_config(self.args.flightlink_config, self.out)
         ports = [free_port() for _ in range(self.n)]
-        for i, url in enumerate(urls):
+        for i, url in enumerate(source.urls):
             argv = [_bin("flightlink"), "run", "--bundle", str(self.bundle), "--connect", url]
-            argv += ["--vehicle", str(i), "--fleet", self.fleet_name, "--autopilot", autopilot]
+            argv += ["--origin", *(f"{c:g}" for c in source.origins_enu_u[i])]
+            argv += ["--vehicle", str(i), "--fleet", self.fleet_name, "--autopilot", source.autopilot]
             argv += ["--log-dir", str(self.out / "logs"), "--zenoh-listen", f"tcp/127.0.0.1:{ports[i]}"]
             argv += ["--zenoh-connect", world_endpoint]
             argv += ["--config", str(self.flightlink_config)]
@@ -289,7 +276,7 @@ class HarnessRun:
             else:
                 source = _SitlSource(self, server)
             with source:
-                self.start_flightlinks(source.urls, endpoint, source.autopilot)
+                self.start_flightlinks(source, endpoint)
                 self._loop(source, server, flight)
                 self.children.stop(keep_alive=source.step)
         finally:
@@ -431,6 +418,8 @@ class _Source:
     """Where the vehicles are: MAVLink URLs for flightlink, the clock and the true state."""
 
     urls: list[str]
+    origins_enu_u: list[tuple[float, float, float]]
+    """World position (u) of each vehicle's local NED origin (flightlink ``--origin``)."""
     autopilot: str = "ardupilot"
     paced: bool = True
     """Whether the harness paces the clock (SITL keeps its own, set by its ``--speedup``)."""
@@ -466,6 +455,7 @@ class _JsbsimSource(_Source):
         self.fleet = Fleet(config, run.world, server.world.buildings[0])
         run.fleet = self.fleet
         self.urls = [f"tcp:127.0.0.1:{p}" for p in self.fleet.ports]
+        self.origins_enu_u = [(0.0, 0.0, 0.0)] * run.n  # the bridge's vehicles share the world origin
 
     @property
     def time_s(self) -> float:
@@ -484,17 +474,32 @@ class _JsbsimSource(_Source):
 class _SitlSource(_Source):
     """Real SITL instances (ArduPilot, ArduPilot over the JSON backend with our airframe, PX4).
 
-    Positions come from each instance's telemetry on a second MAVLink link (ArduPilot: SERIAL1,
-    TCP 5762 + 10 i; PX4: its GCS link, UDP 18570 + i); the clock is the slowest instance's.
+    Each ArduPilot vehicle starts (home, EKF origin) on its own free ground cell, as the
+    bridge's vehicles do, and its flightlink gets that cell as ``--origin``. Positions come from
+    each instance's telemetry on a second MAVLink link (ArduPilot: SERIAL1, TCP 5762 + 10 i,
+    which ArduPilot opens once flightlink is on SERIAL0; PX4: its GCS link, UDP 18570 + i); the
+    clock is the slowest instance's. The JSON backends are served between the truth polls.
     """
 
     paced = False
+    MAX_SPEEDUP = 100.0
+    """``--speedup max`` for SITL, which always paces itself: this factor (ArduPilot then runs
+    as fast as the CPU, and lock-step JSON physics as fast as the backends answer)."""
 
     def __init__(self, run: HarnessRun, server: Any) -> None:
+        import selectors
         import tempfile
 
         from sim_bridge.airframe import GeoOrigin
-        from sim_bridge.sitl import JsonBackend, Launcher, ardupilot_instances, find_binary, px4_instances
+        from sim_bridge.sitl import (
+            JsonBackend,
+            Launcher,
+            SitlError,
+            ardupilot_instances,
+            find_binary,
+            first_free_ardupilot_index,
+            px4_instances,
+        )
         from sim_bridge.vehicles import enu_u_to_ned_m, ground_positions
         from sim_bridge.world_server import TelemetryPositions
 
@@ -502,31 +507,50 @@ class _SitlSource(_Source):
         binary = find_binary(autopilot, run.args.binary)  # checked by run_eval already
         origin = GeoOrigin()
         workroot = Path(tempfile.mkdtemp(prefix="uavlds-eval-sitl-", dir=run.out))
+        speedup = run.args.speedup or self.MAX_SPEEDUP
         self.backends: list[Any] = []
-        if autopilot == "ardupilot":
-            json_host = "127.0.0.1" if run.args.airframe == "ardupilot-json" else None
-            instances = ardupilot_instances(binary, run.n, workroot, origin, json_host)
-            if json_host:
+        try:
+            if autopilot == "ardupilot":
+                json_backend = run.args.airframe == "ardupilot-json"
+                first = run.args.sitl_instance
+                if first is None:
+                    first = first_free_ardupilot_index(run.n, json_backend)
                 starts = ground_positions(run.n, server.world.buildings[0], run.world)
-                for inst, start in zip(instances, starts):
-                    self.backends.append(
-                        JsonBackend(origin, enu_u_to_ned_m(start, run.world.unit_m), inst.json_port)
-                    )
-            truth = [f"tcp:127.0.0.1:{5762 + 10 * inst.index}" for inst in instances]
-        else:
-            instances = px4_instances(binary, run.n, workroot, origin)
-            truth = [f"udpout:127.0.0.1:{18570 + inst.index}" for inst in instances]
-        if run.args.speedup > 0:  # SITL keeps its own clock: ArduPilot --speedup, PX4's speed factor
-            for inst in instances:
-                if autopilot == "ardupilot":
-                    inst.argv += ["--speedup", f"{run.args.speedup:g}"]
-                else:
-                    inst.env["PX4_SIM_SPEED_FACTOR"] = f"{run.args.speedup:g}"
-        self.autopilot = autopilot
-        self.urls = [inst.mavlink for inst in instances]
-        self.launcher = Launcher(instances)
-        self.launcher.start()
-        self.truth = TelemetryPositions(truth, run.world.unit_m, origin)
+                instances = ardupilot_instances(
+                    binary,
+                    run.n,
+                    workroot,
+                    origin,
+                    "127.0.0.1" if json_backend else None,
+                    first,
+                    [enu_u_to_ned_m(s, run.world.unit_m) for s in starts],
+                )
+                for inst in instances:
+                    inst.argv += ["--speedup", f"{speedup:g}"]
+                    if json_backend:  # the airframe starts at the instance's home
+                        self.backends.append(JsonBackend(inst.home, (0.0, 0.0, 0.0), inst.json_port))
+                self.origins_enu_u = [tuple(float(c) for c in s) for s in starts]
+                truth = [f"tcp:127.0.0.1:{5762 + 10 * inst.index}" for inst in instances]
+            else:
+                instances = px4_instances(binary, run.n, workroot, origin)
+                for inst in instances:
+                    inst.env["PX4_SIM_SPEED_FACTOR"] = f"{speedup:g}"
+                self.origins_enu_u = [(0.0, 0.0, 0.0)] * run.n
+                truth = [f"udpout:127.0.0.1:{18570 + inst.index}" for inst in instances]
+            self.autopilot = autopilot
+            self.urls = [inst.mavlink for inst in instances]
+            self.launcher = Launcher(instances)
+            self.launcher.start()
+        except (SitlError, OSError) as exc:  # OSError: a JSON backend's UDP port is taken
+            for b in self.backends:
+                b.close()
+            raise EvalError(str(exc) if isinstance(exc, SitlError) else f"JSON backend: {exc}") from None
+        self.truth = TelemetryPositions(
+            truth, run.world.unit_m, origin, connect_timeout_wall_s=STARTUP_TIMEOUT_WALL_S
+        )
+        self._selector = selectors.DefaultSelector()
+        for b in self.backends:
+            self._selector.register(b.sock, selectors.EVENT_READ, b)
         self._last = -1.0
 
     @property
@@ -534,10 +558,16 @@ class _SitlSource(_Source):
         return self.truth.time_s
 
     def step(self) -> None:
-        for b in self.backends:
-            b.poll()
+        """Serve the JSON backends for a few milliseconds (lock-step: SITL waits for each
+        answer), then read the truth links."""
+        if self.backends:
+            end = time.monotonic() + 0.005
+            while (left := end - time.monotonic()) > 0:
+                for key, _ in self._selector.select(left):
+                    key.data.poll()
+        else:
+            time.sleep(0.002)
         self.truth.poll()
-        time.sleep(0.001)
 
     def state(self) -> tuple[np.ndarray | None, np.ndarray | None]:
         if not self.truth.ready or self.truth.time_s <= self._last:
@@ -546,14 +576,12 @@ class _SitlSource(_Source):
         return self.truth.pos.copy(), self.truth.vel.copy()
 
     def check(self) -> str | None:
-        dead = [i for i, alive in enumerate(self.launcher.alive()) if not alive]
-        if dead:
-            return f"SITL instance(s) {dead} exited; see sitl.log in their working directories"
-        return None
+        return self.launcher.problem() or self.truth.problem()
 
     def __exit__(self, *exc: object) -> None:
         self.truth.close()
         self.launcher.stop()
+        self._selector.close()
         for b in self.backends:
             b.close()
 
@@ -602,7 +630,7 @@ def decision_stats(log_root: Path, dt_s: float) -> dict[str, float]:
       model makes this non-zero too), and its 95th percentile ``tracking_err_p95``.
     """
     skipped = decisions = 0
-    p99 = 0.0
+    p99s: list[float] = []
     errs: list[float] = []
     for path in sorted(log_root.glob("*/decisions.jsonl")):
         prev = None
@@ -614,7 +642,7 @@ def decision_stats(log_root: Path, dt_s: float) -> dict[str, float]:
             if rec.get("kind") == "summary":
                 decisions += rec["decisions"].get("decisions", 0)
                 skipped += rec["decisions"].get("skipped_ticks", 0)
-                p99 = max(p99, rec["latency_ms"]["p99"])
+                p99s.append(rec["latency_ms"]["p99"])
             if rec.get("kind") != "decision" or rec.get("phase") != "running" or "vel_enu" not in rec:
                 prev = None
                 continue
@@ -626,7 +654,7 @@ def decision_stats(log_root: Path, dt_s: float) -> dict[str, float]:
     return {
         "decisions": float(decisions),
         "skipped_ticks": float(skipped),
-        "latency_p99_ms": p99,
+        "latency_p99_ms": max(p99s, default=math.nan),
         "tracking_err_u_per_s": float(np.mean(e)),
         "tracking_err_p95": float(np.percentile(e, 95)),
     }
@@ -655,6 +683,23 @@ def kinematic_tracking(rec: Any, actions: list[np.ndarray]) -> float:
     achieved = np.diff(rec.pos[: steps + 1], axis=0) / cfg.dt_s
     commanded = ACTION_DIRECTIONS[np.stack(actions[:steps])] * cfg.speed_u_per_s
     return float(np.linalg.norm(achieved - commanded, axis=-1).mean())
+
+
+def timing_line(timing: dict[str, float]) -> str:
+    """The decision-timing and tracking line of the table (no figure where nothing was measured)."""
+    if not math.isfinite(timing["latency_p99_ms"]):
+        return "decision timing (flightlink): no vehicle finished its decision log"
+    line = (
+        f"decision timing (flightlink): {timing['decisions']:.0f} decisions, {timing['skipped_ticks']:.0f} "
+        f"periods skipped, latency p99 {timing['latency_p99_ms']:.1f} ms (worst vehicle); "
+    )
+    if not math.isfinite(timing["tracking_err_u_per_s"]):
+        return line + "velocity tracking: no decision of a running episode"
+    return line + (
+        f"velocity tracking |achieved - commanded| mean {timing['tracking_err_u_per_s']:.2f} u/s "
+        f"(p95 {timing['tracking_err_p95']:.2f}; the kinematic lag alone: "
+        f"{timing['kinematic_tracking_err_u_per_s']:.2f})"
+    )
 
 
 def interventions_table(counts: dict[str, np.ndarray]) -> str:
@@ -809,16 +854,14 @@ def run_eval(args: argparse.Namespace) -> int:
         f"({flight.result.n_episodes} of {args.episodes} flown)",
         format_table(results),
         interventions_table(counts),
-        f"decision timing (flightlink): {timing['decisions']:.0f} decisions, {timing['skipped_ticks']:.0f} "
-        f"periods skipped, latency p99 {timing['latency_p99_ms']:.1f} ms (worst vehicle); velocity "
-        f"tracking |achieved - commanded| mean {timing['tracking_err_u_per_s']:.2f} u/s "
-        f"(p95 {timing['tracking_err_p95']:.2f}; the kinematic lag alone: "
-        f"{timing['kinematic_tracking_err_u_per_s']:.2f})",
+        timing_line(timing),
     ]
     achieved = flight.running_vehicle_s / flight.running_wall_s if flight.running_wall_s else math.nan
     lines.append(
         f"clock: {achieved:.1f}x real time achieved while running (asked {args.speedup:g}x; 0 = max); "
         f"longest stall between control ticks {flight.max_tick_gap_wall_s * 1000:.0f} ms wall"
+        if math.isfinite(achieved)
+        else "clock: not measured (no episode finished)"
     )
     lines += [f"problem: {e}" for e in flight.events]
     table = "\n".join(lines)
@@ -928,6 +971,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--binary", metavar="PATH", help="SITL executable for ardupilot/px4 (default: looked up on PATH)"
+    )
+    p.add_argument(
+        "--sitl-instance",
+        type=int,
+        metavar="I",
+        help="ArduPilot: first SITL instance number (vehicle k is -I I+k: TCP 5760+10(I+k)...); "
+        "default: the first from 0 whose ports are free",
     )
     p.add_argument(
         "--timeout-s", type=float, default=None, metavar="S", help="end the run after this many wall seconds"

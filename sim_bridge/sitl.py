@@ -1,22 +1,29 @@
 """Real SITL autopilots: launchers, and ArduPilot's JSON physics backend on our JSBSim airframe.
 
 **Launchers** (``sim-bridge sitl --autopilot ardupilot|px4 --binary PATH --n 5``). Facts the
-launcher is built on (DESIGN §7):
+launcher is built on (DESIGN §7; measured with ArduCopter 4.7, ``../shared/sitl/README.md``):
 
 - every instance gets its own working directory (ArduPilot writes ``eeprom.bin``, logs and
-  ``terrain/`` there; PX4 its parameters and logs);
-- ArduPilot instance ``i`` (``-I i``) serves MAVLink on TCP 5760 + 10 i and sends its servo
-  packets to UDP 9002 + 10 i; its simulation starts only once the first MAVLink client has
-  connected; it binds its TCP ports on **all interfaces** (say so to the user);
+  ``terrain/`` there, under a name that does not depend on the instance; PX4 its parameters
+  and logs);
+- ArduPilot instance ``i`` (``-I i``) serves MAVLink on TCP 5760 + 10 i (SERIAL0) and, only
+  once a first client is connected there, on 5762 + 10 i and 5763 + 10 i (SERIAL1, SERIAL2);
+  its simulation starts with that first client; it binds on **all interfaces** and exits at
+  once with "bind failed" when a port is taken; with ``--model JSON`` it sends its servo
+  packets to UDP 9002 + 10 i;
+- ArduPilot's ``copter.parm`` (the simulated sensors' calibration: without it arming is
+  refused) comes first in ``--defaults``, the project's parameters after it (later files win);
+  the airframe tuning is only for our JSBSim airframe, ArduPilot's own quad keeps its own;
 - PX4 instance ``i`` (``-i i``) talks to an offboard API on UDP 14540 + i (it listens on
   14580 + i); the bridge starts PX4's built-in SIH quadrotor, which needs no external simulator;
-- SITL exits when the process that launched it goes away, so the launcher stays the parent
-  until it is stopped, and then stops its children;
-- the home of every instance is the world origin, so every vehicle's local NED origin is the
-  world's (ArduPilot: ``--home``; PX4: ``PX4_HOME_LAT/LON/ALT``);
+- SITL does not exit when the process that launched it goes away, so every child gets its own
+  process group and a parent-death signal (:func:`spawn_child`): none outlives the launcher;
+- each vehicle's home (and so its EKF origin, which LOCAL_POSITION_NED is relative to) is its
+  start position, given from the world origin (ArduPilot: ``--home``; PX4:
+  ``PX4_HOME_LAT/LON/ALT``);
 - parameters for an unattended GUIDED / OFFBOARD flight: no RC (throttle failsafe off / RC
-  loss ignored in offboard), no GCS-loss failsafe, sysid i + 1 (ArduPilot: a ``--defaults``
-  file in the working directory; PX4: ``PX4_PARAM_*`` environment variables).
+  loss ignored in offboard), no GCS-loss failsafe, sysid k + 1 for vehicle k (ArduPilot: a
+  ``--defaults`` file in the working directory; PX4: ``PX4_PARAM_*`` environment variables).
 
 **JSON physics backend** (``libraries/SITL/SIM_JSON.cpp``, ``examples/JSON/readme.md``): with
 ``--model JSON:127.0.0.1`` ArduPilot sends a binary servo packet per physics frame to UDP
@@ -34,6 +41,7 @@ SITL restarted, and the airframe is put back where it started.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import os
@@ -49,6 +57,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from sim_bridge.airframe import Airframe, GeoOrigin
+from sim_bridge.processes import log_tail, signal_group, spawn_child
 
 log = logging.getLogger(__name__)
 
@@ -132,9 +141,11 @@ def encode_state(
 class JsonBackend:
     """Serves one ArduPilot SITL instance's JSON physics link with a JSBSim airframe.
 
-    Binds UDP ``port`` (9002 + 10 i). Each servo packet steps the airframe by one SITL frame
-    (1 / frame_rate s; the airframe is rebuilt at that physics rate) with the ESCs driven from
-    the first four PWM channels, and the state is sent back to the sender.
+    Binds UDP ``port`` (9002 + 10 i). Each new servo packet drives the ESCs from the first four
+    PWM channels and steps the airframe by one physics step of ``physics_hz``, and the state is
+    sent back to the sender. The packet's frame_rate (SIM_RATE_HZ, 1200 Hz by default) is only
+    a suggestion ("the physics backend is free to ignore this value": SITL's clock follows the
+    state's timestamp); 400 Hz, ArduCopter's loop rate, needs a third of the round trips.
     """
 
     def __init__(
@@ -143,9 +154,11 @@ class JsonBackend:
         start_ned_m: tuple[float, float, float],
         port: int,
         bind: str = "127.0.0.1",
+        physics_hz: float = 400.0,
     ) -> None:
         self.origin = origin
         self.start_ned_m = start_ned_m
+        self.physics_hz = physics_hz
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
         self.sock.bind((bind, port))
@@ -153,15 +166,15 @@ class JsonBackend:
         self.port = self.sock.getsockname()[1]
         self.airframe: Airframe | None = None
         self.frame_rate = 0
+        """SITL's suggested rate, from the latest packet (Hz)."""
         self.last_frame: int | None = None
         self.time_s = 0.0
         self.stats = {"frames": 0, "duplicates": 0, "lost": 0, "restarts": 0, "bad": 0}
         self._last_reply = b""
 
-    def _reset(self, frame_rate: int) -> None:
-        self.airframe = Airframe(self.origin, self.start_ned_m, 0.0, physics_hz=float(frame_rate))
+    def _reset(self) -> None:
+        self.airframe = Airframe(self.origin, self.start_ned_m, 0.0, physics_hz=self.physics_hz)
         self.airframe.command_escs((0.0,) * 4)
-        self.frame_rate = frame_rate
         self.time_s = 0.0
 
     def handle(self, data: bytes) -> bytes | None:
@@ -179,8 +192,9 @@ class JsonBackend:
         if restarted:
             self.stats["restarts"] += 1
             log.info("json backend %d: frame count went back: SITL restarted, resetting", self.port)
-        if self.airframe is None or restarted or pkt.frame_rate != self.frame_rate:
-            self._reset(pkt.frame_rate)
+        self.frame_rate = pkt.frame_rate
+        if self.airframe is None or restarted:
+            self._reset()
             self.last_frame = None
         if self.last_frame is not None and pkt.frame_count == self.last_frame:
             self.stats["duplicates"] += 1
@@ -254,13 +268,17 @@ PX4_HOWTO = (
     "then pass --binary PX4-Autopilot/build/px4_sitl_default/bin/px4"
 )
 
-ARDUPILOT_PARAMS = {
+ARDUPILOT_UNATTENDED = {
+    "FS_THR_ENABLE": 0,  # no RC transmitter: no throttle failsafe
+    "FS_GCS_ENABLE": 0,  # flightlink is not a ground station: no GCS-loss failsafe
+    "GUID_TIMEOUT": 3,  # s: a GUIDED velocity setpoint expires (flightlink streams them)
+    "DISARM_DELAY": 10,  # s: armed and landed this long -> disarms (ArduPilot's default)
+}
+"""Parameters every instance gets for an unattended GUIDED flight (on top of copter.parm)."""
+
+ARDUPILOT_JSON_AIRFRAME = {
     "FRAME_CLASS": 1,  # quad
-    "FRAME_TYPE": 1,  # X
-    "FS_THR_ENABLE": 0,  # no RC: no throttle failsafe
-    "FS_GCS_ENABLE": 0,
-    "GUID_TIMEOUT": 3,
-    "DISARM_DELAY": 10,
+    "FRAME_TYPE": 1,  # X (copter.parm's 0 is SITL's own "+" model)
     "MOT_THST_EXPO": 1.0,  # our rotors: thrust = T_MAX * c^2
     "MOT_THST_HOVER": 0.49,  # 1.5 kg * g / (4 * 7.5 N)
     "MOT_PWM_MIN": 1000,
@@ -268,7 +286,13 @@ ARDUPILOT_PARAMS = {
     "MOT_SPIN_ARM": 0.1,
     "MOT_SPIN_MIN": 0.15,
 }
-"""Extra defaults for ArduCopter flying the bridge's airframe over the JSON backend, unattended."""
+"""Airframe tuning for our JSBSim quadrotor over the JSON backend, only there: ArduPilot's own
+model keeps copter.parm's tuning (MOT_THST_HOVER 0.39, MOT_THST_EXPO 0.65, FRAME_TYPE 0)."""
+
+COPTER_PARM = "copter.parm"
+COPTER_PARM_IN_SOURCE = Path("Tools/autotest/default_params/copter.parm")
+"""ArduPilot's SITL defaults for a copter (the simulated sensors' calibration among them), the
+file ``sim_vehicle.py`` passes; this path in the source tree of ``build/sitl/bin/arducopter``."""
 
 PX4_PARAMS = {
     "NAV_RCL_ACT": 0,  # RC loss: no action
@@ -287,12 +311,19 @@ class SitlInstance:
     """One autopilot process to start: its command line, environment and ports."""
 
     index: int
+    """The instance number (``-I`` / ``-i``): it picks the ports."""
     workdir: Path
     argv: list[str]
     env: dict[str, str] = field(default_factory=dict)
     mavlink: str = ""
     """How a client connects (``tcp:127.0.0.1:5760`` / ``udpin:0.0.0.0:14540``)."""
     json_port: int | None = None
+    home: GeoOrigin | None = None
+    """Where the vehicle starts (its home and EKF origin)."""
+    ports: list[tuple[str, int]] = field(default_factory=list)
+    """(``"tcp"`` | ``"udp"``, port) the instance binds: checked free before it starts."""
+    leftovers: list[Path] = field(default_factory=list)
+    """Files outside ``workdir`` that :meth:`Launcher.stop` removes once the process has ended."""
 
 
 def find_binary(autopilot: str, binary: str | None) -> Path:
@@ -305,35 +336,96 @@ def find_binary(autopilot: str, binary: str | None) -> Path:
         found = shutil.which(binary)
         if found:
             return Path(found)
-        raise SitlError(f"--binary {binary}: not an executable file.\n{howto}")
+        why = "not executable" if path.is_file() else "no such file"
+        raise SitlError(f"--binary {binary}: {why}.\n{howto}")
     found = shutil.which("arducopter" if autopilot == "ardupilot" else "px4")
     if found:
         return Path(found)
     raise SitlError(howto)
 
 
+def find_copter_parm(binary: Path) -> Path:
+    """ArduPilot's copter.parm: beside the binary, else in the source tree the binary was built in."""
+    for path in (binary.parent / COPTER_PARM, binary.parent.parent.parent.parent / COPTER_PARM_IN_SOURCE):
+        if path.is_file():
+            return path.resolve()
+    raise SitlError(
+        f"{binary}: ArduPilot's {COPTER_PARM} is neither beside it nor in its source tree "
+        f"({COPTER_PARM_IN_SOURCE}); copy that file next to the binary (without it arming is refused: "
+        "'3D Accel calibration needed')"
+    )
+
+
+def ardupilot_ports(index: int, json_backend: bool) -> list[tuple[str, int]]:
+    """The ports of instance ``index``: TCP 5760..5763 + 10 i, bound by SITL on all interfaces, and
+    with ``json_backend`` UDP 9002 + 10 i, which the backend binds."""
+    base = ARDUPILOT_MAVLINK_BASE_PORT + 10 * index
+    ports = [("tcp", base + k) for k in range(4)]
+    return ports + ([("udp", JSON_BASE_PORT + 10 * index)] if json_backend else [])
+
+
+def ports_in_use(ports: list[tuple[str, int]]) -> list[tuple[str, int]]:
+    """The ones of ``ports`` that cannot be bound on all interfaces now (as SITL binds them)."""
+    taken = []
+    for kind, port in ports:
+        sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM if kind == "tcp" else socket.SOCK_DGRAM)
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as SITL: TIME_WAIT is no conflict
+            sock.bind(("0.0.0.0", port))
+        except OSError:
+            taken.append((kind, port))
+        finally:
+            sock.close()
+    return taken
+
+
+def first_free_ardupilot_index(n: int, json_backend: bool, first: int = 0) -> int:
+    """The lowest instance number >= ``first`` whose ``n`` consecutive instances have all ports free."""
+    for i in range(first, 500):
+        if not ports_in_use([p for k in range(i, i + n) for p in ardupilot_ports(k, json_backend)]):
+            return i
+    raise SitlError(f"no {n} consecutive ArduPilot SITL instance numbers from {first} have their ports free")
+
+
 def ardupilot_instances(
-    binary: Path, n: int, workroot: Path, origin: GeoOrigin, json_host: str | None = "127.0.0.1"
+    binary: Path,
+    n: int,
+    workroot: Path,
+    origin: GeoOrigin,
+    json_host: str | None = "127.0.0.1",
+    first_index: int = 0,
+    starts_ned_m: list[tuple[float, float, float]] | None = None,
 ) -> list[SitlInstance]:
-    """ArduCopter SITL instances 0..n-1; ``json_host`` None uses SITL's own quad model."""
+    """ArduCopter SITL for vehicles 0..n-1 as instances ``first_index + k``; ``json_host`` None
+    uses ArduPilot's own quad model. Vehicle k starts (home) at ``starts_ned_m[k]`` from
+    ``origin`` (default: all at the origin) and is sysid k + 1."""
+    copter_parm = find_copter_parm(binary)
     out = []
-    for i in range(n):
+    for k in range(n):
+        i = first_index + k
         wd = workroot / f"ardupilot_{i}"
         wd.mkdir(parents=True, exist_ok=True)
-        params = dict(ARDUPILOT_PARAMS, SYSID_THISMAV=i + 1)
-        (wd / "uavlds.parm").write_text("".join(f"{k} {v}\n" for k, v in params.items()))
+        params = dict(ARDUPILOT_UNATTENDED, SYSID_THISMAV=k + 1)
+        if json_host:
+            params |= ARDUPILOT_JSON_AIRFRAME
+        (wd / "uavlds.parm").write_text("".join(f"{name} {v}\n" for name, v in params.items()))
+        lat, lon, alt = origin.to_geodetic(
+            *(starts_ned_m[k] if starts_ned_m is not None else (0.0, 0.0, 0.0))
+        )
+        home = GeoOrigin(round(lat, 9), round(lon, 9), round(alt, 3))  # as written on the command line
         argv = [
             str(binary),
             "-I",
             str(i),
+            "-w",  # wipe the eeprom: the defaults files, not an earlier run's parameters, apply
             "--model",
-            f"JSON:{json_host}" if json_host else "quad",
+            f"JSON:{json_host}" if json_host else "+",
             "--home",
-            f"{origin.lat_deg},{origin.lon_deg},{origin.alt_m},0",
+            f"{home.lat_deg},{home.lon_deg},{home.alt_m},0",
             "--defaults",
-            str(wd / "uavlds.parm"),
+            f"{copter_parm},{wd / 'uavlds.parm'}",  # later files win
             "--sysid",
-            str(i + 1),
+            str(k + 1),
         ]
         out.append(
             SitlInstance(
@@ -342,6 +434,8 @@ def ardupilot_instances(
                 argv,
                 mavlink=f"tcp:127.0.0.1:{ARDUPILOT_MAVLINK_BASE_PORT + 10 * i}",
                 json_port=JSON_BASE_PORT + 10 * i if json_host else None,
+                home=home,
+                ports=ardupilot_ports(i, json_backend=False),  # 9002 + 10 i is the backend's
             )
         )
     return out
@@ -375,33 +469,58 @@ class Launcher:
         self.procs: list[subprocess.Popen] = []
 
     def start(self) -> None:
+        """Check every instance's ports, then start them all; :class:`SitlError` if one cannot start."""
         for inst in self.instances:
-            log_file = open(inst.workdir / "sitl.log", "wb")  # noqa: SIM115 - lives as long as the child
-            self.procs.append(
-                subprocess.Popen(
-                    inst.argv,
-                    cwd=inst.workdir,
-                    env={**os.environ, **inst.env},
-                    stdin=subprocess.DEVNULL,
-                    stdout=log_file,
-                    stderr=subprocess.STDOUT,
+            taken = ports_in_use(inst.ports)
+            if taken:
+                names = ", ".join(f"{kind.upper()} {port}" for kind, port in taken)
+                raise SitlError(
+                    f"SITL instance {inst.index}: port {names} already in use (another SITL or program); "
+                    "choose other instance numbers"
                 )
-            )
-            log_file.close()  # the child holds its own copy
-            log.info("started %s (pid %d) in %s", " ".join(inst.argv), self.procs[-1].pid, inst.workdir)
+        for inst in self.instances:
+            try:
+                popen = spawn_child(inst.argv, inst.workdir / "sitl.log", inst.workdir, inst.env)
+            except OSError as exc:
+                self.stop()
+                raise SitlError(f"cannot start {inst.argv[0]}: {exc.strerror or exc}") from None
+            self.procs.append(popen)
+            log.info("started %s (pid %d) in %s", " ".join(inst.argv), popen.pid, inst.workdir)
 
     def alive(self) -> list[bool]:
         return [p.poll() is None for p in self.procs]
 
+    def problem(self) -> str | None:
+        """One paragraph on the first instance that exited (a taken port named as such), or None."""
+        for inst, p in zip(self.instances, self.procs):
+            code = p.poll()
+            if code is None:
+                continue
+            log_path = inst.workdir / "sitl.log"
+            try:
+                text = log_path.read_text(errors="replace")
+            except OSError:
+                text = ""
+            bind = [line for line in text.splitlines() if "bind failed" in line]
+            if bind:
+                return f"SITL instance {inst.index}: a port is taken ({bind[0].strip()}); choose other instance numbers"
+            how = f"was killed by {signal.Signals(-code).name}" if code < 0 else f"exited with code {code}"
+            return f"SITL instance {inst.index} (pid {p.pid}) {how}; its last output ({log_path}):\n{log_tail(log_path)}"
+        return None
+
     def stop(self, timeout_s: float = 10.0) -> None:
-        """SIGTERM each child, then SIGKILL what is still there after ``timeout_s``."""
+        """SIGTERM each child's group, SIGKILL what is still there after ``timeout_s``, remove leftovers."""
         for p in self.procs:
             if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
+                signal_group(p, signal.SIGTERM)
         deadline = time.monotonic() + timeout_s
         for p in self.procs:
             try:
                 p.wait(max(0.0, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
-                p.kill()
+                signal_group(p, signal.SIGKILL)
                 p.wait(5)
+        for inst in self.instances:
+            for path in inst.leftovers:
+                with contextlib.suppress(FileNotFoundError):
+                    path.unlink()

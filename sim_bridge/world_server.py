@@ -29,6 +29,7 @@ Where the true positions come from (``sim-bridge world --source``):
 
 from __future__ import annotations
 
+import functools
 import json
 import logging
 import os
@@ -260,29 +261,76 @@ class TelemetryPositions:
     origin (ArduPilot SITL: where its EKF first had GPS). SITL's simulated GPS is exact; a
     vehicle run with ``--noise-pos`` reports noisy positions. Time is the slowest vehicle's
     ``time_boot_ms``.
+
+    A TCP link is opened by :meth:`poll`, retried every ``retry_wall_s`` until it is accepted:
+    ArduPilot SITL opens its SERIAL1 (5762 + 10 i) only once a first client is on SERIAL0.
+    :meth:`problem` says when one was not accepted within ``connect_timeout_wall_s`` or was
+    closed by the vehicle.
     """
 
     def __init__(
-        self, urls: Sequence[str], unit_m: float, origin: GeoOrigin | None = None, rate_hz: float = 20.0
+        self,
+        urls: Sequence[str],
+        unit_m: float,
+        origin: GeoOrigin | None = None,
+        rate_hz: float = 20.0,
+        connect_timeout_wall_s: float = 120.0,
+        retry_wall_s: float = 0.25,
     ) -> None:
         os.environ["MAVLINK20"] = "1"
         from pymavlink import mavutil
 
         mavutil.set_dialect("ardupilotmega")
+        self._mavutil = mavutil
         self.origin = origin or GeoOrigin()
         self.unit_m = unit_m
-        self.conns = [mavutil.mavlink_connection(u, source_system=250, source_component=191) for u in urls]
+        self.urls = list(urls)
+        self.conns: list[Any] = [None] * len(self.urls)
         self.pos = np.full((len(urls), 3), np.nan)
         self.vel = np.zeros((len(urls), 3))
         self.time_ms = np.zeros(len(urls))
         self._rate_hz = rate_hz
         self._requested = [False] * len(urls)
+        self.closed: set[int] = set()
+        """Indices of links the vehicle closed (its process ended)."""
+        self._refused: str | None = None
+        self._connect_by = time.monotonic() + connect_timeout_wall_s
+        self._connect_timeout = connect_timeout_wall_s
+        self._retry_wall_s = retry_wall_s
+        self._next_try = 0.0
+
+    def _connect(self) -> None:
+        """Try the links not open yet (one attempt each, at most every ``retry_wall_s``)."""
+        now = time.monotonic()
+        if now < self._next_try:
+            return
+        self._next_try = now + self._retry_wall_s
+        for i, url in enumerate(self.urls):
+            if self.conns[i] is not None:
+                continue
+            try:
+                conn = self._mavutil.mavlink_connection(
+                    url, source_system=250, source_component=191, retries=0
+                )
+            except OSError as exc:
+                if now > self._connect_by:
+                    self._refused = f"truth link {url}: not accepted within {self._connect_timeout:g} s ({exc.strerror or exc})"
+                continue
+            # pymavlink prints on every read of a closed TCP link: note it once instead
+            conn.handle_eof = conn.handle_disconnect = functools.partial(self._closed, i)
+            self.conns[i] = conn
+
+    def _closed(self, i: int) -> None:
+        if i not in self.closed:
+            log.warning("truth link %s closed by the vehicle", self.urls[i])
+            self.closed.add(i)
 
     def poll(self) -> None:
-        """Read what arrived; (re)request the stream once a vehicle's heartbeat is heard."""
-        m = None
+        """Open links, read what arrived; request the stream once a vehicle's heartbeat is heard."""
+        if None in self.conns:
+            self._connect()
         for i, c in enumerate(self.conns):
-            while (m := c.recv_match(blocking=False)) is not None:
+            while c is not None and i not in self.closed and (m := self._recv(c)) is not None:
                 t = m.get_type()
                 if t == "HEARTBEAT" and not self._requested[i] and m.get_srcComponent() == 1:
                     c.target_system = m.get_srcSystem()
@@ -297,6 +345,23 @@ class TelemetryPositions:
                     self.vel[i] = (m.vy / 100 / u, m.vx / 100 / u, -m.vz / 100 / u)
                     self.time_ms[i] = m.time_boot_ms
 
+    def problem(self) -> str | None:
+        """Why positions cannot come (a link never accepted, or closed by its vehicle), or None."""
+        if self._refused:
+            return self._refused
+        if self.closed:
+            return (
+                f"truth link(s) {', '.join(self.urls[i] for i in sorted(self.closed))} closed by the vehicle"
+            )
+        return None
+
+    @staticmethod
+    def _recv(conn: Any) -> Any:
+        try:
+            return conn.recv_match(blocking=False)
+        except OSError:  # connection reset: already noted by _closed
+            return None
+
     @property
     def ready(self) -> bool:
         return bool(np.isfinite(self.pos).all())
@@ -307,7 +372,8 @@ class TelemetryPositions:
 
     def close(self) -> None:
         for c in self.conns:
-            c.close()
+            if c is not None:
+                c.close()
 
 
 def run_with_telemetry(
@@ -317,6 +383,8 @@ def run_with_telemetry(
     last = -1.0
     while not should_stop() and not server.finished:
         source.poll()
+        if source.problem():
+            raise WorldServerError(source.problem())
         if source.ready and source.time_s > last:
             last = source.time_s
             server.update(last, source.pos, source.vel)

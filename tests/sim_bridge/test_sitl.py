@@ -1,8 +1,10 @@
 """ArduPilot's JSON physics protocol and the SITL launchers.
 
-SITL itself is absent here: the JSON backend is tested over a real UDP socket with a scripted
-sender playing SITL's side (packets built from the documented layout, not from our encoder),
-and the launcher with a stand-in executable that records its arguments and waits to be killed.
+The JSON backend is tested over a real UDP socket with a scripted sender playing SITL's side
+(packets built from the documented layout, not from our encoder); the launcher's command lines,
+port checks, death reports and clean-up with a stand-in executable that records its arguments
+or exits as SITL does (fast, and independent of a SITL binary). Real ArduCopter SITL flies in
+test_ardupilot_sitl.py.
 """
 
 from __future__ import annotations
@@ -20,6 +22,8 @@ import pytest
 from sim_bridge.airframe import GeoOrigin
 from sim_bridge.sitl import (
     ARDUPILOT_HOWTO,
+    ARDUPILOT_JSON_AIRFRAME,
+    ARDUPILOT_UNATTENDED,
     SERVO_PACKET_16_SIZE,
     SERVO_PACKET_32_SIZE,
     JsonBackend,
@@ -27,8 +31,12 @@ from sim_bridge.sitl import (
     ServoPacket,
     SitlError,
     ardupilot_instances,
+    ardupilot_ports,
     encode_state,
     find_binary,
+    find_copter_parm,
+    first_free_ardupilot_index,
+    ports_in_use,
     px4_instances,
 )
 
@@ -84,13 +92,15 @@ def test_state_frame_is_compact_json_between_newlines():
 
 
 def test_json_backend_over_udp_with_a_scripted_sitl():
-    backend = JsonBackend(GeoOrigin(), (2.0, -4.0, 0.0), port=0)
+    backend = JsonBackend(GeoOrigin(), (2.0, -4.0, 0.0), port=0, physics_hz=1000)
     sitl = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sitl.settimeout(0.0)
     addr = ("127.0.0.1", backend.port)
 
     def exchange(frame_count: int, pwm: int) -> dict:
-        sitl.sendto(documented_packet(frame_count, [pwm] * 4 + [0] * 12, frame_rate=1000), addr)
+        # the suggested rate varies as real SITL's does (1200, then what it measures): no reset
+        rate = 1200 if frame_count % 3 else 401
+        sitl.sendto(documented_packet(frame_count, [pwm] * 4 + [0] * 12, frame_rate=rate), addr)
         deadline = time.monotonic() + 5
         while time.monotonic() < deadline:
             backend.poll()
@@ -118,6 +128,7 @@ def test_json_backend_over_udp_with_a_scripted_sitl():
         assert state["timestamp"] == pytest.approx(1.501, abs=1e-6)
         assert state["position"][2] < -1.0 and state["velocity"][2] < -0.5
         assert backend.stats["frames"] == 1501 and backend.stats["duplicates"] == 1
+        assert backend.stats["restarts"] == 0
         # frame count going backwards: SITL restarted -> the airframe is back on the ground
         restarted = exchange(1, 1000)
         assert restarted["timestamp"] == pytest.approx(0.001)
@@ -133,26 +144,76 @@ def test_json_backend_over_udp_with_a_scripted_sitl():
         backend.close()
 
 
-def test_missing_binary_says_how_to_get_it(tmp_path):
-    with pytest.raises(SitlError, match="waf configure --board sitl"):
+def fake_binary(folder: Path, body: str, parm: bool = True) -> Path:
+    """A stand-in executable (a Python script) named arducopter, with a copter.parm beside it."""
+    folder.mkdir(parents=True, exist_ok=True)
+    exe = folder / "arducopter"
+    exe.write_text(f"#!{sys.executable}\n" + body)
+    exe.chmod(0o755)
+    if parm:
+        (folder / "copter.parm").write_text("FRAME_TYPE 0\n")
+    return exe
+
+
+def test_missing_or_wrong_binary_says_how_to_get_it(tmp_path):
+    with pytest.raises(SitlError, match="(?s)no such file.*waf configure --board sitl"):
         find_binary("ardupilot", str(tmp_path / "arducopter"))
     with pytest.raises(SitlError, match="make px4_sitl"):
         find_binary("px4", str(tmp_path / "px4"))
     assert "./waf copter" in ARDUPILOT_HOWTO
+    plain = tmp_path / "plain"
+    plain.write_text("not a program")
+    with pytest.raises(SitlError, match="not executable"):
+        find_binary("ardupilot", str(plain))
+
+
+def test_copter_parm_beside_the_binary_or_in_its_source_tree(tmp_path):
+    tree = tmp_path / "ardupilot"
+    exe = fake_binary(tree / "build" / "sitl" / "bin", "", parm=False)
+    with pytest.raises(SitlError, match="copter.parm is neither beside it nor in its source tree"):
+        find_copter_parm(exe)
+    in_tree = tree / "Tools" / "autotest" / "default_params" / "copter.parm"
+    in_tree.parent.mkdir(parents=True)
+    in_tree.write_text("FRAME_TYPE 0\n")
+    assert find_copter_parm(exe) == in_tree.resolve()
+    beside = exe.parent / "copter.parm"
+    beside.write_text("FRAME_TYPE 0\n")
+    assert find_copter_parm(exe) == beside.resolve()
 
 
 def test_ardupilot_instances_dirs_ports_home_params(tmp_path):
+    exe = fake_binary(tmp_path / "bin", "")
     origin = GeoOrigin(47.0, 8.0, 400.0)
-    insts = ardupilot_instances(Path("/opt/arducopter"), 3, tmp_path, origin)
-    assert [i.mavlink for i in insts] == [f"tcp:127.0.0.1:{5760 + 10 * k}" for k in range(3)]
-    assert [i.json_port for i in insts] == [9002, 9012, 9022]
+    starts = [(0.0, 0.0, 0.0), (2.0, 0.0, 0.0), (0.0, -2.0, 0.0)]
+    insts = ardupilot_instances(exe, 3, tmp_path / "w", origin, first_index=20, starts_ned_m=starts)
+    assert [i.index for i in insts] == [20, 21, 22]
+    assert [i.mavlink for i in insts] == [f"tcp:127.0.0.1:{5760 + 10 * k}" for k in (20, 21, 22)]
+    assert [i.json_port for i in insts] == [9202, 9212, 9222]
+    assert insts[1].ports == [("tcp", 5970), ("tcp", 5971), ("tcp", 5972), ("tcp", 5973)]
     assert len({i.workdir for i in insts}) == 3 and all(i.workdir.is_dir() for i in insts)
     argv = insts[2].argv
-    assert argv[argv.index("-I") + 1] == "2"
+    assert argv[argv.index("-I") + 1] == "22" and "-w" in argv
     assert argv[argv.index("--model") + 1] == "JSON:127.0.0.1"
-    assert argv[argv.index("--home") + 1] == "47.0,8.0,400.0,0"
-    params = (insts[2].workdir / "uavlds.parm").read_text()
-    assert "SYSID_THISMAV 3\n" in params and "FS_THR_ENABLE 0\n" in params
+    assert argv[argv.index("--sysid") + 1] == "3"
+    # each vehicle's home is its start: 2 m north of the origin for vehicle 1
+    lat, lon, alt, hdg = (float(x) for x in insts[1].argv[insts[1].argv.index("--home") + 1].split(","))
+    assert origin.to_ned(lat, lon, alt) == pytest.approx((2.0, 0.0, 0.0), abs=1e-3) and hdg == 0
+    assert insts[1].home == GeoOrigin(lat, lon, alt)
+    # ArduPilot's copter.parm first, ours after it (later files win)
+    defaults = argv[argv.index("--defaults") + 1].split(",")
+    assert defaults == [str((exe.parent / "copter.parm").resolve()), str(insts[2].workdir / "uavlds.parm")]
+    params = dict(line.split() for line in (insts[2].workdir / "uavlds.parm").read_text().splitlines())
+    assert params["SYSID_THISMAV"] == "3" and params["FS_THR_ENABLE"] == "0"
+    assert params["MOT_THST_HOVER"] == "0.49" and params["FRAME_TYPE"] == "1"  # our JSON airframe
+
+
+def test_ardupilots_own_model_keeps_its_own_tuning(tmp_path):
+    exe = fake_binary(tmp_path / "bin", "")
+    (inst,) = ardupilot_instances(exe, 1, tmp_path / "w", GeoOrigin(), json_host=None)
+    assert inst.argv[inst.argv.index("--model") + 1] == "+" and inst.json_port is None
+    params = dict(line.split() for line in (inst.workdir / "uavlds.parm").read_text().splitlines())
+    assert not set(params) & set(ARDUPILOT_JSON_AIRFRAME)  # copter.parm's MOT_THST_HOVER etc. stay
+    assert set(ARDUPILOT_UNATTENDED) <= set(params)
 
 
 def test_px4_instances(tmp_path):
@@ -163,30 +224,125 @@ def test_px4_instances(tmp_path):
     assert insts[1].env["PX4_PARAM_COM_RCL_EXCEPT"] == "4"
 
 
-def test_launcher_stays_parent_and_stops_children(tmp_path):
-    # stand-in for a SITL binary (mock: no SITL here): records its argv and cwd, then sleeps
-    fake = tmp_path / "arducopter"
-    fake.write_text(
-        f"#!{sys.executable}\n"
+def test_taken_ports_are_found_before_anything_starts(tmp_path):
+    first = first_free_ardupilot_index(2, json_backend=True, first=20)
+    i = first + 1
+    taken = socket.create_server(("127.0.0.1", 5762 + 10 * i))  # a listener on loopback only
+    try:
+        assert ports_in_use(ardupilot_ports(i, False)) == [("tcp", 5762 + 10 * i)]
+        assert first_free_ardupilot_index(2, True, first) > i  # the block skips the taken instance
+        exe = fake_binary(tmp_path / "bin", "open('started', 'w')\n")
+        insts = ardupilot_instances(exe, 2, tmp_path / "w", GeoOrigin(), first_index=first)
+        launcher = Launcher(insts)
+        with pytest.raises(SitlError, match=f"SITL instance {i}: port TCP {5762 + 10 * i} already in use"):
+            launcher.start()
+        assert launcher.procs == [] and not any((x.workdir / "started").exists() for x in insts)
+    finally:
+        taken.close()
+
+
+def wait_for(cond, timeout_s: float = 20.0) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline and not cond():
+        time.sleep(0.05)
+    return cond()
+
+
+def test_launcher_stays_parent_stops_children_and_removes_leftovers(tmp_path):
+    # stand-in for a SITL binary: records its argv and cwd, then sleeps until stopped
+    exe = fake_binary(
+        tmp_path / "bin",
         "import json, os, sys, time\n"
         "open('args.json', 'w').write(json.dumps({'argv': sys.argv[1:], 'cwd': os.getcwd()}))\n"
-        "time.sleep(60)\n"
+        "time.sleep(60)\n",
     )
-    fake.chmod(0o755)
-    binary = find_binary("ardupilot", str(fake))
-    insts = ardupilot_instances(binary, 2, tmp_path / "work", GeoOrigin())
+    first = first_free_ardupilot_index(2, json_backend=False, first=20)
+    insts = ardupilot_instances(
+        find_binary("ardupilot", str(exe)), 2, tmp_path / "work", GeoOrigin(), None, first
+    )
+    leftover = tmp_path / f"lock-{first}"
+    leftover.write_text("")
+    insts[0].leftovers.append(leftover)
     launcher = Launcher(insts)
     launcher.start()
     try:
-        deadline = time.monotonic() + 20
-        while time.monotonic() < deadline and not all((i.workdir / "args.json").exists() for i in insts):
-            time.sleep(0.05)
+        assert wait_for(lambda: all((i.workdir / "args.json").exists() for i in insts))
         for inst in insts:
             rec = json.loads((inst.workdir / "args.json").read_text())
             assert rec["cwd"] == str(inst.workdir)
             assert rec["argv"][:2] == ["-I", str(inst.index)]
-        assert launcher.alive() == [True, True]
+        assert launcher.alive() == [True, True] and launcher.problem() is None
+        assert leftover.exists()  # kept while the instance runs
     finally:
         launcher.stop(timeout_s=5)
     assert launcher.alive() == [False, False]
     assert all(os.path.exists(i.workdir / "sitl.log") for i in insts)
+    assert not leftover.exists()
+
+
+def test_an_instance_that_dies_is_named_and_a_bind_failure_is_a_taken_port(tmp_path):
+    exe = fake_binary(
+        tmp_path / "bin",
+        "import sys\n"
+        "i = int(sys.argv[sys.argv.index('-I') + 1])\n"
+        "if i % 2: print(f'bind failed on port {5760 + 10 * i} - Address already in use'); sys.exit(1)\n"
+        "print('Segmentation fault'); sys.exit(139)\n",
+    )
+    first = first_free_ardupilot_index(2, json_backend=False, first=20)
+    first += first % 2  # even first: instance first dies, first + 1 has a taken port
+    insts = ardupilot_instances(exe, 2, tmp_path / "w", GeoOrigin(), None, first)
+    for inst in insts:
+        inst.ports = []  # as if the port was taken between the check and the start
+    launcher = Launcher(insts)
+    launcher.start()
+    try:
+        assert wait_for(lambda: not any(launcher.alive()))
+        problem = launcher.problem()
+        assert problem.startswith(f"SITL instance {first} (pid {launcher.procs[0].pid}) exited with code 139")
+        assert "Segmentation fault" in problem
+        launcher.procs.reverse(), launcher.instances.reverse()
+        assert launcher.problem() == (
+            f"SITL instance {first + 1}: a port is taken (bind failed on port {5770 + 10 * first} - "
+            "Address already in use); choose other instance numbers"
+        )
+    finally:
+        launcher.stop(timeout_s=5)
+
+
+PARENT = """
+import sys, time
+from pathlib import Path
+from sim_bridge.processes import spawn_child
+child = spawn_child([sys.executable, "-c", "import time; time.sleep(120)"], Path(sys.argv[1]))
+print(child.pid, flush=True)
+if sys.argv[2] == "raise":
+    raise RuntimeError("an uncaught exception in the parent")
+time.sleep(120)
+"""
+
+
+@pytest.mark.parametrize("how", ["SIGKILL", "raise"])
+def test_a_child_never_outlives_its_parent(tmp_path, how):
+    """The parent-death signal: a SIGKILLed parent (no chance to clean up) or one that dies of an
+    exception without stopping its child leaves no process behind."""
+    import subprocess
+
+    import psutil
+
+    parent = subprocess.Popen(
+        [sys.executable, "-c", PARENT, str(tmp_path / "child.log"), how],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+        text=True,
+        env={**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2])},
+    )
+    try:
+        child = psutil.Process(int(parent.stdout.readline()))
+        assert child.ppid() == parent.pid and os.getpgid(child.pid) == child.pid  # own group
+        if how == "SIGKILL":
+            parent.kill()
+        parent.wait(20)
+        assert wait_for(lambda: not child.is_running() or child.status() == psutil.STATUS_ZOMBIE)
+    finally:
+        if parent.poll() is None:
+            parent.kill()
