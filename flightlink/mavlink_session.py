@@ -6,7 +6,7 @@ raises)::
     link = connect(cfg.link)                 # socket + MAVLink 2 (+ signing) + tlog
     wait_heartbeat(link, timeout)            # autopilot found; our 1 Hz HEARTBEAT starts
     request_telemetry(link, rate_hz)         # MAV_CMD_SET_MESSAGE_INTERVAL per message
-    wait_ready(link, timeout)                # EKF_STATUS_REPORT flags (ArduPilot) / home (PX4)
+    wait_ready(link, timeout)                # EKF_STATUS_REPORT flags (ArduPilot) / pre-arm bit (PX4)
     set_mode(link, link.autopilot.guided)    # confirmed by HEARTBEAT, not by the ACK alone
     arm(link)                                # confirmed by HEARTBEAT's armed flag
     takeoff(link, alt_m, timeout)            # ArduPilot: MAV_CMD_NAV_TAKEOFF; PX4: climb setpoint
@@ -71,7 +71,8 @@ class Autopilot:
     hold: int
     """custom_mode of position hold used on exit (ArduPilot keeps GUIDED holding a position target)."""
     uses_ekf_report: bool
-    """Readiness from EKF_STATUS_REPORT (ArduPilot) or from HOME_POSITION + LOCAL_POSITION_NED (PX4)."""
+    """Readiness from EKF_STATUS_REPORT (ArduPilot) or from PX4's own arming checks: SYS_STATUS's
+    pre-arm bit healthy, with HOME_POSITION and LOCAL_POSITION_NED (PX4)."""
     takeoff_command: bool
     """ArduPilot climbs with MAV_CMD_NAV_TAKEOFF; PX4 offboard climbs on a position setpoint."""
 
@@ -227,6 +228,8 @@ class Telemetry:
     ekf_flags: int | None = None
     home: Any = None
     landed_state: int | None = None
+    prearm_ok: bool | None = None
+    """SYS_STATUS: MAV_SYS_STATUS_PREARM_CHECK healthy (PX4 sets it when its arming checks pass)."""
     position_target: Any = None
     distance: dict[int, Any] = field(default_factory=dict)
     """DISTANCE_SENSOR by orientation."""
@@ -372,6 +375,8 @@ class Link:
             t.home = msg
         elif kind == "EXTENDED_SYS_STATE":
             t.landed_state = msg.landed_state
+        elif kind == "SYS_STATUS":
+            t.prearm_ok = bool(msg.onboard_control_sensors_health & mavlink.MAV_SYS_STATUS_PREARM_CHECK)
         elif kind == "POSITION_TARGET_LOCAL_NED":
             t.position_target = msg
         elif kind == "DISTANCE_SENSOR":
@@ -609,6 +614,8 @@ def request_telemetry(link: Link, rate_hz: float) -> None:
     wanted = dict(TELEMETRY)
     if link.autopilot.uses_ekf_report:
         wanted["EKF_STATUS_REPORT"] = 2.0
+    else:
+        wanted["SYS_STATUS"] = 2.0  # PX4's pre-arm bit
     for name, hz in wanted.items():
         msg_id = getattr(mavlink, f"MAVLINK_MSG_ID_{name}")
         try:
@@ -625,14 +632,27 @@ def ekf_ready(flags: int | None) -> bool:
 
 
 def wait_ready(link: Link, timeout_s: float) -> None:
-    """Wait until the estimator gives a usable position (EKF flags on ArduPilot, home on PX4)."""
+    """Wait until the autopilot can fly on a position: ArduPilot's EKF flags; PX4's pre-arm bit.
+
+    PX4 (v1.14+) sets SYS_STATUS's MAV_SYS_STATUS_PREARM_CHECK healthy once its arming checks
+    pass (EKF2 settled: about 36 s of vehicle time in SIH); a timeout names its latest STATUSTEXT.
+    """
     t = link.telemetry
     if link.autopilot.uses_ekf_report:
         what = "EKF not ready (EKF_STATUS_REPORT flags)"
         _wait(link, timeout_s, what, lambda: ekf_ready(t.ekf_flags) and t.local_position is not None)
     else:
-        what = "no position estimate (LOCAL_POSITION_NED and HOME_POSITION)"
-        _wait(link, timeout_s, what, lambda: t.local_position is not None and t.home is not None)
+        what = "PX4 arming checks not passed (SYS_STATUS pre-arm bit, HOME_POSITION, LOCAL_POSITION_NED)"
+        try:
+            _wait(
+                link,
+                timeout_s,
+                what,
+                lambda: t.prearm_ok and t.local_position is not None and t.home is not None,
+            )
+        except LinkTimeout as exc:
+            why = t.statustext_since(0.0)
+            raise LinkTimeout(f"{exc}{f' (PX4: {why})' if why else ''}") from None
     log.info("estimator ready")
 
 

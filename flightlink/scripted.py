@@ -46,7 +46,7 @@ class Script:
     """Exit after this long."""
     px4: bool = False
     """Behave like PX4 instead: PX4 mode packing (main << 16 | sub << 24), HOME_POSITION
-    instead of EKF_STATUS_REPORT, OFFBOARD refused unless setpoints have streamed for 1 s,
+    and SYS_STATUS's pre-arm bit instead of EKF_STATUS_REPORT, OFFBOARD refused unless setpoints have streamed for 1 s,
     and no takeoff command: an armed OFFBOARD vehicle goes to the position setpoint's altitude."""
 
 
@@ -107,6 +107,8 @@ def serve(port: int, script: Script, events: Any = None) -> None:
                 mav.heartbeat_send(mavlink.MAV_TYPE_QUADROTOR, autopilot, base, state["mode"], 4)
                 if script.px4:
                     mav.home_position_send(0, 0, 0, 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0)
+                    prearm = mavlink.MAV_SYS_STATUS_PREARM_CHECK  # PX4: its arming checks pass
+                    mav.sys_status_send(0, 0, prearm, 0, 0, -1, -1, 0, 0, 0, 0, 0, 0)
                 else:
                     mav.ekf_status_report_send(EKF_REQUIRED, 0, 0, 0, 0, 0)
             mav.local_position_ned_send(state["t_ms"], 0.0, 0.0, state["z"], 0.0, 0.0, 0.0)

@@ -68,6 +68,10 @@ STAGING_TIMEOUT_S = 90.0
 """Vehicle seconds for the vehicles to reach the spawn points of a later episode."""
 STOP_GRACE_WALL_S = 10.0
 """Wall seconds a process gets to exit after SIGTERM before it is killed."""
+PX4_STAGING_TOL_M = 1.2
+"""Distance (m) from its spawn point at which a PX4 vehicle counts as there: PX4's SIH quadrotor
+wanders in a position hold (horizontal p95 0.55-0.8 m from the setpoint, measured) and its EKF
+origin, which GLOBAL_POSITION_INT is relative to, sits up to 0.5 m from the SIH home."""
 TRACK_HZ = 10.0
 """Rate (vehicle time) at which true positions are recorded for the figures."""
 
@@ -485,7 +489,9 @@ class _SitlSource(_Source):
     """Real SITL instances (ArduPilot, ArduPilot over the JSON backend with our airframe, PX4).
 
     Positions come from each instance's telemetry on a second MAVLink link (ArduPilot: SERIAL1,
-    TCP 5762 + 10 i; PX4: its GCS link, UDP 18570 + i); the clock is the slowest instance's.
+    TCP 5762 + 10 i; PX4: its GCS link, UDP 18570 + i, which answers the address that last sent
+    to it: we send a GCS HEARTBEAT each wall second); the clock is the slowest instance's. PX4
+    instances take the lowest free instance numbers and run at ``--speedup`` in lock-step.
     """
 
     paced = False
@@ -494,7 +500,15 @@ class _SitlSource(_Source):
         import tempfile
 
         from sim_bridge.airframe import GeoOrigin
-        from sim_bridge.sitl import JsonBackend, Launcher, ardupilot_instances, find_binary, px4_instances
+        from sim_bridge.sitl import (
+            PX4_GCS_BASE_PORT,
+            JsonBackend,
+            Launcher,
+            ardupilot_instances,
+            find_binary,
+            free_px4_indices,
+            px4_instances,
+        )
         from sim_bridge.vehicles import enu_u_to_ned_m, ground_positions
         from sim_bridge.world_server import TelemetryPositions
 
@@ -514,20 +528,22 @@ class _SitlSource(_Source):
                     )
             truth = [f"tcp:127.0.0.1:{5762 + 10 * inst.index}" for inst in instances]
         else:
-            instances = px4_instances(binary, run.n, workroot, origin)
-            truth = [f"udpout:127.0.0.1:{18570 + inst.index}" for inst in instances]
-        if run.args.speedup > 0:  # SITL keeps its own clock: ArduPilot --speedup, PX4's speed factor
+            speed = run.args.speedup if run.args.speedup > 0 else 1.0  # lock-step SIH has no 'max'
+            indices = free_px4_indices(run.n)
+            instances = px4_instances(binary, run.n, workroot, origin, speed, indices)
+            truth = [f"udpout:127.0.0.1:{PX4_GCS_BASE_PORT + inst.index}" for inst in instances]
+            tol_u = PX4_STAGING_TOL_M / run.world.unit_m
+            server.staging_tol_u = max(server.staging_tol_u, tol_u)
+        if run.args.speedup > 0 and autopilot == "ardupilot":  # SITL keeps its own clock
             for inst in instances:
-                if autopilot == "ardupilot":
-                    inst.argv += ["--speedup", f"{run.args.speedup:g}"]
-                else:
-                    inst.env["PX4_SIM_SPEED_FACTOR"] = f"{run.args.speedup:g}"
+                inst.argv += ["--speedup", f"{run.args.speedup:g}"]
         self.autopilot = autopilot
         self.urls = [inst.mavlink for inst in instances]
         self.launcher = Launcher(instances)
         self.launcher.start()
         self.truth = TelemetryPositions(truth, run.world.unit_m, origin)
         self._last = -1.0
+        self._next_hello = 0.0 if autopilot == "px4" else math.inf
 
     @property
     def time_s(self) -> float:
@@ -536,6 +552,10 @@ class _SitlSource(_Source):
     def step(self) -> None:
         for b in self.backends:
             b.poll()
+        if time.monotonic() >= self._next_hello:  # PX4's GCS link streams to whoever wrote last
+            self._next_hello = time.monotonic() + 1.0
+            for c in self.truth.conns:
+                c.mav.heartbeat_send(6, 8, 0, 0, 0)  # MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID
         self.truth.poll()
         time.sleep(0.001)
 

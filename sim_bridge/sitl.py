@@ -8,15 +8,18 @@ launcher is built on (DESIGN §7):
 - ArduPilot instance ``i`` (``-I i``) serves MAVLink on TCP 5760 + 10 i and sends its servo
   packets to UDP 9002 + 10 i; its simulation starts only once the first MAVLink client has
   connected; it binds its TCP ports on **all interfaces** (say so to the user);
-- PX4 instance ``i`` (``-i i``) talks to an offboard API on UDP 14540 + i (it listens on
-  14580 + i); the bridge starts PX4's built-in SIH quadrotor, which needs no external simulator;
+- PX4 instance ``i`` (``-i i``, 0..9) talks to an offboard API on UDP 14540 + i (it listens on
+  14580 + i) and to a GCS on UDP 18570 + i (it answers whoever last wrote to that port); the
+  bridge starts PX4's built-in SIH quadrotor, which needs no external simulator; PX4 leaves
+  ``/tmp/px4-sock-i`` (and, when killed, ``/tmp/px4_lock-i``) behind, which the launcher removes;
 - SITL exits when the process that launched it goes away, so the launcher stays the parent
   until it is stopped, and then stops its children;
 - the home of every instance is the world origin, so every vehicle's local NED origin is the
   world's (ArduPilot: ``--home``; PX4: ``PX4_HOME_LAT/LON/ALT``);
 - parameters for an unattended GUIDED / OFFBOARD flight: no RC (throttle failsafe off / RC
   loss ignored in offboard), no GCS-loss failsafe, sysid i + 1 (ArduPilot: a ``--defaults``
-  file in the working directory; PX4: ``PX4_PARAM_*`` environment variables).
+  file in the working directory; PX4: a ``px4-rc.params`` that PX4's startup script sources
+  from PATH after the airframe's defaults, see :func:`px4_instances`).
 
 **JSON physics backend** (``libraries/SITL/SIM_JSON.cpp``, ``examples/JSON/readme.md``): with
 ``--model JSON:127.0.0.1`` ArduPilot sends a binary servo packet per physics frame to UDP
@@ -63,6 +66,9 @@ JSON_BASE_PORT = 9002
 ARDUPILOT_MAVLINK_BASE_PORT = 5760
 PX4_OFFBOARD_BASE_PORT = 14540
 PX4_ONBOARD_BASE_PORT = 14580
+PX4_GCS_BASE_PORT = 18570
+PX4_MAX_INSTANCES = 10
+"""PX4 gives instances 10 and up one shared offboard port (14549)."""
 PWM_MIN, PWM_MAX = 1000, 2000
 
 
@@ -271,15 +277,15 @@ ARDUPILOT_PARAMS = {
 """Extra defaults for ArduCopter flying the bridge's airframe over the JSON backend, unattended."""
 
 PX4_PARAMS = {
-    "NAV_RCL_ACT": 0,  # RC loss: no action
+    "NAV_RCL_ACT": 0,  # RC loss: no action (there is no RC)
     "COM_RCL_EXCEPT": 4,  # ignore RC loss in offboard
     "NAV_DLL_ACT": 0,  # GCS data-link loss: no action
-    "COM_RC_IN_MODE": 4,  # no RC needed to arm
-    "COM_OF_LOSS_T": 1.0,
-    "COM_OBL_RC_ACT": 5,  # offboard loss: hold (position)
-    "COM_DISARM_PRFLT": 10.0,
+    "COM_RC_IN_MODE": 4,  # no RC: none needed to arm
+    "COM_OF_LOSS_T": 1.0,  # offboard stream lost after 1 s (of wall time: scaled by the speed factor)
+    "COM_OBL_RC_ACT": 5,  # offboard loss: hold position (AUTO.LOITER)
+    "COM_DISARM_PRFLT": 10.0,  # disarm 10 s after arming without a takeoff
 }
-"""PX4 parameters for an unattended OFFBOARD flight (passed as PX4_PARAM_* environment variables)."""
+"""PX4 parameters for an unattended OFFBOARD flight, written to each instance's ``px4-rc.params``."""
 
 
 @dataclass
@@ -293,6 +299,8 @@ class SitlInstance:
     mavlink: str = ""
     """How a client connects (``tcp:127.0.0.1:5760`` / ``udpin:0.0.0.0:14540``)."""
     json_port: int | None = None
+    leftovers: list[Path] = field(default_factory=list)
+    """Files the process leaves behind, removed by :meth:`Launcher.stop` once it has ended."""
 
 
 def find_binary(autopilot: str, binary: str | None) -> Path:
@@ -347,24 +355,82 @@ def ardupilot_instances(
     return out
 
 
-def px4_instances(binary: Path, n: int, workroot: Path, origin: GeoOrigin) -> list[SitlInstance]:
-    """PX4 SITL instances 0..n-1 with PX4's SIH quadrotor (no external simulator)."""
-    etc = binary.parent.parent / "etc"
+def px4_instances(
+    binary: Path,
+    n: int,
+    workroot: Path,
+    origin: GeoOrigin,
+    speed_factor: float = 1.0,
+    indices: list[int] | None = None,
+) -> list[SitlInstance]:
+    """PX4 SITL instances (``indices``, default 0..n-1) with PX4's SIH quadrotor, airframe 10040.
+
+    Each working directory gets a ``bin/`` holding links to the server as ``px4`` and as every
+    ``px4-<command>`` client next to it (PX4's startup script runs its commands through those
+    clients, found on PATH, which starts with the directory of the server it was started as; a
+    copied build can have lost those links), ``px4-alias.sh``, and ``px4-rc.params``: PX4's rcS
+    sources that file from PATH after the airframe's defaults, so the parameters there win
+    (:data:`PX4_PARAMS`, the SIH home at ``origin``). PX4 v1.15 does not read ``PX4_PARAM_*``
+    environment variables. ``speed_factor`` (``PX4_SIM_SPEED_FACTOR``) runs SIH in lock-step that
+    many times faster than real time; COM_OF_LOSS_T is scaled with it (it counts vehicle time).
+    """
+    indices = list(range(n)) if indices is None else indices
+    if len(indices) != n or not all(0 <= i < PX4_MAX_INSTANCES for i in indices):
+        raise SitlError(f"PX4: up to {PX4_MAX_INSTANCES} instances, numbered 0-9 (asked {n}: {indices})")
+    if speed_factor <= 0:
+        raise SitlError(f"PX4: the speed factor must be positive, got {speed_factor:g}")
+    params = dict(
+        PX4_PARAMS,
+        COM_OF_LOSS_T=PX4_PARAMS["COM_OF_LOSS_T"] * max(speed_factor, 1.0),
+        SIH_LOC_LAT0=round(origin.lat_deg * 1e7),  # integer, 1e-7 degrees
+        SIH_LOC_LON0=round(origin.lon_deg * 1e7),
+        SIH_LOC_H0=origin.alt_m,
+    )
+    clients = sorted(p.name for p in binary.parent.glob("px4-*") if p.name != "px4-alias.sh")
     out = []
-    for i in range(n):
+    for i in indices:
         wd = workroot / f"px4_{i}"
-        wd.mkdir(parents=True, exist_ok=True)
-        env = {f"PX4_PARAM_{k}": str(v) for k, v in PX4_PARAMS.items()}  # applied at start (PX4 >= 1.14)
-        env |= {
-            "PX4_SYS_AUTOSTART": "10040",  # sihsim_quadx airframe
-            "PX4_SIM_MODEL": "sihsim_quadx",
-            "PX4_HOME_LAT": str(origin.lat_deg),
-            "PX4_HOME_LON": str(origin.lon_deg),
-            "PX4_HOME_ALT": str(origin.alt_m),
-        }  # MAV_SYS_ID is i + 1: PX4 sets it from the instance number
-        argv = [str(binary), "-i", str(i), "-d", str(etc), "-w", str(wd)]
-        out.append(SitlInstance(i, wd, argv, env, mavlink=f"udpin:127.0.0.1:{PX4_OFFBOARD_BASE_PORT + i}"))
+        bin_dir = wd / "bin"
+        bin_dir.mkdir(parents=True, exist_ok=True)
+        for name in ["px4", *clients]:
+            (bin_dir / name).unlink(missing_ok=True)
+            (bin_dir / name).symlink_to(binary)
+        (bin_dir / "px4-alias.sh").unlink(missing_ok=True)
+        (bin_dir / "px4-alias.sh").symlink_to(binary.parent / "px4-alias.sh")
+        (bin_dir / "px4-rc.params").write_text("".join(f"param set {k} {v}\n" for k, v in params.items()))
+        env = {"PX4_SYS_AUTOSTART": "10040", "PX4_SIMULATOR": "sihsim"}  # MAV_SYS_ID: i + 1, set by rcS
+        if speed_factor != 1.0:
+            env["PX4_SIM_SPEED_FACTOR"] = f"{speed_factor:g}"
+        argv = [str(bin_dir / "px4"), "-i", str(i), "-d", str(binary.parent.parent / "etc"), "-w", str(wd)]
+        argv += ["-s", "etc/init.d-posix/rcS"]
+        tmp = [Path(f"/tmp/px4-sock-{i}"), Path(f"/tmp/px4_lock-{i}")]
+        out.append(
+            SitlInstance(
+                i, wd, argv, env, mavlink=f"udpin:127.0.0.1:{PX4_OFFBOARD_BASE_PORT + i}", leftovers=tmp
+            )
+        )
     return out
+
+
+def free_px4_indices(n: int, first: int = 0) -> list[int]:
+    """The lowest ``n`` PX4 instance numbers from ``first`` whose lock file is absent and whose UDP ports are free."""
+    found = []
+    for i in range(first, PX4_MAX_INSTANCES):
+        ports = (PX4_OFFBOARD_BASE_PORT + i, PX4_ONBOARD_BASE_PORT + i, PX4_GCS_BASE_PORT + i)
+        if not Path(f"/tmp/px4_lock-{i}").exists() and all(_udp_free(p) for p in ports):
+            found.append(i)
+            if len(found) == n:
+                return found
+    raise SitlError(f"PX4: {n} free instance number(s) needed, found only {found} (see /tmp/px4_lock-*)")
+
+
+def _udp_free(port: int) -> bool:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+    return True
 
 
 class Launcher:
@@ -385,6 +451,7 @@ class Launcher:
                     stdin=subprocess.DEVNULL,
                     stdout=log_file,
                     stderr=subprocess.STDOUT,
+                    start_new_session=True,  # PX4 -d: a daemon with no terminal; Ctrl-C reaches the launcher only
                 )
             )
             log_file.close()  # the child holds its own copy
@@ -405,3 +472,6 @@ class Launcher:
             except subprocess.TimeoutExpired:
                 p.kill()
                 p.wait(5)
+        for inst, _ in zip(self.instances, self.procs):  # only those started here
+            for path in inst.leftovers:
+                path.unlink(missing_ok=True)

@@ -156,11 +156,27 @@ def test_ardupilot_instances_dirs_ports_home_params(tmp_path):
 
 
 def test_px4_instances(tmp_path):
-    insts = px4_instances(Path("/opt/px4/build/px4_sitl_default/bin/px4"), 2, tmp_path, GeoOrigin())
-    assert [i.mavlink for i in insts] == ["udpin:127.0.0.1:14540", "udpin:127.0.0.1:14541"]
-    assert insts[1].argv[1:3] == ["-i", "1"]
-    assert insts[1].env["PX4_SIM_MODEL"] == "sihsim_quadx"
-    assert insts[1].env["PX4_PARAM_COM_RCL_EXCEPT"] == "4"
+    build = tmp_path / "build" / "bin"  # a build whose client links were lost (plain files)
+    build.mkdir(parents=True)
+    for name in ("px4", "px4-param", "px4-commander", "px4-alias.sh"):
+        (build / name).write_text("px4")
+    insts = px4_instances(build / "px4", 2, tmp_path, GeoOrigin(47.0, 8.0, 400.0), 4.0, [5, 7])
+    assert [i.mavlink for i in insts] == ["udpin:127.0.0.1:14545", "udpin:127.0.0.1:14547"]
+    inst = insts[1]
+    assert inst.argv[1:3] == ["-i", "7"] and inst.argv[inst.argv.index("-w") + 1] == str(inst.workdir)
+    assert inst.argv[inst.argv.index("-d") + 1] == str(tmp_path / "build" / "etc")
+    bin_dir = inst.workdir / "bin"
+    assert Path(inst.argv[0]) == bin_dir / "px4"  # PATH starts with the server's directory
+    assert (bin_dir / "px4-param").resolve() == (build / "px4").resolve()
+    assert (bin_dir / "px4-alias.sh").resolve() == (build / "px4-alias.sh").resolve()
+    params = (bin_dir / "px4-rc.params").read_text().splitlines()
+    assert "param set COM_RCL_EXCEPT 4" in params and "param set COM_OBL_RC_ACT 5" in params
+    assert "param set COM_OF_LOSS_T 4.0" in params  # 1 s of wall time at 4x
+    assert "param set SIH_LOC_LAT0 470000000" in params and "param set SIH_LOC_H0 400.0" in params
+    assert inst.env == {"PX4_SYS_AUTOSTART": "10040", "PX4_SIMULATOR": "sihsim", "PX4_SIM_SPEED_FACTOR": "4"}
+    assert inst.leftovers == [Path("/tmp/px4-sock-7"), Path("/tmp/px4_lock-7")]
+    with pytest.raises(SitlError, match="numbered 0-9"):
+        px4_instances(build / "px4", 1, tmp_path, GeoOrigin(), indices=[10])
 
 
 def test_launcher_stays_parent_and_stops_children(tmp_path):
