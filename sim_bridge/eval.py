@@ -69,6 +69,10 @@ STAGING_TIMEOUT_S = 90.0
 """Vehicle seconds for the vehicles to reach the spawn points of a later episode."""
 STOP_GRACE_WALL_S = 10.0
 """Wall seconds a process gets to exit after SIGTERM before it is killed."""
+PX4_STAGING_TOL_M = 1.2
+"""Distance (m) from its spawn point at which a PX4 vehicle counts as there: PX4's SIH quadrotor
+wanders in a position hold (horizontal p95 0.55-0.8 m from the setpoint, measured) and its EKF
+origin, which GLOBAL_POSITION_INT is relative to, sits up to 0.5 m from the SIH home."""
 TRACK_HZ = 10.0
 """Rate (vehicle time) at which true positions are recorded for the figures."""
 
@@ -477,8 +481,10 @@ class _SitlSource(_Source):
     Each ArduPilot vehicle starts (home, EKF origin) on its own free ground cell, as the
     bridge's vehicles do, and its flightlink gets that cell as ``--origin``. Positions come from
     each instance's telemetry on a second MAVLink link (ArduPilot: SERIAL1, TCP 5762 + 10 i,
-    which ArduPilot opens once flightlink is on SERIAL0; PX4: its GCS link, UDP 18570 + i); the
-    clock is the slowest instance's. The JSON backends are served between the truth polls.
+    which ArduPilot opens once flightlink is on SERIAL0; PX4: its GCS link, UDP 18570 + i, which
+    answers the address that last sent to it: we send a GCS HEARTBEAT each wall second); the
+    clock is the slowest instance's. The JSON backends are served between the truth polls. PX4
+    instances take the lowest free instance numbers and run at ``--speedup`` in lock-step.
     """
 
     paced = False
@@ -492,12 +498,14 @@ class _SitlSource(_Source):
 
         from sim_bridge.airframe import GeoOrigin
         from sim_bridge.sitl import (
+            PX4_GCS_BASE_PORT,
             JsonBackend,
             Launcher,
             SitlError,
             ardupilot_instances,
             find_binary,
             first_free_ardupilot_index,
+            free_px4_indices,
             px4_instances,
         )
         from sim_bridge.vehicles import enu_u_to_ned_m, ground_positions
@@ -532,11 +540,13 @@ class _SitlSource(_Source):
                 self.origins_enu_u = [tuple(float(c) for c in s) for s in starts]
                 truth = [f"tcp:127.0.0.1:{5762 + 10 * inst.index}" for inst in instances]
             else:
-                instances = px4_instances(binary, run.n, workroot, origin)
-                for inst in instances:
-                    inst.env["PX4_SIM_SPEED_FACTOR"] = f"{speedup:g}"
+                speed = run.args.speedup if run.args.speedup > 0 else 1.0  # lock-step SIH has no 'max'
+                indices = free_px4_indices(run.n)
+                instances = px4_instances(binary, run.n, workroot, origin, speed, indices)
                 self.origins_enu_u = [(0.0, 0.0, 0.0)] * run.n
-                truth = [f"udpout:127.0.0.1:{18570 + inst.index}" for inst in instances]
+                truth = [f"udpout:127.0.0.1:{PX4_GCS_BASE_PORT + inst.index}" for inst in instances]
+                tol_u = PX4_STAGING_TOL_M / run.world.unit_m
+                server.staging_tol_u = max(server.staging_tol_u, tol_u)
             self.autopilot = autopilot
             self.urls = [inst.mavlink for inst in instances]
             self.launcher = Launcher(instances)
@@ -552,6 +562,7 @@ class _SitlSource(_Source):
         for b in self.backends:
             self._selector.register(b.sock, selectors.EVENT_READ, b)
         self._last = -1.0
+        self._next_hello = 0.0 if autopilot == "px4" else math.inf
 
     @property
     def time_s(self) -> float:
@@ -559,7 +570,7 @@ class _SitlSource(_Source):
 
     def step(self) -> None:
         """Serve the JSON backends for a few milliseconds (lock-step: SITL waits for each
-        answer), then read the truth links."""
+        answer), say hello on PX4's GCS links, then read the truth links."""
         if self.backends:
             end = time.monotonic() + 0.005
             while (left := end - time.monotonic()) > 0:
@@ -567,6 +578,11 @@ class _SitlSource(_Source):
                     key.data.poll()
         else:
             time.sleep(0.002)
+        if time.monotonic() >= self._next_hello:  # PX4's GCS link streams to whoever wrote last
+            self._next_hello = time.monotonic() + 1.0
+            for c in self.truth.conns:
+                if c is not None:  # a link not yet open has nobody to greet
+                    c.mav.heartbeat_send(6, 8, 0, 0, 0)  # MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID
         self.truth.poll()
 
     def state(self) -> tuple[np.ndarray | None, np.ndarray | None]:
