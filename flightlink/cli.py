@@ -43,6 +43,10 @@ def _overrides(args: argparse.Namespace) -> dict[str, Any]:
         out["origin_enu_u"] = args.origin
     if args.log_dir:
         out["log_dir"] = args.log_dir
+    if args.bundle_key:
+        out["bundle_key"] = args.bundle_key
+    if args.require_signed_bundle:
+        out["require_signed_bundle"] = True
     return out
 
 
@@ -121,6 +125,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     run.add_argument("--signing-key", help="MAVLink 2 signing key file (64 hex digits or a passphrase)")
     run.add_argument("--log-dir", help="where run folders go (default runs/flightlink)")
+    run.add_argument(
+        "--bundle-key", metavar="FILE", help="bundle key: the manifest's signature must match it"
+    )
+    run.add_argument(
+        "--require-signed-bundle", action="store_true", help="refuse to start without --bundle-key"
+    )
     run.add_argument("--max-decisions", type=int, help="end the flight (hold/land) after this many decisions")
     run.set_defaults(func=cmd_run)
 

@@ -147,6 +147,11 @@ class FlightlinkConfig:
     """Takeoff height above the local origin; the staging phase then flies to the spawn position."""
     log_dir: str = "runs/flightlink"
     """Where the decision log and the tlog go (one subfolder per run)."""
+    bundle_key: str | None = None
+    """Bundle key file (64 hex digits or a passphrase, as ``uavlds export --sign-key``): the
+    bundle's manifest must carry a valid signature by this key, or flightlink refuses to start."""
+    require_signed_bundle: bool = False
+    """Refuse to start without ``bundle_key``: a fleet file can make signed bundles mandatory."""
     link: LinkConfig = field(default_factory=LinkConfig)
     setpoints: SetpointConfig = field(default_factory=SetpointConfig)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
@@ -162,6 +167,8 @@ def _validate(cfg: FlightlinkConfig) -> None:
         raise FlightlinkConfigError(f"vehicle_id: must be >= 0, got {cfg.vehicle_id}")
     if not cfg.fleet or "/" in cfg.fleet or "*" in cfg.fleet:
         raise FlightlinkConfigError(f"fleet: must be a non-empty name without '/' or '*', got {cfg.fleet!r}")
+    if cfg.require_signed_bundle and not cfg.bundle_key:
+        raise FlightlinkConfigError("require_signed_bundle: set, but no bundle_key (--bundle-key FILE) given")
     positive = {
         "takeoff_alt_u": cfg.takeoff_alt_u,
         "link.telemetry_rate_hz": cfg.link.telemetry_rate_hz,

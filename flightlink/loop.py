@@ -359,7 +359,7 @@ def fly(
     cfg: FlightlinkConfig, bundle: str | Path, stop: threading.Event, max_decisions: int | None = None
 ) -> dict:
     """The whole flight of one vehicle; returns the summary (also the last line of the decision log)."""
-    policy = Policy(bundle, cfg.vehicle_id)  # refuse a wrong bundle before touching the vehicle
+    policy = Policy(bundle, cfg.vehicle_id, key_file=cfg.bundle_key)  # refuse a wrong bundle first
     out = run_dir(cfg.log_dir, cfg.fleet, cfg.vehicle_id)
     log.info("logs in %s", out)
     dlog = DecisionLog(

@@ -1,9 +1,12 @@
 """The onboard policy: this vehicle's ONNX actor from a verified bundle, and the move it picks.
 
-The bundle loader (``policy_export.bundle``, torch-free) verifies hashes, format, opset and
-that the bundle's observation layout is the one ``uavlds`` builds here; flightlink refuses to
-start on any mismatch. On top, this module checks that the bundle has an actor for this
-vehicle and reads the world the policy was trained in (decision period, speed, ``unit_m``).
+The bundle loader (``policy_export.bundle``, torch-free) verifies the manifest's and every
+file's hash, the signature when a bundle key is given, format, opset, that the manifest's
+entries agree with each other and that its observation layout is the one ``uavlds`` builds
+here; then every agent's model (not only this vehicle's) is loaded and run once, so a bundle
+that ``uavlds bundle verify`` refuses never flies. flightlink refuses to start on any
+mismatch. On top, this module checks that the bundle has an actor for this vehicle and reads
+the world the policy was trained in (decision period, speed, ``unit_m``).
 """
 
 from __future__ import annotations
@@ -15,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from flightlink.errors import BundleRefused
-from uavlds.config import ConfigError, WorldConfig, config_from_dict
+from uavlds.config import WorldConfig, config_from_dict
 from uavlds.layout import ACTION_DIRECTIONS, N_ACTIONS, sample_moves
 
 log = logging.getLogger(__name__)
@@ -40,30 +43,33 @@ class Policy:
     from the policy's distribution, from a generator seeded with ``[0, vehicle_id]``.
     """
 
-    def __init__(self, path: str | Path, vehicle_id: int, threads: int = 1) -> None:
-        from policy_export.bundle import load_bundle  # onnxruntime: imported when a policy is needed
+    def __init__(
+        self, path: str | Path, vehicle_id: int, threads: int = 1, key_file: str | Path | None = None
+    ) -> None:
+        # onnxruntime: imported when a policy is needed
+        from policy_export.bundle import check_models, load_bundle, read_key
 
-        self.bundle = load_bundle(path, threads=threads)
+        key = None if key_file is None else read_key(key_file)
+        self.bundle = load_bundle(path, threads=threads, key=key)
         manifest = self.bundle.manifest
         if not 0 <= vehicle_id < self.bundle.n_agents:
             raise BundleRefused(
                 f"{path}: vehicle {vehicle_id} has no actor in this bundle (agents 0..{self.bundle.n_agents - 1})"
             )
-        try:
-            self.world: WorldConfig = config_from_dict(manifest["world"])
-        except (KeyError, ConfigError) as exc:
-            raise BundleRefused(f"{path}: the manifest's world config is unusable ({exc})") from None
-        if self.world.n_uavs != self.bundle.n_agents:
-            raise BundleRefused(
-                f"{path}: world has {self.world.n_uavs} UAVs, the bundle {self.bundle.n_agents} actors"
-            )
+        check_models(path, manifest)
+        self.world: WorldConfig = config_from_dict(manifest["world"])  # checked by the loader
         self.path, self.vehicle_id = Path(path), vehicle_id
         self.layout_hash: str = manifest["layout"]["hash"]
         self._agent = self.bundle.agent(vehicle_id)
         self.sampled = self.bundle.action_selection == "sample"
         self._rng = np.random.default_rng([0, vehicle_id])
         log.info(
-            "policy: %s agent %d (%s)", path, vehicle_id, manifest.get("algorithm", manifest.get("algo", "?"))
+            "policy: %s agent %d (%s), manifest %s, %s",
+            path,
+            vehicle_id,
+            manifest.get("algorithm", manifest.get("algo", "?")),
+            manifest["manifest_sha256"][:12],
+            "signature verified" if key is not None else "signature not checked (no bundle key)",
         )
 
     @property

@@ -41,12 +41,30 @@ def register(commands: Commands) -> None:
         help="the bundle draws its moves from the policy (seeded) instead of flying the most likely "
         "one; evaluation and flightlink follow the manifest",
     )
+    p.add_argument(
+        "--sign-key",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="sign the manifest (HMAC-SHA256) with this key file: 64 hex digits or a passphrase",
+    )
 
     bp = commands.add("bundle", "check or describe a policy bundle", lambda _a: bp.print_help() or 2)
     sub = bp.add_subparsers(dest="bundle_command", metavar="ACTION")
-    v = sub.add_parser("verify", help="verify hashes, format, layout and opset; load every model")
+    v = sub.add_parser(
+        "verify", help="verify the manifest's and files' hashes, format, layout, opset; run every model"
+    )
     v.add_argument("dir", type=Path, help="bundle directory")
+    v.add_argument("--key", type=Path, metavar="FILE", help="bundle key: the signature must match it")
     v.set_defaults(func=_verify)
+    r = sub.add_parser(
+        "rehash",
+        help="record the manifest's hash (after an edit, or for a bundle exported before hashes) "
+        "once every other check passes; --key also signs it",
+    )
+    r.add_argument("dir", type=Path, help="bundle directory")
+    r.add_argument("--key", type=Path, metavar="FILE", help="sign the manifest with this bundle key")
+    r.set_defaults(func=_rehash)
     i = sub.add_parser("info", help="print the manifest in human-readable form (verifies it too)")
     i.add_argument("dir", type=Path, help="bundle directory")
     i.add_argument("--json", action="store_true", help="print the raw manifest JSON instead")
@@ -84,26 +102,47 @@ def _export(args: argparse.Namespace) -> int:
         seed=args.seed,
         training=training,
         action_selection="sample" if args.sample else "greedy",
+        sign_key=_key(args.sign_key),
     )
-    print(f"wrote {args.out}")
+    print(f"wrote {args.out}" + (" (signed)" if args.sign_key else ""))
     print(_variants_line(manifest))
     return 0
 
 
+def _key(path: Path | None) -> bytes | None:
+    from policy_export.bundle import read_key
+
+    return None if path is None else read_key(path)
+
+
+def _signature_state(manifest: dict[str, Any], key: bytes | None) -> str:
+    if key is not None:
+        return "signature verified"
+    return "signed (not checked: no --key)" if "signature" in manifest else "unsigned"
+
+
 def _verify(args: argparse.Namespace) -> int:
-    import numpy as np
+    from policy_export.bundle import VARIANTS, verify_bundle
 
-    from policy_export.bundle import load_bundle
-
-    manifest = load_bundle(args.dir).manifest
-    kept = [v for v, s in manifest["variants"].items() if s["kept"]]
-    for variant in kept:
-        bundle = load_bundle(args.dir, variant=variant)
-        bundle.act(np.zeros((1, bundle.n_agents, bundle.layout.size), np.float32))
+    key = _key(args.key)
+    manifest = verify_bundle(args.dir, key)
+    kept = sorted({v for a in manifest["agents"] for v in a["models"]}, key=VARIANTS.index)
     print(
         f"OK {args.dir}: format {manifest['format_version']}, {len(manifest['agents'])} agents, "
         f"variants {', '.join(kept)}, opset {manifest['opset']}, layout {manifest['layout']['hash'][:12]}, "
+        f"manifest {manifest['manifest_sha256'][:12]}, {_signature_state(manifest, key)}, "
         f"{len(manifest['files'])} files verified"
+    )
+    return 0
+
+
+def _rehash(args: argparse.Namespace) -> int:
+    from policy_export.bundle import rehash_bundle
+
+    manifest = rehash_bundle(args.dir, _key(args.key))
+    print(
+        f"rehashed {args.dir}: manifest {manifest['manifest_sha256'][:12]}"
+        + (", signed" if args.key else ", unsigned")
     )
     return 0
 
@@ -119,18 +158,40 @@ def _variants_line(manifest: dict[str, Any]) -> str:
     return "variants    " + "; ".join(parts)
 
 
+def _action_name(action: dict[str, Any]) -> str:
+    """``1 +x forward``: the index, the sign and axis of its ENU direction (as the docs name
+    moves), and the layout's word for it."""
+    axes = [f"{'+' if d > 0 else '−'}{axis}" for axis, d in zip("xyz", action["direction_enu"]) if d]
+    return " ".join([str(action["index"]), *axes, action["name"]])
+
+
 def _info(args: argparse.Namespace) -> int:
     from policy_export.bundle import BundleError, read_manifest
 
-    status, code = "verified", 0
+    status, code, failure = "verified", 0, None
     try:
         m = read_manifest(args.dir)
     except BundleError as exc:
-        m = json.loads((args.dir / "manifest.json").read_text())  # re-raises if it is not even JSON
+        failure = exc
+        try:
+            m = json.loads((args.dir / "manifest.json").read_text())
+        except (OSError, ValueError):
+            raise exc from None  # nothing to show: the one-line error
         status, code = f"VERIFICATION FAILED: {exc}", 2
     if args.json:
         print(json.dumps(m, indent=2))
         return code
+    try:
+        print(_info_text(args.dir, m, status))
+    except (KeyError, TypeError, AttributeError, ValueError):
+        if failure is None:
+            raise
+        raise failure from None  # too broken to describe: the one-line error
+    return code
+
+
+def _info_text(path: Path, m: dict[str, Any], status: str) -> str:
+    """The manifest ``m`` of the bundle at ``path``, human-readable."""
     w, layout = m["world"], m["layout"]
     shown = ("algo", "seed", "steps", "code_revision", "world", "run_config")
     training = {k: v for k, v in m.get("training", {}).items() if k not in shown}
@@ -139,7 +200,8 @@ def _info(args: argparse.Namespace) -> int:
         if isinstance(run_config.get(section), dict):
             training[section] = " ".join(f"{k}={v}" for k, v in run_config[section].items())
     lines = [
-        f"bundle      {args.dir} (format {m['format_version']}, {status})",
+        f"bundle      {path} (format {m['format_version']}, {status})",
+        f"manifest    sha256 {m.get('manifest_sha256')}, {_signature_state(m, None)}",
         f"policy      {m['algorithm']}, seed {m['seed']}, {m['training_steps']} training steps, "
         f"code {m['code_revision']}",
         *(f"  {k:<14}{v}" for k, v in training.items()),
@@ -147,7 +209,7 @@ def _info(args: argparse.Namespace) -> int:
         + ", ".join(f"{k} {v}" for k, v in m.get("exporter", {}).items()),
         f"layout      {layout['size']} floats for {layout['n_agents']} UAVs, hash {layout['hash']}",
         *(f"  {f['name']:<10}{f['start']}:{f['start'] + f['size']}" for f in layout["fields"]),
-        "actions     " + ", ".join(f"{a['index']} {a['name']}" for a in layout["actions"]),
+        "actions     " + ", ".join(_action_name(a) for a in layout["actions"]),
         f"world       {w['map_size']}x{w['map_size']} cells, {w['n_buildings']} buildings, "
         f"{w['max_small']} small + {w['max_big']} big boxes, dt {w['dt_s']} s, "
         f"speed {w['speed_u_per_s']} u/s, unit_m {m['unit_m']} m/u",
@@ -165,8 +227,7 @@ def _info(args: argparse.Namespace) -> int:
             for name, f in m["files"].items()
         ),
     ]
-    print("\n".join(lines))
-    return code
+    return "\n".join(lines)
 
 
 def _torch_model(manifest: dict[str, Any], checkpoint: Path | None) -> tuple[Any, str]:

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import contextlib
 import datetime as dt
-import json
 import logging
 import os
 import shutil
@@ -40,8 +39,10 @@ from policy_export.bundle import (
     MANIFEST,
     OUTPUT_NAMES,
     AgentPolicy,
-    load_bundle,
+    io_spec,
     sha256_file,
+    verify_bundle,
+    write_manifest,
 )
 from uavlds.config import WorldConfig, config_from_dict, config_to_dict
 from uavlds.layout import N_ACTIONS, ObservationLayout
@@ -347,6 +348,7 @@ def export_bundle(
     seed: int = 0,
     parity_obs: dict[str, np.ndarray] | None = None,
     action_selection: str = "greedy",
+    sign_key: bytes | None = None,
 ) -> dict[str, Any]:
     """Export ``actor`` (with ``.agent(i)`` modules) and its checkpoint ``meta`` as a bundle at ``out``.
 
@@ -362,6 +364,7 @@ def export_bundle(
         parity_obs: the parity set by source (default: :func:`parity_set` in the checkpoint's world).
         action_selection: "greedy" (fly the most likely move) or "sample" (draw from the
             policy, seeded); recorded in the manifest, followed by ``Bundle.act`` and flightlink.
+        sign_key: a bundle key (``policy_export.bundle.read_key``): the manifest is signed with it.
 
     Returns:
         The manifest written. Raises :class:`ParityError` (nothing written) when fp32 parity fails.
@@ -409,18 +412,7 @@ def export_bundle(
             "unit_m": cfg.unit_m,
             "action_selection": action_selection,
             "opset": EXPORT_OPSET,
-            "io": {
-                "inputs": [{"name": INPUT_NAME, "dtype": "float32", "shape": ["batch", layout.size]}],
-                "outputs": [
-                    {"name": "logits", "dtype": "float32", "shape": ["batch", N_ACTIONS]},
-                    {
-                        "name": "action",
-                        "dtype": "int64",
-                        "shape": ["batch"],
-                        "meaning": "argmax of logits (first on ties): index into layout.actions",
-                    },
-                ],
-            },
+            "io": io_spec(layout.size),
             "exporter": {"torch": torch.__version__, "onnxruntime": ort.__version__, "dynamo": True},
             "agents": agents,
             "variants": summary,
@@ -434,8 +426,8 @@ def export_bundle(
             },
             "files": _file_entries(agents, tmp),
         }
-        (tmp / MANIFEST).write_text(json.dumps(manifest, indent=2) + "\n")
-        load_bundle(tmp)  # the loader accepts what we wrote
+        write_manifest(tmp, manifest, sign_key)
+        verify_bundle(tmp, sign_key)  # the loader accepts what we wrote
         tmp.chmod(0o755)  # mkdtemp makes it private; a bundle is meant to be read by others
         _move_into_place(tmp, out)
     except BaseException:

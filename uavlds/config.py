@@ -4,7 +4,8 @@ Defaults follow DESIGN §3 (LogisticsEnv / the paper's Table 2, scaled down to 1
 Lengths are world units (u), times seconds. ``unit_m`` maps 1 u to metres for deployment.
 
 Load and save YAML with :func:`load_config` / :func:`save_config`. Unknown keys and bad values
-raise :class:`ConfigError` naming the field, so a typo never silently falls back to a default.
+raise :class:`ConfigError` naming the field as a training config's ``world:`` section holds it
+(``world.map_size: must be odd ...``), so a typo never silently falls back to a default.
 """
 
 from __future__ import annotations
@@ -57,7 +58,7 @@ class RewardConfig:
     def __post_init__(self) -> None:
         if self.travel_target not in TRAVEL_TARGETS:
             raise ConfigError(
-                f"rewards.travel_target: must be one of {', '.join(TRAVEL_TARGETS)}, got {self.travel_target!r}"
+                f"world.rewards.travel_target: must be one of {', '.join(TRAVEL_TARGETS)}, got {self.travel_target!r}"
             )
 
 
@@ -149,64 +150,70 @@ class WorldConfig:
         for name in positive_ints:
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value <= 0:
-                raise ConfigError(f"{name}: must be a positive integer, got {value!r}")
+                raise ConfigError(f"world.{name}: must be a positive integer, got {value!r}")
         for name in ("n_buildings", "max_small", "max_big"):
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < 0:
-                raise ConfigError(f"{name}: must be a non-negative integer, got {value!r}")
+                raise ConfigError(f"world.{name}: must be a non-negative integer, got {value!r}")
         for f in dataclasses.fields(self):
             value = getattr(self, f.name)
             if f.name.endswith(("_u", "_s", "_m")) or f.name == "speed_u_per_s":
                 if not isinstance(value, (int, float)) or isinstance(value, bool):
-                    raise ConfigError(f"{f.name}: must be a number, got {value!r}")
+                    raise ConfigError(f"world.{f.name}: must be a number, got {value!r}")
                 if not value > 0 and f.name != "building_height_min_u":
-                    raise ConfigError(f"{f.name}: must be positive, got {value!r}")
+                    raise ConfigError(f"world.{f.name}: must be positive, got {value!r}")
         if self.n_uavs < 2:
-            raise ConfigError(f"n_uavs: needs at least 2 UAVs (big boxes need a pair), got {self.n_uavs}")
+            raise ConfigError(
+                f"world.n_uavs: needs at least 2 UAVs (big boxes need a pair), got {self.n_uavs}"
+            )
         if self.map_size % 2 == 0:
-            raise ConfigError(f"map_size: must be odd so that cell centres are integers, got {self.map_size}")
+            raise ConfigError(
+                f"world.map_size: must be odd so that cell centres are integers, got {self.map_size}"
+            )
         # Buildings, two hubs and at least one destination cell must fit on the ground.
         if self.n_buildings + 3 > self.n_cells:
             raise ConfigError(
-                f"n_buildings: {self.n_buildings} buildings leave no free cells for 2 hubs and a pad "
+                f"world.n_buildings: {self.n_buildings} buildings leave no free cells for 2 hubs and a pad "
                 f"on a {self.map_size}x{self.map_size} map (at most {self.n_cells - 3})"
             )
         if not 0 < self.building_height_min_u <= self.building_height_max_u < self.ceiling_u:
             raise ConfigError(
-                "building_height_min_u/building_height_max_u: need 0 < min <= max < ceiling_u, got "
+                "world.building_height_min_u/building_height_max_u: need 0 < min <= max < ceiling_u, got "
                 f"{self.building_height_min_u}, {self.building_height_max_u} (ceiling {self.ceiling_u})"
             )
         if not self.spawn_z_min_u <= self.spawn_z_max_u < self.ceiling_u:
             raise ConfigError(
-                f"spawn_z_min_u/spawn_z_max_u: need min <= max < ceiling_u, got "
+                f"world.spawn_z_min_u/spawn_z_max_u: need min <= max < ceiling_u, got "
                 f"{self.spawn_z_min_u}, {self.spawn_z_max_u}"
             )
         if self.spawn_xy_u >= self.half_extent_u:
-            raise ConfigError(f"spawn_xy_u: {self.spawn_xy_u} reaches the walls at {self.half_extent_u}")
+            raise ConfigError(
+                f"world.spawn_xy_u: {self.spawn_xy_u} reaches the walls at {self.half_extent_u}"
+            )
         if self.box_spawn_height_u >= self.ceiling_u:
-            raise ConfigError(f"box_spawn_height_u: {self.box_spawn_height_u} is above the ceiling")
+            raise ConfigError(f"world.box_spawn_height_u: {self.box_spawn_height_u} is above the ceiling")
         if self.min_hold_alt_u - self.tether_u < 0:
             raise ConfigError(
-                "min_hold_alt_u: a held box would hang below the ground (min_hold_alt_u < tether_u)"
+                "world.min_hold_alt_u: a held box would hang below the ground (min_hold_alt_u < tether_u)"
             )
         if self.deliver_height_u < self.min_hold_alt_u - self.tether_u:
             raise ConfigError(
-                f"deliver_height_u: {self.deliver_height_u} is below the lowest a held box can get "
+                f"world.deliver_height_u: {self.deliver_height_u} is below the lowest a held box can get "
                 f"(min_hold_alt_u - tether_u = {self.min_hold_alt_u - self.tether_u}): no box could be delivered"
             )
         fit = self.spawn_capacity()
         if self.n_uavs > fit:
             raise ConfigError(
-                f"n_uavs: {self.n_uavs} UAVs of radius {self.uav_radius_u} do not fit in the spawn box "
+                f"world.n_uavs: {self.n_uavs} UAVs of radius {self.uav_radius_u} do not fit in the spawn box "
                 f"(at most {fit}; widen spawn_xy_u or spawn_z_min_u..spawn_z_max_u)"
             )
         if self.max_small + self.max_big == 0:
-            raise ConfigError("max_small/max_big: an episode needs at least one box")
+            raise ConfigError("world.max_small/max_big: an episode needs at least one box")
 
 
 def _from_dict(cls: type, data: dict[str, Any], where: str) -> Any:
     if not isinstance(data, dict):
-        raise ConfigError(f"{where or 'config'}: expected a mapping, got {type(data).__name__}")
+        raise ConfigError(f"{where.rstrip('.')}: expected a mapping, got {type(data).__name__}")
     known = {f.name: f for f in dataclasses.fields(cls)}
     unknown = sorted(set(data) - set(known))
     if unknown:
@@ -223,18 +230,18 @@ def _from_dict(cls: type, data: dict[str, Any], where: str) -> Any:
     try:
         return cls(**kwargs)
     except TypeError as exc:  # pragma: no cover - dataclass signature mismatch
-        raise ConfigError(f"{where}: {exc}") from None
+        raise ConfigError(f"{where.rstrip('.')}: {exc}") from None
 
 
 def config_from_dict(data: dict[str, Any]) -> WorldConfig:
     """Build a validated :class:`WorldConfig` from a plain mapping (e.g. parsed YAML)."""
-    cfg = _from_dict(WorldConfig, data, "")
+    cfg = _from_dict(WorldConfig, data, "world.")
     for f in dataclasses.fields(RewardConfig):
         if f.name == "travel_target":
             continue  # a name, checked by RewardConfig itself
         value = getattr(cfg.rewards, f.name)
         if not isinstance(value, (int, float)) or isinstance(value, bool):
-            raise ConfigError(f"rewards.{f.name}: must be a number, got {value!r}")
+            raise ConfigError(f"world.rewards.{f.name}: must be a number, got {value!r}")
     return cfg
 
 

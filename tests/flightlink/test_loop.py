@@ -17,6 +17,7 @@ from flightlink import loop
 from flightlink.config import load_fleet_config
 from flightlink.policy import Policy
 from flightlink.scripted import Script, serve
+from policy_export.bundle import write_manifest
 
 CTX = mp.get_context("spawn")
 
@@ -127,7 +128,7 @@ def test_wrong_layout_bundle_is_refused_at_start(tmp_path: Path, bundle3_copy: P
     manifest = bundle3_copy / "manifest.json"
     m = json.loads(manifest.read_text())
     m["layout"]["hash"] = "0" * 64
-    manifest.write_text(json.dumps(m))
+    write_manifest(bundle3_copy, m)  # re-hashed: the layout check, not the manifest hash, refuses it
     port = free_port()  # nothing listens: the bundle must be refused before any connection
     out = subprocess.run(
         [str(BIN / "flightlink"), "run", "--bundle", str(bundle3_copy), "--connect", f"tcp:127.0.0.1:{port}",

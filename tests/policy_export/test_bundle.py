@@ -20,15 +20,17 @@ from policy_export.bundle import (
     model_opsets,
     read_manifest,
     sha256_file,
+    write_manifest,
 )
 from uavlds.layout import N_ACTIONS, ObservationLayout
 
 
 def _edit_manifest(bundle: Path, edit) -> None:
+    """Change the manifest and record its new hash (a consistent but altered bundle)."""
     path = bundle / "manifest.json"
     manifest = json.loads(path.read_text())
     edit(manifest)
-    path.write_text(json.dumps(manifest))
+    write_manifest(bundle, manifest)
 
 
 def _rehash(bundle: Path, name: str) -> None:
