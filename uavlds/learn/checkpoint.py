@@ -1,12 +1,15 @@
 """Checkpoints: atomic, resumable, and the entry points that other parts load policies with.
 
 A run directory holds ``checkpoint.pt`` (networks, optimizers, RNG states, trainer counters,
-the replay buffer's small state), ``buffer/`` (the replay rows, saved incrementally: each
-checkpoint writes only the rows pushed since the previous one, as one chunk file) and
-``best.pt`` (the networks of the best evaluation so far, ``train.keep_best``). Every file
-is written to a temporary name and moved into place with ``os.replace``, chunks first and
-``checkpoint.pt`` last, so a run killed at any instant (kill -9 included) leaves the previous
-complete checkpoint.
+the replay buffer's small state), ``checkpoint.prev.pt`` (the one before it), ``buffer/`` (the
+replay rows, saved incrementally: each checkpoint writes only the rows pushed since the
+previous one, as one chunk file; the chunks either checkpoint needs are kept) and ``best.pt``
+(the networks of the best evaluation so far, ``train.keep_best``). Every file is written to a
+temporary name and moved into place with ``os.replace``, chunks first, then the old
+``checkpoint.pt`` becomes ``checkpoint.prev.pt`` and the new one takes its name, so a run
+killed at any instant (kill -9 included) leaves a complete checkpoint, and a resume whose
+``checkpoint.pt`` is unreadable (truncated by a full disk or a bad copy) or gone falls back to
+the previous one (:func:`load_resumable`).
 
 ``load_policy(path)`` (``uavlds eval --checkpoint``) and ``load_actor(path)`` (policy export)
 accept either a run directory (its ``checkpoint.pt``) or a checkpoint file (``best.pt``).
@@ -30,6 +33,7 @@ log = logging.getLogger(__name__)
 
 FORMAT = 1
 CHECKPOINT_NAME = "checkpoint.pt"
+PREVIOUS_NAME = "checkpoint.prev.pt"
 BEST_NAME = "best.pt"
 BUFFER_DIR = "buffer"
 
@@ -62,13 +66,18 @@ def checkpoint_path(path: str | Path) -> Path:
     return path / CHECKPOINT_NAME if path.is_dir() else path
 
 
-def _atomic_write(path: Path, write) -> None:
+def _write_tmp(path: Path, write) -> Path:
+    """Write ``path``'s new content to ``path.tmp``, flushed to disk; returns the temporary file."""
     tmp = path.with_name(path.name + ".tmp")
     with open(tmp, "wb") as f:
         write(f)
         f.flush()
         os.fsync(f.fileno())
-    os.replace(tmp, path)
+    return tmp
+
+
+def _atomic_write(path: Path, write) -> None:
+    os.replace(_write_tmp(path, write), path)
 
 
 def save_networks(path: Path, payload: dict[str, Any]) -> None:
@@ -85,7 +94,8 @@ def save_checkpoint(run_dir: Path, payload: dict[str, Any], buffer=None, chunks:
     overwritten in the ring are deleted after the checkpoint is in place.
     """
     run_dir.mkdir(parents=True, exist_ok=True)
-    chunks = list(chunks or [])
+    previous = list(chunks or [])  # what checkpoint.prev.pt will need
+    chunks = list(previous)
     payload = dict(payload)
     if buffer is not None:
         bdir = run_dir / BUFFER_DIR
@@ -99,9 +109,12 @@ def save_checkpoint(run_dir: Path, payload: dict[str, Any], buffer=None, chunks:
             chunks.append([start, buffer.pushed, name])
         live = [c for c in chunks if c[1] > first_live]
         payload["buffer"] = {"small": buffer.small_state(), "chunks": live}
-    _atomic_write(run_dir / CHECKPOINT_NAME, lambda f: torch.save(payload, f))
+    tmp = _write_tmp(run_dir / CHECKPOINT_NAME, lambda f: torch.save(payload, f))
+    if (run_dir / CHECKPOINT_NAME).exists():
+        os.replace(run_dir / CHECKPOINT_NAME, run_dir / PREVIOUS_NAME)
+    os.replace(tmp, run_dir / CHECKPOINT_NAME)
     if buffer is not None:
-        keep = {c[2] for c in payload["buffer"]["chunks"]}
+        keep = {c[2] for c in payload["buffer"]["chunks"] + previous}
         for old in (run_dir / BUFFER_DIR).glob("rows_*.npz"):
             if old.name not in keep:
                 old.unlink(missing_ok=True)
@@ -121,6 +134,24 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         raise CheckpointError(f"{file}: not a uavlds checkpoint of format {FORMAT}")
     return payload
+
+
+def has_checkpoint(run_dir: Path) -> bool:
+    """Whether the run directory holds a checkpoint to resume (the latest or the previous one)."""
+    return (run_dir / CHECKPOINT_NAME).is_file() or (run_dir / PREVIOUS_NAME).is_file()
+
+
+def load_resumable(run_dir: Path) -> dict[str, Any]:
+    """The checkpoint to resume a run from: ``checkpoint.pt``, or where it is unreadable or
+    missing, ``checkpoint.prev.pt`` (with a warning: the steps since it are trained again)."""
+    try:
+        return load_checkpoint(run_dir / CHECKPOINT_NAME)
+    except CheckpointError as exc:
+        previous = run_dir / PREVIOUS_NAME
+        if not previous.is_file():
+            raise
+        log.warning("%s; resuming from the previous checkpoint, %s", exc, previous)
+        return load_checkpoint(previous)
 
 
 def restore_buffer(run_dir: Path, payload: dict[str, Any], buffer) -> list:

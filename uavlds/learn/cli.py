@@ -9,7 +9,9 @@ from __future__ import annotations
 import argparse
 import signal
 import sys
+from pathlib import Path
 
+from uavlds.cli import UserError
 from uavlds.learn.plot import SOURCES
 from uavlds.learn.registry import ALGORITHMS
 
@@ -20,15 +22,24 @@ def register(commands) -> None:
         "train IMAHAC or MAAC on UAV-LDS (metrics CSV + TensorBoard + checkpoints in --out)",
         _train,
     )
-    p.add_argument("--algo", choices=ALGORITHMS, required=True, help="algorithm to train")
-    p.add_argument("--config", required=True, help="training config YAML (train:, algo:, world: sections)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the worlds, the networks and the sampling")
+    p.add_argument("--algo", choices=ALGORITHMS, help="algorithm to train (--resume: the run's)")
+    p.add_argument(
+        "--config", help="training config YAML (train:, algo:, world: sections; --resume: the run's)"
+    )
+    p.add_argument(
+        "--seed", type=int, default=None, help="seed of the worlds, the networks and the sampling (default 0)"
+    )
     p.add_argument(
         "--steps", type=int, default=None, help="env steps to train for (default: train.total_steps)"
     )
     p.add_argument("--out", required=True, help="run directory, e.g. runs/imahac_s0")
-    p.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
-    p.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue the run in --out from its last checkpoint, with the algo, config, seed and "
+        "threads it records (giving others is refused)",
+    )
+    p.add_argument("--threads", type=int, default=None, help="torch threads (default or 0: torch's default)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar (for logs)")
 
     p = commands.add("plot", "learning curves of runs: mean and band over seeds (paper Fig. 5/6)", _plot)
@@ -72,9 +83,17 @@ def _train(args: argparse.Namespace) -> int:
     from uavlds.learn.common.trainer import Trainer
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
-    setup_cpu(args.threads)
-    run = load_run_config(args.config, args.algo)
-    trainer = Trainer(run, args.seed, args.out, resume=args.resume, progress=not args.no_progress)
+    recorded = _recorded_run(Path(args.out)) if args.resume else None
+    if recorded is None:
+        if args.algo is None or args.config is None:
+            raise UserError(
+                "--algo and --config: needed to start a run (--resume of a run reads them from its directory)"
+            )
+        setup_cpu(args.threads)
+        run, seed = load_run_config(args.config, args.algo), args.seed or 0
+    else:
+        run, seed = _resumed_run(args, recorded)
+    trainer = Trainer(run, seed, args.out, resume=args.resume, progress=not args.no_progress)
 
     def stop(signum, frame) -> None:  # Ctrl-C or SIGTERM: finish the step, checkpoint, exit
         if trainer.stop_requested:
@@ -100,6 +119,49 @@ def _train(args: argparse.Namespace) -> int:
             "(report it with uavlds eval --seed other than train.eval_seed)"
         )
     return 0
+
+
+def _recorded_run(out: Path) -> dict | None:
+    """The run directory's record of how it started (``config.yaml``: run config, seed,
+    threads), or None where there is no run to resume."""
+    import yaml
+
+    from uavlds.learn.checkpoint import has_checkpoint
+
+    if not has_checkpoint(out) or not (out / "config.yaml").is_file():
+        return None
+    recorded = yaml.safe_load((out / "config.yaml").read_text())
+    if not isinstance(recorded, dict) or "algo_name" not in recorded:
+        raise UserError(
+            f"{out}/config.yaml: not the record of a training run; resume with --algo and --config"
+        )
+    return recorded
+
+
+def _resumed_run(args: argparse.Namespace, recorded: dict):
+    """The run config and seed to resume with: the run's own. A different --algo, --seed or
+    --threads is refused (the run would not continue as it would have uninterrupted); a
+    --config is compared field by field with the checkpoint's by the trainer."""
+    import torch
+
+    from uavlds.learn.common.config import load_run_config, run_config_from_dict
+    from uavlds.learn.common.nets import setup_cpu
+
+    algo, seed, threads = recorded["algo_name"], recorded.get("seed", 0), recorded.get("threads")
+    for flag, given, own in (("--algo", args.algo, algo), ("--seed", args.seed, seed)):
+        if given is not None and given != own:
+            raise UserError(
+                f"{flag} {given}: the run in {args.out} was trained with {own}; omit {flag} to resume it"
+            )
+    setup_cpu(args.threads if args.threads is not None else threads)
+    if threads is not None and torch.get_num_threads() != threads:
+        raise UserError(
+            f"--threads {args.threads}: the run in {args.out} was trained with {threads} torch threads "
+            f"({torch.get_num_threads()} now), and resumes bit for bit only with them; omit --threads"
+        )
+    if args.config is not None:
+        return load_run_config(args.config, algo), seed
+    return run_config_from_dict(algo, {k: recorded[k] for k in ("train", "algo", "world")}), seed
 
 
 def _plot(args: argparse.Namespace) -> int:

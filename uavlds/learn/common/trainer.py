@@ -50,7 +50,8 @@ from uavlds.learn.checkpoint import (
     FORMAT,
     CheckpointError,
     CheckpointPolicy,
-    load_checkpoint,
+    has_checkpoint,
+    load_resumable,
     make_meta,
     restore_buffer,
     save_checkpoint,
@@ -87,15 +88,15 @@ class _Csv:
 
     def __init__(self, path: Path, columns: tuple[str, ...], keep_rows: int | None) -> None:
         self.path, self.columns = path, columns
-        lines = path.read_text().splitlines(keepends=True) if path.exists() else []
+        lines = path.read_text().splitlines() if path.exists() else []
         if keep_rows is None or not lines:
-            lines = [",".join(columns) + "\n"]
+            lines = [",".join(columns)]
         else:
             lines = lines[: keep_rows + 1]
-        path.write_text("".join(lines))
+        path.write_text("".join(line + "\n" for line in lines))  # "\n" only, older rows' "\r\n" too
         self.rows = len(lines) - 1
         self._f = open(path, "a", newline="")  # noqa: SIM115 - open for the whole run
-        self._w = csv.DictWriter(self._f, fieldnames=columns, extrasaction="ignore")
+        self._w = csv.DictWriter(self._f, fieldnames=columns, extrasaction="ignore", lineterminator="\n")
 
     def write(self, row: dict[str, Any]) -> None:
         self._w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in row.items()})
@@ -130,6 +131,18 @@ def _lock_run_dir(out: Path):
     f.write(f"{os.getpid()}\n")
     f.flush()
     return f
+
+
+def _differences(saved: Any, current: Any, where: str = "") -> list[str]:
+    """``"FIELD: A in the run, B now"`` for every leaf where two run configs differ."""
+    if isinstance(saved, dict) and isinstance(current, dict):
+        out = []
+        for key in [*saved, *(k for k in current if k not in saved)]:
+            out += _differences(saved.get(key), current.get(key), f"{where}{key}.")
+        return out
+    if saved == current:
+        return []
+    return [f"{where.rstrip('.')}: {saved!r} in the run, {current!r} now"]
 
 
 class _Greedy:
@@ -186,9 +199,9 @@ class Trainer:
                 (self.out / ".lock").unlink()
                 self.out.rmdir()
             raise
-        (self.out / "config.yaml").write_text(
-            yaml.safe_dump({**run.to_dict(), "seed": seed}, sort_keys=False)
-        )
+        if self.env_step == 0 or not (self.out / "config.yaml").exists():  # a resumed run keeps its record
+            recorded = {**run.to_dict(), "seed": seed, "threads": torch.get_num_threads()}
+            (self.out / "config.yaml").write_text(yaml.safe_dump(recorded, sort_keys=False))
         self.train_csv = _Csv(self.out / TRAIN_CSV, TRAIN_COLUMNS, rows["train"])
         self.eval_csv = _Csv(self.out / EVAL_CSV, EVAL_COLUMNS, rows["eval"])
         self.eval_sampled_csv = (
@@ -208,11 +221,11 @@ class Trainer:
         ``train.init_from``; returns the CSV rows to keep."""
         t = self.run.train
         rows: dict[str, int | None] = {"train": None, "eval": None, "eval_sampled": None, "demo": None}
-        if resume and (self.out / "checkpoint.pt").exists():
+        if resume and has_checkpoint(self.out):
             rows = self._restore()
         elif resume:
             log.info("no checkpoint in %s: starting afresh", self.out)
-        elif (self.out / "checkpoint.pt").exists():
+        elif has_checkpoint(self.out):
             raise CheckpointError(
                 f"{self.out}: holds a run already; pass --resume to continue it or pick a new --out"
             )
@@ -269,10 +282,19 @@ class Trainer:
         log.info("checkpoint at %d steps", self.env_step)
 
     def _restore(self) -> dict[str, int]:
-        payload = load_checkpoint(self.out)
-        if normalised_run_config(payload["run_config"]) != self.run.to_dict():
+        payload = load_resumable(self.out)
+        saved = normalised_run_config(payload["run_config"]) or payload["run_config"]
+        differ = _differences(saved, self.run.to_dict())
+        if differ:
+            more = f" (and {len(differ) - 3} more)" if len(differ) > 3 else ""
             raise CheckpointError(
-                f"{self.out}: the checkpoint was trained with another config; resume with the same one"
+                f"{self.out}: the run was trained with another config: {'; '.join(differ[:3])}{more}; "
+                "resume it with its own (uavlds train --resume --out DIR reads it from the run)"
+            )
+        if payload["meta"]["seed"] != self.seed:
+            raise CheckpointError(
+                f"{self.out}: the run was trained with seed {payload['meta']['seed']}, not {self.seed}; "
+                "resume it with its own (omit --seed)"
             )
         self.algo.load_state_dict(payload["algo_state"])
         tr = payload["trainer"]
