@@ -14,6 +14,7 @@ from flhelpers import BIN, StandInWorld, fly_here, free_port, records, start_pil
 
 from flightlink.policy import Policy
 from flightlink.scripted import Script
+from policy_export.bundle import write_manifest
 
 pytestmark = pytest.mark.usefixtures("compiled_kernels")
 
@@ -87,7 +88,7 @@ def test_wrong_layout_bundle_is_refused_at_start(tmp_path: Path, bundle3_copy: P
     manifest = bundle3_copy / "manifest.json"
     m = json.loads(manifest.read_text())
     m["layout"]["hash"] = "0" * 64
-    manifest.write_text(json.dumps(m))
+    write_manifest(bundle3_copy, m)  # re-hashed: the layout check, not the manifest hash, refuses it
     port = free_port()  # nothing listens: the bundle must be refused before any connection
     out = subprocess.run(
         [str(BIN / "flightlink"), "run", "--bundle", str(bundle3_copy), "--connect", f"tcp:127.0.0.1:{port}",
