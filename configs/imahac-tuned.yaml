@@ -1,5 +1,5 @@
 # IMAHAC on the paper world (configs/paper-tuned.yaml) with the readings of its switches that
-# learned best in our runs (results/README.md, "Sessions 6 and 7"). Use with --algo imahac; all four
+# learned best in our runs (results/imahac-tuned-readings/, results/is-correction/). Use with --algo imahac; all four
 # switches stay on. What differs from the paper's and the issue's readings, and why
 # (docs/learning.md, "IMAHAC: four switches on MAAC"):
 #
@@ -20,8 +20,8 @@
 #       replay's squared error. Without it a slot with a large |δ| is replayed |δ|^0.6 times
 #       as often and weighs that much more, and the critic diverged in every seed that
 #       stalled or forgot what it had learned (4 of 8 runs); with it the two seeds that had
-#       stalled learned as the best ones did (session 11; the six-seed table of session 10 is
-#       of this file without these two lines).
+#       stalled learned as the best ones did (results/is-correction/; the six seeds of
+#       results/imahac-vs-maac-paper-world/ are of this file without these two lines).
 #
 # The dissimilarity layer keeps eq. 2 (its cosine over the state embeddings).
 base: paper-tuned.yaml

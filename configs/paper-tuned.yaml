@@ -1,5 +1,5 @@
 # The paper's world (configs/paper.yaml) on a schedule under which the learners deliver within
-# a few hours of a CPU (results/README.md, "Session 4"). Use with --algo imahac or --algo maac.
+# a few hours of a CPU (results/paper-world-dense-schedule/). Use with --algo imahac or --algo maac.
 # What differs from paper.yaml, and what each did in our runs:
 #
 #   the small world's schedule   4 update rounds of batch 256 every 50 env steps (80 rounds per

@@ -23,6 +23,6 @@ algo:
 world:
   n_uavs: 5                    # Table 2
   n_buildings: 3               # Table 2
-  max_small: 10                # Table 2 has 100; DESIGN §3 default 10 (see docs/learning.md)
+  max_small: 10                # Table 2 has 100; the default world has 10 (docs/learning.md)
   max_big: 10
   episode_steps: 1000

@@ -1,4 +1,4 @@
-# The default UAV-LDS world (DESIGN §3), every field spelled out; docs/environment.md explains each.
+# The default UAV-LDS world, every field spelled out; docs/environment.md explains each.
 # Use: uavlds eval --policy heuristic --config configs/world-default.yaml
 n_uavs: 5
 map_size: 13

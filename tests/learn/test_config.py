@@ -16,7 +16,7 @@ def _write(tmp_path, data):
 
 def test_shipped_configs_load(tmp_path):
     for algo in ("imahac", "maac"):
-        for name in ("paper", "paper-tuned", "imahac-tuned", "quick"):
+        for name in ("paper", "paper-tuned", "imahac-tuned", "imahac-tuned-fp32", "quick"):
             run = load_run_config(f"configs/{name}.yaml", algo)
             assert run.algo_cfg.fusion_actor == (algo == "imahac")
             assert run.algo_cfg.tt_per == (algo == "imahac")
@@ -46,6 +46,10 @@ def test_shipped_configs_load(tmp_path):
             "is_beta": 1.0,
         }
     )
+    # imahac-tuned-fp32.yaml: imahac-tuned.yaml with fp32 forced, whatever the CPU
+    fp32 = load_run_config("configs/imahac-tuned-fp32.yaml", "imahac")
+    assert fp32.algo_cfg.precision == "fp32" and fp32.world == tuned.world and fp32.train == tuned.train
+    assert vars(fp32.algo_cfg) == {**vars(tuned.algo_cfg), "precision": "fp32"}
 
 
 def test_a_switch_can_be_turned_off_for_an_ablation(tmp_path):
