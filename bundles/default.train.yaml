@@ -1,7 +1,7 @@
 # How bundles/default was trained: MAAC (--algo maac) on a SMALL 5-UAV world (below:
 # 9 x 9 map, 1 building, 6 small boxes hanging 1 u above their hub, 300-step episodes), so
 # that the shipped policy learns to deliver within a budget of under an hour on one CPU
-# thread (MAAC learned 4x the deliveries of IMAHAC here: results/README.md, Session 3).
+# thread (MAAC learned 4x the deliveries of IMAHAC here: results/entropy-and-update-ratio/).
 # The paper world (configs/paper.yaml, 20M steps) is out of that budget; see
 # results/README.md for where our paper-world runs stand.
 # Differences from the reference MAAC schedule, all ours and documented in docs/learning.md:

@@ -1,8 +1,8 @@
-"""Per-UAV behaviour of checkpoints' sampled policies on 4 evaluation worlds (results/README.md,
-"Session 9"): per UAV and episode, the steps with a collision penalty, the small boxes it
-delivered, the big deliveries it was a carrier of, and its share of each of the 7 moves.
+"""Per-UAV behaviour of checkpoints' sampled policies on 4 evaluation worlds: per UAV and
+episode, the steps with a collision penalty, the small boxes it delivered, the big deliveries
+it was a carrier of, and its share of each of the 7 moves (results/imahac-vs-maac-paper-world/).
 
-Usage: .venv/bin/python results/session9/per_uav.py RUN_DIR...   (from the repository root)
+Usage: .venv/bin/python results/per_uav.py RUN_DIR...   (from the repository root)
 """
 
 import sys

@@ -1,9 +1,9 @@
 #!/usr/bin/env bash
-# Session 10's speed comparison (results/README.md, "Session 10"; docs/learning.md, "Speed"):
+# What normalising each batch once per update step gains (results/learner-speed/):
 # MAAC and IMAHAC with each batch normalised once per update step (shared_batch_norm), against
-# session 9's code (commit f9dab88) in the same sitting: 5 interleaved runs of
+# the code of commit f9dab88, interleaved on the same machine: 5 interleaved runs of
 # `uavlds bench learn --threads 2 --rounds 100`.
-# Stop or pause training first. Usage: results/session10/bench.sh > results/session10/bench_learn_2threads.txt
+# Stop or pause training first. Usage: results/learner-speed/ab_shared_batch_norm.sh > results/learner-speed/2threads_bf16cpu_shared_batch_norm.txt
 set -euo pipefail
 old=$(mktemp -d)
 git worktree add --detach -q "$old" f9dab88
@@ -14,7 +14,7 @@ bench=(bench learn --threads 2 --rounds 100 --json)
 "${before[@]}" "${bench[@]}" --algo maac --rounds 5 > /dev/null  # compiles the old tree's env kernels
 for i in 1 2 3 4 5; do
   for algo in maac imahac; do
-    echo "== $algo, session 9 code, run $i"; "${before[@]}" "${bench[@]}" --algo $algo | tail -1
+    echo "== $algo, commit f9dab88, run $i"; "${before[@]}" "${bench[@]}" --algo $algo | tail -1
     echo "== $algo run $i"; .venv/bin/uavlds "${bench[@]}" --algo $algo | tail -1
   done
 done
