@@ -59,12 +59,8 @@ def _runs(exp: str, *names: str) -> list[str]:
 # experiment -> runs it owns, runs in its tables, and figures (file, runs, plot_runs arguments)
 EXPERIMENTS: dict[str, dict] = {
     "paper-schedule": {
-        "owns": [
-            f"paper-schedule/runs-{t}/paper_{a}_s{s}"
-            for t in ("2h", "68min")
-            for a in ("imahac", "maac")
-            for s in (0, 1)
-        ],
+        # runs/<name> is copied into runs-2h/ only: the 68-minute runs have the same names
+        "owns": [f"paper-schedule/runs-2h/paper_{a}_s{s}" for a in ("imahac", "maac") for s in (0, 1)],
         "figures": [
             (
                 f"curves_eval_{t}.png",
