@@ -104,6 +104,7 @@ def rows() -> list[Row]:
     }
     paper = eval_scores("results/paper-schedule/eval_sampled_2h.txt")
     small = eval_scores("results/entropy-and-update-ratio/eval_sampled_bundle_default.txt")
+    small_heuristic = eval_scores("results/entropy-and-update-ratio/heuristic_ablation_small_worlds.txt")
     with open(ROOT / "reports/ablation-small/per_run.csv") as f:
         ablation = {r["label"]: r for r in csv.DictReader(f)}
     paper_world = "paper (5 UAVs, 3 buildings, 10 + 10 boxes)"
@@ -191,10 +192,10 @@ def rows() -> list[Row]:
             wall="14 min (no CSV committed)",
         ),
         Row(
-            "IMAHAC (`reports/ablation-small`)",
+            "IMAHAC (`reports/ablation-small`, 10 episodes)",
             small_world,
             "bundles/default.train.yaml",
-            small["heuristic (40 ep)"][0],
+            small_heuristic["heuristic (10 ep)"][0],
             [(float(ablation["imahac"]["score"]), float("nan"))],
             "0",
             "2 shared cores, 1 thread (CPU not recorded)",
