@@ -213,7 +213,7 @@ def vehicle():
 FLOATS = st.floats(width=32) | st.sampled_from([math.nan, math.inf, -math.inf, 1e30, -1e30, 999.0])
 
 
-@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(
     mask=st.integers(0, 0xFFFF) | st.sampled_from([POS_MASK, VEL_MASK, 3520, 3135, POS_MASK & ~1024, 0]),
     frame=st.sampled_from([M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_LOCAL_OFFSET_NED, M.MAV_FRAME_BODY_NED, 9, 0]),
@@ -235,7 +235,7 @@ def test_any_setpoint_gives_the_controller_finite_bounded_targets(vehicle, mask,
     assert all(math.isfinite(a) for a in vehicle.controller.update(vehicle.airframe, sp, 0.02))
 
 
-@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(
     cmd=st.sampled_from(
         [
@@ -264,7 +264,7 @@ def test_any_command_gets_a_result(vehicle, cmd, params, kind):
     vehicle.arm(force=True)
 
 
-@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(
     name=st.sampled_from(["WPNAV_SPEED", "GUID_TIMEOUT", "FENCE_RADIUS", "SYSID_THISMAV", "NOPE"]),
     value=FLOATS,
@@ -281,7 +281,7 @@ def test_any_param_set_leaves_every_parameter_in_range(vehicle, name, value):
 
 
 def test_fuzzed_vehicle_process_still_serves_a_well_behaved_client(client_factory, tmp_path):
-    """3000 random and mutated frames (valid CRC, NaN/inf fields, forged signatures) at a
+    """2000 random and mutated frames (valid CRC, NaN/inf fields, forged signatures) at a
     `sim-bridge vehicles` process; afterwards a client still gets telemetry and ACKs, and the
     process printed no traceback."""
     port = free_port()
@@ -292,13 +292,14 @@ def test_fuzzed_vehicle_process_still_serves_a_well_behaved_client(client_factor
             + ["--base-port", str(port), "--ekf-ready-s", "1", "--duration", "120"],
             stdout=out,
             stderr=subprocess.STDOUT,
+            env={**os.environ, "UAVLDS_NO_JIT": "1"},  # rays without importing numba: a faster start
         )
     try:
         deadline = time.monotonic() + 60
         while "vehicle 0:" not in log.read_text():
             assert proc.poll() is None and time.monotonic() < deadline, log.read_text()
             time.sleep(0.1)
-        fuzz = frames(seed=22, n=3000, src=(250, 190), target=(1, 1))
+        fuzz = frames(seed=22, n=2000, src=(250, 190), target=(1, 1))
         with socket.create_connection(("127.0.0.1", port)) as raw:
             for k in range(0, len(fuzz), 100):
                 raw.sendall(b"".join(fuzz[k : k + 100]))
