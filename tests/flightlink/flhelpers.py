@@ -185,7 +185,10 @@ class StandInWorld:
 
 
 class Observer:
-    """A second MAVLink client on a vehicle's port: ground truth for the tests (NED, m)."""
+    """A second MAVLink client on a vehicle's port: ground truth for the tests (NED, m).
+
+    It asks for its own LOCAL_POSITION_NED (a vehicle's streams belong to the client that
+    asked for them) and is ready once the first one arrived."""
 
     def __init__(self, port: int, signing_key: Path | None = None) -> None:
         from flightlink import mavlink_session as ms
@@ -200,6 +203,15 @@ class Observer:
             ),
         )
         ms.wait_heartbeat(self.link, 10)
+        ms.command(
+            self.link,
+            ms.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+            (ms.mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 5e4),
+        )
+        deadline = time.monotonic() + 10
+        while self.link.telemetry.local_position is None:
+            assert time.monotonic() < deadline, "observer: no LOCAL_POSITION_NED"
+            self.link.pump(0.05)
 
     def pump(self, seconds: float) -> None:
         self.ms.drain(self.link, seconds)
