@@ -71,10 +71,12 @@ class VehicleClock:
 
     def update(self, vehicle_s: float, wall: float) -> str:
         """Take a sample; returns ``ok``, ``late`` (up to 1 s older than the last one: a reordered
-        sample, not used), ``reboot`` (further back: the autopilot's clock started again) or
+        sample, or not a number; not used), ``reboot`` (further back: the autopilot's clock started again) or
         ``jump`` (forward by more than ``jump_s`` beyond what the wall clock allows). After a
         reboot or a jump the rate estimate starts again from the new time (the old rate kept)."""
         s = self._samples
+        if not (np.isfinite(vehicle_s) and np.isfinite(wall)):
+            return "late"
         if s:
             last_wall, last_s = s[-1]
             step = vehicle_s - last_s

@@ -27,7 +27,7 @@ each named in the returned interventions when it changed the move:
 Policy failures (an exception, NaN logits, a missed deadline) are turned into hover by the
 decision loop before this layer runs, and counted there. Pure functions on numpy arrays.
 
-Bounded whatever the input: a non-finite own position, velocity or command is hover
+Bounded whatever the input: a non-finite (or absurd) own position, velocity or command is hover
 (``nan``); peers with a non-finite state are ignored, faster ones are taken at
 ``max_peer_speed_u_per_s``; the tracks stop at :data:`MAX_TRACK_STEPS`; the result is finite
 and no faster than ``max_speed_u_per_s``.
@@ -50,6 +50,8 @@ KEEPOUT_CLEAR_U = 0.02
 """A move sideways out of a building's margin aims this far beyond it."""
 NOT_CLOSER_TOL_U = 1e-6
 """A move is "closer than braking" only beyond this (float noise of equal tracks)."""
+MAX_COORD_U = 1e6
+"""An own position beyond this (or not finite) is no position: hover (``nan``)."""
 MAX_TRACK_STEPS = 400
 """Cap on the predicted tracks' length (20 s at :data:`TRACK_STEP_S`): whatever the inputs,
 one check costs at most (400 + 1) x (3 K + 2) x 3 floats and as many steps."""
@@ -170,8 +172,8 @@ def separation_violations(
     extra = np.maximum(closing + np.einsum("kj,kj->k", peer_vel, towards), 0.0)
     mirror = peer_vel - towards * extra[:, None]
     speed = max(np.linalg.norm(vel), np.linalg.norm(cmd), np.linalg.norm(mirror, axis=1).max())
-    n_steps = int(np.ceil((cfg.reaction_s + horizon_s + speed / cfg.brake_accel_u_per_s2) / TRACK_STEP_S)) + 1
-    n_steps = min(n_steps, MAX_TRACK_STEPS)
+    steps = np.ceil((cfg.reaction_s + horizon_s + speed / cfg.brake_accel_u_per_s2) / TRACK_STEP_S) + 1
+    n_steps = int(min(np.nan_to_num(steps, nan=MAX_TRACK_STEPS), MAX_TRACK_STEPS))
     zeros, hold = np.zeros((k, 3)), np.full(k, horizon_s)
     # rows: own move, own braking, then the peers holding their velocity, braking, mirroring us
     tracks = predict_tracks(
@@ -339,9 +341,7 @@ def check_move(
     own = np.asarray(prev_vel if own_vel is None else own_vel, np.float64).reshape(3)
     prev_vel = _capped(np.nan_to_num(np.asarray(prev_vel, np.float64).reshape(3)), cfg.max_speed_u_per_s)
     hit: list[str] = []
-    if not (
-        np.all(np.isfinite(pos)) and np.all(np.isfinite(own)) and np.isfinite(horizon_s) and horizon_s > 0
-    ):
+    if not (np.all(np.abs(pos) < MAX_COORD_U) and np.all(np.isfinite(own)) and 0 < horizon_s < MAX_COORD_U):
         return Checked(np.zeros(3, np.float32), ("nan",))  # nowhere or no time to reason about: hover
     own = _capped(own, cfg.max_peer_speed_u_per_s)
     elapsed_s = float(np.clip(elapsed_s, 0.0, 10.0 * horizon_s)) if np.isfinite(elapsed_s) else horizon_s

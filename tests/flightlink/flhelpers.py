@@ -130,12 +130,13 @@ class StandInWorld:
     heard on the same session (``states``: latest per id).
     """
 
-    def __init__(self, fleet: str, n_vehicles: int) -> None:
+    def __init__(self, fleet: str, n_vehicles: int, key: bytes | None = None) -> None:
         from flightlink.config import ZenohConfig
         from flightlink.peers import open_session
         from uavlds import wire
 
-        self.wire, self.fleet = wire, fleet
+        self.wire, self.fleet, self.key = wire, fleet, key
+        """``key``: the fleet key: snapshots go out signed, states are heard only signed."""
         self.ports = [free_port() for _ in range(n_vehicles + 1)]
         self.endpoint = f"tcp/127.0.0.1:{self.ports[-1]}"
         self.session = open_session(ZenohConfig(listen=(self.endpoint,)))
@@ -159,7 +160,8 @@ class StandInWorld:
 
     def _on_state(self, sample) -> None:
         try:
-            s = self.wire.VehicleState.decode(sample.payload.to_bytes())
+            body = self.wire.unseal(sample.payload.to_bytes(), self.key, str(sample.key_expr))
+            s = self.wire.VehicleState.decode(body)
             self.states[s.vehicle_id] = s
         except Exception:
             pass
@@ -175,7 +177,8 @@ class StandInWorld:
 
     def _run(self) -> None:
         while not self._stop.is_set():
-            self.session.put(self.wire.world_state_key(self.fleet), self.snapshot().encode())
+            key_expr, body = self.wire.world_state_key(self.fleet), self.snapshot().encode()
+            self.session.put(key_expr, body if self.key is None else self.wire.seal(body, self.key, key_expr))
             self._stop.wait(0.05)
 
     def close(self) -> None:
