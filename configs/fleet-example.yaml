@@ -22,16 +22,26 @@ safety:
   max_accel_u_per_s2: 4.0
   keepout_margin_u: 0.25
   peer_timeout_s: 1.5
+  world_timeout_s: 5.0
+  position_timeout_s: 2.0       # no LOCAL_POSITION_NED this long: hold with zero velocity
+  stale_wall_s: 10.0            # any input this many wall seconds old is stale
+  max_peer_speed_u_per_s: 10.0  # faster peer states are implausible: dropped
+  world_margin_u: 5.0           # peers and world points must lie within the world box + this
   on_exit: hold
 zenoh:
   mode: peer
   # Every process listens on its own endpoint and connects to the others (and to the world
   # server). On a real network, list the vehicles' addresses, or use mode: client and a router.
   connect: [tcp/127.0.0.1:7450, tcp/127.0.0.1:7451, tcp/127.0.0.1:7452, tcp/127.0.0.1:7447]
+  # Loopback needs no authentication. Beyond loopback flightlink refuses to start without
+  # transport authentication (mutual TLS or user-password) AND a fleet key (or --insecure);
+  # see docs/flightlink.md, Deployment.
+  # fleet_key: keys/fleet.key   # payload signing (HMAC-SHA256): 64 hex digits or a passphrase
+  # replay_window_wall_s: 5.0   # payloads stamped further from our clock (UTC) are dropped
   # user: uav                   # user-password authentication
   # password_file: keys/zenoh.pw
   # password_dictionary_file: keys/zenoh.users   # on the listening side: user:password lines
-  # tls_root_ca: keys/ca.pem    # with tls/HOST:PORT endpoints
+  # tls_root_ca: keys/ca.pem    # mutual TLS (all three), with tls/HOST:PORT endpoints
   # tls_certificate: keys/uav.pem
   # tls_private_key: keys/uav.key
 vehicles:

@@ -9,10 +9,14 @@ next multiple of the world's decision period ``dt_s``. A simulator running 10x f
 time thus gets decisions 10x faster in wall time, at exactly the same vehicle times.
 
 Per decision, by the world server's phase: ``staging`` flies to this vehicle's spawn position
-(position setpoint), ``running`` builds the observation, runs the policy, passes the move
+through the safety layer, ``running`` builds the observation, runs the policy, passes the move
 through the safety layer and commands it, ``done`` holds position, as do ``no_world`` (none
-heard yet) and ``world_lost`` (none for ``safety.world_timeout_s``).
-The setpoint goes on the wire at once; the stream thread repeats it until the next decision.
+heard yet) and ``world_lost`` (none for ``safety.world_timeout_s``). Any exception in a
+decision holds (zero velocity).
+The setpoint goes on the wire at once; the stream thread repeats it until the next decision
+(a velocity at most ``setpoints.velocity_valid_s``). Without fresh position telemetry
+(``safety.position_timeout_s``) the loop holds with zero velocity, says so once and asks for
+the stream again; hold never flies back to an old position.
 
 The loop stops commanding for good, says so and raises when the autopilot's heartbeat stops
 (:class:`LinkLost`) or the mode is taken away or the vehicle disarmed (:class:`ModeTakenAway`).

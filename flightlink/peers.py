@@ -1,6 +1,6 @@
 """Zenoh: this vehicle's state out, the fleet's states and the world snapshot in.
 
-Keys (``uavlds.wire``): ``uavlds/<fleet>/vehicle/<id>/state`` (48-byte binary
+Keys (``uavlds.wire``): ``uavlds/<fleet>/vehicle/<id>/state`` (50-byte binary
 :class:`~uavlds.wire.VehicleState`, published at the decision rate), a liveliness token
 ``uavlds/<fleet>/alive/<id>``, and the world server's ``uavlds/<fleet>/world/state``.
 

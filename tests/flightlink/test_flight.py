@@ -56,7 +56,7 @@ def test_fleet_of_three_flies_a_bundle(tmp_path: Path, bundle3: Path) -> None:
         world.phase = "running"
         for _ in range(5):  # foreign and malformed payloads on the fleet's keys
             world.put(world.wire.vehicle_state_key("fa", 1), b"not a state")
-            world.put(world.wire.world_state_key("fa"), b'{"v": 1, "hubs": "nonsense"}')
+            world.put(world.wire.world_state_key("fa"), b'{"v": 2, "hubs": "nonsense"}')
         assert wait_for(lambda: all(len(f.decisions("running")) >= 12 for f in fls), 60)
 
         # every vehicle saw the two others as fresh peers (present in its observation)
