@@ -687,8 +687,8 @@ def kinematic_tracking(rec: Any, actions: list[np.ndarray]) -> float:
 
 def timing_line(timing: dict[str, float]) -> str:
     """The decision-timing and tracking line of the table (no figure where nothing was measured)."""
-    if not math.isfinite(timing["latency_p99_ms"]):
-        return "decision timing (flightlink): no vehicle finished its decision log"
+    if not timing["decisions"]:
+        return "decision timing (flightlink): no decision taken"
     line = (
         f"decision timing (flightlink): {timing['decisions']:.0f} decisions, {timing['skipped_ticks']:.0f} "
         f"periods skipped, latency p99 {timing['latency_p99_ms']:.1f} ms (worst vehicle); "

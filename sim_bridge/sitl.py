@@ -145,7 +145,9 @@ class JsonBackend:
     PWM channels and steps the airframe by one physics step of ``physics_hz``, and the state is
     sent back to the sender. The packet's frame_rate (SIM_RATE_HZ, 1200 Hz by default) is only
     a suggestion ("the physics backend is free to ignore this value": SITL's clock follows the
-    state's timestamp); 400 Hz, ArduCopter's loop rate, needs a third of the round trips.
+    state's timestamp, and its simulated IMU samples at our rate); 800 Hz needs two thirds of the
+    round trips and passes ArduCopter's arming check "gyro rate >= 1.8 x loop rate" (400 Hz:
+    "Arm: Gyro 0 rate 400Hz < loop ratex1.8 720Hz").
     """
 
     def __init__(
@@ -154,7 +156,7 @@ class JsonBackend:
         start_ned_m: tuple[float, float, float],
         port: int,
         bind: str = "127.0.0.1",
-        physics_hz: float = 400.0,
+        physics_hz: float = 800.0,
     ) -> None:
         self.origin = origin
         self.start_ned_m = start_ned_m
