@@ -226,6 +226,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--world", metavar="FILE", help="world config YAML (unit_m, map) for start positions")
     p.add_argument("--workdir", help="root of the per-instance working directories (default: a temp dir)")
+    p.add_argument(
+        "--px4-speed",
+        type=float,
+        default=1.0,
+        metavar="X",
+        help="PX4: run SIH in lock-step X times faster than real time (PX4_SIM_SPEED_FACTOR; default 1)",
+    )
     p.set_defaults(func=_sitl)
 
     p = sub.add_parser(
@@ -281,6 +288,7 @@ def _sitl(args: argparse.Namespace) -> int:
 
     from sim_bridge.airframe import GeoOrigin
     from sim_bridge.sitl import (
+        PX4_GCS_BASE_PORT,
         JsonBackend,
         Launcher,
         ardupilot_instances,
@@ -306,7 +314,7 @@ def _sitl(args: argparse.Namespace) -> int:
             for inst, start in zip(instances, starts):
                 backends.append(JsonBackend(origin, enu_u_to_ned_m(start, world.unit_m), inst.json_port))
     else:
-        instances = px4_instances(binary, args.n, workroot, origin)
+        instances = px4_instances(binary, args.n, workroot, origin, args.px4_speed)
     launcher = Launcher(instances)
     stop = install_stop_handlers()
     launcher.start()
@@ -316,6 +324,8 @@ def _sitl(args: argparse.Namespace) -> int:
         )
         for inst in instances:
             extra = f"  JSON physics on udp:{inst.json_port}" if inst.json_port else ""
+            if args.autopilot == "px4":
+                extra = f"  GCS link udp:127.0.0.1:{PX4_GCS_BASE_PORT + inst.index}"
             print(f"  instance {inst.index}: sysid {inst.index + 1}  {inst.mavlink}{extra}")
         if args.autopilot == "ardupilot":
             print(

@@ -544,6 +544,24 @@ class _SitlSource(_Source):
         self.truth = TelemetryPositions(truth, run.world.unit_m, origin)
         self._last = -1.0
         self._next_hello = 0.0 if autopilot == "px4" else math.inf
+        if autopilot == "px4":
+            self._wait_px4_streaming(run)
+
+    def _wait_px4_streaming(self, run: HarnessRun) -> None:
+        """Step until every PX4 instance speaks on its GCS link, which PX4 starts at the end of
+        its startup script: before, it answers no command (tens of seconds on a loaded machine),
+        and flightlink's first command (SET_MESSAGE_INTERVAL) would time out."""
+        deadline = time.monotonic() + STARTUP_TIMEOUT_WALL_S
+        while not self.truth.heard:
+            problem = self.check() or ("interrupted (SIGINT/SIGTERM)" if run.stop_requested else None)
+            if problem is None and time.monotonic() > deadline:
+                problem = (
+                    f"PX4 did not answer on its GCS link within {STARTUP_TIMEOUT_WALL_S:.0f} wall seconds"
+                )
+            if problem:
+                self.__exit__()
+                raise EvalError(problem)
+            self.step()
 
     @property
     def time_s(self) -> float:

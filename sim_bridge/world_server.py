@@ -302,6 +302,11 @@ class TelemetryPositions:
         return bool(np.isfinite(self.pos).all())
 
     @property
+    def heard(self) -> bool:
+        """Every vehicle's HEARTBEAT has been heard on its link."""
+        return all(self._requested)
+
+    @property
     def time_s(self) -> float:
         return float(self.time_ms.min()) / 1000.0
 

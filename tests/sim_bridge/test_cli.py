@@ -200,7 +200,7 @@ def test_sitl_command_launches_children_and_stops_them(tmp_path):
         while time.monotonic() < deadline and not all(r.exists() and r.stat().st_size for r in records):
             time.sleep(0.05)
         recs = [json.loads(r.read_text()) for r in records]
-        assert recs[1]["argv"][:2] == ["-i", "1"] and recs[1]["env"]["PX4_SIM_MODEL"] == "sihsim_quadx"
+        assert recs[1]["argv"][:2] == ["-i", "1"] and recs[1]["env"]["PX4_SIMULATOR"] == "sihsim"
         proc.send_signal(signal.SIGTERM)
         assert proc.wait(30) == 0
         for rec in recs:  # the launcher took its children down with it
