@@ -240,7 +240,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="ArduPilot: first instance number; vehicle k is -I I+k on TCP 5760 + 10 (I+k) (default 0)",
     )
     p.add_argument(
-        "--speedup", type=float, default=1.0, metavar="X", help="ArduPilot: simulation speed-up (default 1)"
+        "--speedup",
+        type=float,
+        default=1.0,
+        metavar="X",
+        help="simulation speed-up: ArduPilot --speedup, PX4 lock-step PX4_SIM_SPEED_FACTOR (default 1)",
     )
     p.set_defaults(func=_sitl)
 
@@ -298,6 +302,7 @@ def _sitl(args: argparse.Namespace) -> int:
 
     from sim_bridge.airframe import GeoOrigin
     from sim_bridge.sitl import (
+        PX4_GCS_BASE_PORT,
         JsonBackend,
         Launcher,
         ardupilot_instances,
@@ -340,7 +345,7 @@ def _sitl(args: argparse.Namespace) -> int:
                 b.close()
             raise UserError(f"JSON backend: cannot bind its UDP port ({exc.strerror})") from None
     else:
-        instances = px4_instances(binary, args.n, workroot, origin)
+        instances = px4_instances(binary, args.n, workroot, origin, args.speedup)
     launcher = Launcher(instances)
     stop = install_stop_handlers()
     try:
@@ -350,10 +355,11 @@ def _sitl(args: argparse.Namespace) -> int:
         )
         for k, inst in enumerate(instances):
             extra = f"  JSON physics on udp:{inst.json_port}" if inst.json_port else ""
-            where = ""
             if args.autopilot == "ardupilot":
-                where = "  flightlink --origin " + " ".join(f"{c:g}" for c in starts[k])
-            print(f"  instance {inst.index}: sysid {k + 1}  {inst.mavlink}{extra}{where}")
+                sysid, where = k + 1, "  flightlink --origin " + " ".join(f"{c:g}" for c in starts[k])
+            else:  # PX4 takes its MAV_SYS_ID from the instance number
+                sysid, where = inst.index + 1, f"  GCS link udp:127.0.0.1:{PX4_GCS_BASE_PORT + inst.index}"
+            print(f"  instance {inst.index}: sysid {sysid}  {inst.mavlink}{extra}{where}")
         if args.autopilot == "ardupilot":
             print(
                 "sim-bridge: warning: ArduPilot SITL binds its TCP ports on ALL interfaces; "
