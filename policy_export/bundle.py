@@ -83,7 +83,8 @@ def manifest_digest(manifest: dict[str, Any]) -> str:
     value (a number, a world field, a note) does.
     """
     body = {k: v for k, v in manifest.items() if k not in (MANIFEST_HASH, SIGNATURE)}
-    blob = json.dumps(body, sort_keys=True, separators=(",", ":"), ensure_ascii=False).encode()
+    text = json.dumps(body, sort_keys=True, separators=(",", ":"), ensure_ascii=False)
+    blob = text.encode("utf-8", "surrogatepass")  # JSON may spell a lone surrogate ("\\ud800")
     return hashlib.sha256(blob).hexdigest()
 
 

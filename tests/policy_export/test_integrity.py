@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 from pathlib import Path
 
 import onnx
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from policy_export.bundle import (
     BundleError,
@@ -83,6 +86,12 @@ def test_key_order_and_indentation_do_not_change_the_hash(small_bundle: Path) ->
     m = json.loads(path.read_text())
     path.write_text(json.dumps(dict(reversed(list(m.items())))))  # other order, one line
     assert read_manifest(small_bundle)["manifest_sha256"] == m["manifest_sha256"]
+
+
+def test_a_lone_surrogate_in_a_note_hashes(small_bundle: Path) -> None:
+    """JSON may spell an unpaired surrogate; hashing it is not a UnicodeEncodeError."""
+    _hashed_edit(small_bundle, _set("training.note", "\ud800"))
+    assert read_manifest(small_bundle)["training"]["note"] == "\ud800"
 
 
 @pytest.mark.parametrize(
@@ -216,3 +225,36 @@ def test_info_names_actions_as_the_docs_do(small_bundle: Path, capsys) -> None:
     out = capsys.readouterr().out
     assert "0 stay, 1 +x forward, 2 −x backward, 3 +y left, 4 −y right, 5 +z up, 6 −z down" in out
     assert "manifest    sha256 " in out and "unsigned" in out
+
+
+def _leaves(value, path=()):
+    """Every (path, value) of a JSON document, containers included."""
+    yield path, value
+    items = value.items() if isinstance(value, dict) else enumerate(value) if isinstance(value, list) else ()
+    for key, child in items:
+        yield from _leaves(child, (*path, key))
+
+
+JSON = st.recursive(
+    st.none() | st.booleans() | st.integers(-(2**70), 2**70) | st.floats() | st.text(max_size=8),
+    lambda inner: st.lists(inner, max_size=3) | st.dictionaries(st.text(max_size=8), inner, max_size=3),
+    max_leaves=6,
+)
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(data=st.data())
+def test_any_rehashed_manifest_loads_or_is_one_bundle_error(small_bundle_master, small_bundle, data) -> None:
+    """A manifest is outside input: any value anywhere (re-hashed, so the content checks see
+    it) gives a manifest that loads or a BundleError, never another exception."""
+    original = json.loads((small_bundle_master / "manifest.json").read_text())
+    paths = [p for p, _ in _leaves(original) if p and p[0] != "manifest_sha256"]
+    path = data.draw(st.sampled_from(paths))
+    m = json.loads(json.dumps(original))
+    target = m
+    for key in path[:-1]:
+        target = target[key]
+    target[path[-1]] = data.draw(JSON)
+    write_manifest(small_bundle, m)
+    with contextlib.suppress(BundleError):
+        read_manifest(small_bundle)
