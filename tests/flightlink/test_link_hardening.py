@@ -210,3 +210,83 @@ def test_a_third_clients_refused_commands_do_not_stop_start_up() -> None:
         link.close()
         gcs.close()
         fleet.close()
+
+
+class FuzzProxy:
+    """A man in the middle between flightlink and the vehicle: it forwards both directions frame
+    by frame and slips fuzz frames in between the vehicle's, towards flightlink."""
+
+    def __init__(self, vehicle_port: int, fuzz: list[bytes], per_frame: int = 3) -> None:
+        self._server = socket.create_server(("127.0.0.1", 0))
+        self.port = self._server.getsockname()[1]
+        self._vehicle_port, self._fuzz, self._per_frame = vehicle_port, list(fuzz), per_frame
+        self.injected = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        import selectors
+
+        self._server.settimeout(60)
+        client, _ = self._server.accept()
+        vehicle = socket.create_connection(("127.0.0.1", self._vehicle_port))
+        parser = mavlink.MAVLink(None)  # no key: finds frame boundaries, signed or not
+        parser.robust_parsing = True
+        sel = selectors.DefaultSelector()
+        sel.register(client, selectors.EVENT_READ)
+        sel.register(vehicle, selectors.EVENT_READ)
+        with client, vehicle:
+            while not self._stop.is_set():
+                for key, _ in sel.select(0.05):
+                    try:
+                        data = key.fileobj.recv(65536)
+                    except OSError:  # one side gone
+                        return
+                    if not data:
+                        return
+                    if key.fileobj is client:
+                        vehicle.sendall(data)
+                        continue
+                    out = bytearray()
+                    for msg in parser.parse_buffer(data) or []:
+                        out += msg.get_msgbuf()
+                        for _ in range(self._per_frame):
+                            if self._fuzz:
+                                out += self._fuzz.pop()
+                                self.injected += 1
+                    client.sendall(out)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(5)
+        self._server.close()
+
+
+def test_a_signed_flightlink_flies_on_through_a_fuzzed_link(tmp_path: Path, steer2: Path) -> None:
+    """A running `flightlink run` whose link carries 3000 fuzz frames between the vehicle's own
+    (valid CRC, NaN/inf fields, the autopilot's ids, forged signatures): with signing on, none
+    of them is taken, the checklist and the decisions go on, and no traceback is printed."""
+    from flhelpers import Flightlink, Vehicles
+
+    key = tmp_path / "fleet.key"
+    key.write_text(KEY.hex())
+    vehicles = Vehicles(1, 10, signing_key=key)
+    fuzz = frames(seed=9, n=3000, src=(1, 1), target=(255, 190), forge_share=0.5)
+    proxy = FuzzProxy(vehicles.port(0), fuzz)
+    try:
+        fl = Flightlink(
+            steer2,
+            f"tcp:127.0.0.1:{proxy.port}",
+            0,
+            "fz",
+            tmp_path,
+            ["--signing-key", str(key), "--max-decisions", "6"],
+        )
+        code, out, err = fl.wait(120)
+        assert code == 0 and "6 decisions" in out, err
+        assert "Traceback" not in err and "Traceback" not in out
+        assert fl.records()[-1]["link"]["bad_signature"] >= min(proxy.injected, 500)
+    finally:
+        proxy.close()
+        vehicles.close()
