@@ -41,7 +41,10 @@ client written against the bridge works on the real autopilot:
   unsigned and forged ones are dropped; outgoing messages are signed (:mod:`sim_bridge.mavlink_link`).
 - Malformed bytes, garbage and half messages are parsed away and never stop the vehicle.
 
-All MAVLink timestamps are vehicle (simulated) time since the fleet started. The local NED
+The MAVLink side is in two modules: :mod:`sim_bridge.mavlink_link` (clients, per-client
+streams, signing, who gets which reply) and :mod:`sim_bridge.mavlink_messages` (the messages
+built from this vehicle's state). All MAVLink timestamps are vehicle (simulated) time since
+the fleet started. The local NED
 origin is the world origin; HOME_POSITION is where the vehicle stood when it armed first.
 """
 
@@ -67,6 +70,15 @@ from sim_bridge.airframe import (  # noqa: E402
     Setpoint,
 )
 from sim_bridge.mavlink_link import MavlinkEndpoint, PortInUseError  # noqa: E402, F401  (PortInUseError: re-exported)
+from sim_bridge.mavlink_messages import (  # noqa: E402, F401  (RAY_ORIENTATIONS: re-exported)
+    BUILDERS,
+    RAY_ORIENTATIONS,
+    STREAM_GROUPS,
+    M,
+    MavMessages,
+    as_list,
+    ray_orientation,
+)
 
 log = logging.getLogger(__name__)
 
@@ -78,19 +90,6 @@ ARMABLE_MODES = {STABILIZE, GUIDED, LOITER}
 SYSID_BASE_PORT = 5760
 FORCE_ARM_MAGIC = 2989
 FORCE_DISARM_MAGIC = 21196
-
-EKF_READY_FLAGS = (
-    mavlink.EKF_ATTITUDE
-    | mavlink.EKF_VELOCITY_HORIZ
-    | mavlink.EKF_VELOCITY_VERT
-    | mavlink.EKF_POS_HORIZ_REL
-    | mavlink.EKF_POS_HORIZ_ABS
-    | mavlink.EKF_POS_VERT_ABS
-    | mavlink.EKF_PRED_POS_HORIZ_REL
-    | mavlink.EKF_PRED_POS_HORIZ_ABS
-)
-"""0x33F: what ArduPilot's EKF3 reports with a 3D GPS fix and a good solution."""
-EKF_WAITING_FLAGS = mavlink.EKF_ATTITUDE | mavlink.EKF_CONST_POS_MODE
 
 POS_IGNORE = 0b111
 VEL_IGNORE = 0b111 << 3
@@ -107,52 +106,6 @@ SUPPORTED_FRAMES = {
     mavlink.MAV_FRAME_BODY_NED,
     mavlink.MAV_FRAME_BODY_OFFSET_NED,
 }
-
-# REQUEST_DATA_STREAM groups -> messages, as ArduPilot's GCS_MAVLINK streams (subset we send).
-M = mavlink
-STREAM_GROUPS: dict[int, tuple[int, ...]] = {
-    M.MAV_DATA_STREAM_EXTENDED_STATUS: (
-        M.MAVLINK_MSG_ID_SYS_STATUS,
-        M.MAVLINK_MSG_ID_GPS_RAW_INT,
-        M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
-        M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED,
-    ),
-    M.MAV_DATA_STREAM_POSITION: (M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED),
-    M.MAV_DATA_STREAM_EXTRA1: (M.MAVLINK_MSG_ID_ATTITUDE,),
-    M.MAV_DATA_STREAM_EXTRA2: (M.MAVLINK_MSG_ID_VFR_HUD,),
-    M.MAV_DATA_STREAM_EXTRA3: (
-        M.MAVLINK_MSG_ID_SYSTEM_TIME,
-        M.MAVLINK_MSG_ID_EKF_STATUS_REPORT,
-        M.MAVLINK_MSG_ID_DISTANCE_SENSOR,
-    ),
-}
-STREAM_GROUPS[M.MAV_DATA_STREAM_ALL] = tuple(m for g in STREAM_GROUPS.values() for m in g)
-
-RAY_ORIENTATIONS = (
-    M.MAV_SENSOR_ROTATION_YAW_90,  # ray 0: +x east
-    M.MAV_SENSOR_ROTATION_YAW_45,  # ray 1: north-east
-    M.MAV_SENSOR_ROTATION_NONE,  # ray 2: +y north
-    M.MAV_SENSOR_ROTATION_YAW_315,  # ray 3: north-west
-    M.MAV_SENSOR_ROTATION_YAW_270,  # ray 4: -x west
-    M.MAV_SENSOR_ROTATION_YAW_225,  # ray 5: south-west
-    M.MAV_SENSOR_ROTATION_YAW_180,  # ray 6: -y south
-    M.MAV_SENSOR_ROTATION_YAW_135,  # ray 7: south-east
-    M.MAV_SENSOR_ROTATION_PITCH_270,  # ray 8: down
-)
-"""DISTANCE_SENSOR orientation of each observation ray (uavlds.layout.RAY_DIRECTIONS, ENU) at yaw 0.
-
-The rays are world-aligned (as the policy's are). MAV_SENSOR_ROTATION is relative to the
-vehicle's nose, so each ray is labelled with the rotation nearest to its direction seen from
-the nose (:func:`ray_orientation`): exact while the yaw is a multiple of 45 degrees, as for our
-vehicles, which take off facing north and hold that yaw. ``id`` = ray index."""
-
-
-def ray_orientation(k: int, yaw_rad: float) -> int:
-    """MAV_SENSOR_ROTATION of world ray ``k`` for a vehicle heading ``yaw_rad`` (clockwise from north)."""
-    if k == len(RAY_ORIENTATIONS) - 1:
-        return M.MAV_SENSOR_ROTATION_PITCH_270
-    heading_deg = 90.0 - 45.0 * k  # ray k is 45 k degrees counter-clockwise from east
-    return round((heading_deg - math.degrees(yaw_rad)) / 45.0) % 8  # NONE=0, YAW_45=1, ... YAW_315=7
 
 
 def default_params(index: int) -> dict[str, float]:
@@ -354,6 +307,11 @@ class MavlinkVehicle:
     def ekf_ready(self) -> bool:
         return self.time_s >= self.ekf_ready_s
 
+    @property
+    def in_position_mode(self) -> bool:
+        """GUIDED, LOITER or RTL: HEARTBEAT shows MAV_MODE_FLAG_GUIDED_ENABLED."""
+        return self.mode in POSITION_MODES
+
     def send(self, msg: mavlink.MAVLink_message) -> None:
         """To every client."""
         self.link.send(msg)
@@ -391,7 +349,7 @@ class MavlinkVehicle:
                 self._after_ack.clear()
             self.ack(msg.command, result, msg)
             for build in self._after_ack:  # requested messages follow the ACK, as on ArduPilot
-                for m in _as_list(build(self)):
+                for m in as_list(build(self)):
                     self.link.reply(m)
             self._after_ack.clear()
         elif t == "SET_MODE":
@@ -476,7 +434,7 @@ class MavlinkVehicle:
             mid, interval_us = _finite_int(msg.param1), msg.param2
             if mid is None or not math.isfinite(interval_us):
                 return M.MAV_RESULT_DENIED
-            if mid not in _BUILDERS:
+            if mid not in BUILDERS:
                 return M.MAV_RESULT_FAILED
             if interval_us == 0:
                 interval = _DEFAULT_INTERVAL_S
@@ -490,15 +448,15 @@ class MavlinkVehicle:
             mid = _finite_int(msg.param1)
             if mid is None:
                 return M.MAV_RESULT_DENIED
-            if mid not in _BUILDERS:
+            if mid not in BUILDERS:
                 return M.MAV_RESULT_FAILED
-            self._after_ack.append(_BUILDERS[mid])
+            self._after_ack.append(BUILDERS[mid])
             return M.MAV_RESULT_ACCEPTED
         if cmd == M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
-            self._after_ack.append(_autopilot_version)
+            self._after_ack.append(BUILDERS[M.MAVLINK_MSG_ID_AUTOPILOT_VERSION])
             return M.MAV_RESULT_ACCEPTED
         if cmd == M.MAV_CMD_GET_HOME_POSITION:
-            self._after_ack.append(_home_position)
+            self._after_ack.append(BUILDERS[M.MAVLINK_MSG_ID_HOME_POSITION])
             return M.MAV_RESULT_ACCEPTED
         return M.MAV_RESULT_UNSUPPORTED
 
@@ -807,12 +765,12 @@ class MavlinkVehicle:
         """HEARTBEAT to everyone at 1 Hz, then each client's due streams (vehicle time)."""
         t = self.time_s
         if t >= self._next_heartbeat:
-            self.send(_heartbeat(self))
+            self.send(BUILDERS[M.MAVLINK_MSG_ID_HEARTBEAT](self))
             self._next_heartbeat = max(self._next_heartbeat + 1.0, t - 1.0)
         built: dict[int, list[mavlink.MAVLink_message]] = {}  # one build per message per tick
         for client, mid in self.link.due(t):
             if mid not in built:
-                built[mid] = _as_list(_BUILDERS[mid](self))
+                built[mid] = as_list(BUILDERS[mid](self))
             for msg in built[mid]:
                 self.link.send_to(client, msg)
 
@@ -840,13 +798,6 @@ class SensorNoise:
 
 
 _DEFAULT_INTERVAL_S = 0.25
-
-MavMessages = mavlink.MAVLink_message | list[mavlink.MAVLink_message]
-"""What a message builder returns: one message, or several (the 9 DISTANCE_SENSOR rays)."""
-
-
-def _as_list(built: MavMessages) -> list[mavlink.MAVLink_message]:
-    return built if isinstance(built, list) else [built]
 
 
 def _param_name(param_id: bytes | str) -> str:
@@ -889,183 +840,3 @@ def _within_speed_limits(
     if not -lim["speed_up_mps"] <= vd <= lim["speed_down_mps"]:
         vd, ad = max(-lim["speed_up_mps"], min(lim["speed_down_mps"], vd)), 0.0
     return (vn, ve, vd), (an, ae, ad)
-
-
-def _heartbeat(v: MavlinkVehicle) -> mavlink.MAVLink_message:
-    base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | M.MAV_MODE_FLAG_STABILIZE_ENABLED
-    base |= M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
-    if v.mode in POSITION_MODES:
-        base |= M.MAV_MODE_FLAG_GUIDED_ENABLED
-    if v.armed:
-        base |= M.MAV_MODE_FLAG_SAFETY_ARMED
-    status = M.MAV_STATE_ACTIVE if v.armed else M.MAV_STATE_STANDBY
-    return v.mav.heartbeat_encode(
-        M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_ARDUPILOTMEGA, base, v.mode, status, 3
-    )
-
-
-def _sys_status(v: MavlinkVehicle) -> mavlink.MAVLink_message:
-    sensors = (
-        M.MAV_SYS_STATUS_SENSOR_3D_GYRO
-        | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL
-        | M.MAV_SYS_STATUS_SENSOR_3D_MAG
-        | M.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
-        | M.MAV_SYS_STATUS_SENSOR_GPS
-        | M.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
-        | M.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
-        | M.MAV_SYS_STATUS_SENSOR_YAW_POSITION
-        | M.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
-        | M.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
-        | M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
-        | M.MAV_SYS_STATUS_AHRS
-        | M.MAV_SYS_STATUS_PREARM_CHECK
-    )
-    health = sensors if v.ekf_ready else sensors & ~(M.MAV_SYS_STATUS_AHRS | M.MAV_SYS_STATUS_PREARM_CHECK)
-    fence = M.MAV_SYS_STATUS_GEOFENCE
-    enabled = sensors | (fence if v.params["FENCE_ENABLE"] else 0)
-    health |= 0 if v.fence_breached else fence
-    return v.mav.sys_status_encode(sensors | fence, enabled, health, 100, 12600, 0, 100, 0, 0, 0, 0, 0, 0)
-
-
-def _geodetic(v: MavlinkVehicle) -> tuple[int, int, int]:
-    lat, lon, alt = v.airframe.origin.to_geodetic(*v.reported_pos_ned_m)
-    return int(lat * 1e7), int(lon * 1e7), int(alt * 1000)
-
-
-def _gps_raw(v: MavlinkVehicle) -> mavlink.MAVLink_message:
-    lat, lon, alt = _geodetic(v)
-    vn, ve, _ = v.reported_vel_ned_mps
-    cog = int((math.degrees(math.atan2(ve, vn)) % 360) * 100)
-    fix = M.GPS_FIX_TYPE_3D_FIX if v.ekf_ready else M.GPS_FIX_TYPE_NO_FIX
-    usec = int((v.epoch_s + v.time_s) * 1e6)
-    return v.mav.gps_raw_int_encode(
-        usec, fix, lat, lon, alt, 121, 200, int(math.hypot(vn, ve) * 100), cog, 10
-    )
-
-
-def _global_position(v: MavlinkVehicle) -> mavlink.MAVLink_message:
-    s = v.airframe.state
-    lat, lon, alt = _geodetic(v)
-    rel = int((v.home_ned_m[2] - v.reported_pos_ned_m[2]) * 1000)
-    hdg = int((math.degrees(s.euler_rad[2]) % 360) * 100)
-    vn, ve, vd = (int(c * 100) for c in v.reported_vel_ned_mps)
-    return v.mav.global_position_int_encode(v.time_boot_ms, lat, lon, alt, rel, vn, ve, vd, hdg)
-
-
-def _local_position(v: MavlinkVehicle) -> mavlink.MAVLink_message:
-    return v.mav.local_position_ned_encode(v.time_boot_ms, *v.reported_pos_ned_m, *v.reported_vel_ned_mps)
-
-
-def _attitude(v: MavlinkVehicle) -> mavlink.MAVLink_message:
-    s = v.airframe.state
-    return v.mav.attitude_encode(v.time_boot_ms, *s.euler_rad, *s.rates_rps)
-
-
-def _vfr_hud(v: MavlinkVehicle) -> mavlink.MAVLink_message:
-    s = v.airframe.state
-    speed = math.hypot(s.vel_ned_mps[0], s.vel_ned_mps[1])
-    hdg = int(math.degrees(s.euler_rad[2]) % 360)
-    alt = v.airframe.origin.alt_m - s.pos_ned_m[2]
-    throttle = 0 if not v.armed else (10 if v.landed else 50)
-    return v.mav.vfr_hud_encode(speed, speed, hdg, throttle, alt, -s.vel_ned_mps[2])
-
-
-def _extended_sys_state(v: MavlinkVehicle) -> mavlink.MAVLink_message:
-    return v.mav.extended_sys_state_encode(M.MAV_VTOL_STATE_UNDEFINED, v.landed_state())
-
-
-def _position_target(v: MavlinkVehicle) -> mavlink.MAVLink_message:
-    g = v.guided
-    pos = g.pos or (0.0, 0.0, 0.0)
-    yaw = g.yaw if g.yaw is not None else v.airframe.state.euler_rad[2]
-    return v.mav.position_target_local_ned_encode(
-        v.time_boot_ms, M.MAV_FRAME_LOCAL_NED, g.type_mask, *pos, *g.vel, *g.accel, yaw, g.yaw_rate
-    )
-
-
-def _home_position(v: MavlinkVehicle) -> mavlink.MAVLink_message:
-    lat, lon, alt = v.airframe.origin.to_geodetic(*v.home_ned_m)
-    return v.mav.home_position_encode(
-        int(lat * 1e7),
-        int(lon * 1e7),
-        int(alt * 1000),
-        *v.home_ned_m,
-        (1.0, 0.0, 0.0, 0.0),
-        0.0,
-        0.0,
-        0.0,
-        int(v.time_s * 1e6),
-    )
-
-
-def _gps_global_origin(v: MavlinkVehicle) -> mavlink.MAVLink_message:
-    """The EKF origin: the world origin for every bridge vehicle (its LOCAL_POSITION_NED origin)."""
-    o = v.airframe.origin
-    return v.mav.gps_global_origin_encode(
-        int(o.lat_deg * 1e7), int(o.lon_deg * 1e7), int(o.alt_m * 1000), int(v.time_s * 1e6)
-    )
-
-
-def _ekf_status(v: MavlinkVehicle) -> mavlink.MAVLink_message:
-    flags = EKF_READY_FLAGS if v.ekf_ready else EKF_WAITING_FLAGS
-    var = 0.05 if v.ekf_ready else 1.0
-    return v.mav.ekf_status_report_encode(flags, var, var, var, var, 0.0)
-
-
-def _system_time(v: MavlinkVehicle) -> mavlink.MAVLink_message:
-    return v.mav.system_time_encode(int((v.epoch_s + v.time_s) * 1e6), v.time_boot_ms)
-
-
-def _distance_sensors(v: MavlinkVehicle) -> list[mavlink.MAVLink_message]:
-    if v.ray_source is None:
-        return []
-    dists = v.ray_source(v.airframe.state.pos_ned_m)
-    if dists is None:
-        return []
-    max_cm = int(v.ray_max_m * 100)
-    yaw = v.airframe.state.euler_rad[2]
-    return [
-        v.mav.distance_sensor_encode(
-            v.time_boot_ms,
-            1,
-            max_cm,
-            int(round(d * 100)),
-            M.MAV_DISTANCE_SENSOR_LASER,
-            k,
-            ray_orientation(k, yaw),
-            0,
-        )
-        for k, d in enumerate(dists)
-    ]
-
-
-def _autopilot_version(v: MavlinkVehicle) -> mavlink.MAVLink_message:
-    caps = (
-        M.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
-        | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-        | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
-        | M.MAV_PROTOCOL_CAPABILITY_MAVLINK2
-        | M.MAV_PROTOCOL_CAPABILITY_MISSION_INT
-    )
-    version = (4 << 24) | (7 << 16) | (0 << 8) | 255  # 4.7.0 official
-    return v.mav.autopilot_version_encode(caps, version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, v.sysid)
-
-
-_BUILDERS: dict[int, Callable[[MavlinkVehicle], MavMessages]] = {
-    M.MAVLINK_MSG_ID_HEARTBEAT: _heartbeat,
-    M.MAVLINK_MSG_ID_SYS_STATUS: _sys_status,
-    M.MAVLINK_MSG_ID_GPS_RAW_INT: _gps_raw,
-    M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: _global_position,
-    M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: _local_position,
-    M.MAVLINK_MSG_ID_ATTITUDE: _attitude,
-    M.MAVLINK_MSG_ID_VFR_HUD: _vfr_hud,
-    M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: _extended_sys_state,
-    M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED: _position_target,
-    M.MAVLINK_MSG_ID_HOME_POSITION: _home_position,
-    M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: _gps_global_origin,
-    M.MAVLINK_MSG_ID_EKF_STATUS_REPORT: _ekf_status,
-    M.MAVLINK_MSG_ID_SYSTEM_TIME: _system_time,
-    M.MAVLINK_MSG_ID_DISTANCE_SENSOR: _distance_sensors,
-    M.MAVLINK_MSG_ID_AUTOPILOT_VERSION: _autopilot_version,
-}
-"""Messages a client may stream or request, and how each is built (sent by the caller)."""
