@@ -44,8 +44,8 @@ client written against the bridge works on the real autopilot:
 The MAVLink side is in two modules: :mod:`sim_bridge.mavlink_link` (clients, per-client
 streams, signing, who gets which reply) and :mod:`sim_bridge.mavlink_messages` (the messages
 built from this vehicle's state). All MAVLink timestamps are vehicle (simulated) time since
-the fleet started. The local NED
-origin is the world origin; HOME_POSITION is where the vehicle stood when it armed first.
+the fleet started. The local NED origin is the world origin; HOME_POSITION is where the
+vehicle stood when it armed first.
 """
 
 from __future__ import annotations
