@@ -145,7 +145,9 @@ def _publish(endpoint: str, fleet: str, ids: list[int], rate_hz: float, duration
         delay = due[k] - time.monotonic()
         if delay > 0:
             time.sleep(delay)
-        state = wire.VehicleState(ids[k], seq[k], time.time(), (0.0, 0.0, 3.0), (0.0, 0.0, 0.0), 0)
+        state = wire.VehicleState(
+            ids[k], seq[k], 0.1 * seq[k], (0.0, 0.0, 3.0), (0.0, 0.0, 0.0), 0
+        )  # sent: now
         pubs[k].put(state.encode())
         seq[k] += 1
         due[k] += period
@@ -165,7 +167,7 @@ def bench_peers(n_vehicles: int, seconds: float, rate_hz: float = 10.0) -> dict:
     def on_state(sample) -> None:
         try:
             s = wire.VehicleState.decode(sample.payload.to_bytes())
-            lat.append((time.time() - s.time_s) * 1000.0)
+            lat.append((time.time() - s.sent_unix_s) * 1000.0)
         except Exception:  # a bench sample that does not decode is just not counted
             pass
 

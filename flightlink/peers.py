@@ -202,9 +202,7 @@ class FleetLink:
                 self._drop(problem, f"vehicle {state.vehicle_id} stamped {state.sent_unix_s:.3f}")
                 return
             self.counters["state_ok"] += 1
-        except wire.WireError as exc:
-            self._drop("state_malformed", exc)
-        except Exception as exc:  # never let a payload take the process down
+        except Exception as exc:  # WireError, or anything else: never let a payload take the process down
             self._drop("state_malformed", exc)
 
     def _on_world(self, sample: Any) -> None:
@@ -218,19 +216,20 @@ class FleetLink:
             with self._lock:
                 prev = self._world
                 fresh = prev is not None and time.monotonic() - prev.wall < self.world_timeout_wall_s
-                why = None
-                if self.bounds is not None:
-                    why = world_problem(snap, prev.value if fresh else None, self.bounds)
-                if why is None:
-                    if not fresh:
-                        self._last_sent.pop(-1, None)  # a restarted world server's clock may differ
-                    why = self._stamp_problem(-1, snap.sent_unix_s)
-                    if why is not None:
-                        self._drop(why, f"world stamped {snap.sent_unix_s:.3f}")
-                        return
+                if not fresh:
+                    self._last_sent.pop(-1, None)  # a restarted world server's clock may differ
+                why = (
+                    None
+                    if self.bounds is None
+                    else world_problem(snap, prev.value if fresh else None, self.bounds)
+                )
+                problem = (
+                    "world_implausible" if why is not None else self._stamp_problem(-1, snap.sent_unix_s)
+                )
+                if problem is None:
                     self._world = Heard(snap, time.monotonic())
-            if why is not None:
-                self._drop("world_implausible", why)
+            if problem is not None:
+                self._drop(problem, why or f"world stamped {snap.sent_unix_s:.3f}")
                 return
             self.counters["world_ok"] += 1
         except Exception as exc:

@@ -108,18 +108,23 @@ def test_help_lists_the_subcommands():
     assert "--speedup" in res.stdout and "--signing-key" in res.stdout
 
 
-def test_world_process_publishes_staging_snapshots_and_serves_vehicles():
-    """``sim-bridge world --source fleet`` (one process: vehicles + world server), as issue 8's harness runs it."""
+@pytest.mark.parametrize("signed", [False, True])
+def test_world_process_publishes_staging_snapshots_and_serves_vehicles(tmp_path, signed: bool):
+    """``sim-bridge world --source fleet`` (one process: vehicles + world server), as issue 8's
+    harness runs it; with ``--fleet-key`` its snapshots are signed with the fleet key."""
     from sim_bridge.world_server import zenoh_session
     from uavlds import wire
 
     zport = free_base_port()
     base = free_base_port()
     endpoint = f"tcp/127.0.0.1:{zport}"
+    (tmp_path / "fleet.key").write_text("a fleet passphrase\n")
+    key = wire.fleet_key(b"a fleet passphrase") if signed else None
     proc = subprocess.Popen(
         [
             *SIM_BRIDGE, "world", "--source", "fleet", "--n", "5", "--speedup", "5",
             "--base-port", str(base), "--fleet", "clitest", "--zenoh-listen", endpoint, "--seed", "4",
+            *(["--fleet-key", str(tmp_path / "fleet.key")] if signed else []),
         ],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
@@ -132,13 +137,23 @@ def test_world_process_publishes_staging_snapshots_and_serves_vehicles():
         assert "publishing uavlds/clitest/world/state" in proc.stdout.readline()
         assert f"tcp:127.0.0.1:{base}" in proc.stdout.readline()
         session = zenoh_session(connect=[endpoint])
-        sub = session.declare_subscriber(
-            wire.world_state_key("clitest"), lambda s: got.append(wire.WorldSnapshot.decode(bytes(s.payload)))
-        )
+        raw = []
+        key_expr = wire.world_state_key("clitest")
+
+        def heard(sample) -> None:
+            raw.append(bytes(sample.payload))
+            got.append(wire.WorldSnapshot.decode(wire.unseal(raw[-1], key, key_expr)))
+
+        sub = session.declare_subscriber(key_expr, heard)
         deadline = time.monotonic() + 20
         while time.monotonic() < deadline and not got:
             time.sleep(0.05)
         assert got and got[-1].phase == "staging" and sorted(got[-1].spawn) == [0, 1, 2, 3, 4]
+        if signed:  # without the key (or with another) the same bytes are refused
+            with pytest.raises(wire.WireError, match="no fleet key"):
+                wire.unseal(raw[-1], None, key_expr)
+            with pytest.raises(wire.WireError, match="bad signature"):
+                wire.unseal(raw[-1], wire.fleet_key(b"other"), key_expr)
         sub.undeclare()
         proc.send_signal(signal.SIGTERM)
         assert proc.wait(20) == 0
