@@ -144,8 +144,6 @@ class DecisionLoop:
         """Wall time (monotonic) the position telemetry went stale; None while it is fresh."""
         self._rerequested = 0.0
         self._world_lost = False
-        self._failures = 0
-        """Decisions in a row that raised (the first is logged, the rest counted)."""
         self.counters: collections.Counter[str] = collections.Counter()
         """Decisions, each safety intervention, skipped ticks, phases."""
         self.seq = 0
@@ -311,24 +309,23 @@ class DecisionLoop:
     # -- one decision --------------------------------------------------------------------------
 
     def decide(self, tick: Tick) -> None:
-        """One decision (:meth:`_decide`); any exception on the way holds the vehicle (hover).
+        """One decision (:meth:`_decide`); any exception on the way holds the vehicle (zero velocity).
 
-        The first failure of a run of them is logged, the rest counted (``decision_error``).
+        Failures are counted (``decision_error``) and logged the 1st, 10th, 100th... time.
         """
         try:
             self._decide(tick)
-            if self._failures:
-                log.warning("decisions back after %d failed ones", self._failures)
-                self._failures = 0
         except Exception as exc:
             self.streamer.command(HOVER)
             self.counters["decision_error"] += 1
             self.counters["decisions"] += 1
             self.seq += 1
             self._prev_vel = np.zeros(3, np.float32)
-            if not self._failures:
-                log.warning("decision failed, holding (zero velocity): %s: %s", type(exc).__name__, exc)
-            self._failures += 1
+            n = self.counters["decision_error"]
+            if n in (1, 10, 100) or n % 1000 == 0:
+                log.warning(
+                    "decision failed, holding (zero velocity) (%d so far): %s: %s", n, type(exc).__name__, exc
+                )
 
     def _world_phase(self) -> tuple[Any, str]:
         """The latest snapshot and its phase, or ``no_world`` / ``world_lost`` (say so once)."""

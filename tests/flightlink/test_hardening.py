@@ -225,6 +225,37 @@ def test_stale_velocity_expires_in_the_stream(tmp_path: Path, steer2: Path, monk
     assert any(zero_velocity(e) for e in drain(events))
 
 
+def test_any_exception_in_a_decision_holds(tmp_path: Path, steer2: Path, monkeypatch, caplog) -> None:
+    """The safety layer itself raising (the one stand-in here: it cannot be made to fail on cue)
+    on every other decision: each of those holds with zero velocity, the first is logged once,
+    the rest counted, and the flight goes on to its last decision."""
+    from flightlink import loop
+
+    real, calls = loop.check_move, {"n": 0}
+
+    def flaky(*args, **kwargs):
+        calls["n"] += 1
+        if calls["n"] % 2 == 0:
+            raise FloatingPointError("overflow in the safety layer")
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(loop, "check_move", flaky)
+    events = CTX.Queue()
+    port, pilot = start_pilot(Script(step_ms=50, period_wall_s=0.005), events)
+    world = StandInWorld("raise", 1)
+    world.phase = "running"
+    world.hubs = ((1.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    try:
+        summary = fly_here(tmp_path, steer2, port, world, 12)
+    finally:
+        pilot.terminate()
+        world.close()
+    d = summary["decisions"]
+    assert d["decisions"] == 12 and d["decision_error"] == 6, d
+    assert caplog.text.count("decision failed, holding (zero velocity)") == 1  # not 6 (not a log flood)
+    assert any(zero_velocity(e) for e in drain(events))
+
+
 def test_nan_position_and_clock_jumps_are_dropped_and_logged(tmp_path: Path, bundle3: Path, caplog) -> None:
     """One NaN LOCAL_POSITION_NED: dropped and counted, no NaN decision; time_boot_ms jumping to
     2^32 - 1 and back, and later 60 s back: logged as a jump and as reboots, the schedule
