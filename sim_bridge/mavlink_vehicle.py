@@ -516,7 +516,7 @@ class MavlinkVehicle:
         if cmd == M.MAV_CMD_SET_MESSAGE_INTERVAL:
             mid, interval_us = int(msg.param1), msg.param2
             if mid not in _SENDERS:
-                return M.MAV_RESULT_FAILED
+                return M.MAV_RESULT_DENIED  # as ArduCopter 4.7 SITL (test_conformance.py)
             if interval_us == 0:
                 interval = _DEFAULT_INTERVAL_S
             elif interval_us < 0:

@@ -110,7 +110,7 @@ def test_modes_by_set_mode_and_do_set_mode(make_fleet, client_factory):
     assert c.wait("MISSION_COUNT").count == 0
     # unknown commands, unknown streams
     assert c.command(M.MAV_CMD_DO_DIGICAM_CONTROL) == M.MAV_RESULT_UNSUPPORTED
-    assert c.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, 9999, 1e5) == M.MAV_RESULT_FAILED
+    assert c.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, 9999, 1e5) == M.MAV_RESULT_DENIED
 
 
 def test_position_and_velocity_setpoints_and_velocity_timeout(make_fleet, client_factory):
