@@ -234,7 +234,9 @@ class HarnessRun:
     # -- flightlink processes ---------------------------------------------------------------------
 
     def start_flightlinks(self, source: _Source, world_endpoint: str) -> None:
-        self.flightlink_config = write_flightlink_config(self.args.flightlink_config, self.out)
+        self.flightlink_config = write_flightlink_config(
+            self.args.flightlink_config, self.out, self.args.airframe
+        )
         ports = [free_port() for _ in range(self.n)]
         for i, url in enumerate(source.urls):
             argv = [_bin("flightlink"), "run", "--bundle", str(self.bundle), "--connect", url]
@@ -384,15 +386,18 @@ class HarnessRun:
         )
 
 
-SIM_LINK_LOST_WALL_S = 15.0
+SIM_LINK_LOST_WALL_S = {"jsbsim": 15.0, "ardupilot": 15.0, "ardupilot-json": 60.0, "px4": 15.0}
 """flightlink's heartbeat-loss limit in the harness (its default, 3 s, is for a real link): the
 simulated vehicles send HEARTBEAT once per *vehicle* second, and on a loaded host their clock
-can run slower than the wall clock for a while."""
+can run slower than the wall clock for a while (seen here: a 3 s limit ended a flight). Longer
+for ArduPilot over the JSON backend: its physics is lock-step UDP round trips with this
+process, and a host at load average ~19 once held two such vehicles below a vehicle second in
+15 wall seconds."""
 
 
-def write_flightlink_config(user: Path | None, out: Path) -> Path:
-    """The fleet YAML every flightlink gets: ``user``'s, with the harness's link-loss limit
-    unless it sets one."""
+def write_flightlink_config(user: Path | None, out: Path, airframe: str = "jsbsim") -> Path:
+    """The fleet YAML every flightlink gets: ``user``'s, with the harness's link-loss limit for
+    ``airframe`` unless it sets one."""
     import yaml
 
     data: dict[str, Any] = {}
@@ -403,7 +408,7 @@ def write_flightlink_config(user: Path | None, out: Path) -> Path:
             raise EvalError(f"--flightlink-config {user}: cannot read it ({exc})") from None
         if not isinstance(data, dict):
             raise EvalError(f"--flightlink-config {user}: must hold a mapping at top level")
-    data.setdefault("link", {}).setdefault("link_lost_wall_s", SIM_LINK_LOST_WALL_S)
+    data.setdefault("link", {}).setdefault("link_lost_wall_s", SIM_LINK_LOST_WALL_S[airframe])
     path = out / "flightlink.yaml"
     path.write_text(yaml.safe_dump(data, sort_keys=False))
     return path
