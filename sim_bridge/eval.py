@@ -352,6 +352,9 @@ class HarnessRun:
         """A line saying why the run must end now, or None."""
         if self.stop_requested:
             return "interrupted (SIGINT/SIGTERM): stopping every process"
+        problem = source.check()  # first: a dead SITL instance takes its flightlink with it
+        if problem:
+            return problem
         for c in self.children.dead():
             code = c.popen.returncode
             how = f"was killed by {signal.Signals(-code).name}" if code < 0 else f"exited with code {code}"
@@ -359,9 +362,6 @@ class HarnessRun:
                 f"{c.name} (pid {c.popen.pid}) {how} at vehicle time {source.time_s:.1f} s "
                 f"({phase}); its last output ({c.log_path}):\n{c.tail()}"
             )
-        problem = source.check()
-        if problem:
-            return problem
         if not started_once and wall_s > STARTUP_TIMEOUT_WALL_S:
             return (
                 f"start-up took over {STARTUP_TIMEOUT_WALL_S:.0f} wall seconds: the vehicles did not all "
@@ -395,9 +395,14 @@ process, and a host at load average ~19 once held two such vehicles below a vehi
 15 wall seconds."""
 
 
+SIM_HEARTBEAT_TIMEOUT_WALL_S = 60.0
+"""flightlink's wait for the first HEARTBEAT (and for a vehicle clock that stands still) in the
+harness: N flightlinks and N SITL instances start at once on a shared host."""
+
+
 def write_flightlink_config(user: Path | None, out: Path, airframe: str = "jsbsim") -> Path:
-    """The fleet YAML every flightlink gets: ``user``'s, with the harness's link-loss limit for
-    ``airframe`` unless it sets one."""
+    """The fleet YAML every flightlink gets: ``user``'s, with the harness's link limits for
+    ``airframe`` where it sets none."""
     import yaml
 
     data: dict[str, Any] = {}
@@ -408,7 +413,9 @@ def write_flightlink_config(user: Path | None, out: Path, airframe: str = "jsbsi
             raise EvalError(f"--flightlink-config {user}: cannot read it ({exc})") from None
         if not isinstance(data, dict):
             raise EvalError(f"--flightlink-config {user}: must hold a mapping at top level")
-    data.setdefault("link", {}).setdefault("link_lost_wall_s", SIM_LINK_LOST_WALL_S[airframe])
+    link = data.setdefault("link", {})
+    link.setdefault("link_lost_wall_s", SIM_LINK_LOST_WALL_S[airframe])
+    link.setdefault("heartbeat_timeout_wall_s", SIM_HEARTBEAT_TIMEOUT_WALL_S)
     path = out / "flightlink.yaml"
     path.write_text(yaml.safe_dump(data, sort_keys=False))
     return path

@@ -405,7 +405,7 @@ def ardupilot_instances(
     out = []
     for k in range(n):
         i = first_index + k
-        wd = workroot / f"ardupilot_{i}"
+        wd = workroot.resolve() / f"ardupilot_{i}"  # absolute: SITL runs inside it
         wd.mkdir(parents=True, exist_ok=True)
         params = dict(ARDUPILOT_UNATTENDED, SYSID_THISMAV=k + 1)
         if json_host:

@@ -346,3 +346,13 @@ def test_a_child_never_outlives_its_parent(tmp_path, how):
     finally:
         if parent.poll() is None:
             parent.kill()
+
+
+def test_a_relative_work_root_gives_absolute_paths(tmp_path, monkeypatch):
+    """SITL runs inside its working directory: a relative --out once made ArduPilot PANIC
+    ("Failed to load defaults from ...")."""
+    exe = fake_binary(tmp_path / "bin", "")
+    monkeypatch.chdir(tmp_path)
+    (inst,) = ardupilot_instances(exe, 1, Path("out/sitl"), GeoOrigin())
+    assert inst.workdir.is_absolute()
+    assert all(Path(f).is_absolute() for f in inst.argv[inst.argv.index("--defaults") + 1].split(","))
