@@ -238,7 +238,9 @@ class HarnessRun:
     # -- flightlink processes ---------------------------------------------------------------------
 
     def start_flightlinks(self, source: _Source, world_endpoint: str) -> None:
-        self.flightlink_config = write_flightlink_config(self.args.flightlink_config, self.out)
+        self.flightlink_config = write_flightlink_config(
+            self.args.flightlink_config, self.out, self.args.airframe
+        )
         ports = [free_port() for _ in range(self.n)]
         for i, url in enumerate(source.urls):
             argv = [_bin("flightlink"), "run", "--bundle", str(self.bundle), "--connect", url]
@@ -354,6 +356,9 @@ class HarnessRun:
         """A line saying why the run must end now, or None."""
         if self.stop_requested:
             return "interrupted (SIGINT/SIGTERM): stopping every process"
+        problem = source.check()  # first: a dead SITL instance takes its flightlink with it
+        if problem:
+            return problem
         for c in self.children.dead():
             code = c.popen.returncode
             how = f"was killed by {signal.Signals(-code).name}" if code < 0 else f"exited with code {code}"
@@ -361,9 +366,6 @@ class HarnessRun:
                 f"{c.name} (pid {c.popen.pid}) {how} at vehicle time {source.time_s:.1f} s "
                 f"({phase}); its last output ({c.log_path}):\n{c.tail()}"
             )
-        problem = source.check()
-        if problem:
-            return problem
         if not started_once and wall_s > STARTUP_TIMEOUT_WALL_S:
             return (
                 f"start-up took over {STARTUP_TIMEOUT_WALL_S:.0f} wall seconds: the vehicles did not all "
@@ -388,15 +390,23 @@ class HarnessRun:
         )
 
 
-SIM_LINK_LOST_WALL_S = 15.0
+SIM_LINK_LOST_WALL_S = {"jsbsim": 15.0, "ardupilot": 15.0, "ardupilot-json": 60.0, "px4": 15.0}
 """flightlink's heartbeat-loss limit in the harness (its default, 3 s, is for a real link): the
 simulated vehicles send HEARTBEAT once per *vehicle* second, and on a loaded host their clock
-can run slower than the wall clock for a while."""
+can run slower than the wall clock for a while (seen here: a 3 s limit ended a flight). Longer
+for ArduPilot over the JSON backend: its physics is lock-step UDP round trips with this
+process, and a host at load average ~19 once held two such vehicles below a vehicle second in
+15 wall seconds."""
 
 
-def write_flightlink_config(user: Path | None, out: Path) -> Path:
-    """The fleet YAML every flightlink gets: ``user``'s, with the harness's link-loss limit
-    unless it sets one."""
+SIM_HEARTBEAT_TIMEOUT_WALL_S = 60.0
+"""flightlink's wait for the first HEARTBEAT (and for a vehicle clock that stands still) in the
+harness: N flightlinks and N SITL instances start at once on a shared host."""
+
+
+def write_flightlink_config(user: Path | None, out: Path, airframe: str = "jsbsim") -> Path:
+    """The fleet YAML every flightlink gets: ``user``'s, with the harness's link limits for
+    ``airframe`` where it sets none."""
     import yaml
 
     data: dict[str, Any] = {}
@@ -407,7 +417,9 @@ def write_flightlink_config(user: Path | None, out: Path) -> Path:
             raise EvalError(f"--flightlink-config {user}: cannot read it ({exc})") from None
         if not isinstance(data, dict):
             raise EvalError(f"--flightlink-config {user}: must hold a mapping at top level")
-    data.setdefault("link", {}).setdefault("link_lost_wall_s", SIM_LINK_LOST_WALL_S)
+    link = data.setdefault("link", {})
+    link.setdefault("link_lost_wall_s", SIM_LINK_LOST_WALL_S[airframe])
+    link.setdefault("heartbeat_timeout_wall_s", SIM_HEARTBEAT_TIMEOUT_WALL_S)
     path = out / "flightlink.yaml"
     path.write_text(yaml.safe_dump(data, sort_keys=False))
     return path

@@ -432,10 +432,8 @@ class MavlinkVehicle:
             return M.MAV_RESULT_ACCEPTED if self.set_mode(RTL) else M.MAV_RESULT_FAILED
         if cmd == M.MAV_CMD_SET_MESSAGE_INTERVAL:
             mid, interval_us = _finite_int(msg.param1), msg.param2
-            if mid is None or not math.isfinite(interval_us):
-                return M.MAV_RESULT_DENIED
-            if mid not in BUILDERS:
-                return M.MAV_RESULT_FAILED
+            if mid is None or not math.isfinite(interval_us) or mid not in BUILDERS:
+                return M.MAV_RESULT_DENIED  # an unknown message id: as ArduCopter 4.7 SITL (test_conformance.py)
             if interval_us == 0:
                 interval = _DEFAULT_INTERVAL_S
             elif interval_us < 0:
