@@ -75,6 +75,9 @@ class Autopilot:
     pre-arm bit healthy, with HOME_POSITION and LOCAL_POSITION_NED (PX4)."""
     takeoff_command: bool
     """ArduPilot climbs with MAV_CMD_NAV_TAKEOFF; PX4 offboard climbs on a position setpoint."""
+    heartbeat_type: int = mavlink.MAV_TYPE_ONBOARD_CONTROLLER
+    """MAV_TYPE of our HEARTBEAT. PX4 sends STATUSTEXT only on links that heard a GCS's HEARTBEAT
+    (measured, v1.15), so to PX4 we are a GCS, as MAVSDK is by default."""
 
     def set_mode_params(self, custom_mode: int) -> tuple[float, float, float]:
         """MAV_CMD_DO_SET_MODE params 1-3 for ``custom_mode``."""
@@ -97,6 +100,7 @@ PX4 = Autopilot(
     hold=_px4_mode(4, 3),
     uses_ekf_report=False,
     takeoff_command=False,
+    heartbeat_type=mavlink.MAV_TYPE_GCS,
 )
 """PX4: OFFBOARD = main 6; AUTO.LAND = main 4 sub 6; AUTO.LOITER (hold) = main 4 sub 3."""
 AUTOPILOTS = {"ardupilot": ARDUPILOT, "px4": PX4}
@@ -234,7 +238,9 @@ class Telemetry:
     distance: dict[int, Any] = field(default_factory=dict)
     """DISTANCE_SENSOR by orientation."""
     statustext: collections.deque = field(default_factory=lambda: collections.deque(maxlen=20))
-    """(wall time, severity, text) of recent STATUSTEXT messages."""
+    """(wall time, severity, text) of recent STATUSTEXT messages (a long one's chunks joined)."""
+    statustext_id: int = 0
+    """STATUSTEXT.id of the last text: PX4 sends a text over 50 characters in chunks of one id."""
     acks: collections.deque = field(default_factory=lambda: collections.deque(maxlen=50))
     """COMMAND_ACK messages not yet consumed by a command."""
 
@@ -382,7 +388,13 @@ class Link:
         elif kind == "DISTANCE_SENSOR":
             t.distance[msg.orientation] = msg
         elif kind == "STATUSTEXT":
-            t.statustext.append((wall, msg.severity, msg.text))
+            text_id = getattr(msg, "id", 0)
+            if text_id and getattr(msg, "chunk_seq", 0) and t.statustext and text_id == t.statustext_id:
+                wall0, severity, head = t.statustext.pop()  # the rest of a long text
+                t.statustext.append((wall0, severity, (head + msg.text).strip()))
+            else:
+                t.statustext.append((wall, msg.severity, msg.text.strip()))
+            t.statustext_id = text_id
             log.info("autopilot: %s", msg.text)
         elif kind == "COMMAND_ACK":
             t.acks.append((wall, msg))
@@ -406,10 +418,10 @@ class Link:
         return time.monotonic() - self.telemetry.heartbeat_wall
 
     def send_heartbeat(self) -> None:
-        """We are an onboard controller (not an autopilot), active."""
+        """We are an onboard controller (to PX4: a GCS, see :attr:`Autopilot.heartbeat_type`), active."""
         self.send(
             self.mav.heartbeat_encode(
-                mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
+                self.autopilot.heartbeat_type,
                 mavlink.MAV_AUTOPILOT_INVALID,
                 0,
                 0,
@@ -580,6 +592,9 @@ def command(
         last = enum_name("MAV_RESULT", result)
         why = link.telemetry.statustext_since(sent)
         if result not in retry_on or attempt == cfg.command_retries - 1:
+            if not why:  # PX4 sends the reason after the ACK, in its next STATUSTEXT slot
+                drain(link, 0.5)
+                why = link.telemetry.statustext_since(sent)
             raise CommandDenied(name, last, why)
         log.info("%s: %s%s; retrying in %.2g s", name, last, f" ({why})" if why else "", backoff)
         drain(link, backoff)

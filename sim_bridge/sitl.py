@@ -288,6 +288,33 @@ PX4_PARAMS = {
 """PX4 parameters for an unattended OFFBOARD flight, written to each instance's ``px4-rc.params``."""
 
 
+PX4_RC_MAVLINK = """#!/bin/sh
+# uavlds: PX4's SITL MAVLink links, lean (PX4's own: etc/init.d-posix/px4-rc.mavlink)
+offboard_local=$((14580+px4_instance))
+offboard_remote=$((14540+px4_instance))
+gcs_local=$((18570+px4_instance))
+
+# GCS link (true positions for the world server, observers): answers whoever writes to it
+mavlink start -x -u $gcs_local -r 4000000 -m minimal
+mavlink stream -u $gcs_local -s GLOBAL_POSITION_INT -r 20
+mavlink stream -u $gcs_local -s LOCAL_POSITION_NED -r 10
+mavlink stream -u $gcs_local -s POSITION_TARGET_LOCAL_NED -r 10
+
+# API/offboard link (flightlink): PX4's onboard set without the high-rate streams flightlink does not read
+mavlink start -x -u $offboard_local -r 4000000 -m onboard -o $offboard_remote
+for s in HIGHRES_IMU ATTITUDE_QUATERNION ODOMETRY GLOBAL_POSITION_INT ALTITUDE ATTITUDE_TARGET \\
+        SERVO_OUTPUT_RAW_0 VFR_HUD GPS_RAW_INT SCALED_PRESSURE
+do
+    mavlink stream -u $offboard_local -s $s -r 0
+done
+"""
+"""Replaces PX4's ``px4-rc.mavlink`` (found first on PATH): only the offboard and GCS links, at
+rates that a lock-step PX4 running several times faster than real time does not multiply into
+thousands of messages per wall second (the SIH display, camera and gimbal links are left out).
+The GCS link streams its positions unasked: PX4 drops commands that arrive before its startup
+script ends, which is when that link starts."""
+
+
 @dataclass
 class SitlInstance:
     """One autopilot process to start: its command line, environment and ports."""
@@ -398,6 +425,7 @@ def px4_instances(
         (bin_dir / "px4-alias.sh").unlink(missing_ok=True)
         (bin_dir / "px4-alias.sh").symlink_to(binary.parent / "px4-alias.sh")
         (bin_dir / "px4-rc.params").write_text("".join(f"param set {k} {v}\n" for k, v in params.items()))
+        (bin_dir / "px4-rc.mavlink").write_text(PX4_RC_MAVLINK)
         env = {"PX4_SYS_AUTOSTART": "10040", "PX4_SIMULATOR": "sihsim"}  # MAV_SYS_ID: i + 1, set by rcS
         if speed_factor != 1.0:
             env["PX4_SIM_SPEED_FACTOR"] = f"{speed_factor:g}"

@@ -164,6 +164,35 @@ def px4(tmp_path_factory: pytest.TempPathFactory):
     assert not any(p.exists() for p in inst.leftovers), inst.leftovers
 
 
+def test_a_refusal_names_px4s_statustext(px4) -> None:
+    """Arming before EKF2 has settled (the first use of the instance: 36 s of vehicle time, 9 s of
+    wall time at 4x) is refused; the error carries PX4's whole STATUSTEXT (PX4 sends it only to a
+    link that heard a GCS HEARTBEAT, and a text over 50 bytes in chunks)."""
+    from flightlink import mavlink_session as ms
+    from flightlink.config import LinkConfig
+    from flightlink.errors import CommandDenied
+
+    inst, _ = px4
+    link = ms.connect(LinkConfig(connect=inst.mavlink, autopilot="px4", command_retries=2))
+    heartbeat = None
+    try:
+        ms.wait_heartbeat(link, 60)
+        heartbeat = ms.HeartbeatSender(link).start()
+        ms.drain(link, 1.0)  # PX4 hears our HEARTBEAT: STATUSTEXT from now on
+        with pytest.raises(CommandDenied) as refused:
+            ms.arm(link)
+        assert not link.telemetry.prearm_ok  # PX4's own pre-arm bit agrees
+        assert (refused.value.command, refused.value.result) == (
+            "MAV_CMD_COMPONENT_ARM_DISARM",
+            "MAV_RESULT_TEMPORARILY_REJECTED",
+        )
+        assert refused.value.statustext == "Arming denied: Resolve system health failures first"
+    finally:
+        if heartbeat is not None:
+            heartbeat.stop()
+        link.close()
+
+
 def test_parameters_take_effect(px4) -> None:
     """What px4-rc.params sets is what PX4 reports (PX4 v1.15 ignores PX4_PARAM_* variables)."""
     inst, view = px4
