@@ -296,9 +296,7 @@ gcs_local=$((18570+px4_instance))
 
 # GCS link (true positions for the world server, observers): answers whoever writes to it
 mavlink start -x -u $gcs_local -r 4000000 -m minimal
-mavlink stream -u $gcs_local -s GLOBAL_POSITION_INT -r 20
-mavlink stream -u $gcs_local -s LOCAL_POSITION_NED -r 10
-mavlink stream -u $gcs_local -s POSITION_TARGET_LOCAL_NED -r 10
+mavlink stream -u $gcs_local -s GLOBAL_POSITION_INT -r 10
 
 # API/offboard link (flightlink): PX4's onboard set without the high-rate streams flightlink does not read
 mavlink start -x -u $offboard_local -r 4000000 -m onboard -o $offboard_remote
@@ -311,8 +309,8 @@ done
 """Replaces PX4's ``px4-rc.mavlink`` (found first on PATH): only the offboard and GCS links, at
 rates that a lock-step PX4 running several times faster than real time does not multiply into
 thousands of messages per wall second (the SIH display, camera and gimbal links are left out).
-The GCS link streams its positions unasked: PX4 drops commands that arrive before its startup
-script ends, which is when that link starts."""
+The GCS link streams GLOBAL_POSITION_INT unasked: PX4 drops commands that arrive before its
+startup script ends, which is when that link starts."""
 
 
 @dataclass

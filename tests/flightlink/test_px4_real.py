@@ -45,7 +45,8 @@ BIN = Path(sys.executable).parent
 
 
 class Px4View:
-    """PX4's GCS link, read on a thread; PX4 streams to whoever last wrote, so we send a HEARTBEAT."""
+    """PX4's GCS link, read on a thread; PX4 streams to whoever last wrote, so we send a HEARTBEAT
+    and ask for LOCAL_POSITION_NED and POSITION_TARGET_LOCAL_NED at 10 Hz."""
 
     def __init__(self, index: int) -> None:
         os.environ["MAVLINK20"] = "1"
@@ -72,6 +73,11 @@ class Px4View:
                 self.conn.mav.heartbeat_send(6, 8, 0, 0, 0)  # a GCS
                 for name in list(self.wanted - set(self.params)):
                     self.conn.mav.param_request_read_send(self.conn.target_system, 1, name.encode(), -1)
+                for msg_id, seen in ((32, self.lp), (85, self.pt)):  # until PX4 has taken the request
+                    if seen is None and self.conn.target_system:
+                        self.conn.mav.command_long_send(
+                            self.conn.target_system, 1, 511, 0, msg_id, 1e5, 0, 0, 0, 0, 0
+                        )
             msg = self.conn.recv_match(blocking=True, timeout=0.05)
             if msg is None or msg.get_srcComponent() != 1:
                 continue

@@ -176,7 +176,7 @@ def test_px4_instances(tmp_path):
     assert inst.env == {"PX4_SYS_AUTOSTART": "10040", "PX4_SIMULATOR": "sihsim", "PX4_SIM_SPEED_FACTOR": "4"}
     assert inst.leftovers == [Path("/tmp/px4-sock-7"), Path("/tmp/px4_lock-7")]
     links = (bin_dir / "px4-rc.mavlink").read_text()  # found on PATH before PX4's own
-    assert "-m onboard -o $offboard_remote" in links and "-s GLOBAL_POSITION_INT -r 20" in links
+    assert "-m onboard -o $offboard_remote" in links and "-s GLOBAL_POSITION_INT -r 10" in links
     with pytest.raises(SitlError, match="numbered 0-9"):
         px4_instances(build / "px4", 1, tmp_path, GeoOrigin(), indices=[10])
 
