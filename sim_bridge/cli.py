@@ -212,7 +212,7 @@ def register(sub: argparse._SubParsersAction) -> None:
             "sysid i + 1, parameters for unattended GUIDED / OFFBOARD flight) and stay their parent. "
             "ArduPilot: MAVLink on TCP 5760 + 10 i, and by default our JSBSim airframe as its physics "
             "over the JSON backend on UDP 9002 + 10 i. PX4: PX4's SIH quadrotor, offboard MAVLink on "
-            "UDP 14540 + i. Without a binary, says how to build one."
+            "UDP 14540 + i for the lowest free instance numbers i (0-9). Without a binary, says how to build one."
         ),
     )
     p.add_argument("--autopilot", choices=("ardupilot", "px4"), required=True)
@@ -293,6 +293,7 @@ def _sitl(args: argparse.Namespace) -> int:
         Launcher,
         ardupilot_instances,
         find_binary,
+        free_px4_indices,
         px4_instances,
         serve_backends,
     )
@@ -314,7 +315,8 @@ def _sitl(args: argparse.Namespace) -> int:
             for inst, start in zip(instances, starts):
                 backends.append(JsonBackend(origin, enu_u_to_ned_m(start, world.unit_m), inst.json_port))
     else:
-        instances = px4_instances(binary, args.n, workroot, origin, args.px4_speed)
+        indices = free_px4_indices(args.n)  # another user's instance keeps its number
+        instances = px4_instances(binary, args.n, workroot, origin, args.px4_speed, indices)
     launcher = Launcher(instances)
     stop = install_stop_handlers()
     launcher.start()

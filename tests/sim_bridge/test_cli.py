@@ -194,13 +194,15 @@ def test_sitl_command_launches_children_and_stops_them(tmp_path):
     )
     try:
         assert "2 px4 SITL instances" in proc.stdout.readline()
-        assert "udpin:127.0.0.1:14540" in proc.stdout.readline()
-        records = [work / f"px4_{i}" / "args.json" for i in range(2)]
+        lines = [proc.stdout.readline() for _ in range(2)]  # the lowest free instance numbers
+        indices = [int(line.split()[1].rstrip(":")) for line in lines]
+        assert f"udpin:127.0.0.1:{14540 + indices[0]}" in lines[0]
+        records = [work / f"px4_{i}" / "args.json" for i in indices]
         deadline = time.monotonic() + 30
         while time.monotonic() < deadline and not all(r.exists() and r.stat().st_size for r in records):
             time.sleep(0.05)
         recs = [json.loads(r.read_text()) for r in records]
-        assert recs[1]["argv"][:2] == ["-i", "1"] and recs[1]["env"]["PX4_SIMULATOR"] == "sihsim"
+        assert recs[1]["argv"][:2] == ["-i", str(indices[1])] and recs[1]["env"]["PX4_SIMULATOR"] == "sihsim"
         proc.send_signal(signal.SIGTERM)
         assert proc.wait(30) == 0
         for rec in recs:  # the launcher took its children down with it
