@@ -72,6 +72,10 @@ PX4_STAGING_TOL_M = 1.2
 """Distance (m) from its spawn point at which a PX4 vehicle counts as there: PX4's SIH quadrotor
 wanders in a position hold (horizontal p95 0.55-0.8 m from the setpoint, measured) and its EKF
 origin, which GLOBAL_POSITION_INT is relative to, sits up to 0.5 m from the SIH home."""
+PX4_EVAL_PARAMS = {"COM_DISARM_LAND": -1.0}
+"""PX4 parameters for evaluation only: a policy that touches the ground near a pad (the world
+server counts a ground collision) flies on, as in the kinematic world, instead of being disarmed
+2 s later by PX4's land detector (measured with the shipped bundle) and lost to the episode."""
 TRACK_HZ = 10.0
 """Rate (vehicle time) at which true positions are recorded for the figures."""
 
@@ -530,7 +534,7 @@ class _SitlSource(_Source):
         else:
             speed = run.args.speedup if run.args.speedup > 0 else 1.0  # lock-step SIH has no 'max'
             indices = free_px4_indices(run.n)
-            instances = px4_instances(binary, run.n, workroot, origin, speed, indices)
+            instances = px4_instances(binary, run.n, workroot, origin, speed, indices, PX4_EVAL_PARAMS)
             truth = [f"udpout:127.0.0.1:{PX4_GCS_BASE_PORT + inst.index}" for inst in instances]
             tol_u = PX4_STAGING_TOL_M / run.world.unit_m
             server.staging_tol_u = max(server.staging_tol_u, tol_u)

@@ -387,6 +387,7 @@ def px4_instances(
     origin: GeoOrigin,
     speed_factor: float = 1.0,
     indices: list[int] | None = None,
+    extra_params: dict[str, float] | None = None,
 ) -> list[SitlInstance]:
     """PX4 SITL instances (``indices``, default 0..n-1) with PX4's SIH quadrotor, airframe 10040.
 
@@ -398,6 +399,7 @@ def px4_instances(
     (:data:`PX4_PARAMS`, the SIH home at ``origin``). PX4 v1.15 does not read ``PX4_PARAM_*``
     environment variables. ``speed_factor`` (``PX4_SIM_SPEED_FACTOR``) runs SIH in lock-step that
     many times faster than real time; COM_OF_LOSS_T is scaled with it (it counts vehicle time).
+    ``extra_params`` are written after :data:`PX4_PARAMS`.
     """
     indices = list(range(n)) if indices is None else indices
     if len(indices) != n or not all(0 <= i < PX4_MAX_INSTANCES for i in indices):
@@ -410,6 +412,7 @@ def px4_instances(
         SIH_LOC_LAT0=round(origin.lat_deg * 1e7),  # integer, 1e-7 degrees
         SIH_LOC_LON0=round(origin.lon_deg * 1e7),
         SIH_LOC_H0=origin.alt_m,
+        **(extra_params or {}),
     )
     clients = sorted(p.name for p in binary.parent.glob("px4-*") if p.name != "px4-alias.sh")
     out = []

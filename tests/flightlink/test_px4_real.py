@@ -221,7 +221,7 @@ def test_parameters_take_effect(px4) -> None:
 class FlightlinkRun:
     """One ``flightlink run`` against the PX4 instance, its console output in a file."""
 
-    def __init__(self, bundle: Path, url: str, world: StandInWorld, log_dir: Path) -> None:
+    def __init__(self, bundle: Path, url: str, world: StandInWorld, log_dir: Path, args: tuple = ()) -> None:
         log_dir.mkdir(parents=True)
         self.log_dir = log_dir
         argv = [
@@ -235,7 +235,7 @@ class FlightlinkRun:
             "px4",
         ]
         argv += ["--vehicle", "0", "--fleet", world.fleet, "--log-dir", str(log_dir), "--on-exit", "hold"]
-        argv += world.zenoh_args(0)
+        argv += world.zenoh_args(0) + list(args)
         with open(log_dir / "console.txt", "w") as console:
             self.proc = subprocess.Popen(
                 argv, stdout=console, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL
@@ -267,8 +267,9 @@ def test_flightlink_flies_px4_and_px4_holds_when_the_stream_stops(px4, steer2: P
     PX4's offboard-loss failsafe holds after COM_OF_LOSS_T of vehicle time."""
     inst, view = px4
     world = StandInWorld("px4real", 2)
-    world.spawn = {0: (1.0, -1.0, 2.5)}  # ENU u; unit_m 2: NED (-2, 2, -5) m
-    spawn_ned = (-2.0, 2.0, -5.0)
+    world.spawn = {0: (-2.0, -1.0, 2.5)}  # ENU u; unit_m 2: NED (-2, -4, -5) m
+    spawn_ned = (-2.0, -4.0, -5.0)
+    speed_mps = 2.0  # the world's 1 u/s
     runs = []
     try:
         first = FlightlinkRun(steer2, inst.mavlink, world, tmp_path / "first")
@@ -288,23 +289,32 @@ def test_flightlink_flies_px4_and_px4_holds_when_the_stream_stops(px4, steer2: P
         assert armed_modes[0] == OFFBOARD, view.modes  # OFFBOARD accepted (setpoints first), then armed
         assert any(r.get("what") == "airborne" for r in first.records())
 
-        world.phase = "running"  # the policy's moves: velocity setpoints
+        world.hubs = ((1.0, 0.0, 0.0), (0.0, 0.0, 0.0))  # the steering policy: action 1, east
+        world.phase = "running"  # velocity setpoints
         assert wait_for(lambda: len(first.decisions("running")) >= 8, 60), first.console()
-        pt = view.pt
-        assert pt.type_mask & 0b111 == 0b111, pt.type_mask  # PX4's target: position ignored
-        sent = [tuple(r["setpoint"]["ned"]) for r in first.decisions("running")[-20:]]
+        pt, lp = view.pt, view.lp
         assert all(r["setpoint"]["type_mask"] == 3527 for r in first.decisions("running"))
-        assert any(math.dist((pt.vx, pt.vy, pt.vz), v) < 1e-3 for v in sent), ((pt.vx, pt.vy, pt.vz), sent)
+        assert pt.type_mask & 0b111 == 0b111, pt.type_mask  # PX4's target: position ignored
+        assert math.dist((pt.vx, pt.vy, pt.vz), (0.0, speed_mps, 0.0)) < 1e-3, pt
+        assert lp.vy > 0.6 * speed_mps and abs(lp.vx) < 0.3 * speed_mps, lp  # PX4 follows it
 
         first.proc.send_signal(signal.SIGTERM)
         assert first.proc.wait(30) == 0, first.console()
         assert view.hb.custom_mode == LOITER and view.hb.base_mode & 128, view.modes  # held, still armed
         assert view.lp.z < -3.0
 
-        second = FlightlinkRun(steer2, inst.mavlink, world, tmp_path / "second")
+        world.hubs = ((2.0, 0.0, 0.0), (0.0, 0.0, 0.0))  # action 2: west
+        position_mode = ("--setpoint-mode", "position")
+        second = FlightlinkRun(steer2, inst.mavlink, world, tmp_path / "second", position_mode)
         runs.append(second)
-        assert wait_for(lambda: len(second.decisions("running")) >= 4, 90), second.console()
+        assert wait_for(lambda: len(second.decisions("running")) >= 6, 90), second.console()
         assert view.hb.custom_mode == OFFBOARD
+        pt, lp = view.pt, view.lp
+        sent = [r["setpoint"] for r in second.decisions("running")[-10:]]
+        assert all(sp["type_mask"] == 3576 for sp in sent)
+        assert pt.type_mask & 0b111000 == 0, pt.type_mask  # PX4's target: a position
+        assert any(math.dist((pt.x, pt.y, pt.z), sp["ned"]) < 1e-3 for sp in sent), (pt, sent)
+        assert lp.vy < -0.1 * speed_mps, lp.vy  # west, but slowly: PX4 chases a target 1 m ahead (~0.5 m/s)
         second.proc.kill()
         killed_ms = view.t_ms
         assert wait_for(lambda: view.modes[-1][0] > killed_ms and view.modes[-1][1] != OFFBOARD, 60)

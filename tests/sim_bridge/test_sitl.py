@@ -160,7 +160,9 @@ def test_px4_instances(tmp_path):
     build.mkdir(parents=True)
     for name in ("px4", "px4-param", "px4-commander", "px4-alias.sh"):
         (build / name).write_text("px4")
-    insts = px4_instances(build / "px4", 2, tmp_path, GeoOrigin(47.0, 8.0, 400.0), 4.0, [5, 7])
+    insts = px4_instances(
+        build / "px4", 2, tmp_path, GeoOrigin(47.0, 8.0, 400.0), 4.0, [5, 7], {"COM_DISARM_LAND": -1}
+    )
     assert [i.mavlink for i in insts] == ["udpin:127.0.0.1:14545", "udpin:127.0.0.1:14547"]
     inst = insts[1]
     assert inst.argv[1:3] == ["-i", "7"] and inst.argv[inst.argv.index("-w") + 1] == str(inst.workdir)
@@ -172,6 +174,7 @@ def test_px4_instances(tmp_path):
     params = (bin_dir / "px4-rc.params").read_text().splitlines()
     assert "param set COM_RCL_EXCEPT 4" in params and "param set COM_OBL_RC_ACT 5" in params
     assert "param set COM_OF_LOSS_T 4.0" in params  # 1 s of wall time at 4x
+    assert params[-1] == "param set COM_DISARM_LAND -1"
     assert "param set SIH_LOC_LAT0 470000000" in params and "param set SIH_LOC_H0 400.0" in params
     assert inst.env == {"PX4_SYS_AUTOSTART": "10040", "PX4_SIMULATOR": "sihsim", "PX4_SIM_SPEED_FACTOR": "4"}
     assert inst.leftovers == [Path("/tmp/px4-sock-7"), Path("/tmp/px4_lock-7")]
