@@ -218,7 +218,7 @@ def register(sub: argparse._SubParsersAction) -> None:
             "sysid i + 1, parameters for unattended GUIDED / OFFBOARD flight) and stay their parent. "
             "ArduPilot: MAVLink on TCP 5760 + 10 i, and by default our JSBSim airframe as its physics "
             "over the JSON backend on UDP 9002 + 10 i. PX4: PX4's SIH quadrotor, offboard MAVLink on "
-            "UDP 14540 + i. Without a binary, says how to build one."
+            "UDP 14540 + i for the lowest free instance numbers i (0-9). Without a binary, says how to build one."
         ),
     )
     p.add_argument("--autopilot", choices=("ardupilot", "px4"), required=True)
@@ -307,6 +307,7 @@ def _sitl(args: argparse.Namespace) -> int:
         Launcher,
         ardupilot_instances,
         find_binary,
+        free_px4_indices,
         px4_instances,
         serve_backends,
     )
@@ -345,7 +346,8 @@ def _sitl(args: argparse.Namespace) -> int:
                 b.close()
             raise UserError(f"JSON backend: cannot bind its UDP port ({exc.strerror})") from None
     else:
-        instances = px4_instances(binary, args.n, workroot, origin, args.speedup)
+        indices = free_px4_indices(args.n)  # another user's instance keeps its number
+        instances = px4_instances(binary, args.n, workroot, origin, args.speedup, indices)
     launcher = Launcher(instances)
     stop = install_stop_handlers()
     try:

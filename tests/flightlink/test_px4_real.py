@@ -45,7 +45,8 @@ BIN = Path(sys.executable).parent
 
 
 class Px4View:
-    """PX4's GCS link, read on a thread; PX4 streams to whoever last wrote, so we send a HEARTBEAT."""
+    """PX4's GCS link, read on a thread; PX4 streams to whoever last wrote, so we send a HEARTBEAT
+    and ask for LOCAL_POSITION_NED and POSITION_TARGET_LOCAL_NED at 10 Hz."""
 
     def __init__(self, index: int) -> None:
         os.environ["MAVLINK20"] = "1"
@@ -72,6 +73,11 @@ class Px4View:
                 self.conn.mav.heartbeat_send(6, 8, 0, 0, 0)  # a GCS
                 for name in list(self.wanted - set(self.params)):
                     self.conn.mav.param_request_read_send(self.conn.target_system, 1, name.encode(), -1)
+                for msg_id, seen in ((32, self.lp), (85, self.pt)):  # until PX4 has taken the request
+                    if seen is None and self.conn.target_system:
+                        self.conn.mav.command_long_send(
+                            self.conn.target_system, 1, 511, 0, msg_id, 1e5, 0, 0, 0, 0, 0
+                        )
             msg = self.conn.recv_match(blocking=True, timeout=0.05)
             if msg is None or msg.get_srcComponent() != 1:
                 continue
@@ -164,6 +170,35 @@ def px4(tmp_path_factory: pytest.TempPathFactory):
     assert not any(p.exists() for p in inst.leftovers), inst.leftovers
 
 
+def test_a_refusal_names_px4s_statustext(px4) -> None:
+    """Arming before EKF2 has settled (the first use of the instance: 36 s of vehicle time, 9 s of
+    wall time at 4x) is refused; the error carries PX4's whole STATUSTEXT (PX4 sends it only to a
+    link that heard a GCS HEARTBEAT, and a text over 50 bytes in chunks)."""
+    from flightlink import mavlink_session as ms
+    from flightlink.config import LinkConfig
+    from flightlink.errors import CommandDenied
+
+    inst, _ = px4
+    link = ms.connect(LinkConfig(connect=inst.mavlink, autopilot="px4", command_retries=2))
+    heartbeat = None
+    try:
+        ms.wait_heartbeat(link, 60)
+        heartbeat = ms.HeartbeatSender(link).start()
+        ms.drain(link, 1.0)  # PX4 hears our HEARTBEAT: STATUSTEXT from now on
+        with pytest.raises(CommandDenied) as refused:
+            ms.arm(link)
+        assert not link.telemetry.prearm_ok  # PX4's own pre-arm bit agrees
+        assert (refused.value.command, refused.value.result) == (
+            "MAV_CMD_COMPONENT_ARM_DISARM",
+            "MAV_RESULT_TEMPORARILY_REJECTED",
+        )
+        assert refused.value.statustext == "Arming denied: Resolve system health failures first"
+    finally:
+        if heartbeat is not None:
+            heartbeat.stop()
+        link.close()
+
+
 def test_parameters_take_effect(px4) -> None:
     """What px4-rc.params sets is what PX4 reports (PX4 v1.15 ignores PX4_PARAM_* variables)."""
     inst, view = px4
@@ -186,7 +221,7 @@ def test_parameters_take_effect(px4) -> None:
 class FlightlinkRun:
     """One ``flightlink run`` against the PX4 instance, its console output in a file."""
 
-    def __init__(self, bundle: Path, url: str, world: StandInWorld, log_dir: Path) -> None:
+    def __init__(self, bundle: Path, url: str, world: StandInWorld, log_dir: Path, args: tuple = ()) -> None:
         log_dir.mkdir(parents=True)
         self.log_dir = log_dir
         argv = [
@@ -200,7 +235,7 @@ class FlightlinkRun:
             "px4",
         ]
         argv += ["--vehicle", "0", "--fleet", world.fleet, "--log-dir", str(log_dir), "--on-exit", "hold"]
-        argv += world.zenoh_args(0)
+        argv += world.zenoh_args(0) + list(args)
         with open(log_dir / "console.txt", "w") as console:
             self.proc = subprocess.Popen(
                 argv, stdout=console, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL
@@ -232,8 +267,9 @@ def test_flightlink_flies_px4_and_px4_holds_when_the_stream_stops(px4, steer2: P
     PX4's offboard-loss failsafe holds after COM_OF_LOSS_T of vehicle time."""
     inst, view = px4
     world = StandInWorld("px4real", 2)
-    world.spawn = {0: (1.0, -1.0, 2.5)}  # ENU u; unit_m 2: NED (-2, 2, -5) m
-    spawn_ned = (-2.0, 2.0, -5.0)
+    world.spawn = {0: (-2.0, -1.0, 2.5)}  # ENU u; unit_m 2: NED (-2, -4, -5) m
+    spawn_ned = (-2.0, -4.0, -5.0)
+    speed_mps = 2.0  # the world's 1 u/s
     runs = []
     try:
         first = FlightlinkRun(steer2, inst.mavlink, world, tmp_path / "first")
@@ -253,23 +289,32 @@ def test_flightlink_flies_px4_and_px4_holds_when_the_stream_stops(px4, steer2: P
         assert armed_modes[0] == OFFBOARD, view.modes  # OFFBOARD accepted (setpoints first), then armed
         assert any(r.get("what") == "airborne" for r in first.records())
 
-        world.phase = "running"  # the policy's moves: velocity setpoints
+        world.hubs = ((1.0, 0.0, 0.0), (0.0, 0.0, 0.0))  # the steering policy: action 1, east
+        world.phase = "running"  # velocity setpoints
         assert wait_for(lambda: len(first.decisions("running")) >= 8, 60), first.console()
-        pt = view.pt
-        assert pt.type_mask & 0b111 == 0b111, pt.type_mask  # PX4's target: position ignored
-        sent = [tuple(r["setpoint"]["ned"]) for r in first.decisions("running")[-20:]]
+        pt, lp = view.pt, view.lp
         assert all(r["setpoint"]["type_mask"] == 3527 for r in first.decisions("running"))
-        assert any(math.dist((pt.vx, pt.vy, pt.vz), v) < 1e-3 for v in sent), ((pt.vx, pt.vy, pt.vz), sent)
+        assert pt.type_mask & 0b111 == 0b111, pt.type_mask  # PX4's target: position ignored
+        assert math.dist((pt.vx, pt.vy, pt.vz), (0.0, speed_mps, 0.0)) < 1e-3, pt
+        assert lp.vy > 0.6 * speed_mps and abs(lp.vx) < 0.3 * speed_mps, lp  # PX4 follows it
 
         first.proc.send_signal(signal.SIGTERM)
         assert first.proc.wait(30) == 0, first.console()
         assert view.hb.custom_mode == LOITER and view.hb.base_mode & 128, view.modes  # held, still armed
         assert view.lp.z < -3.0
 
-        second = FlightlinkRun(steer2, inst.mavlink, world, tmp_path / "second")
+        world.hubs = ((2.0, 0.0, 0.0), (0.0, 0.0, 0.0))  # action 2: west
+        position_mode = ("--setpoint-mode", "position")
+        second = FlightlinkRun(steer2, inst.mavlink, world, tmp_path / "second", position_mode)
         runs.append(second)
-        assert wait_for(lambda: len(second.decisions("running")) >= 4, 90), second.console()
+        assert wait_for(lambda: len(second.decisions("running")) >= 6, 90), second.console()
         assert view.hb.custom_mode == OFFBOARD
+        pt, lp = view.pt, view.lp
+        sent = [r["setpoint"] for r in second.decisions("running")[-10:]]
+        assert all(sp["type_mask"] == 3576 for sp in sent)
+        assert pt.type_mask & 0b111000 == 0, pt.type_mask  # PX4's target: a position
+        assert any(math.dist((pt.x, pt.y, pt.z), sp["ned"]) < 1e-3 for sp in sent), (pt, sent)
+        assert lp.vy < -0.1 * speed_mps, lp.vy  # west, but slowly: PX4 chases a target 1 m ahead (~0.5 m/s)
         second.proc.kill()
         killed_ms = view.t_ms
         assert wait_for(lambda: view.modes[-1][0] > killed_ms and view.modes[-1][1] != OFFBOARD, 60)
