@@ -10,6 +10,7 @@ import argparse
 import signal
 import sys
 from pathlib import Path
+from typing import Any
 
 from uavlds.cli import UserError
 from uavlds.learn.plot import SOURCES
@@ -138,7 +139,7 @@ def _recorded_run(out: Path) -> dict | None:
     return recorded
 
 
-def _resumed_run(args: argparse.Namespace, recorded: dict):
+def _resumed_run(args: argparse.Namespace, recorded: dict) -> tuple[Any, int]:
     """The run config and seed to resume with: the run's own. A different --algo, --seed or
     --threads is refused (the run would not continue as it would have uninterrupted); a
     --config is compared field by field with the checkpoint's by the trainer."""
@@ -161,7 +162,8 @@ def _resumed_run(args: argparse.Namespace, recorded: dict):
         )
     if args.config is not None:
         return load_run_config(args.config, algo), seed
-    return run_config_from_dict(algo, {k: recorded[k] for k in ("train", "algo", "world")}), seed
+    sections = {k: recorded[k] for k in ("train", "algo", "world") if k in recorded}
+    return run_config_from_dict(algo, sections), seed
 
 
 def _plot(args: argparse.Namespace) -> int:
