@@ -84,3 +84,27 @@ def test_a_truncated_checkpoint_falls_back_to_the_previous_one_bit_exactly(tiny_
 def _rows(path) -> list[list[str]]:
     """A train.csv's rows without its wall-clock columns (collect_s, update_s, wall_s)."""
     return [line.split(",")[:-3] for line in path.read_text().splitlines()]
+
+
+def test_tensorboard_keeps_the_losses_of_the_checkpoint_step_on_resume(tiny_config, tmp_path):
+    """Issue 25 item 6: each resume lost the losses logged at the checkpoint's step. A run
+    killed after logging step 400 but before checkpointing it resumes at 200; its losses then
+    equal the uninterrupted run's at every step, 200 included."""
+    import numpy as np
+
+    from uavlds.learn.plot import read_losses
+
+    run = load_run_config(tiny_config, "maac")
+    a = Trainer(run, seed=2, out=tmp_path / "a", progress=False)
+    a.train(400)
+    a.close()
+    full = read_losses(tmp_path / "a")
+    (tmp_path / "a" / "checkpoint.prev.pt").replace(tmp_path / "a" / "checkpoint.pt")  # killed before 400's
+    b = Trainer(run, seed=2, out=tmp_path / "a", resume=True, progress=False)
+    assert b.env_step == 200
+    b.train(400)
+    b.close()
+    resumed = read_losses(tmp_path / "a")
+    assert 200 in full["env_step"]
+    for name, values in full.items():
+        np.testing.assert_array_equal(resumed[name], values, err_msg=name)

@@ -23,7 +23,7 @@ worlds take the scripted heuristic's moves instead (demonstrations in the replay
 ``train.init_from`` a fresh run starts from another checkpoint's networks. A
 checkpoint holds the env itself (its worlds and RNG streams), the algorithm, the buffer and
 the trainer's counters, so ``--resume`` continues as if never stopped; the CSV files are cut
-back to the checkpoint's rows and TensorBoard purges later events. With ``train.keep_best``
+back to the checkpoint's rows and TensorBoard purges the events after the checkpoint's step. With ``train.keep_best``
 each evaluation that beats every earlier one's Score also writes the networks to ``best.pt``.
 """
 
@@ -214,7 +214,9 @@ class Trainer:
         self.demo_csv = _Csv(self.out / DEMO_CSV, DEMO_COLUMNS, rows.get("demo")) if self.demo else None
         from torch.utils.tensorboard import SummaryWriter
 
-        self.tb = SummaryWriter(str(self.out / "tb"), purge_step=self.env_step if resume else None)
+        # Events after the checkpoint's step are a killed run's and go; those at it (the update
+        # round, the evaluation just before the save) are on disk (save() flushes) and stay.
+        self.tb = SummaryWriter(str(self.out / "tb"), purge_step=self.env_step + 1 if resume else None)
 
     def _start(self, resume: bool) -> dict[str, int | None]:
         """Restore the checkpoint (``resume``), or start afresh, warm-started with
@@ -278,6 +280,7 @@ class Trainer:
         }
 
     def save(self) -> None:
+        self.tb.flush()  # TensorBoard holds what the checkpoint holds, for a resume after kill -9
         self.chunks = save_checkpoint(self.out, self._payload(), self.buffer, self.chunks)
         log.info("checkpoint at %d steps", self.env_step)
 
