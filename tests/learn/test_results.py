@@ -1,0 +1,63 @@
+"""results/: the index's table is what the committed files give, and every experiment's runs and
+configs are where its scripts and READMEs say."""
+
+import importlib.util
+import sys
+from pathlib import Path
+
+import pytest
+
+from uavlds.learn.common.config import load_run_config
+
+ROOT = Path(__file__).resolve().parents[2]
+RESULTS = ROOT / "results"
+
+
+def _script(name: str):
+    spec = importlib.util.spec_from_file_location(f"results_{name}", RESULTS / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # dataclasses look their module up while the class is built
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_the_index_table_is_what_the_committed_files_give(monkeypatch):
+    monkeypatch.chdir(ROOT)
+    summary = _script("summary")
+    lines = ["| " + " | ".join(summary.HEAD) + " |", "|---" * len(summary.HEAD) + "|"]
+    lines += [
+        "| " + " | ".join(r.cells()).replace("± nan", "(CI not recorded)") + " |" for r in summary.rows()
+    ]
+    assert "\n".join(lines) in (RESULTS / "README.md").read_text()
+
+
+def test_every_experiment_has_its_readme_and_its_runs():
+    collect = _script("collect")
+    for name, spec in collect.EXPERIMENTS.items():
+        assert (RESULTS / name / "README.md").is_file(), name
+        runs = spec.get("owns", []) + [r for t in spec.get("tables", []) if t != "<owns>" for r in [t]]
+        runs += [r for _, figure_runs, _ in spec.get("figures", []) for r in figure_runs]
+        for run in runs:
+            assert (RESULTS / run / "train.csv").is_file() and (RESULTS / run / "config.yaml").is_file(), run
+    assert sorted(p.parent.name for p in RESULTS.glob("*/README.md")) == sorted(
+        [*collect.EXPERIMENTS, "learner-speed"]
+    )
+
+
+@pytest.mark.parametrize(
+    "config",
+    [
+        "results/imahac-vs-maac-paper-world/imahac-tuned-no_is.yaml",
+        "results/huber-critic-loss/huber.yaml",
+        "results/demonstration-worlds/demo2.yaml",
+        "results/learner-sanity/quick-nobuildings.yaml",
+    ],
+)
+def test_the_experiments_configs_load_and_differ_from_the_shipped_one_as_documented(config):
+    run = load_run_config(ROOT / config, "imahac")
+    if "quick" in config:
+        assert run.world.n_buildings == 0 and run.world.n_uavs == 2
+        return
+    assert not run.algo_cfg.importance_sampling and run.algo_cfg.is_beta == 0.4
+    assert run.algo_cfg.critic_loss == ("huber" if "huber" in config else "mse")
+    assert run.train.demo_envs == (2 if "demo2" in config else 1)
