@@ -6,7 +6,11 @@
   ``VectorEnv.step``, replay push) without updates;
 * seconds per 1000-step episode of the config's schedule, collection and updates apart;
 * FLOPs of one round (torch's FlopCounterMode: matmuls forward and backward) and the
-  fraction of this machine's measured matmul peak (bf16 or fp32, as the config computes).
+  fraction of this machine's measured matmul peak (bf16 or fp32, as the config computes);
+* whether IMAHAC's contributions act on the timed batches: ``dissim_active_fraction`` (the
+  share of pairs of agents with a non-zero dissimilarity weight, mean over the rounds) and
+  ``tt_per_time_factor`` (min, median, max of TT-PER's ``1 - e^{-K T}`` over the sampled
+  slots); null where the config has no such piece.
 
 The JSON holds wall-clock figures. On a shared machine they measure the load as much as the
 code, so the table also gives each figure per CPU-second of this process (time.process_time):
@@ -59,9 +63,10 @@ def _fill(buffer, n: int, rng: np.random.Generator) -> None:
         )
 
 
-def bench_updates(algo, buffer, rounds: int) -> tuple[float, float, float]:
-    """(wall seconds per round, CPU seconds per round, FLOPs per round) of ``algo.update_step``
-    on sampled batches (medians over ``rounds``)."""
+def bench_updates(algo, buffer, rounds: int) -> tuple[float, float, float, dict]:
+    """(wall seconds per round, CPU seconds per round, FLOPs per round, what acted) of
+    ``algo.update_step`` on sampled batches (medians over ``rounds``; the last item as
+    :func:`acting`)."""
     from torch.utils.flop_counter import FlopCounterMode
 
     batch_size = algo.cfg.batch_size
@@ -70,16 +75,37 @@ def bench_updates(algo, buffer, rounds: int) -> tuple[float, float, float]:
     counter = FlopCounterMode(display=False)
     with counter:
         algo.update_step(buffer.sample(batch_size, algo.rng))
-    wall, cpu = [], []
+    wall, cpu, active, factors = [], [], [], []
     for _ in range(rounds):
         w0, c0 = time.perf_counter(), time.process_time()
         batch = buffer.sample(batch_size, algo.rng)
-        _, td_sq = algo.update_step(batch)
+        logs, td_sq = algo.update_step(batch)
         if buffer.priority is not None:
+            factors.append(buffer.time_factors(batch.index))  # as sampled, before the refresh
             buffer.update_priorities(batch.index, td_sq)
         wall.append(time.perf_counter() - w0)
         cpu.append(time.process_time() - c0)
-    return float(np.median(wall)), float(np.median(cpu)), float(counter.get_total_flops())
+        active.append(logs.get("dissim_active_fraction"))
+    return (
+        float(np.median(wall)),
+        float(np.median(cpu)),
+        float(counter.get_total_flops()),
+        acting(active, factors),
+    )
+
+
+def acting(active: list[float | None], factors: list[np.ndarray]) -> dict:
+    """``dissim_active_fraction``: the mean of the rounds' shares (None without the layer);
+    ``tt_per_time_factor``: {min, median, max} over every sampled slot (None without TT-PER)."""
+    spread = None
+    if factors:
+        f = np.concatenate(factors)
+        spread = {"min": float(f.min()), "median": float(np.median(f)), "max": float(f.max())}
+    shares = [a for a in active if a is not None]
+    return {
+        "dissim_active_fraction": float(np.mean(shares)) if shares else None,
+        "tt_per_time_factor": spread,
+    }
 
 
 def bench_rollout(algo, run, steps: int) -> tuple[float, float]:
@@ -116,7 +142,7 @@ def run_bench(args: argparse.Namespace) -> int:
     algo = build(run.algo, run.algo_cfg, world.n_uavs, d, 7, seed=0)
     buffer = algo.make_buffer(20_000, world.n_uavs, d, run.train.buffer_obs_dtype)
     _fill(buffer, 20_000, np.random.default_rng(0))
-    round_s, round_cpu_s, flops = bench_updates(algo, buffer, args.rounds)
+    round_s, round_cpu_s, flops, acted = bench_updates(algo, buffer, args.rounds)
     rollout, rollout_cpu = bench_rollout(algo, run, steps=2000)
     per_episode_rounds = world.episode_steps / run.train.steps_per_update * run.algo_cfg.num_updates
     episode = {"collect": world.episode_steps / rollout, "update": per_episode_rounds * round_s}
@@ -128,6 +154,7 @@ def run_bench(args: argparse.Namespace) -> int:
         "episode_s": episode,
         "flops_per_update": flops,
         "peak_fraction": flops / round_s / peak,
+        **acted,
     }
     load = os.getloadavg()[0]
     print(
@@ -155,6 +182,13 @@ def run_bench(args: argparse.Namespace) -> int:
         f"    = collect {episode['collect']:.3f} s + update {episode['update']:.3f} s "
         f"({per_episode_rounds:g} rounds of {flops / 1e9:.2f} GFLOP)"
     )
+    if acted["dissim_active_fraction"] is not None:
+        print(f"  dissimilarity pairs   {acted['dissim_active_fraction']:8.1%} with a non-zero weight")
+    if acted["tt_per_time_factor"] is not None:
+        f = acted["tt_per_time_factor"]
+        print(
+            f"  TT-PER time factor    min {f['min']:.3f}, median {f['median']:.3f}, max {f['max']:.3f} (sampled slots)"
+        )
     if args.json:
         print(json.dumps(result))
     return 0

@@ -1,4 +1,4 @@
-"""IMAHAC's additions to MAAC (paper §4): the dissimilarity layer of the critic.
+"""IMAHAC's additions to MAAC (paper §4): the critic's dissimilarity layer and head term.
 
 IMAHAC is MAAC plus four switches of :class:`uavlds.learn.maac.MAACConfig`; the other three
 pieces live next to what they change: the sensor-fusion actor in :mod:`uavlds.learn.actors`,
@@ -10,6 +10,11 @@ SE_n). The query agent's own side must not contain its action, or the counterfac
 ``b = Σ_a π(a|o_i) Q_i(o, (a, a_-i))`` would need one critic pass per action instead of one;
 using SE for the other agents as well keeps the layer a function of what the agents observe,
 which is what the paper motivates it with ("agents with distinct observation patterns").
+
+The head-dissimilarity regulariser (paper l.143, "the cosine distance between the outputs of
+different attention heads as a regularization term"): :func:`head_cosine_mean` of the
+attention heads' outputs, weighted by ``MAACConfig.head_dissim_reg`` in the critic loss, so
+that minimising the loss spreads the heads apart.
 """
 
 from __future__ import annotations
@@ -61,6 +66,20 @@ def dissimilarity_weights(se: torch.Tensor, eps: float = 1e-8) -> torch.Tensor:
     return torch.relu(-cos)
 
 
+def head_cosine_mean(heads: torch.Tensor, eps: float = 1e-8) -> torch.Tensor:
+    """Mean cosine between the outputs of every pair of attention heads h < h' (a scalar in
+    [-1, 1], float32; 1 - it is the mean cosine distance, paper l.143).
+
+    Args:
+        heads: (N, B, heads, d_k) the heads' attention values of each agent and sample.
+    """
+    x = heads.float()
+    u = x / x.norm(dim=-1, keepdim=True).clamp(min=eps)
+    gram = torch.einsum("nbhd,nbkd->nbhk", u, u)
+    h_i, h_j = torch.triu_indices(gram.shape[-1], gram.shape[-1], 1)
+    return gram[..., h_i, h_j].mean()
+
+
 class DissimilarityLayer(nn.Module):
     """DV_i = LeakyReLU(FC_i(concat_{j != i} w_ij · SE_j)), ``(N, B, H) -> (N, B, out_dim)``.
 
@@ -75,6 +94,14 @@ class DissimilarityLayer(nn.Module):
         slot = [[j if j < i else max(j - 1, 0) for j in range(n_agents)] for i in range(n_agents)]
         self.register_buffer("slot", torch.tensor(slot, dtype=torch.long), persistent=False)
         self.fc = StackedLinear(n_agents, (n_agents - 1) * hidden, out_dim)
+        self.active_pairs = torch.zeros((), dtype=torch.long)
+        """Ordered pairs i != j with w_ij > 0 in the last forward, of ``total_pairs``."""
+        self.total_pairs = 0
+
+    def active_fraction(self) -> float:
+        """Share of the ordered pairs of agents (i != j) over the last forward's samples whose
+        weight w_ij is non-zero (0 before any forward)."""
+        return int(self.active_pairs) / self.total_pairs if self.total_pairs else 0.0
 
     @torch.no_grad()
     def active_samples(self, x: torch.Tensor) -> torch.Tensor:
@@ -110,10 +137,15 @@ class DissimilarityLayer(nn.Module):
         out_dim = self.fc.weight.shape[-1]
         src = se if cos_of is None else cos_of
         rows = self.active_samples(src)
-        if len(rows) == 0:  # every weight is 0; the 0·ΣW gives W its zero gradient
+        self.total_pairs = b * n * (n - 1)
+        if len(rows) == 0:
+            self.active_pairs = torch.zeros(
+                (), dtype=torch.long
+            )  # every weight is 0; the 0·ΣW gives W its zero gradient
             dv = self.fc.bias + 0.0 * self.fc.weight.sum()
             return leaky_relu(dv.to(se.dtype)).expand(n, b, out_dim)
         w = dissimilarity_weights(src[:, rows])  # (R, N_i, N_j)
+        self.active_pairs = torch.count_nonzero(w.detach())  # w_ii = 0: only pairs i != j count
         blocks = self.fc.weight.view(n, n - 1, h, out_dim)
         w_ij = blocks[torch.arange(n, device=se.device).unsqueeze(1), self.slot]  # (N_i, N_j, H, O)
         w_by_j = w_ij.permute(1, 2, 0, 3).reshape(n, h, n * out_dim).to(se.dtype)

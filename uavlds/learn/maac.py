@@ -35,7 +35,7 @@ from uavlds.learn.common.nets import (
     soft_update_,
 )
 from uavlds.learn.common.replay import Batch, PrioritySpec, ReplayBuffer
-from uavlds.learn.imahac import DissimilarityLayer
+from uavlds.learn.imahac import DissimilarityLayer, head_cosine_mean
 
 
 def native_bf16() -> bool:
@@ -121,9 +121,19 @@ class MAACConfig:
     weights are ~all 0) or the state encoder's output before its LeakyReLU (our addition)."""
     dissim_shared_grad: bool = True
     """IMAHAC: scale the state encoders' gradients by 1/N, as MAAC's shared parts, since every
-    agent's DV_i reaches them. False leaves them unscaled, as without the layer (our
-    addition): with weights ~all 0 their gradient is agent j's own, and the 1/N makes the
-    critic's L2 weight decay 5x stronger on them, relative to it, than in MAAC."""
+    agent's DV_i reaches them (and, with ``shared_state_encoder``, every agent's Q_i). False
+    leaves them unscaled, as without the layer (our addition): with weights ~all 0 their
+    gradient is agent j's own, and the 1/N makes the critic's L2 weight decay 5x stronger on
+    them, relative to it, than in MAAC."""
+    shared_state_encoder: bool = False
+    """IMAHAC: one state encoder (Linear + LeakyReLU) for all agents, as paper l.135 says
+    ("the state encoder is shared among all agents"); False: MAAC's per-agent encoders. The
+    input batch norms stay per agent (they have no weights)."""
+    head_dissim_reg: float = 0.0
+    """IMAHAC: weight of the head-dissimilarity regulariser (paper l.143): the critic loss
+    adds ``head_dissim_reg · mean cos(x_h, x_h')`` over pairs of attention heads h != h' of
+    each agent and sample, i.e. it rewards the cosine distance between the heads' outputs.
+    0: off (the term is still logged as ``head_dissim``, the mean distance)."""
     pre_ln: bool = False
     """IMAHAC: LayerNorm between the Q head's FC1 and FC2 (paper §4.4)."""
     pre_ln_at: Literal["head", "attention"] = "head"
@@ -140,6 +150,13 @@ class MAACConfig:
     """TT-PER: σ, the sampling exponent (0 = uniform)."""
     tt_per_time_unit_steps: float = 1000.0
     """TT-PER: env steps (summed over envs) per unit of T; T = 1 + floor(steps / unit)."""
+    tt_per_time: Literal["stored", "age"] = "stored"
+    """TT-PER: what T_i is: the write time, 1 + floor(steps / tt_per_time_unit_steps) (paper
+    §4.5's words; the factor saturates after ~5 units), or the slot's age relative to the
+    buffer, T_i = tt_per_time_scale · (1 - (age_i - 1) / n), newest slot tt_per_time_scale,
+    oldest ~0, throughout a run (our reading; common.replay)."""
+    tt_per_time_scale: float = 1.0
+    """TT-PER with ``tt_per_time: age``: T of the newest slot (1: the paper's initial T)."""
     tt_per_td: Literal["squared", "abs"] = "squared"
     """TT-PER: the priority's error term: δ² (paper eq. 4) or |δ| (Schaul et al.'s PER)."""
     tt_per_floor: float = 0.0
@@ -189,6 +206,12 @@ class MAACConfig:
             raise ConfigError(f"critic_loss: must be mse or huber, got {self.critic_loss!r}")
         if self.huber_delta <= 0:
             raise ConfigError(f"huber_delta: must be positive, got {self.huber_delta}")
+        if self.tt_per_time not in ("stored", "age"):
+            raise ConfigError(f"tt_per_time: must be stored or age, got {self.tt_per_time!r}")
+        if self.tt_per_time_scale <= 0:
+            raise ConfigError(f"tt_per_time_scale: must be positive, got {self.tt_per_time_scale}")
+        if self.head_dissim_reg < 0:
+            raise ConfigError(f"head_dissim_reg: must be >= 0, got {self.head_dissim_reg}")
         if self.tt_per_floor < 0:
             raise ConfigError(f"tt_per_floor: must be >= 0, got {self.tt_per_floor}")
         if not 0 < self.tau <= 1 or not 0 <= self.gamma <= 1:
@@ -218,7 +241,7 @@ class AttentionCritic(nn.Module):
         self.sa_norm = StackedBatchNorm(n, obs_dim + n_actions)
         self.sa_enc = StackedLinear(n, obs_dim + n_actions, h)
         self.s_norm = StackedBatchNorm(n, obs_dim)
-        self.s_enc = StackedLinear(n, obs_dim, h)
+        self.s_enc = StackedLinear(1 if cfg.shared_state_encoder else n, obs_dim, h)
         # One Linear per role holds every head's projection side by side (heads * d_k = h).
         self.key = nn.Linear(h, h, bias=False)
         self.query = nn.Linear(h, h, bias=False)
@@ -238,15 +261,22 @@ class AttentionCritic(nn.Module):
         shared = [self.key, self.query, self.value, self.sa_enc]
         if attn_ln:
             shared.append(self.sa_ln)  # on the keys' and values' path to every agent
-        if cfg.dissimilarity and cfg.dissim_shared_grad:
+        if (cfg.dissimilarity or cfg.shared_state_encoder) and cfg.dissim_shared_grad:
             shared.append(self.s_enc)  # the others' state embeddings feed agent i's DV_i
         self.shared = [p for m in shared for p in m.parameters()]
+        self.heads_out: torch.Tensor | None = None
+        """The attention heads' outputs of the last forward, (N, B, heads, d_k), in the
+        graph: what :func:`uavlds.learn.imahac.head_cosines` reads."""
 
     def forward(self, obs: torch.Tensor, act_onehot: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """obs (N, B, D), act_onehot (N, B, A) -> (Q for every action (N, B, A) fp32,
         attention logits (N_i, N_j, B, heads), unscaled, self entries meaningless)."""
         n, b, _ = obs.shape
-        s_pre = self.s_enc(self.s_norm(obs))
+        s_in = self.s_norm(obs)
+        if self.s_enc.weight.shape[0] == 1:  # one encoder for all agents: agents as rows
+            s_pre = self.s_enc(s_in.reshape(1, n * b, -1)).view(n, b, -1)
+        else:
+            s_pre = self.s_enc(s_in)
         # BN([o_i, a_i]) as [BN(o_i), BN(a_i)]: the same per-feature statistics, and BN(o_i)
         # is the one s_norm just computed inside a shared_batch_norm block.
         sa = leaky_relu(self.sa_enc(self.sa_norm.cat([obs, act_onehot])), inplace=True)
@@ -261,7 +291,8 @@ class AttentionCritic(nn.Module):
         logits = torch.einsum("ibhd,jbhd->ijbh", queries, keys).float()
         scaled = (logits / math.sqrt(self.d_k)).masked_fill(self.self_mask[:, :, None, None], float("-inf"))
         weights = torch.softmax(scaled, dim=1)  # (N_i, N_j, B, heads), zero on j == i
-        attended = torch.einsum("ijbh,jbhd->ibhd", weights.to(values.dtype), values).reshape(n, b, -1)
+        self.heads_out = torch.einsum("ijbh,jbhd->ibhd", weights.to(values.dtype), values)
+        attended = self.heads_out.reshape(n, b, -1)
         parts = [s, attended]
         if self.dissim is not None:
             parts.append(self.dissim(s, cos_of=s_pre if self.dissim_pre else s))
@@ -388,6 +419,8 @@ class MAAC:
                 new_priority=c.tt_per_new_priority,
                 td=c.tt_per_td,
                 floor=c.tt_per_floor,
+                time=c.tt_per_time,
+                time_scale=c.tt_per_time_scale,
             )
         return ReplayBuffer(capacity, n_agents, obs_dim, spec, obs_dtype)
 
@@ -405,6 +438,9 @@ class MAAC:
             logs, td_sq = self.update_step(batch)
             if buffer.priority is not None:
                 buffer.update_priorities(batch.index, td_sq)
+        if buffer.priority is not None:
+            spread = buffer.time_factor_spread()
+            logs.update(zip(("tt_per_factor_min", "tt_per_factor_median", "tt_per_factor_max"), spread))
         return logs
 
     def state_dict(self) -> dict:
@@ -481,6 +517,11 @@ class MAAC:
         if batch.weight is not None:
             per_item = torch.from_numpy(batch.weight) * per_item
         q_loss = per_item.mean(1).sum() + c.attend_reg * self.critic.attention_penalty(logits)
+        dissim_active = self.critic.dissim.active_fraction() if self.critic.dissim is not None else None
+        with torch.set_grad_enabled(c.head_dissim_reg > 0):
+            head_cos = head_cosine_mean(self.critic.heads_out)
+        if c.head_dissim_reg > 0:
+            q_loss = q_loss + c.head_dissim_reg * head_cos
         self.critic_opt.zero_grad(set_to_none=True)
         q_loss.backward()
         with torch.no_grad():
@@ -520,5 +561,8 @@ class MAAC:
             "entropy": float(entropy.detach()),
             "q_mean": float(q.detach().mean()),
             "reward_scale": reward_scale,
+            "head_dissim": 1.0 - float(head_cos.detach()),
         }
+        if dissim_active is not None:
+            logs["dissim_active_fraction"] = dissim_active
         return logs, td_sq.mean(0).numpy()

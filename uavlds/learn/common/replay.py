@@ -7,11 +7,21 @@ One slot holds one joint transition of all N agents: ``obs (N, D)``, ``act (N,)`
 kept incrementally, so this is O(1) per sample instead of a pass over 10^6 rows.
 
 TT-PER (paper eqs. 3-4): each slot has a priority ``p_i = δ_i² (1 - e^{-K T_i}) + ε`` and is
-sampled with probability ``p_i^σ / Σ_k p_k^σ`` from a :class:`SumTree`. ``T_i`` is the time
-at which the slot was written, ``1 + floor(env_steps_so_far / time_unit_steps)``: 1 for the
-first unit, growing during training, so that older experience weighs less (docs/learning.md
-on the choice of unit). New slots get the largest priority seen so far (standard PER; or the
-largest still stored), and the priorities of the sampled slots are refreshed after each update.
+sampled with probability ``p_i^σ / Σ_k p_k^σ`` from a :class:`SumTree`. Two readings of
+``T_i`` (:attr:`PrioritySpec.time`, docs/learning.md):
+
+* ``stored`` (the paper's words): the time at which the slot was written,
+  ``1 + floor(env_steps_so_far / time_unit_steps)``, fixed from then on. 1 for the first unit,
+  growing during training; the factor ``1 - e^{-K T}`` is >= 0.98 from T = 5 on, so after a
+  few units it no longer tells old from recent experience.
+* ``age``: ``T_i = time_scale · (1 - (age_i - 1) / n)``, with age_i the transitions pushed
+  since slot i was written (1 for the newest) and n the slots stored: the newest slot has
+  T = time_scale, the oldest T ~ 0 and factor ~ 0, at every point of a run. Every slot's T
+  moves with each push, so the buffer keeps each slot's error term and rebuilds the tree's
+  leaves from it once per batch of pushes (the first sample after them).
+
+New slots get the largest priority seen so far (standard PER; or the largest still stored),
+and the priorities of the sampled slots are refreshed after each update.
 """
 
 from __future__ import annotations
@@ -58,6 +68,11 @@ class PrioritySpec:
     """Lower bound of the error term (0: none, the paper). With ``td="abs"`` and 1 this is
     LAP's ``max(|δ|, 1)`` (Fujimoto et al., 2020): the many slots with small errors are
     sampled alike and only the large errors more often."""
+    time: Literal["stored", "age"] = "stored"
+    """What T_i is (module docstring): the write time in ``time_unit_steps`` (``stored``) or
+    the slot's age relative to the buffer's contents, scaled to ``time_scale`` (``age``)."""
+    time_scale: float = 1.0
+    """``age``: T of the newest slot (1: the paper's initial value of T)."""
 
 
 @dataclass
@@ -102,6 +117,11 @@ class ReplayBuffer:
             self.tree = SumTree(capacity)
             self.max_priority = 1.0
             self._fresh: list[np.ndarray] = []  # slots pushed since the tree last saw them
+            if priority.time == "age":
+                # Each slot's error term (δ², or as PrioritySpec.td makes it), from which the
+                # leaves are rebuilt as the slots age; new slots take the largest so far.
+                self.err = np.zeros(capacity, np.float64)
+                self.max_err = 1.0
 
     def __len__(self) -> int:
         return min(self.pushed, self.capacity)
@@ -157,16 +177,53 @@ class ReplayBuffer:
             weight=weight,
         )
 
+    def time_t_now(self, idx: np.ndarray) -> np.ndarray:
+        """T_i of the stored slots ``idx`` as of now (:attr:`PrioritySpec.time`; ``stored``:
+        the float32 values written, as the priorities have always been computed from)."""
+        spec = self.priority
+        if spec.time == "stored":
+            return self.time_t[idx]
+        age = (self.pushed - 1 - np.asarray(idx, np.int64)) % self.capacity + 1
+        return spec.time_scale * (1.0 - (age - 1) / len(self))
+
+    def time_factors(self, idx: np.ndarray) -> np.ndarray:
+        """TT-PER's time factor ``1 - e^{-K T_i}`` of the stored slots ``idx`` as of now."""
+        return 1.0 - np.exp(-self.priority.k * self.time_t_now(idx))
+
+    def time_factor_spread(self) -> tuple[float, float, float]:
+        """(min, median, max) of the time factor over the stored slots, the median being the
+        lower one. The factor never rises with a slot's age, so these are the factors of the
+        oldest slot, of the slot of median age and of the newest: O(1) for any buffer."""
+        n = len(self)
+        ages = np.array([n, n - (n - 1) // 2, 1])
+        f = self.time_factors((self.pushed - ages) % self.capacity)
+        return float(f[0]), float(f[1]), float(f[2])
+
     def _flush(self) -> None:
         """Give the slots pushed since the last call the largest priority (``new_priority``),
-        in one tree update (per-step tree updates cost more than the rest of a rollout step)."""
-        if self._fresh:
-            idx = np.concatenate(self._fresh)
-            self._fresh.clear()
-            value = self.max_priority**self.priority.sigma
-            if self.priority.new_priority == "max_stored":
-                value = float(self.tree.leaves[: len(self)].max()) or 1.0
-            self.tree.update(idx, np.full(len(idx), value))
+        in one tree update (per-step tree updates cost more than the rest of a rollout step).
+        With ``time: age`` every slot has aged: all leaves are rebuilt."""
+        if not self._fresh:
+            return
+        idx = np.concatenate(self._fresh)
+        self._fresh.clear()
+        spec = self.priority
+        if spec.time == "age":
+            n = len(self)
+            new_err = self.max_err
+            if spec.new_priority == "max_stored":
+                self.err[idx] = 0.0  # what they overwrite no longer counts
+                new_err = float(self.err[:n].max()) or 1.0
+            self.err[idx] = new_err
+            slots = np.arange(n)
+            self.tree.rebuild(
+                tt_per_priority(self.err[:n], self.time_t_now(slots), spec.k, spec.eps) ** spec.sigma
+            )
+            return
+        value = self.max_priority**spec.sigma
+        if spec.new_priority == "max_stored":
+            value = float(self.tree.leaves[: len(self)].max()) or 1.0
+        self.tree.update(idx, np.full(len(idx), value))
 
     def update_priorities(self, idx: np.ndarray, td_sq: np.ndarray) -> None:
         """Refresh the sampled slots' TT-PER priorities from their squared TD errors (B,)."""
@@ -176,7 +233,10 @@ class ReplayBuffer:
         if spec.td == "abs":
             err = np.sqrt(err)
         err = np.maximum(err, spec.floor)
-        p = tt_per_priority(err, self.time_t[idx], spec.k, spec.eps)
+        if spec.time == "age":
+            self.err[idx] = err
+            self.max_err = max(self.max_err, float(err.max()))
+        p = tt_per_priority(err, self.time_t_now(idx), spec.k, spec.eps)
         self.max_priority = max(self.max_priority, float(p.max()))
         self.tree.update(idx, p**spec.sigma)
 
@@ -223,6 +283,8 @@ class ReplayBuffer:
             self._flush()
             state["tree"] = self.tree.tree.copy()
             state["max_priority"] = self.max_priority
+            if self.priority.time == "age":
+                state["err"], state["max_err"] = self.err.copy(), self.max_err
         return state
 
     def load_small_state(self, state: dict) -> None:
@@ -232,3 +294,6 @@ class ReplayBuffer:
         if self.priority is not None:
             self.tree.tree[:] = state["tree"]
             self.max_priority = float(state["max_priority"])
+            if self.priority.time == "age":
+                self.err[:] = state["err"]
+                self.max_err = float(state["max_err"])

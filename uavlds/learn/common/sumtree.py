@@ -51,6 +51,20 @@ class SumTree:
             node = node[keep[: len(node)]]
             self.tree[node] = self.tree[2 * node] + self.tree[2 * node + 1]
 
+    def rebuild(self, values: np.ndarray) -> None:
+        """Set the first ``len(values)`` leaves to ``values`` (the rest to 0) and recompute
+        every inner node: one pass per level, for when all leaves change at once."""
+        values = np.asarray(values, dtype=np.float64)
+        if len(values) > self.capacity or (len(values) and values.min() < 0):
+            raise ValueError("rebuild needs at most capacity non-negative values")
+        self.tree[self._size :] = 0.0
+        self.tree[self._size : self._size + len(values)] = values
+        size = self._size
+        while size > 1:
+            half = size // 2
+            self.tree[half:size] = self.tree[size : 2 * size : 2] + self.tree[size + 1 : 2 * size : 2]
+            size = half
+
     def find(self, u: np.ndarray) -> np.ndarray:
         """Leaf index for each prefix-sum target ``u`` in ``[0, total)``: the i with
         ``Σ_{k<i} v_k <= u < Σ_{k<=i} v_k``."""

@@ -65,6 +65,9 @@ from uavlds.learn.common.replay import ReplayBuffer
 log = logging.getLogger(__name__)
 
 TRAIN_CSV, EVAL_CSV, EVAL_SAMPLED_CSV, DEMO_CSV = "train.csv", "eval.csv", "eval_sampled.csv", "demo.csv"
+LOSSES_CSV = "losses.csv"
+"""The latest update round's logs (the ``losses/`` scalars), one row per env step at which
+an episode ended; its columns are ``env_step`` and the keys of the first round's logs."""
 TRAIN_COLUMNS = ("env_step", "episode", *EPISODE_FIELDS, "collect_s", "update_s", "wall_s")
 DEMO_COLUMNS = ("env_step", *EPISODE_FIELDS)
 EVAL_COLUMNS = ("env_step", "episode", *(key for key, _ in METRICS))
@@ -199,6 +202,7 @@ class Trainer:
         # Demonstration worlds: the heuristic reads the (possibly restored) env's true state.
         self.demo = HeuristicPolicy(self.env.world) if t.demo_envs else None
         self.demo_csv = _Csv(self.out / DEMO_CSV, DEMO_COLUMNS, rows.get("demo")) if self.demo else None
+        self.losses_csv = self._losses_csv(rows.get("losses"))
         from torch.utils.tensorboard import SummaryWriter
 
         self.tb = SummaryWriter(str(self.out / "tb"), purge_step=self.env_step if resume else None)
@@ -260,6 +264,7 @@ class Trainer:
                     "eval": self.eval_csv.rows,
                     "eval_sampled": self.eval_sampled_csv.rows if self.eval_sampled_csv else None,
                     "demo": self.demo_csv.rows if self.demo_csv else None,
+                    "losses": self.losses_csv.rows if self.losses_csv else None,
                 },
             },
         }
@@ -322,6 +327,8 @@ class Trainer:
                         for k, v in losses.items():
                             self.tb.add_scalar(f"losses/{k}", v, self.env_step)
                 self.wall_s = time.perf_counter() - start
+                if finished and self.losses:
+                    self._log_losses()
                 for row in finished:
                     if row["world"] < t.demo_envs:
                         self.demo_csv.write({"env_step": self.env_step, **row})
@@ -344,6 +351,21 @@ class Trainer:
             bar.close()
             self.tb.flush()
         return last_eval
+
+    def _losses_csv(self, keep_rows: int | None) -> _Csv | None:
+        """losses.csv of a resumed run, cut back to the checkpoint's rows, with the columns
+        its header has; None until the first row (which sets the columns)."""
+        path = self.out / LOSSES_CSV
+        if keep_rows is None or not path.exists():
+            return None
+        with open(path) as f:
+            columns = tuple(f.readline().strip().split(","))
+        return _Csv(path, columns, keep_rows)
+
+    def _log_losses(self) -> None:
+        if self.losses_csv is None:
+            self.losses_csv = _Csv(self.out / LOSSES_CSV, ("env_step", *self.losses), None)
+        self.losses_csv.write({"env_step": self.env_step, **self.losses})
 
     def _log_episode(self, row: dict[str, float], bar) -> None:
         self.episode += 1
@@ -428,5 +450,7 @@ class Trainer:
             self.eval_sampled_csv.close()
         if self.demo_csv:
             self.demo_csv.close()
+        if self.losses_csv:
+            self.losses_csv.close()
         self.tb.close()
         self._lock.close()
