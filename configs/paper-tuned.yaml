@@ -12,9 +12,14 @@
 #       pickup, the target is the nearest package") instead of the reference code's nearest
 #       hub, 5 u below the box. A control run with the hub target learned as fast over its
 #       first 150k steps: it is not what made this config learn.
+#   train.buffer_size: 500000   half Table 2's 10^6 (a full buffer takes 0.85 GB in float16
+#       instead of 1.7 GB). It came with the schedule; no run here compares it with 10^6;
+#       the 50 paper-world runs of this schedule in results/ trained with it (6 earlier ones
+#       of results/entropy-and-update-ratio and paper-world-dense-schedule with 200000).
+#   train.eval_every: 100000, eval_episodes: 4   paper.yaml evaluates 5 episodes every 50k steps.
 #
 # Everything else is paper.yaml's: 5 UAVs, 3 buildings, 10 + 10 boxes, 1000-step episodes,
-# the networks' sizes, learning rates, gamma.
+# the networks' sizes, learning rates, gamma, float16 replay, checkpoints every 50k steps.
 train:
   total_steps: 20000000
   n_envs: 4

@@ -122,6 +122,7 @@ class ReplayBuffer:
                 # leaves are rebuilt as the slots age; new slots take the largest so far.
                 self.err = np.zeros(capacity, np.float64)
                 self.max_err = 1.0
+                self._by_age: np.ndarray | None = None  # the time factors by age, oldest first
 
     def __len__(self) -> int:
         return min(self.pushed, self.capacity)
@@ -184,7 +185,24 @@ class ReplayBuffer:
         if spec.time == "stored":
             return self.time_t[idx]
         age = (self.pushed - 1 - np.asarray(idx, np.int64)) % self.capacity + 1
-        return spec.time_scale * (1.0 - (age - 1) / len(self))
+        return self._age_time_t(age, len(self))
+
+    def _age_time_t(self, age: np.ndarray, n: int) -> np.ndarray:
+        return self.priority.time_scale * (1.0 - (age - 1) / n)
+
+    def _slot_factors(self) -> np.ndarray:
+        """``age``: the time factor of slots 0 .. n-1, as :meth:`time_factors` computes it.
+
+        The factor depends only on a slot's age rank, so the factors by age are computed once
+        per buffer size n (once for good when the buffer is full) and rotated into slot
+        order: slot s holds age ``(pushed - s - 1) mod n + 1``.
+        """
+        n = len(self)
+        if self._by_age is None or len(self._by_age) != n:
+            by_age = 1.0 - np.exp(-self.priority.k * self._age_time_t(np.arange(1, n + 1), n))
+            self._by_age = np.ascontiguousarray(by_age[::-1])  # oldest first
+        k = n - self.pushed % n
+        return np.concatenate((self._by_age[k:], self._by_age[:k]))
 
     def time_factors(self, idx: np.ndarray) -> np.ndarray:
         """TT-PER's time factor ``1 - e^{-K T_i}`` of the stored slots ``idx`` as of now."""
@@ -215,10 +233,7 @@ class ReplayBuffer:
                 self.err[idx] = 0.0  # what they overwrite no longer counts
                 new_err = float(self.err[:n].max()) or 1.0
             self.err[idx] = new_err
-            slots = np.arange(n)
-            self.tree.rebuild(
-                tt_per_priority(self.err[:n], self.time_t_now(slots), spec.k, spec.eps) ** spec.sigma
-            )
+            self.tree.rebuild((self.err[:n] * self._slot_factors() + spec.eps) ** spec.sigma)
             return
         value = self.max_priority**spec.sigma
         if spec.new_priority == "max_stored":
