@@ -39,7 +39,8 @@ def test_timestamps_follow_the_clock_and_always_increase() -> None:
     assert stamps[0] >= before
     assert all(b > a for a, b in zip(stamps, stamps[1:]))  # strictly increasing, even within a tick
     mav.signing.timestamp = before - 10**9  # lowering it is ignored: it never falls behind the clock
-    assert mav.signing.timestamp >= timestamp_now() - 1
+    now = timestamp_now()
+    assert mav.signing.timestamp >= now
 
 
 def test_a_forged_frame_leaves_the_stream_state_alone() -> None:
