@@ -46,7 +46,7 @@ class ClockSigning(mavlink.MAVLinkSigning):
 
     pymavlink reads ``timestamp`` to sign a message and then adds one; it raises it to a
     genuine received timestamp. Both keep working: the value read is the larger of the clock
-    and the last value set, so successive signatures are strictly increasing.
+    and the largest value set, so successive signatures are strictly increasing.
     """
 
     def __init__(self, secret_key: bytes, link_id: int = 0, sign_outgoing: bool = True) -> None:
@@ -62,7 +62,7 @@ class ClockSigning(mavlink.MAVLinkSigning):
 
     @timestamp.setter
     def timestamp(self, value: int) -> None:
-        self._last = value
+        self._last = max(self._last, value)  # never back: a stream's timestamps only increase
 
 
 class SignedMAVLink(mavlink.MAVLink):

@@ -38,9 +38,9 @@ def test_timestamps_follow_the_clock_and_always_increase() -> None:
     stamps = [int.from_bytes(_heartbeat(mav)[-12:-6], "little") for _ in range(1000)]
     assert stamps[0] >= before
     assert all(b > a for a, b in zip(stamps, stamps[1:]))  # strictly increasing, even within a tick
-    mav.signing.timestamp = before - 10**9  # lowering it is ignored: it never falls behind the clock
+    mav.signing.timestamp = before - 10**9  # lowering it is ignored: never behind the clock or the last one
     now = timestamp_now()
-    assert mav.signing.timestamp >= now
+    assert mav.signing.timestamp >= max(now, stamps[-1] + 1)
 
 
 def test_a_forged_frame_leaves_the_stream_state_alone() -> None:
