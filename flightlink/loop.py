@@ -241,10 +241,7 @@ class DecisionLoop:
                 new_ms / 1000.0,
                 self.counters[name],
             )
-        if self.dlog is not None:
-            self.dlog.write(
-                {"kind": "event", "what": name, "from_s": old_ms / 1000.0, "to_s": new_ms / 1000.0}
-            )
+        self._event(name, from_s=old_ms / 1000.0, to_s=new_ms / 1000.0)
 
     # -- watchdogs -----------------------------------------------------------------------------
 
@@ -281,26 +278,26 @@ class DecisionLoop:
         if now - self._rerequested >= self.cfg.link.telemetry_rerequest_wall_s:
             self._rerequested = now
             self.counters["telemetry_rerequest"] += 1
-            link = self.link
-            for msg_id in (ms.mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, ms.mavlink.MAVLINK_MSG_ID_ATTITUDE):
-                interval_us = 1e6 / (
-                    self.cfg.link.telemetry_rate_hz if msg_id == 32 else ms.TELEMETRY["ATTITUDE"]
+            self._request_position_streams()
+
+    def _request_position_streams(self) -> None:
+        """SET_MESSAGE_INTERVAL for LOCAL_POSITION_NED and ATTITUDE, not waiting for the ACKs
+        (this thread keeps watching the link; :func:`mavlink_session.command` would block it)."""
+        link, m = self.link, ms.mavlink
+        rates = {
+            m.MAVLINK_MSG_ID_LOCAL_POSITION_NED: self.cfg.link.telemetry_rate_hz,
+            m.MAVLINK_MSG_ID_ATTITUDE: ms.TELEMETRY["ATTITUDE"],
+        }
+        for msg_id, hz in rates.items():
+            link.send(
+                link.mav.command_long_encode(
+                    link.target_system,
+                    link.target_component,
+                    m.MAV_CMD_SET_MESSAGE_INTERVAL,
+                    0,
+                    *(msg_id, 1e6 / hz, 0, 0, 0, 0, 0),
                 )
-                link.send(
-                    link.mav.command_long_encode(
-                        link.target_system,
-                        link.target_component,
-                        ms.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
-                        0,
-                        msg_id,
-                        interval_us,
-                        0,
-                        0,
-                        0,
-                        0,
-                        0,
-                    )
-                )  # no wait for the ACK: this thread keeps watching the link
+            )
 
     def _event(self, what: str, **fields: Any) -> None:
         if self.dlog is not None:

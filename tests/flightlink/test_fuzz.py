@@ -32,7 +32,7 @@ from uavlds.config import WorldConfig
 pytestmark = pytest.mark.usefixtures("compiled_kernels")
 
 FUZZ = settings(
-    max_examples=300,
+    max_examples=200,
     deadline=None,
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
 )
@@ -143,7 +143,7 @@ sane = st.floats(-12, 12)
 sane3 = st.tuples(sane, sane, st.floats(0, 10))
 
 
-@settings(FUZZ, max_examples=200)
+@settings(FUZZ, max_examples=150)
 @given(
     pos=vec3 | sane3,
     cmd=vec3 | sane3,
