@@ -239,7 +239,9 @@ class FleetLink:
         try:
             vid = int(str(sample.key_expr).split("/")[-1])
         except ValueError:
-            self.counters["alive_malformed"] += 1
+            vid = -1
+        if not 0 <= vid < (self.bounds.n_vehicles if self.bounds is not None else 0x10000):
+            self.counters["alive_malformed"] += 1  # not a vehicle of this fleet (the set stays bounded)
             return
         if str(sample.kind).endswith("DELETE"):
             self.alive.discard(vid)
