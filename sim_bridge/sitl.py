@@ -215,10 +215,13 @@ class JsonBackend:
         )
         return self._last_reply
 
-    def poll(self) -> int:
-        """Answer every datagram waiting on the socket; returns how many were served."""
+    def poll(self, max_datagrams: int = 16) -> int:
+        """Answer the datagrams waiting on the socket, at most ``max_datagrams``; returns how many
+        were served. Bounded because SITL answers each reply with its next packet at once: on a
+        loaded host that packet is often there before this loop looks again, and an unbounded
+        loop then serves one instance for ever (a harness once never got back to its checks)."""
         served = 0
-        while True:
+        for _ in range(max_datagrams):
             try:
                 data, addr = self.sock.recvfrom(4096)
             except (BlockingIOError, InterruptedError):
@@ -232,6 +235,7 @@ class JsonBackend:
                 except OSError as exc:
                     log.debug("json backend %d: send failed: %s", self.port, exc)
                 served += 1
+        return served
 
     def close(self) -> None:
         self.sock.close()

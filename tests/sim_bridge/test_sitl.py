@@ -356,3 +356,18 @@ def test_a_relative_work_root_gives_absolute_paths(tmp_path, monkeypatch):
     (inst,) = ardupilot_instances(exe, 1, Path("out/sitl"), GeoOrigin())
     assert inst.workdir.is_absolute()
     assert all(Path(f).is_absolute() for f in inst.argv[inst.argv.index("--defaults") + 1].split(","))
+
+
+def test_json_backend_poll_is_bounded():
+    """A backend whose SITL always has the next packet ready must still return to its caller."""
+    backend = JsonBackend(GeoOrigin(), (0.0, 0.0, 0.0), port=0)
+    sitl = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        for k in range(1, 41):
+            sitl.sendto(documented_packet(k, [1000] * 16), ("127.0.0.1", backend.port))
+        time.sleep(0.2)
+        assert backend.poll(max_datagrams=16) == 16
+        assert backend.poll(max_datagrams=16) == 16 and backend.poll() == 8
+    finally:
+        sitl.close()
+        backend.close()
