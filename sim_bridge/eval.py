@@ -64,7 +64,11 @@ FIRST_STAGING_SPEEDUP = 2.0
 flightlink processes start, connect, arm and take off on the wall clock, and a vehicle that
 is armed but not flying disarms after 10 s of vehicle time (DISARM_DELAY)."""
 STARTUP_TIMEOUT_WALL_S = 180.0
-"""Wall seconds for start-up: processes up, vehicles armed, airborne and at their spawn points."""
+"""Wall seconds for start-up with the bridge's vehicles (paced by the harness): processes up,
+vehicles armed, airborne and at their spawn points; also the wait for SITL's truth links."""
+SITL_STARTUP_TIMEOUT_S = 180.0
+"""The same for SITL, in vehicle seconds (SITL keeps its own clock, which lock-step physics on a
+loaded host can slow far below real time; ArduCopter's EKF alone takes 42 s of it)."""
 STAGING_TIMEOUT_S = 90.0
 """Vehicle seconds for the vehicles to reach the spawn points of a later episode."""
 STOP_GRACE_WALL_S = 10.0
@@ -362,10 +366,15 @@ class HarnessRun:
                 f"{c.name} (pid {c.popen.pid}) {how} at vehicle time {source.time_s:.1f} s "
                 f"({phase}); its last output ({c.log_path}):\n{c.tail()}"
             )
-        if not started_once and wall_s > STARTUP_TIMEOUT_WALL_S:
+        if not started_once and source.paced and wall_s > STARTUP_TIMEOUT_WALL_S:
             return (
                 f"start-up took over {STARTUP_TIMEOUT_WALL_S:.0f} wall seconds: the vehicles did not all "
                 f"reach their spawn points (see {self.out / 'logs'})"
+            )
+        if not started_once and not source.paced and source.time_s > SITL_STARTUP_TIMEOUT_S:
+            return (
+                f"start-up took over {SITL_STARTUP_TIMEOUT_S:.0f} s of vehicle time: the vehicles did not "
+                f"all reach their spawn points (see {self.out / 'logs'})"
             )
         if started_once and phase == "staging" and phase_age_s > STAGING_TIMEOUT_S:
             return f"staging took over {STAGING_TIMEOUT_S:.0f} s of vehicle time (see {self.out / 'logs'})"

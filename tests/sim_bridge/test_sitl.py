@@ -371,3 +371,27 @@ def test_json_backend_poll_is_bounded():
     finally:
         sitl.close()
         backend.close()
+
+
+def test_sitl_start_up_is_timed_on_the_vehicle_clock(tmp_path):
+    """Lock-step JSON physics on a loaded host ran at 0.16x: 180 wall seconds of start-up were
+    29 s of vehicle time, not even the EKF's 42 s. The SITL start-up deadline is vehicle time."""
+    import argparse
+
+    from sim_bridge.eval import SITL_STARTUP_TIMEOUT_S, STARTUP_TIMEOUT_WALL_S, HarnessRun
+    from uavlds.config import WorldConfig
+
+    class Sitl:  # a SITL source as the harness sees it: its own clock, nothing wrong with it
+        paced, time_s = False, 29.0
+
+        def check(self):
+            return None
+
+    run = HarnessRun(argparse.Namespace(timeout_s=None), tmp_path, WorldConfig(), tmp_path)
+    try:
+        slow = Sitl()
+        assert run._check(slow, "staging", 29.0, False, 10 * STARTUP_TIMEOUT_WALL_S) is None
+        slow.time_s = SITL_STARTUP_TIMEOUT_S + 1
+        assert "s of vehicle time" in run._check(slow, "staging", slow.time_s, False, 60.0)
+    finally:
+        run.children.kill()
