@@ -377,3 +377,42 @@ def test_a_relative_work_root_gives_absolute_paths(tmp_path, monkeypatch):
     (inst,) = ardupilot_instances(exe, 1, Path("out/sitl"), GeoOrigin())
     assert inst.workdir.is_absolute()
     assert all(Path(f).is_absolute() for f in inst.argv[inst.argv.index("--defaults") + 1].split(","))
+
+
+def test_json_backend_poll_is_bounded():
+    """A backend whose SITL always has the next packet ready must still return to its caller."""
+    backend = JsonBackend(GeoOrigin(), (0.0, 0.0, 0.0), port=0)
+    sitl = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        for k in range(1, 41):
+            sitl.sendto(documented_packet(k, [1000] * 16), ("127.0.0.1", backend.port))
+        time.sleep(0.2)
+        assert backend.poll(max_datagrams=16) == 16
+        assert backend.poll(max_datagrams=16) == 16 and backend.poll() == 8
+    finally:
+        sitl.close()
+        backend.close()
+
+
+def test_sitl_start_up_is_timed_on_the_vehicle_clock(tmp_path):
+    """Lock-step JSON physics on a loaded host ran at 0.16x: 180 wall seconds of start-up were
+    29 s of vehicle time, not even the EKF's 42 s. The SITL start-up deadline is vehicle time."""
+    import argparse
+
+    from sim_bridge.eval import SITL_STARTUP_TIMEOUT_S, STARTUP_TIMEOUT_WALL_S, HarnessRun
+    from uavlds.config import WorldConfig
+
+    class Sitl:  # a SITL source as the harness sees it: its own clock, nothing wrong with it
+        paced, time_s = False, 29.0
+
+        def check(self):
+            return None
+
+    run = HarnessRun(argparse.Namespace(timeout_s=None), tmp_path, WorldConfig(), tmp_path)
+    try:
+        slow = Sitl()
+        assert run._check(slow, "staging", 29.0, False, 10 * STARTUP_TIMEOUT_WALL_S) is None
+        slow.time_s = SITL_STARTUP_TIMEOUT_S + 1
+        assert "s of vehicle time" in run._check(slow, "staging", slow.time_s, False, 60.0)
+    finally:
+        run.children.kill()
