@@ -180,7 +180,7 @@ class ReplayBuffer:
 
     def time_t_now(self, idx: np.ndarray) -> np.ndarray:
         """T_i of the stored slots ``idx`` as of now (:attr:`PrioritySpec.time`; ``stored``:
-        the float32 values written, as the priorities have always been computed from)."""
+        the float32 values written, which the priorities are computed from)."""
         spec = self.priority
         if spec.time == "stored":
             return self.time_t[idx]
@@ -188,6 +188,7 @@ class ReplayBuffer:
         return self._age_time_t(age, len(self))
 
     def _age_time_t(self, age: np.ndarray, n: int) -> np.ndarray:
+        """``age``'s T of slots of the given ages (1 = newest) among n stored."""
         return self.priority.time_scale * (1.0 - (age - 1) / n)
 
     def _slot_factors(self) -> np.ndarray:
