@@ -75,9 +75,10 @@ def head_cosine_mean(heads: torch.Tensor, eps: float = 1e-8) -> torch.Tensor:
     """
     x = heads.float()
     u = x / x.norm(dim=-1, keepdim=True).clamp(min=eps)
-    gram = torch.einsum("nbhd,nbkd->nbhk", u, u)
-    h_i, h_j = torch.triu_indices(gram.shape[-1], gram.shape[-1], 1)
-    return gram[..., h_i, h_j].mean()
+    # Σ_{h != k} u_h·u_k = |Σ_h u_h|² - Σ_h |u_h|², with no (heads x heads) products
+    pair_sum = u.sum(2).square().sum(-1) - u.square().sum((2, 3))  # (N, B), each pair twice
+    h = heads.shape[2]
+    return pair_sum.mean() / (h * (h - 1))
 
 
 class DissimilarityLayer(nn.Module):
