@@ -5,6 +5,12 @@ SITL binaries do not exit when their parent goes away, and a harness can itself 
 group (a Ctrl-C in the terminal reaches only the parent, which stops its children itself)
 and the parent-death signal SIGKILL (Linux ``PR_SET_PDEATHSIG``): the kernel kills it when
 the parent dies, in any way.
+
+The parent-death signal reaches only the child itself, not what the child started (PX4's
+startup script and its ``px4-*`` clients hung on for good after a SIGKILLed harness). So a
+*reaper*, one small process per parent started with the first child, holds the child groups'
+ids and SIGKILLs every group still registered when its pipe from the parent closes, which the
+kernel does when the parent dies, however it dies.
 """
 
 from __future__ import annotations
@@ -14,11 +20,43 @@ import ctypes
 import os
 import signal
 import subprocess
+import sys
 from collections.abc import Callable
 from pathlib import Path
 
 _PR_SET_PDEATHSIG = 1
 _prctl = ctypes.CDLL(None, use_errno=True).prctl  # looked up before any fork
+
+
+_REAPER = """
+import os, signal, sys
+groups = set()
+for line in sys.stdin:  # '+PGID' registers a group, '-PGID' forgets it; EOF: the parent is gone
+    sign, pgid = line[0], int(line[1:])
+    (groups.add if sign == '+' else groups.discard)(pgid)
+for pgid in groups:
+    try:
+        os.killpg(pgid, signal.SIGKILL)
+    except OSError:
+        pass
+"""
+_reaper: subprocess.Popen | None = None
+
+
+def _tell_reaper(line: str) -> None:
+    """Send ``+PGID`` / ``-PGID`` to this process's reaper (started on first use)."""
+    global _reaper
+    if _reaper is None or _reaper.poll() is not None:
+        _reaper = subprocess.Popen(
+            [sys.executable, "-S", "-c", _REAPER],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+            start_new_session=True,  # a Ctrl-C in the terminal must not take it first
+        )
+    with contextlib.suppress(BrokenPipeError, OSError):
+        _reaper.stdin.write(f"{line}\n".encode())
+        _reaper.stdin.flush()
 
 
 def _die_with(parent_pid: int) -> Callable[[], None]:
@@ -44,7 +82,7 @@ def spawn_child(
     """
     log_path.parent.mkdir(parents=True, exist_ok=True)
     with open(log_path, "wb") as out:  # the child keeps its own copy of the descriptor
-        return subprocess.Popen(
+        popen = subprocess.Popen(
             argv,
             cwd=cwd,
             env={**os.environ, **(env or {})},
@@ -54,12 +92,17 @@ def spawn_child(
             start_new_session=True,
             preexec_fn=_die_with(os.getpid()),
         )
+    _tell_reaper(f"+{popen.pid}")  # its group id is its pid (start_new_session)
+    return popen
 
 
 def signal_group(popen: subprocess.Popen, sig: int) -> None:
-    """Signal the child's process group (the child and anything it started), if still there."""
+    """Signal the child's process group (the child and anything it started), if still there,
+    even when the child itself has exited. After SIGKILL the reaper forgets the group."""
     with contextlib.suppress(ProcessLookupError, PermissionError):
         os.killpg(popen.pid, sig)
+    if sig == signal.SIGKILL:
+        _tell_reaper(f"-{popen.pid}")
 
 
 def log_tail(path: Path, lines: int = 5) -> str:

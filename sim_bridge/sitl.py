@@ -44,6 +44,7 @@ SITL restarted, and the airframe is put back where it started.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import os
@@ -607,16 +608,19 @@ class Launcher:
         return None
 
     def stop(self, timeout_s: float = 10.0) -> None:
-        """SIGTERM each child's group, SIGKILL what is still there after ``timeout_s``, remove leftovers."""
+        """SIGTERM each child's group, SIGKILL what is still there after ``timeout_s``, remove leftovers.
+
+        Every group gets both signals, also one whose leader has already exited: PX4's startup
+        script and its clients outlive a PX4 that died.
+        """
         for p in self.procs:
-            if p.poll() is None:
-                signal_group(p, signal.SIGTERM)
+            signal_group(p, signal.SIGTERM)
         deadline = time.monotonic() + timeout_s
         for p in self.procs:
-            try:
+            with contextlib.suppress(subprocess.TimeoutExpired):
                 p.wait(max(0.0, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                signal_group(p, signal.SIGKILL)
+            signal_group(p, signal.SIGKILL)
+            with contextlib.suppress(subprocess.TimeoutExpired):
                 p.wait(5)
         for inst, _ in zip(self.instances, self.procs):  # only those started here
             for path in inst.leftovers:

@@ -334,7 +334,12 @@ PARENT = """
 import sys, time
 from pathlib import Path
 from sim_bridge.processes import spawn_child
-child = spawn_child([sys.executable, "-c", "import time; time.sleep(120)"], Path(sys.argv[1]))
+# the child starts a grandchild in its group, as PX4 starts its startup script and clients
+code = "import subprocess, sys, time; g = subprocess.Popen(['sleep', '120']); print(g.pid, flush=True); time.sleep(120)"
+child = spawn_child([sys.executable, "-c", code], Path(sys.argv[1]))
+deadline = time.monotonic() + 30
+while not Path(sys.argv[1]).read_text().strip() and time.monotonic() < deadline:
+    time.sleep(0.05)  # until the grandchild runs
 print(child.pid, flush=True)
 if sys.argv[2] == "raise":
     raise RuntimeError("an uncaught exception in the parent")
@@ -344,8 +349,9 @@ time.sleep(120)
 
 @pytest.mark.parametrize("how", ["SIGKILL", "raise"])
 def test_a_child_never_outlives_its_parent(tmp_path, how):
-    """The parent-death signal: a SIGKILLed parent (no chance to clean up) or one that dies of an
-    exception without stopping its child leaves no process behind."""
+    """The parent-death signal and the reaper: a SIGKILLed parent (no chance to clean up) or one
+    that dies of an exception without stopping its child leaves no process behind, not even
+    what the child started."""
     import subprocess
 
     import psutil
@@ -360,10 +366,15 @@ def test_a_child_never_outlives_its_parent(tmp_path, how):
     try:
         child = psutil.Process(int(parent.stdout.readline()))
         assert child.ppid() == parent.pid and os.getpgid(child.pid) == child.pid  # own group
+        log = tmp_path / "child.log"
+        assert wait_for(lambda: log.exists() and log.read_text().strip())
+        grandchild = psutil.Process(int(log.read_text().split()[0]))
+        assert os.getpgid(grandchild.pid) == child.pid
         if how == "SIGKILL":
             parent.kill()
         parent.wait(20)
-        assert wait_for(lambda: not child.is_running() or child.status() == psutil.STATUS_ZOMBIE)
+        for proc in (child, grandchild):
+            assert wait_for(lambda p=proc: not p.is_running() or p.status() == psutil.STATUS_ZOMBIE)
     finally:
         if parent.poll() is None:
             parent.kill()
