@@ -144,6 +144,8 @@ class DecisionLoop:
         """Wall time (monotonic) the position telemetry went stale; None while it is fresh."""
         self._rerequested = 0.0
         self._world_lost = False
+        self._hold_at: np.ndarray | None = None
+        """Where a hold (no world, done, world lost) began, ENU u; None while moving."""
         self.counters: collections.Counter[str] = collections.Counter()
         """Decisions, each safety intervention, skipped ticks, phases."""
         self.seq = 0
@@ -354,16 +356,20 @@ class DecisionLoop:
         cargo = 0
         vel = np.zeros(3, np.float32)
         if phase == "running":
+            self._hold_at = None
             vel, cargo = self._policy_move(tick, snap, elapsed_s, rec, overrides)
             sp = self._move_setpoint(tick.pos, vel)
         elif phase == "staging" and self.me in snap.spawn:
+            self._hold_at = None
             target, move = self._staging_move(tick, snap, elapsed_s, overrides)
             if move is None:
                 sp = Setpoint.position(self.frames.pos_to_ned(EnuU.of(target)))
             else:
                 vel, sp = move, self._move_setpoint(tick.pos, move)
-        else:  # no world, done, world lost: hold here (the position just measured)
-            sp = Setpoint.position(self.frames.pos_to_ned(EnuU.of(tick.pos)))
+        else:  # no world, done, world lost: hold where the hold began (not wherever we drift to)
+            if self._hold_at is None:
+                self._hold_at = tick.pos.copy()
+            sp = Setpoint.position(self.frames.pos_to_ned(EnuU.of(self._hold_at)))
         self.streamer.command(sp, self._valid_wall_s(sp))
         latency_ms = (time.monotonic() - tick.wall) * 1000.0
         self.latencies_ms.append(latency_ms)

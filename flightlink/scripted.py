@@ -56,6 +56,9 @@ class Script:
     SET_MESSAGE_INTERVAL(32, -1), until it is asked for again), ``position_dead`` (stops for good)."""
     start_ms: int = 0
     """The vehicle clock's first value (a clock that can step back 60 s starts later)."""
+    drift_north_m_per_s: float = 0.0
+    """LOCAL_POSITION_NED's north grows at this rate of vehicle time (a vehicle that drifts,
+    whatever it is told)."""
 
 
 PX4_OFFBOARD = 6 << 16
@@ -128,7 +131,7 @@ def serve(port: int, script: Script, events: Any = None) -> None:
             elif fault in ("position_off", "position_dead"):
                 state["position_on"], state["position_dead"] = False, fault == "position_dead"
             t_ms = 2**32 - 1 if fault == "clock_max" else state["t_ms"]
-            x = float("nan") if fault == "nan" else 0.0
+            x = float("nan") if fault == "nan" else script.drift_north_m_per_s * state["t_ms"] / 1000.0
             if state["position_on"]:
                 mav.local_position_ned_send(t_ms, x, 0.0, state["z"], 0.0, 0.0, 0.0)
             n_sent += 1

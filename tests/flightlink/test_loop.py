@@ -165,8 +165,9 @@ def test_px4_sequence_streams_before_offboard(tmp_path: Path, bundle3: Path) -> 
 
 
 def test_world_server_gone_means_hold(tmp_path: Path, bundle3: Path) -> None:
-    """When the world snapshots stop, the policy stops too: hold (position setpoints)."""
-    port, pilot = start_pilot(Script(step_ms=50, period_wall_s=0.005))
+    """When the world snapshots stop, the policy stops too: hold (position setpoints) where
+    the hold began, however the vehicle drifts (here 1 m/s north), not wherever it is now."""
+    port, pilot = start_pilot(Script(step_ms=50, period_wall_s=0.005, drift_north_m_per_s=1.0))
     world = StandInWorld("gone", 1)
     world.phase = "running"
     stopper = threading.Timer(1.5, world.close)
@@ -184,6 +185,8 @@ def test_world_server_gone_means_hold(tmp_path: Path, bundle3: Path) -> None:
     lost = [r for r in records(tmp_path) if r.get("phase") == "world_lost"]
     assert all(r["setpoint"]["type_mask"] == 3576 for r in lost)
     assert summary["decisions"]["phase_world_lost"] == len(lost)
+    assert lost[-1]["pos_enu"][1] - lost[0]["pos_enu"][1] > 0.1  # it drifted north (ENU y), u
+    assert all(r["setpoint"]["ned"] == lost[0]["setpoint"]["ned"] for r in lost)
 
 
 def test_speed_and_acceleration_limits_in_the_loop(tmp_path: Path, steer2: Path) -> None:
