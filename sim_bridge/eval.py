@@ -685,8 +685,9 @@ def decision_stats(log_root: Path, dt_s: float) -> dict[str, float]:
       clock passed without one (flightlink fell behind the simulator);
     - ``latency_p99_ms``: the worst vehicle's 99th percentile (telemetry in to setpoint out);
     - ``tracking_err_u_per_s``: mean |achieved - commanded| velocity over a decision period
-      (running phase, consecutive decisions one period apart; the kinematic world's own lag
-      model makes this non-zero too), and its 95th percentile ``tracking_err_p95``.
+      (running phase, consecutive decisions one period apart within 10 %: PX4's telemetry
+      times fall a few ms off the period; the kinematic world's own lag model makes this
+      non-zero too), and its 95th percentile ``tracking_err_p95``.
     """
     skipped = decisions = 0
     p99s: list[float] = []
@@ -705,8 +706,9 @@ def decision_stats(log_root: Path, dt_s: float) -> dict[str, float]:
             if rec.get("kind") != "decision" or rec.get("phase") != "running" or "vel_enu" not in rec:
                 prev = None
                 continue
-            if prev is not None and abs(rec["t_s"] - prev["t_s"] - dt_s) < 1e-3:
-                achieved = (np.array(rec["pos_enu"]) - np.array(prev["pos_enu"])) / dt_s
+            gap_s = rec["t_s"] - prev["t_s"] if prev is not None else math.nan
+            if abs(gap_s - dt_s) < 0.1 * dt_s:
+                achieved = (np.array(rec["pos_enu"]) - np.array(prev["pos_enu"])) / gap_s
                 errs.append(float(np.linalg.norm(achieved - np.array(prev["vel_enu"]))))
             prev = rec
     e = np.array(errs) if errs else np.full(1, np.nan)

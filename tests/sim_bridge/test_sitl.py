@@ -427,3 +427,23 @@ def test_sitl_start_up_is_timed_on_the_vehicle_clock(tmp_path):
         assert "s of vehicle time" in run._check(slow, "staging", slow.time_s, False, 60.0)
     finally:
         run.children.kill()
+
+
+def test_decision_stats_tolerate_telemetry_times_off_the_period(tmp_path):
+    """PX4's LOCAL_POSITION_NED times fall a few ms off the decision period: tracking is still
+    measured (it was NaN), over the real gap between the two decisions."""
+    import json
+
+    from sim_bridge.eval import decision_stats
+
+    run = tmp_path / "v0"
+    run.mkdir()
+    recs = [
+        {"kind": "decision", "phase": "running", "t_s": t, "pos_enu": [x, 0, 1], "vel_enu": [1.0, 0, 0]}
+        for t, x in [(0.0, 0.0), (0.504, 0.504), (1.0, 1.0), (1.3, 2.0)]  # the last gap is no period
+    ]
+    recs.append({"kind": "summary", "decisions": {"decisions": 4}, "latency_ms": {"p99": 3.0}})
+    (run / "decisions.jsonl").write_text("\n".join(json.dumps(r) for r in recs))
+    stats = decision_stats(tmp_path, 0.5)
+    assert stats["decisions"] == 4 and stats["latency_p99_ms"] == 3.0
+    assert stats["tracking_err_u_per_s"] == pytest.approx(0.0, abs=1e-9)  # achieved 1 u/s both times
