@@ -24,7 +24,6 @@ is dropped and counted in :attr:`Link.counters`, never raised.
 from __future__ import annotations
 
 import collections
-import hashlib
 import logging
 import os
 import select
@@ -45,6 +44,7 @@ from flightlink.errors import (  # noqa: E402
     FlightlinkConfigError,
     LinkTimeout,
 )
+from uavlds.keyfile import KeyFileError, read_key_file  # noqa: E402
 from uavlds.mavlink_signing import ClockSigning, SignedMAVLink  # noqa: E402
 
 log = logging.getLogger(__name__)
@@ -491,23 +491,12 @@ def _is_autopilot(msg: Any) -> bool:
 
 
 def load_signing_key(path: Path) -> bytes:
-    """The 32-byte MAVLink 2 signing key in a file: 64 hex digits, or a passphrase whose SHA-256 is the key.
-
-    (The passphrase form is MAVProxy's ``signing setup PASSPHRASE``; the simulated vehicles read
-    key files the same way.) Surrounding whitespace is ignored.
-    """
+    """The 32-byte MAVLink 2 signing key in a file (:mod:`uavlds.keyfile`: 64 hex digits or a
+    passphrase, MAVProxy's ``signing setup PASSPHRASE``; the simulated vehicles read it alike)."""
     try:
-        text = Path(path).read_bytes().strip()
-    except OSError as exc:
-        raise FlightlinkConfigError(f"link.signing_key: cannot read {path} ({exc.strerror})") from None
-    if not text:
-        raise FlightlinkConfigError(f"link.signing_key: {path} is empty")
-    if len(text) == 64:
-        try:
-            return bytes.fromhex(text.decode("ascii"))
-        except (UnicodeDecodeError, ValueError):
-            pass
-    return hashlib.sha256(text).digest()
+        return read_key_file(path, "MAVLink signing key (link.signing_key)")
+    except KeyFileError as exc:
+        raise FlightlinkConfigError(str(exc)) from None
 
 
 class HeartbeatSender:

@@ -36,6 +36,7 @@ import numpy as np
 import onnxruntime as ort
 
 from uavlds.config import ConfigError, config_from_dict
+from uavlds.keyfile import KeyFileError, read_key_file
 from uavlds.layout import N_ACTIONS, ObservationLayout, sample_fleet_moves
 
 log = logging.getLogger(__name__)
@@ -89,23 +90,11 @@ def manifest_digest(manifest: dict[str, Any]) -> str:
 
 
 def read_key(path: str | Path) -> bytes:
-    """A bundle signing key from a file: 64 hex digits, or a passphrase whose SHA-256 is the key.
-
-    The format of flightlink's MAVLink signing keys; surrounding whitespace is ignored. Make
-    one with ``python -c "import secrets; print(secrets.token_hex(32))" > bundle.key``.
-    """
+    """A bundle signing key from its file (:mod:`uavlds.keyfile`: 64 hex digits or a passphrase)."""
     try:
-        text = Path(path).read_bytes().strip()
-    except OSError as exc:
-        raise BundleError(f"{path}: cannot read the bundle key ({exc.strerror})") from None
-    if not text:
-        raise BundleError(f"{path}: the bundle key file is empty")
-    if len(text) == 64:
-        try:
-            return bytes.fromhex(text.decode("ascii"))
-        except (UnicodeDecodeError, ValueError):
-            pass
-    return hashlib.sha256(text).digest()
+        return read_key_file(path, "bundle key")
+    except KeyFileError as exc:
+        raise BundleError(str(exc)) from None
 
 
 def sign_digest(digest: str, key: bytes) -> str:

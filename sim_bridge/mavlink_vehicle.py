@@ -50,7 +50,6 @@ vehicle stood when it armed first.
 
 from __future__ import annotations
 
-import hashlib
 import logging
 import math
 import os
@@ -79,6 +78,7 @@ from sim_bridge.mavlink_messages import (  # noqa: E402, F401  (RAY_ORIENTATIONS
     as_list,
     ray_orientation,
 )
+from uavlds.keyfile import KeyFileError, read_key_file  # noqa: E402
 
 log = logging.getLogger(__name__)
 
@@ -187,23 +187,12 @@ def _finite_int(x: float) -> int | None:
 
 
 def load_signing_key(path: str | Path) -> bytes:
-    """32-byte MAVLink signing key from a file.
-
-    The file holds 64 hex digits (the key itself) or a passphrase, whose SHA-256 is the key
-    (MAVProxy's ``signing setup PASSPHRASE`` convention). Surrounding whitespace is ignored.
-    """
+    """32-byte MAVLink signing key from a file (:mod:`uavlds.keyfile`: 64 hex digits or a
+    passphrase, MAVProxy's ``signing setup PASSPHRASE`` convention)."""
     try:
-        text = Path(path).read_bytes().strip()
-    except OSError as exc:
-        raise SigningKeyError(f"{path}: cannot read signing key ({exc.strerror})") from None
-    if not text:
-        raise SigningKeyError(f"{path}: signing key file is empty")
-    try:
-        if len(text) == 64:
-            return bytes.fromhex(text.decode("ascii"))
-    except (UnicodeDecodeError, ValueError):
-        pass
-    return hashlib.sha256(text).digest()
+        return read_key_file(path, "signing key")
+    except KeyFileError as exc:
+        raise SigningKeyError(str(exc)) from None
 
 
 class SigningKeyError(ValueError):

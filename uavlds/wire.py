@@ -30,6 +30,8 @@ import struct
 import time
 from dataclasses import dataclass, field
 
+from uavlds.keyfile import key_from_text
+
 PROTOCOL_VERSION = 2
 
 MAX_CLOCK_S = 2**32 / 1000.0
@@ -78,15 +80,8 @@ _SEAL = struct.Struct("<2sBB32s")
 _HMAC_SHA256 = 1
 
 
-def fleet_key(text: bytes) -> bytes:
-    """The 32-byte fleet key from a key file's content: 64 hex digits, or a passphrase (its SHA-256)."""
-    text = text.strip()
-    if len(text) == 64:
-        try:
-            return bytes.fromhex(text.decode("ascii"))
-        except (UnicodeDecodeError, ValueError):
-            pass
-    return hashlib.sha256(text).digest()
+fleet_key = key_from_text
+"""The 32-byte fleet key from a key file's content (:func:`uavlds.keyfile.key_from_text`)."""
 
 
 def _tag(key: bytes, key_expr: str, body: bytes) -> bytes:

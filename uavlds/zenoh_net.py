@@ -27,7 +27,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from uavlds import wire
+from uavlds.keyfile import KeyFileError, read_key_file
 
 
 class ZenohSetupError(Exception):
@@ -119,16 +119,13 @@ def _read(path: str, name: str) -> str:
 
 
 def load_fleet_key(path: str | None) -> bytes | None:
-    """The fleet's payload-signing key from its file (64 hex digits or a passphrase), None without one."""
+    """The fleet's payload-signing key from its file (:mod:`uavlds.keyfile`), None without one."""
     if path is None:
         return None
     try:
-        text = Path(path).read_bytes()
-    except OSError as exc:
-        raise ZenohSetupError(f"zenoh.fleet_key: cannot read {path} ({exc.strerror})") from None
-    if not text.strip():
-        raise ZenohSetupError(f"zenoh.fleet_key: {path} is empty")
-    return wire.fleet_key(text)
+        return read_key_file(path, "fleet key (zenoh.fleet_key)")
+    except KeyFileError as exc:
+        raise ZenohSetupError(str(exc)) from None
 
 
 # ---------------------------------------------------------------------------------------------

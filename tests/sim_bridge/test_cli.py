@@ -68,7 +68,7 @@ def test_vehicles_process_serves_mavlink_and_stops_on_sigterm():
     [
         (["vehicles", "--n", "0"], "--n: need at least one vehicle"),
         (["vehicles", "--world", "/nonexistent.yaml"], "cannot read config"),
-        (["vehicles", "--signing-key", "/nonexistent.key"], "cannot read signing key"),
+        (["vehicles", "--signing-key", "/nonexistent.key"], "cannot read the signing key"),
         (["sitl", "--autopilot", "ardupilot", "--binary", "/nonexistent"], "waf configure"),
         (["world", "--source", "mavlink", "--connect", "tcp:127.0.0.1:1"], "one MAVLink URL per vehicle"),
     ],
