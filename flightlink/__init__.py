@@ -1,4 +1,4 @@
-"""flightlink: the onboard policy process of one UAV (DESIGN §6).
+"""flightlink: the onboard policy process of one UAV (docs/flightlink.md).
 
 MAVLink to the autopilot (:mod:`flightlink.mavlink_session`), Zenoh to the fleet
 (:mod:`flightlink.peers`), the bundle's ONNX actor (:mod:`flightlink.policy`) behind a safety

@@ -1,6 +1,6 @@
 """One simulated vehicle behind a MAVLink 2 endpoint that behaves like ArduPilot Copter 4.7.
 
-What an onboard process sees here is what it would see on ArduCopter SITL (DESIGN §7), so a
+What an onboard process sees here is what it would see on ArduCopter SITL (docs/sim_bridge.md), so a
 client written against the bridge works on the real autopilot:
 
 - TCP server (ArduPilot SITL's serial0: port 5760 + 10 i), any number of clients at once, a

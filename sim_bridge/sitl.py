@@ -1,7 +1,7 @@
 """Real SITL autopilots: launchers, and ArduPilot's JSON physics backend on our JSBSim airframe.
 
 **Launchers** (``sim-bridge sitl --autopilot ardupilot|px4 --binary PATH --n 5``). Facts the
-launcher is built on (DESIGN §7; measured with ArduCopter 4.7, ``../shared/sitl/README.md``):
+launcher is built on (docs/sim_bridge.md; measured with ArduCopter 4.7, ``../shared/sitl/README.md``):
 
 - every instance gets its own working directory (ArduPilot writes ``eeprom.bin``, logs and
   ``terrain/`` there, under a name that does not depend on the instance; PX4 its parameters

@@ -1,6 +1,6 @@
 """World configuration: every number of the UAV-LDS world in one frozen dataclass.
 
-Defaults follow DESIGN §3 (LogisticsEnv / the paper's Table 2, scaled down to 10/10 boxes).
+Defaults follow docs/environment.md (LogisticsEnv / the paper's Table 2, scaled down to 10/10 boxes).
 Lengths are world units (u), times seconds. ``unit_m`` maps 1 u to metres for deployment.
 
 Load and save YAML with :func:`load_config` / :func:`save_config`. Unknown keys and bad values
@@ -49,7 +49,7 @@ class RewardConfig:
     """Travel reward factor: ``travel_scale * (d_prev - d_curr)`` each step."""
     travel_target: str = "hub"
     """What a UAV that holds nothing is rewarded for approaching: ``hub``, the nearer hub (the
-    reference code, DESIGN §3), or ``box``, the nearer waiting box, else the nearer hub when
+    reference code, docs/environment.md), or ``box``, the nearer waiting box, else the nearer hub when
     none waits (the paper's text: "the nearest package"; boxes hang ``box_spawn_height_u``
     above their hub, so the two differ by that height)."""
     collision: float = -10.0
@@ -64,7 +64,7 @@ class RewardConfig:
 
 @dataclass(frozen=True)
 class WorldConfig:
-    """The UAV-LDS world. See DESIGN §3 for the reference of each default."""
+    """The UAV-LDS world. See docs/environment.md for the reference of each default."""
 
     n_uavs: int = 5
     """Number of UAVs (agents). The observation holds 7 floats per peer."""

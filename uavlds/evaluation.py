@@ -1,4 +1,4 @@
-"""Evaluation: run a policy for K seeded episodes and report the metrics of DESIGN §4.
+"""Evaluation: run a policy for K seeded episodes and report the metrics of docs/learning.md.
 
 Episode ``k`` of a run with seed ``S`` is seeded with ``SeedSequence([S, k])`` whatever the
 number of parallel worlds, so a table is reproducible and two policies meet the same worlds.

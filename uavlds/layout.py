@@ -1,6 +1,6 @@
 """Observation layout and action table: the contract between training and deployment.
 
-The layout names the slices of the observation vector in order (DESIGN §3). Its hash goes
+The layout names the slices of the observation vector in order (docs/environment.md). Its hash goes
 into every policy bundle's manifest, and flightlink refuses a bundle whose hash differs from
 the one computed here, so any change to the order or sizes below changes the hash.
 
@@ -65,7 +65,7 @@ RAY_DIRECTIONS = np.array(
 )
 """(9, 3) float32: 8 horizontal rays at 45° steps counter-clockwise from +x, then straight down.
 
-The reference's ninth ray duplicated the backward one; ours looks down (DESIGN §3)."""
+The reference's ninth ray duplicated the backward one; ours looks down (docs/environment.md)."""
 RAY_FEATURES = 3
 """Per ray: hit fraction (1 if nothing within range), one-hot (nothing, building)."""
 

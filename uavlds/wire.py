@@ -1,6 +1,6 @@
 """Zenoh key expressions and payload schemas shared by flightlink and the world server.
 
-Two payloads (DESIGN §6), protocol version 2:
+Two payloads (docs/flightlink.md), protocol version 2:
 
 * **Vehicle state** (``uavlds/<fleet>/vehicle/<id>/state``): a fixed 50-byte little-endian
   binary record, published by each flightlink at its decision rate.

@@ -1,4 +1,4 @@
-"""The UAV-LDS world, batched over many independent worlds (DESIGN §3).
+"""The UAV-LDS world, batched over many independent worlds (docs/environment.md).
 
 State lives in flat numpy arrays shaped ``(n_envs, ...)`` (see :class:`World`); numba kernels
 loop over the worlds, so a step costs the same per world at 1 and at 16,384 worlds, with no

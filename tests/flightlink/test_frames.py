@@ -19,7 +19,7 @@ def test_axes_and_scale() -> None:
 
 
 def test_every_action_maps_to_the_named_ned_direction() -> None:
-    """forward = east, left = north, up = -down (DESIGN §3 and §6)."""
+    """forward = east, left = north, up = -down (docs/environment.md, docs/flightlink.md)."""
     f = Frames(unit_m=2.0)
     expected = {
         "stay": (0, 0, 0),

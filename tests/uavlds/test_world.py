@@ -1,4 +1,4 @@
-"""Every cargo rule, reward term and collision of DESIGN §3 on hand-built states."""
+"""Every cargo rule, reward term and collision of docs/environment.md on hand-built states."""
 
 from __future__ import annotations
 

@@ -14,7 +14,7 @@ Parallel API       yes
 =================  =====================================================
 
 Observations
-    In the order of :class:`uavlds.layout.ObservationLayout` (DESIGN §3): ray-cast 27
+    In the order of :class:`uavlds.layout.ObservationLayout` (docs/environment.md): ray-cast 27
     (9 rays: hit fraction, one-hot nothing/building), INS 9 (position, velocity, cargo
     one-hot), RADAR: peers 7 each (position, distance, cargo), hubs 6 + 2, waiting boxes
     6 + 2 (zeros beyond 15 u), destination 4 (zeros when not holding). World units, ENU.

@@ -21,7 +21,7 @@ class VectorEnv:
 
     Args:
         n_envs: E, the number of worlds.
-        config: the world (defaults of DESIGN §3).
+        config: the world (defaults of docs/environment.md).
         seed: seeds every world's stream; the same seed gives the same trajectories bit for bit.
 
     Attributes: ``n_envs``, ``n_agents`` (N), ``obs_size`` (D), ``n_actions`` (7), ``layout``
