@@ -110,7 +110,9 @@ def serve(port: int, script: Script, events: Any = None) -> None:
             state["t_ms"] += script.step_ms
             if script.garbage_every and n_sent % 10 == 0:
                 _Out().write(bytes(rng.randrange(256) for _ in range(script.garbage_every)))
-            if n_sent % 10 == 0:
+            state["since_heartbeat_ms"] = state.get("since_heartbeat_ms", 0) + script.step_ms
+            if n_sent % 10 == 0 or state["since_heartbeat_ms"] >= 1000:  # and at least 1 Hz of vehicle time
+                state["since_heartbeat_ms"] = 0
                 base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (
                     mavlink.MAV_MODE_FLAG_SAFETY_ARMED if state["armed"] else 0
                 )

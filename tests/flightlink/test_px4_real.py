@@ -186,12 +186,10 @@ def test_a_refusal_names_px4s_statustext(px4) -> None:
         heartbeat = ms.HeartbeatSender(link).start()
         ms.drain(link, 1.0)  # PX4 hears our HEARTBEAT: STATUSTEXT from now on
         with pytest.raises(CommandDenied) as refused:
-            ms.arm(link)
+            ms.arm(link, timeout_s=1.0)  # arm() retries until its deadline: 1 s, long before EKF2 settles
         assert not link.telemetry.prearm_ok  # PX4's own pre-arm bit agrees
-        assert (refused.value.command, refused.value.result) == (
-            "MAV_CMD_COMPONENT_ARM_DISARM",
-            "MAV_RESULT_TEMPORARILY_REJECTED",
-        )
+        assert refused.value.command == "MAV_CMD_COMPONENT_ARM_DISARM"
+        assert refused.value.result == "MAV_RESULT_TEMPORARILY_REJECTED for 1 s"
         assert refused.value.statustext == "Arming denied: Resolve system health failures first"
     finally:
         if heartbeat is not None:

@@ -6,23 +6,11 @@ import signal
 from pathlib import Path
 
 import pytest
-import torch
 
 from uavlds.learn.backends import ATTEMPTS_NAME, Job, LocalBackend, RayBackend, read_result, run_job
 from uavlds.learn.common.config import run_config_from_dict
 
 WORLD = {"n_uavs": 2, "map_size": 7, "n_buildings": 1, "max_small": 2, "max_big": 0, "episode_steps": 60}
-
-
-@pytest.fixture(autouse=True)
-def process_state():
-    """run_job sets process-wide CPU state (nets.setup_cpu: threads, denormals flushed) in
-    this process: restore it, so that the tests after these see the default numerics (and
-    hypothesis, which refuses to run while denormals are flushed, can run)."""
-    threads = torch.get_num_threads()
-    yield
-    torch.set_num_threads(threads)
-    torch.set_flush_denormal(False)
 
 
 def tiny_job(tmp_path: Path, name: str, steps: int, seed: int = 0, checkpoint_every: int = 400) -> Job:

@@ -1,0 +1,23 @@
+"""What every test of the suite shares."""
+
+import sys
+
+import pytest
+
+
+@pytest.fixture(autouse=True)
+def default_cpu_numerics():
+    """Training in the test process (``run_job``, the train CLI, ``bench learn``) sets
+    process-wide CPU state (``uavlds.learn.common.nets.setup_cpu``: torch threads, denormals
+    flushed to zero): restore it after every test, so that later tests see the default
+    numerics (hypothesis refuses to run while denormals are flushed: the bridge's and the
+    sum-tree's property tests failed after a resume test). Nothing to do where torch was never
+    imported (the onboard and bridge tests do not need it)."""
+    torch = sys.modules.get("torch")
+    threads = torch.get_num_threads() if torch is not None else None
+    yield
+    torch = sys.modules.get("torch")
+    if torch is not None:
+        torch.set_flush_denormal(False)
+        if threads is not None:
+            torch.set_num_threads(threads)
