@@ -39,6 +39,7 @@ import json
 import logging
 import math
 import os
+import re
 import shutil
 import signal
 import socket
@@ -687,9 +688,13 @@ def decision_stats(log_root: Path, dt_s: float) -> dict[str, float]:
     - ``tracking_err_u_per_s``: mean |achieved - commanded| velocity over a decision period
       (running phase, consecutive decisions one period apart within 10 %: PX4's telemetry
       times fall a few ms off the period; the kinematic world's own lag model makes this
-      non-zero too), and its 95th percentile ``tracking_err_p95``.
+      non-zero too), and its 95th percentile ``tracking_err_p95``;
+    - ``decision_errors``, ``position_lost``: decisions that failed (held instead) and times
+      position telemetry went stale (held), summed over the vehicles; ``inputs_dropped``:
+      Zenoh payloads and telemetry messages flightlink refused (malformed, implausible, badly
+      signed, untrusted): a fleet that flew on through a faulty input says so here.
     """
-    skipped = decisions = 0
+    skipped = decisions = decision_errors = position_lost = dropped = 0
     p99s: list[float] = []
     errs: list[float] = []
     for path in sorted(log_root.glob("*/decisions.jsonl")):
@@ -702,6 +707,10 @@ def decision_stats(log_root: Path, dt_s: float) -> dict[str, float]:
             if rec.get("kind") == "summary":
                 decisions += rec["decisions"].get("decisions", 0)
                 skipped += rec["decisions"].get("skipped_ticks", 0)
+                decision_errors += rec["decisions"].get("decision_error", 0)
+                position_lost += rec["decisions"].get("position_lost", 0)
+                counters = {**rec.get("zenoh", {}), **rec.get("link", {})}
+                dropped += sum(n for name, n in counters.items() if _REFUSED.search(name))
                 p99s.append(rec["latency_ms"]["p99"])
             if rec.get("kind") != "decision" or rec.get("phase") != "running" or "vel_enu" not in rec:
                 prev = None
@@ -718,7 +727,14 @@ def decision_stats(log_root: Path, dt_s: float) -> dict[str, float]:
         "latency_p99_ms": max(p99s, default=math.nan),
         "tracking_err_u_per_s": float(np.mean(e)),
         "tracking_err_p95": float(np.percentile(e, 95)),
+        "decision_errors": float(decision_errors),
+        "position_lost": float(position_lost),
+        "inputs_dropped": float(dropped),
     }
+
+
+_REFUSED = re.compile(r"malformed|implausible|untrusted|foreign|bad_signature|bad_data")
+"""flightlink's counters of inputs it refused (its summary's ``zenoh`` and ``link`` sections)."""
 
 
 class ActionRecorder:
@@ -750,6 +766,14 @@ def timing_line(timing: dict[str, float]) -> str:
     """The decision-timing and tracking line of the table (no figure where nothing was measured)."""
     if not timing["decisions"]:
         return "decision timing (flightlink): no decision taken"
+    if timing["decision_errors"] or timing["position_lost"] or timing["inputs_dropped"]:
+        log.warning(
+            "flightlink held through faults: %d failed decisions, %d position-telemetry losses, "
+            "%d refused inputs (see each vehicle's decisions.jsonl summary)",
+            timing["decision_errors"],
+            timing["position_lost"],
+            timing["inputs_dropped"],
+        )
     line = (
         f"decision timing (flightlink): {timing['decisions']:.0f} decisions, {timing['skipped_ticks']:.0f} "
         f"periods skipped, latency p99 {timing['latency_p99_ms']:.1f} ms (worst vehicle); "

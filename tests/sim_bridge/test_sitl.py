@@ -431,7 +431,8 @@ def test_sitl_start_up_is_timed_on_the_vehicle_clock(tmp_path):
 
 def test_decision_stats_tolerate_telemetry_times_off_the_period(tmp_path):
     """PX4's LOCAL_POSITION_NED times fall a few ms off the decision period: tracking is still
-    measured (it was NaN), over the real gap between the two decisions."""
+    measured (it was NaN), over the real gap between the two decisions; the faults flightlink
+    held through (failed decisions, lost position, refused inputs) are summed."""
     import json
 
     from sim_bridge.eval import decision_stats
@@ -442,8 +443,17 @@ def test_decision_stats_tolerate_telemetry_times_off_the_period(tmp_path):
         {"kind": "decision", "phase": "running", "t_s": t, "pos_enu": [x, 0, 1], "vel_enu": [1.0, 0, 0]}
         for t, x in [(0.0, 0.0), (0.504, 0.504), (1.0, 1.0), (1.3, 2.0)]  # the last gap is no period
     ]
-    recs.append({"kind": "summary", "decisions": {"decisions": 4}, "latency_ms": {"p99": 3.0}})
+    recs.append(
+        {
+            "kind": "summary",
+            "decisions": {"decisions": 4, "decision_error": 2, "position_lost": 1},
+            "zenoh": {"state_ok": 50, "state_implausible": 3, "world_malformed": 1},
+            "link": {"messages": 900, "implausible_position": 2},
+            "latency_ms": {"p99": 3.0},
+        }
+    )
     (run / "decisions.jsonl").write_text("\n".join(json.dumps(r) for r in recs))
     stats = decision_stats(tmp_path, 0.5)
     assert stats["decisions"] == 4 and stats["latency_p99_ms"] == 3.0
+    assert (stats["decision_errors"], stats["position_lost"], stats["inputs_dropped"]) == (2, 1, 6)
     assert stats["tracking_err_u_per_s"] == pytest.approx(0.0, abs=1e-9)  # achieved 1 u/s both times
