@@ -1,6 +1,7 @@
 """``uavlds plot``: groups runs by configuration, names what tells groups apart, writes a PNG."""
 
 import dataclasses
+import logging
 import shutil
 
 import numpy as np
@@ -102,3 +103,21 @@ def test_losses_source_reads_the_runs_tensorboard_or_a_copied_losses_csv(tiny_co
     np.testing.assert_allclose(cols["entropy"], losses["entropy"])
     with pytest.raises(UserError, match="needs config.yaml and tb/ or losses.csv"):
         _read_run(tmp_path, "losses")
+
+
+def test_a_resumed_runs_purged_overlap_reads_quietly(tmp_path, caplog):
+    """A resume purges TensorBoard's events past its checkpoint (SummaryWriter purge_step):
+    read_losses keeps the resumed values and does not pass on TensorBoard's "out of order"
+    warning, which is expected there, not news."""
+    from torch.utils.tensorboard import SummaryWriter
+
+    run = tmp_path / "run"
+    for purge, steps, value in [(None, range(1, 6), 1.0), (3, range(3, 7), 2.0)]:
+        with SummaryWriter(str(run / "tb"), purge_step=purge) as w:
+            for step in steps:
+                w.add_scalar("losses/q_loss", value, step)
+    with caplog.at_level(logging.WARNING):
+        losses = read_losses(run)
+    assert list(losses["env_step"]) == [1, 2, 3, 4, 5, 6]
+    assert list(losses["q_loss"]) == [1.0, 1.0, 2.0, 2.0, 2.0, 2.0]
+    assert not [r for r in caplog.records if "out of order" in r.getMessage()]

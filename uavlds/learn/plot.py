@@ -9,6 +9,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import json
+import logging
 from pathlib import Path
 
 import numpy as np
@@ -50,7 +51,13 @@ def read_losses(run: Path) -> dict[str, np.ndarray]:
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     ea = EventAccumulator(str(run / "tb"), size_guidance={"scalars": 0})
-    ea.Reload()
+    tb_log = logging.getLogger("tensorboard")
+    level = tb_log.level
+    tb_log.setLevel(logging.ERROR)  # a resumed run's purge of its overlap is expected, not news
+    try:
+        ea.Reload()
+    finally:
+        tb_log.setLevel(level)
     tags = [t for t in ea.Tags()["scalars"] if t.startswith("losses/")]
     if not tags:
         raise UserError(f"{run / 'tb'}: no losses/ scalars (has the run done an update round yet?)")
