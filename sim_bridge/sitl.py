@@ -515,7 +515,7 @@ def px4_instances(
     clients = sorted(p.name for p in binary.parent.glob("px4-*") if p.name != "px4-alias.sh")
     out = []
     for i in indices:
-        wd = workroot / f"px4_{i}"
+        wd = workroot.resolve() / f"px4_{i}"  # absolute: PX4 runs inside it, started by a path in it
         bin_dir = wd / "bin"
         bin_dir.mkdir(parents=True, exist_ok=True)
         for name in ["px4", *clients]:

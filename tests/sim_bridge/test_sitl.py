@@ -382,12 +382,15 @@ def test_a_child_never_outlives_its_parent(tmp_path, how):
 
 def test_a_relative_work_root_gives_absolute_paths(tmp_path, monkeypatch):
     """SITL runs inside its working directory: a relative --out once made ArduPilot PANIC
-    ("Failed to load defaults from ...")."""
+    ("Failed to load defaults from ...") and PX4 not start at all (its server is started by a
+    path inside its working directory)."""
     exe = fake_binary(tmp_path / "bin", "")
     monkeypatch.chdir(tmp_path)
     (inst,) = ardupilot_instances(exe, 1, Path("out/sitl"), GeoOrigin())
     assert inst.workdir.is_absolute()
     assert all(Path(f).is_absolute() for f in inst.argv[inst.argv.index("--defaults") + 1].split(","))
+    (px4,) = px4_instances(exe.with_name("px4"), 1, Path("out/sitl"), GeoOrigin(), indices=[9])
+    assert px4.workdir.is_absolute() and Path(px4.argv[0]).is_absolute()  # started by this path
 
 
 def test_json_backend_poll_is_bounded():
