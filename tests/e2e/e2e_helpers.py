@@ -8,8 +8,6 @@ A trained policy on a world this small would deliver only most of the time.
 
 from __future__ import annotations
 
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -129,11 +127,3 @@ def export_greedy(out: Path, world: WorldConfig = EASY_WORLD, cruise_z_u: float 
 def write_world(path: Path, world: WorldConfig = EASY_WORLD) -> Path:
     save_config(world, path)
     return path
-
-
-def harness(args: list[str], **kwargs) -> subprocess.Popen:
-    """``sim-bridge eval ARGS`` as a subprocess (stdout and stderr merged, text)."""
-    exe = Path(sys.executable).parent / "sim-bridge"
-    return subprocess.Popen(
-        [str(exe), "eval", *args], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, **kwargs
-    )

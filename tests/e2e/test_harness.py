@@ -15,78 +15,19 @@ import json
 import signal
 import subprocess
 import sys
-import threading
-import time
 from pathlib import Path
 
 import psutil
 import pytest
-from e2e_helpers import EASY_WORLD, harness, write_world
+from e2e_helpers import EASY_WORLD, write_world
+from sitl_helpers import Watched, bin_path
 
 pytestmark = pytest.mark.slow
 
 
-class Watched:
-    """A harness subprocess whose output lines and descendant processes are collected as it runs."""
-
-    def __init__(self, args: list[str]) -> None:
-        self.proc = harness(args)
-        self.lines: list[str] = []
-        self.pids: set[int] = set()
-        self._reader = threading.Thread(target=self._read, daemon=True)
-        self._reader.start()
-
-    def _read(self) -> None:
-        for line in self.proc.stdout:
-            self.lines.append(line)
-
-    def descendants(self) -> list[psutil.Process]:
-        try:
-            kids = psutil.Process(self.proc.pid).children(recursive=True)
-        except psutil.NoSuchProcess:
-            return []
-        self.pids.update(k.pid for k in kids)
-        return kids
-
-    def wait_line(self, text: str, timeout_s: float) -> bool:
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline and self.proc.poll() is None:
-            self.descendants()
-            if any(text in line for line in self.lines):
-                return True
-            time.sleep(0.1)
-        return any(text in line for line in self.lines)
-
-    def wait(self, timeout_s: float) -> int:
-        deadline = time.monotonic() + timeout_s
-        while self.proc.poll() is None and time.monotonic() < deadline:
-            self.descendants()
-            time.sleep(0.2)
-        code = self.proc.wait(max(0.1, deadline - time.monotonic()))
-        self._reader.join(5)
-        return code
-
-    @property
-    def output(self) -> str:
-        return "".join(self.lines)
-
-    def left_alive(self) -> list[int]:
-        """Pids seen during the run that still exist (zombies of a dead parent excluded)."""
-        alive = []
-        for pid in self.pids:
-            try:
-                if psutil.Process(pid).status() != psutil.STATUS_ZOMBIE:
-                    alive.append(pid)
-            except psutil.NoSuchProcess:
-                pass
-        return alive
-
-    def close(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.kill()
-            self.proc.wait(10)
-        for pid in self.left_alive():
-            psutil.Process(pid).kill()
+def watched(args: list[str]) -> Watched:
+    """``sim-bridge eval ARGS`` as a watched subprocess (its lines and descendants collected)."""
+    return Watched([bin_path("sim-bridge"), "eval", *args])
 
 
 def flightlinks(w: Watched) -> list[psutil.Process]:
@@ -95,7 +36,7 @@ def flightlinks(w: Watched) -> list[psutil.Process]:
 
 def test_boxes_are_delivered_through_the_whole_chain(tmp_path: Path, ferry_bundle: Path) -> None:
     out = tmp_path / "report"
-    w = Watched(["--bundle", str(ferry_bundle), "--episodes", "1", "--speedup", "10", "--out", str(out)])
+    w = watched(["--bundle", str(ferry_bundle), "--episodes", "1", "--speedup", "10", "--out", str(out)])
     try:
         assert w.wait_line("episode 0: running", 180), w.output
         assert len(flightlinks(w)) == EASY_WORLD.n_uavs, w.output  # one process per vehicle
@@ -127,7 +68,7 @@ def test_a_flightlink_killed_mid_episode_is_reported_and_everything_stops(
 ) -> None:
     out = tmp_path / "report"
     args = ["--bundle", str(ferry_bundle), "--episodes", "3", "--speedup", "10", "--out", str(out)]
-    w = Watched(args)
+    w = watched(args)
     try:
         assert w.wait_line("episode 0: running", 180), w.output
         (victim,) = [p for p in flightlinks(w) if "--vehicle 1 " in " ".join(p.cmdline()) + " "]
@@ -145,7 +86,7 @@ def test_a_flightlink_killed_mid_episode_is_reported_and_everything_stops(
 
 def test_sigint_stops_the_run_and_every_process(tmp_path: Path, ferry_bundle: Path) -> None:
     out = tmp_path / "report"
-    w = Watched(["--bundle", str(ferry_bundle), "--episodes", "3", "--speedup", "10", "--out", str(out)])
+    w = watched(["--bundle", str(ferry_bundle), "--episodes", "3", "--speedup", "10", "--out", str(out)])
     try:
         assert w.wait_line("episode 0: running", 180), w.output
         assert flightlinks(w)
