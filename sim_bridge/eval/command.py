@@ -1,0 +1,232 @@
+"""``sim-bridge eval``: its options, the world it flies, and what it writes under ``--out``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import shutil
+from pathlib import Path
+
+import numpy as np
+
+from sim_bridge.eval.children import EvalError
+from sim_bridge.eval.figures import plot_episode
+from sim_bridge.eval.harness import HarnessRun
+from sim_bridge.eval.metrics import (
+    ActionRecorder,
+    decision_stats,
+    interventions,
+    interventions_table,
+    kinematic_tracking,
+    timing_line,
+)
+from uavlds.config import WorldConfig, config_from_dict, config_to_dict, load_config
+from uavlds.evaluation import format_table
+
+AIRFRAMES = ("jsbsim", "ardupilot", "ardupilot-json", "px4")
+
+
+def bundle_world(bundle: Path, config: Path | None, n_vehicles: int | None) -> WorldConfig:
+    """The world to fly: the bundle's own (the world it was trained in), with the fields that
+    ``config`` sets replacing its values (e.g. only ``episode_steps: 400``), checked against
+    what the bundle fixes."""
+    import yaml
+
+    from policy_export.bundle import read_manifest  # torch-free: checks hashes and layout
+
+    manifest = read_manifest(bundle)
+    own = config_from_dict(manifest["world"])
+    world = own
+    if config:
+        load_config(config)  # a clear error for an unreadable file or a bad field
+        raw = yaml.safe_load(Path(config).read_text()) or {}
+        raw = raw.get("world") or {} if "world" in raw else raw
+        merged = {**config_to_dict(own), **raw}
+        merged["rewards"] = {**config_to_dict(own)["rewards"], **(raw.get("rewards") or {})}
+        world = config_from_dict(merged)
+    fixed = ("n_uavs", "dt_s", "speed_u_per_s", "unit_m")
+    for name in fixed:
+        if getattr(world, name) != getattr(own, name):
+            raise EvalError(
+                f"--config {config}: {name} = {getattr(world, name)}, but the bundle was trained with "
+                f"{getattr(own, name)} (flightlink flies the bundle's); change only the other fields"
+            )
+    if n_vehicles is not None and n_vehicles != world.n_uavs:
+        raise EvalError(
+            f"--n-vehicles {n_vehicles}: the bundle has {world.n_uavs} actors (one per vehicle); "
+            f"pass --n-vehicles {world.n_uavs} or a bundle trained for {n_vehicles} UAVs"
+        )
+    return world
+
+
+def run_eval(args: argparse.Namespace) -> int:
+    """``sim-bridge eval``: kinematic evaluation, the simulated flight, the table and the figures."""
+    from policy_export.bundle import load_bundle
+    from uavlds.evaluation import evaluate
+    from uavlds.render import record_episode
+
+    if args.episodes < 1:
+        raise EvalError(f"--episodes: must be at least 1, got {args.episodes}")
+    bundle = Path(args.bundle)
+    world = bundle_world(bundle, args.config, args.n_vehicles)
+    if args.airframe != "jsbsim":  # before any work: say how to get a missing SITL binary
+        from sim_bridge.sitl import find_binary
+
+        args.binary = str(find_binary("px4" if args.airframe == "px4" else "ardupilot", args.binary))
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    _clear_logs(out / "logs")
+    speed = "as fast as possible" if args.speedup == 0 else f"{args.speedup:g}x real time"
+    print(
+        f"sim-bridge eval: {bundle} on {world.n_uavs} {args.airframe} vehicles, {args.episodes} episode(s) "
+        f"from seed {args.seed}, {world.episode_steps} steps of {world.dt_s:g} s, {speed}; output in {out}",
+        flush=True,
+    )
+    policy = load_bundle(bundle)
+    kinematic = evaluate(policy, world, args.episodes, args.seed, name="kinematic")
+    recorder = ActionRecorder(policy)
+    recording = record_episode(recorder, world, seed=args.seed)
+
+    flight = HarnessRun(args, bundle, world, out).fly()
+    counts = interventions(out / "logs", flight.windows)
+    timing = decision_stats(out / "logs", world.dt_s)
+    timing["kinematic_tracking_err_u_per_s"] = kinematic_tracking(recording, recorder.actions)
+    results = {"kinematic": kinematic}
+    if flight.result.n_episodes:
+        results[args.airframe] = flight.result
+    lines = [
+        f"{bundle}: seed {args.seed}, mean ± 95 % CI over episodes "
+        f"({flight.result.n_episodes} of {args.episodes} flown)",
+        format_table(results),
+        interventions_table(counts),
+        timing_line(timing),
+    ]
+    achieved = flight.running_vehicle_s / flight.running_wall_s if flight.running_wall_s else math.nan
+    lines.append(
+        f"clock: {achieved:.1f}x real time achieved while running (asked {args.speedup:g}x; 0 = max); "
+        f"longest stall between control ticks {flight.max_tick_gap_wall_s * 1000:.0f} ms wall"
+        if math.isfinite(achieved)
+        else "clock: not measured (no episode finished)"
+    )
+    lines += [f"problem: {e}" for e in flight.events]
+    table = "\n".join(lines)
+    (out / "table.txt").write_text(table + "\n")
+    figures: list[Path] = []
+    if flight.tracks:
+        figures = list(plot_episode(recording, flight.tracks[0], args.airframe, out))
+        np.savez_compressed(
+            out / "tracks.npz",
+            kinematic_episode0=recording.pos,
+            **{f"{args.airframe}_episode{k}": t for k, t in enumerate(flight.tracks)},
+        )
+    doc = {
+        "bundle": str(bundle),
+        "airframe": args.airframe,
+        "seed": args.seed,
+        "episodes_asked": args.episodes,
+        "speedup": args.speedup,
+        "world": config_to_dict(world),
+        "wall_s": round(flight.wall_s, 1),
+        "achieved_speedup": achieved if math.isfinite(achieved) else None,
+        "max_tick_gap_wall_s": flight.max_tick_gap_wall_s,
+        "results": {n: r.to_dict() for n, r in results.items()},
+        "per_episode": {n: {k: _nulls(v) for k, v in r.episodes.items()} for n, r in results.items()},
+        "safety_interventions": {k: _nulls(v) for k, v in counts.items()},
+        "decision_stats": {k: (v if math.isfinite(v) else None) for k, v in timing.items()},
+        "windows_s": flight.windows,
+        "problems": flight.events,
+    }
+    (out / "metrics.json").write_text(json.dumps(doc, indent=1, allow_nan=False) + "\n")
+    print()
+    print(table)
+    print(f"\nwritten: {out / 'table.txt'}, {out / 'metrics.json'}, logs in {out / 'logs'}")
+    for f in figures:
+        print(f"picture: {f}")
+    if args.json:
+        print(json.dumps({k: doc[k] for k in ("airframe", "seed", "wall_s", "results", "problems")}))
+    if flight.interrupted:
+        return 130
+    return 1 if flight.events else 0
+
+
+def _clear_logs(logs: Path) -> None:
+    """Remove the logs of an earlier run in the same ``--out`` (they would be counted again)."""
+    if not logs.exists():
+        return
+    ours = [p for p in logs.iterdir() if (p.is_dir() and "-v" in p.name) or p.name.startswith("flightlink-v")]
+    if len(ours) != len(list(logs.iterdir())):
+        raise EvalError(f"--out: {logs} holds files this harness did not write; choose another --out")
+    shutil.rmtree(logs)
+
+
+def _nulls(x: np.ndarray) -> list[float | None]:
+    """Per-episode values for JSON: NaN (e.g. no ship time) becomes null."""
+    return [float(v) if math.isfinite(v) else None for v in x]
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add ``sim-bridge eval`` (called by :mod:`sim_bridge.cli`)."""
+    from sim_bridge.cli import parse_speedup
+
+    p = sub.add_parser(
+        "eval",
+        help="SITL-in-the-loop evaluation: fly a bundle through flightlink, side by side with the kinematic run",
+        description=(
+            "Start the world server, N simulated vehicles and one flightlink process per vehicle (only "
+            "MAVLink and Zenoh between them), fly K episodes from the same seeds as a kinematic "
+            "evaluation of the same bundle, and write both metric tables side by side, a top-view and "
+            "a 3-D figure of episode 0 with the kinematic tracks overlaid, and every vehicle's logs."
+        ),
+    )
+    p.add_argument("--bundle", required=True, metavar="DIR", help="policy bundle directory (uavlds export)")
+    p.add_argument(
+        "--airframe",
+        choices=AIRFRAMES,
+        default="jsbsim",
+        help="jsbsim: the bridge's JSBSim quadrotors (default); ardupilot: ArduCopter SITL; "
+        "ardupilot-json: ArduCopter flying our JSBSim airframe; px4: PX4 SITL (SIH)",
+    )
+    p.add_argument("--episodes", type=int, default=1, metavar="K", help="episodes on each side (default 1)")
+    p.add_argument(
+        "--speedup",
+        type=parse_speedup,
+        default=10.0,
+        metavar="X",
+        help="vehicle seconds per wall second; 'max' = as fast as possible (default 10)",
+    )
+    p.add_argument("--out", default="out/eval", metavar="DIR", help="output directory (default out/eval)")
+    p.add_argument(
+        "--n-vehicles", type=int, metavar="N", help="vehicles (default and only choice: the bundle's UAVs)"
+    )
+    p.add_argument(
+        "--config",
+        type=Path,
+        metavar="FILE",
+        help="world YAML whose fields replace the bundle's world (e.g. just 'episode_steps: 400'); "
+        "n_uavs, dt_s, speed_u_per_s and unit_m must stay the bundle's",
+    )
+    p.add_argument(
+        "--seed", type=int, default=0, metavar="S", help="seed of the episodes (as uavlds eval --seed)"
+    )
+    p.add_argument(
+        "--flightlink-config",
+        type=Path,
+        metavar="FILE",
+        help="fleet YAML passed to every flightlink (--config), e.g. other safety settings",
+    )
+    p.add_argument(
+        "--binary", metavar="PATH", help="SITL executable for ardupilot/px4 (default: looked up on PATH)"
+    )
+    p.add_argument(
+        "--sitl-instance",
+        type=int,
+        metavar="I",
+        help="ArduPilot: first SITL instance number (vehicle k is -I I+k: TCP 5760+10(I+k)...); "
+        "default: the first from 0 whose ports are free",
+    )
+    p.add_argument(
+        "--timeout-s", type=float, default=None, metavar="S", help="end the run after this many wall seconds"
+    )
+    p.add_argument("--json", action="store_true", help="print one JSON object as the last line")
+    p.set_defaults(func=run_eval)
