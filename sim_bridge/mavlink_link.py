@@ -91,6 +91,11 @@ class MavlinkEndpoint:
         self._sel = selectors.DefaultSelector()
         self._sel.register(self._server, selectors.EVENT_READ, None)
 
+    @property
+    def serving(self) -> _Client | None:
+        """The client whose message is being handled (None outside a handler)."""
+        return self._serving
+
     # ------------------------------------------------------------------ sending
     def send(self, msg: mavlink.MAVLink_message) -> None:
         """To every client."""

@@ -42,6 +42,7 @@ STREAM_GROUPS: dict[int, tuple[int, ...]] = {
         M.MAVLINK_MSG_ID_GPS_RAW_INT,
         M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
         M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED,
+        M.MAVLINK_MSG_ID_MISSION_CURRENT,
     ),
     M.MAV_DATA_STREAM_POSITION: (M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED),
     M.MAV_DATA_STREAM_EXTRA1: (M.MAVLINK_MSG_ID_ATTITUDE,),
@@ -250,6 +251,35 @@ def _autopilot_version(v: MavlinkVehicle) -> mavlink.MAVLink_message:
     return v.mav.autopilot_version_encode(caps, version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, v.sysid)
 
 
+def _mission_current(v: MavlinkVehicle) -> mavlink.MAVLink_message:
+    return v.missions.current_message()
+
+
+FTP_OPEN_FILE_RO, FTP_TERMINATE_SESSION, FTP_RESET_SESSIONS = 4, 1, 2
+FTP_ACK, FTP_NAK, FTP_ERR_FILE_NOT_FOUND = 128, 129, 10
+
+
+def ftp_nak(v: MavlinkVehicle, msg: mavlink.MAVLink_message) -> mavlink.MAVLink_message:
+    """The answer to a MAVFTP request: there are no files (``@PARAM/param.pck`` included).
+
+    FILE_TRANSFER_PROTOCOL payload: seq (uint16, the request's + 1), session, opcode, size,
+    req_opcode, burst_complete, padding, offset (uint32), data. Ending or resetting sessions is
+    acknowledged; everything else is NAK "file not found", at once, so that a GCS (MAVProxy's
+    parameter download) falls back to the parameter protocol without waiting for a timeout.
+    """
+    req = bytes(msg.payload)
+    seq = (int.from_bytes(req[0:2], "little") + 1) & 0xFFFF
+    opcode = req[3]
+    ok = opcode in (FTP_TERMINATE_SESSION, FTP_RESET_SESSIONS)
+    head = seq.to_bytes(2, "little") + bytes(
+        [req[2], FTP_ACK if ok else FTP_NAK, 0 if ok else 1, opcode, 0, 0]
+    )
+    payload = head + bytes(4) + (b"" if ok else bytes([FTP_ERR_FILE_NOT_FOUND]))
+    return v.mav.file_transfer_protocol_encode(
+        0, msg.get_srcSystem(), msg.get_srcComponent(), payload.ljust(251, b"\0")
+    )
+
+
 BUILDERS: dict[int, Callable[[MavlinkVehicle], MavMessages]] = {
     M.MAVLINK_MSG_ID_HEARTBEAT: _heartbeat,
     M.MAVLINK_MSG_ID_SYS_STATUS: _sys_status,
@@ -266,5 +296,6 @@ BUILDERS: dict[int, Callable[[MavlinkVehicle], MavMessages]] = {
     M.MAVLINK_MSG_ID_SYSTEM_TIME: _system_time,
     M.MAVLINK_MSG_ID_DISTANCE_SENSOR: _distance_sensors,
     M.MAVLINK_MSG_ID_AUTOPILOT_VERSION: _autopilot_version,
+    M.MAVLINK_MSG_ID_MISSION_CURRENT: _mission_current,
 }
 """Messages a client may stream or request, and how each is built (sent by the caller)."""

@@ -76,15 +76,40 @@ from sim_bridge.mavlink_messages import (  # noqa: E402, F401  (RAY_ORIENTATIONS
     M,
     MavMessages,
     as_list,
+    ftp_nak,
     ray_orientation,
+)
+from sim_bridge.mavlink_mission import (  # noqa: E402, F401  (MAX_TARGET_M: re-exported)
+    AUTO,
+    GLOBAL_FRAMES,
+    MAX_SPEED_MPS,
+    MAX_TARGET_M,
+    Missions,
+    check_item,
+    item_fields,
+    target_ned,
+)
+from sim_bridge.mavlink_params import (  # noqa: E402, F401  (PARAM_RANGES, ParamError, default_params: re-exported)
+    INT_PARAMS,
+    PARAM_RANGES,
+    ParamError,
+    default_params,
+    param_refusal,
 )
 from uavlds.keyfile import KeyFileError, read_key_file  # noqa: E402
 
 log = logging.getLogger(__name__)
 
 STABILIZE, GUIDED, LOITER, RTL, LAND = 0, 4, 5, 6, 9
-MODE_NAMES = {STABILIZE: "STABILIZE", GUIDED: "GUIDED", LOITER: "LOITER", RTL: "RTL", LAND: "LAND"}
-POSITION_MODES = {GUIDED, LOITER, RTL}
+MODE_NAMES = {
+    STABILIZE: "STABILIZE",
+    AUTO: "AUTO",
+    GUIDED: "GUIDED",
+    LOITER: "LOITER",
+    RTL: "RTL",
+    LAND: "LAND",
+}
+POSITION_MODES = {AUTO, GUIDED, LOITER, RTL}
 ARMABLE_MODES = {STABILIZE, GUIDED, LOITER}
 
 SYSID_BASE_PORT = 5760
@@ -108,54 +133,6 @@ SUPPORTED_FRAMES = {
 }
 
 
-def default_params(index: int) -> dict[str, float]:
-    """Parameter defaults of instance ``index`` (ArduCopter 4.7 names and defaults)."""
-    return {
-        "SYSID_THISMAV": float(index + 1),
-        "GUID_TIMEOUT": 3.0,
-        "DISARM_DELAY": 10.0,
-        "FENCE_ENABLE": 0.0,
-        "FENCE_TYPE": 7.0,
-        "FENCE_ACTION": 1.0,
-        "FENCE_ALT_MAX": 100.0,
-        "FENCE_RADIUS": 300.0,
-        "FENCE_MARGIN": 2.0,
-        "WPNAV_SPEED": 500.0,
-        "WPNAV_SPEED_UP": 250.0,
-        "WPNAV_SPEED_DN": 150.0,
-        "RTL_ALT": 1500.0,
-        "LAND_SPEED": 50.0,
-        "ANGLE_MAX": 3000.0,
-        "ARMING_CHECK": 1.0,
-    }
-
-
-_INT_PARAMS = {"SYSID_THISMAV", "DISARM_DELAY", "FENCE_ENABLE", "FENCE_TYPE", "FENCE_ACTION", "ARMING_CHECK"}
-
-PARAM_RANGES: dict[str, tuple[float, float]] = {
-    "SYSID_THISMAV": (1, 255),
-    "GUID_TIMEOUT": (0.1, 5.0),  # s
-    "DISARM_DELAY": (0, 127),  # s
-    "FENCE_ENABLE": (0, 1),
-    "FENCE_TYPE": (0, 15),  # bitmask: altitude, circle, polygon, minimum altitude
-    "FENCE_ACTION": (0, 7),
-    "FENCE_ALT_MAX": (10, 1000),  # m
-    "FENCE_RADIUS": (30, 10000),  # m
-    "FENCE_MARGIN": (1, 10),  # m
-    "WPNAV_SPEED": (10, 2000),  # cm/s
-    "WPNAV_SPEED_UP": (10, 1000),  # cm/s
-    "WPNAV_SPEED_DN": (10, 500),  # cm/s
-    "RTL_ALT": (30, 300000),  # cm
-    "LAND_SPEED": (30, 200),  # cm/s
-    "ANGLE_MAX": (1000, 8000),  # cdeg
-    "ARMING_CHECK": (0, (1 << 24) - 1),  # bitmask
-}
-"""Each parameter's @Range in ArduCopter's parameter documentation: a PARAM_SET outside is refused."""
-
-MAX_TARGET_M = 10_000.0
-"""Largest position or altitude target (m from the local origin) a setpoint or takeoff may ask
-for. Beyond it a local NED target means nothing to this small-area autopilot (the flat-earth
-mapping alone is off by d^2 / 2R, 8 m at 10 km), so it is refused, not flown towards."""
 SANE_VEL_ACC = 1000.0
 """ArduCopter's ``sane_vel_or_acc_vector``: a velocity (m/s) or acceleration (m/s^2) component above it is refused."""
 _GAINS = ControllerGains()
@@ -165,20 +142,6 @@ ACCEL_Z_MAX_MSS = 2.5
 """...and its vertical acceleration to what the altitude loop commands (the z sqrt controller's 2.5 m/s^2)."""
 YAW_RATE_MAX_RPS = _GAINS.yaw_rate_max_rps
 """A setpoint's yaw rate is limited to the attitude controller's (90 deg/s)."""
-
-
-def param_refusal(name: str, value: float) -> str:
-    """Why ``value`` cannot be set for parameter ``name`` ('' if it can)."""
-    lo, hi = PARAM_RANGES[name]
-    if not math.isfinite(value) or not lo <= value <= hi:
-        return f"{name} {value:g} outside {lo:g}..{hi:g}"
-    return ""
-
-
-class ParamError(ValueError):
-    """A parameter given at start-up (``--param``) is unknown or out of range."""
-
-    user_error = True
 
 
 def _finite_int(x: float) -> int | None:
@@ -271,6 +234,9 @@ class MavlinkVehicle:
         self.fence_breached = False
         self._landed_since: float | None = 0.0
         self._armed_landed_since: float | None = None
+        self.speed_override: dict[str, float] = {}
+        """DO_CHANGE_SPEED's limits (Setpoint keyword -> m/s) until the next mode change."""
+        self.missions = Missions(self)
         self._after_ack: list[Callable[[MavlinkVehicle], MavMessages]] = []
         self._next_heartbeat = 0.0
         self.link = MavlinkEndpoint(self.sysid, port, self.handle, bind, signing_key, name=f"vehicle {index}")
@@ -355,12 +321,10 @@ class MavlinkVehicle:
                 self.set_interval(
                     mid, 1.0 / msg.req_message_rate if msg.start_stop and msg.req_message_rate else -1
                 )
-        elif t == "MISSION_REQUEST_LIST":  # no missions (GUIDED only): an empty list, so a GCS stops asking
-            self.link.reply(
-                self.mav.mission_count_encode(
-                    msg.get_srcSystem(), msg.get_srcComponent(), 0, msg.mission_type
-                )
-            )
+        elif t.startswith("MISSION_"):
+            self.missions.handle(msg)
+        elif t == "FILE_TRANSFER_PROTOCOL":  # no files: a NAK at once, so a GCS falls back to PARAM_*
+            self.link.reply(ftp_nak(self, msg))
         elif t == "PARAM_REQUEST_LIST":
             for name in self.params:
                 self.link.reply(self._param_value(name))
@@ -384,11 +348,11 @@ class MavlinkVehicle:
             self.text(M.MAV_SEVERITY_WARNING, f"Param write denied: {why}")
             self.link.reply(self._param_value(name))
             return
-        self.params[name] = float(round(value)) if name in _INT_PARAMS else float(value)
+        self.params[name] = float(round(value)) if name in INT_PARAMS else float(value)
         self.send(self._param_value(name))
 
     def _param_value(self, name: str) -> mavlink.MAVLink_message:
-        ptype = M.MAV_PARAM_TYPE_INT8 if name in _INT_PARAMS else M.MAV_PARAM_TYPE_REAL32
+        ptype = M.MAV_PARAM_TYPE_INT8 if name in INT_PARAMS else M.MAV_PARAM_TYPE_REAL32
         index = list(self.params).index(name)
         return self.mav.param_value_encode(name.encode(), self.params[name], ptype, len(self.params), index)
 
@@ -415,6 +379,16 @@ class MavlinkVehicle:
             if not (math.isfinite(alt) and abs(alt) <= MAX_TARGET_M):
                 return M.MAV_RESULT_DENIED
             return M.MAV_RESULT_ACCEPTED if self.takeoff(alt) else M.MAV_RESULT_FAILED
+        if cmd == M.MAV_CMD_DO_REPOSITION:
+            return self.reposition(msg)
+        if cmd == M.MAV_CMD_DO_CHANGE_SPEED:
+            kind = _finite_int(msg.param1)
+            if kind is None or not math.isfinite(msg.param2):
+                return M.MAV_RESULT_DENIED
+            if self.mode not in (GUIDED, AUTO) or not 0.0 < msg.param2 <= MAX_SPEED_MPS:
+                return M.MAV_RESULT_FAILED
+            self.change_speed(kind, msg.param2)
+            return M.MAV_RESULT_ACCEPTED
         if cmd == M.MAV_CMD_NAV_LAND:
             return M.MAV_RESULT_ACCEPTED if self.set_mode(LAND) else M.MAV_RESULT_FAILED
         if cmd == M.MAV_CMD_NAV_RETURN_TO_LAUNCH:
@@ -449,6 +423,51 @@ class MavlinkVehicle:
             return M.MAV_RESULT_ACCEPTED
         return M.MAV_RESULT_UNSUPPORTED
 
+    def reposition(self, msg: mavlink.MAVLink_message) -> int:
+        """MAV_CMD_DO_REPOSITION as ArduCopter's handler: COMMAND_INT only (COMMAND_LONG is
+        UNSUPPORTED), a global frame, a real position (latitude and longitude both 0 are
+        DENIED); outside GUIDED only with MAV_DO_REPOSITION_FLAGS_CHANGE_MODE, which switches to
+        GUIDED. Speed and yaw (param1, param4) are not used, as on Copter."""
+        if msg.get_type() != "COMMAND_INT":
+            return M.MAV_RESULT_UNSUPPORTED
+        change_mode = (_finite_int(msg.param2) or 0) & M.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE
+        if self.mode != GUIDED and not change_mode:
+            return M.MAV_RESULT_DENIED
+        if msg.frame not in GLOBAL_FRAMES:
+            self.text(M.MAV_SEVERITY_WARNING, f"Unknown mavlink coordinate frame {msg.frame}")
+            return M.MAV_RESULT_DENIED
+        lat, lon = msg.x * 1e-7, msg.y * 1e-7
+        zero = (0.0,) * 4
+        if (
+            msg.x == 0
+            and msg.y == 0
+            or check_item(M.MAV_CMD_NAV_WAYPOINT, msg.frame, zero, lat, lon, msg.z, self)
+        ):
+            return M.MAV_RESULT_DENIED
+        if not self.ekf_ready or (self.mode != GUIDED and not self.set_mode(GUIDED)):
+            return M.MAV_RESULT_FAILED
+        self.guided = GuidedTarget(
+            kind="pos", pos=target_ned(msg.frame, lat, lon, msg.z, self), updated_s=self.time_s
+        )
+        return M.MAV_RESULT_ACCEPTED
+
+    def goto(self, msg: mavlink.MAVLink_message) -> int:
+        """MISSION_ITEM(_INT) with current = 2, ArduCopter's guided "fly to": a NAV_WAYPOINT in
+        GUIDED (else MAV_MISSION_ERROR), checked like a mission item; returns the MAV_MISSION_RESULT."""
+        if self.mode != GUIDED or msg.command != M.MAV_CMD_NAV_WAYPOINT:
+            return M.MAV_MISSION_ERROR
+        params, lat, lon = item_fields(msg)
+        result = check_item(msg.command, msg.frame, params, lat, lon, msg.z, self)
+        if result == M.MAV_MISSION_ACCEPTED:
+            pos = target_ned(msg.frame, lat, lon, msg.z, self)
+            self.guided = GuidedTarget(kind="pos", pos=pos, updated_s=self.time_s)
+        return result
+
+    def change_speed(self, kind: int, speed_mps: float) -> None:
+        """DO_CHANGE_SPEED (command or mission item): param1 0/1 horizontal, 2 climb, 3 descent."""
+        key = {2: "speed_up_mps", 3: "speed_down_mps"}.get(kind, "speed_xy_max_mps")
+        self.speed_override[key] = speed_mps
+
     def set_interval(self, msg_id: int, interval_s: float) -> None:
         """Stream ``msg_id`` every ``interval_s`` of vehicle time (negative: stop) to the client
         that asked (called in-process, outside a message: to every client connected now)."""
@@ -465,9 +484,15 @@ class MavlinkVehicle:
             return False
         if mode == self.mode:
             return True
+        if mode == AUTO and self.armed and (why := self.missions.can_start()):
+            self.text(M.MAV_SEVERITY_CRITICAL, why)
+            return False
         s = self.airframe.state
         self.mode = mode
-        if mode == GUIDED:
+        self.speed_override = {}
+        if mode == AUTO:
+            self.missions.start()
+        elif mode == GUIDED:
             self._guided_hold(s.pos_ned_m)
         elif mode == LOITER:
             self.loiter_pos = s.pos_ned_m
@@ -617,6 +642,7 @@ class MavlinkVehicle:
             self.controller.update(af, sp, dt_s)
         self._check_fence(s)
         self._report_state(s, dt_s)
+        self.missions.tick()
         self._telemetry()
         self.link.flush()
 
@@ -652,13 +678,17 @@ class MavlinkVehicle:
         elif self.time_s - self._landed_since >= 1.0:
             self.landed = True
             self._armed_landed_since = self.time_s
-            if self.mode in (LAND, RTL) and self.armed:
+            if self.armed and (self.mode in (LAND, RTL) or self.mode == AUTO and self.missions.landing):
                 self.disarm(force=True, reason="Disarming motors")
+                if self.mode == AUTO:
+                    self.missions.landed()
 
     def _setpoint(self, s, dt_s: float) -> Setpoint | None:
         """The controller's setpoint for the current mode (None: motors idle)."""
         if self.mode == GUIDED:
             return self._guided_setpoint(s, dt_s)
+        if self.mode == AUTO:
+            return self.missions.setpoint(s, self._limits())
         if self.mode == LOITER:
             return Setpoint(pos_ned_m=self.loiter_pos or s.pos_ned_m)
         if self.mode == LAND:
@@ -688,13 +718,13 @@ class MavlinkVehicle:
         return self._descend(s, hn, he)
 
     def _limits(self) -> dict[str, float]:
-        """Speed limits from WPNAV_SPEED / _UP / _DN (cm/s), as Setpoint keyword arguments."""
+        """Speed limits from WPNAV_SPEED / _UP / _DN (cm/s) or DO_CHANGE_SPEED, as Setpoint keyword arguments."""
         p = self.params
         return {
             "speed_xy_max_mps": p["WPNAV_SPEED"] / 100.0,
             "speed_up_mps": p["WPNAV_SPEED_UP"] / 100.0,
             "speed_down_mps": p["WPNAV_SPEED_DN"] / 100.0,
-        }
+        } | self.speed_override
 
     def _guided_setpoint(self, s, dt_s: float) -> Setpoint:
         g = self.guided
@@ -768,6 +798,10 @@ class MavlinkVehicle:
             return M.MAV_LANDED_STATE_ON_GROUND
         if self.mode == LAND or (self.mode == RTL and self.rtl_stage == "land"):
             return M.MAV_LANDED_STATE_LANDING
+        if self.mode == AUTO and self.missions.landing:
+            return M.MAV_LANDED_STATE_LANDING
+        if self.mode == AUTO and self.missions.taking_off:
+            return M.MAV_LANDED_STATE_TAKEOFF
         if self.mode == GUIDED and self.guided.kind == "takeoff":
             return M.MAV_LANDED_STATE_TAKEOFF
         return M.MAV_LANDED_STATE_IN_AIR

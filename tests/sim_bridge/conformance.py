@@ -204,3 +204,227 @@ def converse(url: str) -> dict[str, Any]:
     finally:
         c.close()
     return out
+
+
+AUTO, LOITER = 3, 5
+NORTH_M = 1.0 / 111_319.5
+"""Degrees of latitude per metre (and of longitude per metre at the equator)."""
+
+
+class GcsConversation(Conversation):
+    """A ground station's conversation: guided targets by latitude/longitude, missions, FTP."""
+
+    def here(self) -> tuple[float, float, float]:
+        """Latitude, longitude (deg) and altitude above home (m) from GLOBAL_POSITION_INT."""
+        gp = self.last["GLOBAL_POSITION_INT"]
+        return gp.lat * 1e-7, gp.lon * 1e-7, gp.relative_alt * 1e-3
+
+    def offset(self, north_m: float, east_m: float) -> tuple[int, int]:
+        """lat, lon (deg * 1e7) ``north_m``, ``east_m`` from the first position recorded."""
+        lat, lon = self.origin
+        return (
+            int((lat + north_m * NORTH_M) * 1e7),
+            int((lon + east_m * NORTH_M / math.cos(math.radians(lat))) * 1e7),
+        )
+
+    def ned(self) -> tuple[float, float]:
+        """North, east (m) of the current position from the first one recorded."""
+        lat, lon, _ = self.here()
+        return (
+            (lat - self.origin[0]) / NORTH_M,
+            (lon - self.origin[1]) * math.cos(math.radians(self.origin[0])) / NORTH_M,
+        )
+
+    def reach(self, north_m: float, east_m: float, vehicle_s: float, tol_m: float = 1.5) -> float | None:
+        """Vehicle seconds until within ``tol_m`` of the point (None: not within ``vehicle_s``)."""
+        t0 = self.t_s
+
+        def there(m) -> bool:
+            if m.get_type() != "GLOBAL_POSITION_INT":
+                return False
+            n, e = self.ned()
+            return math.hypot(n - north_m, e - east_m) < tol_m
+
+        return None if self.until(there, vehicle_s) is None else round(self.t_s - t0, 1)
+
+    def reply(self, kinds: tuple[str, ...], vehicle_s: float = 3.0) -> Any:
+        return self.until(lambda m: m.get_type() in kinds, vehicle_s)
+
+    def command_int(self, cmd: int, frame: int, params, x: int, y: int, z: float) -> int | None:
+        p = list(params) + [0.0] * (4 - len(params))
+        self.m.mav.command_int_send(1, 1, frame, cmd, 0, 0, *p, x, y, z)
+        ack = self.until(lambda m: m.get_type() == "COMMAND_ACK" and m.command == cmd, 3.0)
+        return None if ack is None else ack.result
+
+    def upload(self, items: list[tuple], mission_type: int = 0) -> tuple[list, Any]:
+        """MISSION_COUNT, then each item the vehicle asks for; (the requests seen, the final ack type)."""
+        self.m.mav.mission_count_send(1, 1, len(items), mission_type)
+        asked = []
+        while True:
+            msg = self.reply(("MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"))
+            if msg is None or msg.get_type() == "MISSION_ACK":
+                return asked, None if msg is None else msg.type
+            asked.append((msg.get_type(), msg.seq))
+            if len(asked) > 3 * len(items) or msg.seq >= len(items):
+                return asked, "runaway"
+            cmd, frame, p, n, e, alt = items[msg.seq]
+            x, y = self.offset(n, e) if frame != M.MAV_FRAME_MISSION else (0, 0)
+            self.m.mav.mission_item_int_send(1, 1, msg.seq, frame, cmd, 0, 1, *p, x, y, alt, mission_type)
+
+    def download(self) -> tuple[int | None, list]:
+        """MISSION_REQUEST_LIST, each item by MISSION_REQUEST_INT, MISSION_ACK; (count, items)."""
+        self.m.mav.mission_request_list_send(1, 1, 0)
+        count = self.reply(("MISSION_COUNT",))
+        if count is None:
+            return None, []
+        items = []
+        for seq in range(count.count):
+            self.m.mav.mission_request_int_send(1, 1, seq, 0)
+            it = self.until(lambda m: m.get_type() == "MISSION_ITEM_INT" and m.seq == seq, 3.0)
+            items.append(None if it is None else (it.command, it.frame, it.current, it.autocontinue))
+        self.m.mav.mission_ack_send(1, 1, 0, 0)
+        return count.count, items
+
+
+def ftp_open(c: Conversation, path: bytes) -> tuple[int, int] | None:
+    """FILE_TRANSFER_PROTOCOL OpenFileRO ``path``: (opcode, first payload byte) of the reply, None: none."""
+    payload = bytes([0, 0, 0, 4, len(path), 0, 0, 0]) + bytes(4) + path  # seq 0, session 0, OpenFileRO
+    c.m.mav.file_transfer_protocol_send(0, 1, 1, list(payload.ljust(251, b"\0")))
+    msg = c.until(lambda m: m.get_type() == "FILE_TRANSFER_PROTOCOL", 3.0)
+    if msg is None:
+        return None
+    return msg.payload[3], msg.payload[12]
+
+
+WAYPOINTS = [
+    (M.MAV_CMD_NAV_WAYPOINT, M.MAV_FRAME_GLOBAL, (0, 0, 0, 0), 0.0, 0.0, 0.0),  # home
+    (M.MAV_CMD_NAV_TAKEOFF, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, (0, 0, 0, 0), 0.0, 0.0, 8.0),
+    (M.MAV_CMD_NAV_WAYPOINT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, (0, 0, 0, 0), 12.0, 0.0, 8.0),
+    (M.MAV_CMD_DO_CHANGE_SPEED, M.MAV_FRAME_MISSION, (1, 3.0, -1, 0), 0.0, 0.0, 0.0),
+    (M.MAV_CMD_NAV_WAYPOINT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, (0, 0, 0, 0), 12.0, 12.0, 8.0),
+    (M.MAV_CMD_NAV_LAND, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, (0, 0, 0, 0), 12.0, 12.0, 0.0),
+]
+"""A mission as a GCS writes one: home, takeoff to 8 m, two waypoints with a speed change, land."""
+
+
+def converse_gcs(url: str, out: dict[str, Any] | None = None) -> dict[str, Any]:
+    """A ground station's script: mission upload/download/clear, guided goto by DO_REPOSITION and
+    MISSION_ITEM(_INT) current=2, DO_CHANGE_SPEED, AUTO through the mission, FTP; answers by step
+    (into ``out`` as they come, so that a failure keeps the steps before it)."""
+    c = GcsConversation(url)
+    out = {} if out is None else out
+    rel = M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+    try:
+        c.heartbeat(vehicle_s=30)
+        for name, hz in (("GLOBAL_POSITION_INT", 10), ("MISSION_CURRENT", 2), ("EKF_STATUS_REPORT", 2)):
+            c.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, getattr(M, f"MAVLINK_MSG_ID_{name}"), 1e6 / hz)
+        c.until(lambda m: m.get_type() == "GLOBAL_POSITION_INT" and m.lat != 0, 60)
+        c.until(lambda m: m.get_type() == "EKF_STATUS_REPORT" and m.flags & EKF_READY == EKF_READY, 120)
+        c.wait_s(1.0)
+        c.origin = c.here()[:2]
+
+        c.m.mav.mission_clear_all_send(1, 1, 0)
+        ack = c.reply(("MISSION_ACK",))
+        out["clear"] = None if ack is None else ack.type
+        out["list_after_clear"] = c.download()[0]
+        out["auto_empty"] = c.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, AUTO)
+        c.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 0)
+        x, y = c.offset(0.0, 10.0)
+        c.m.mav.mission_item_int_send(1, 1, 0, rel, M.MAV_CMD_NAV_WAYPOINT, 2, 0, 0, 0, 0, 0, x, y, 8.0)
+        ack = c.reply(("MISSION_ACK",))
+        out["goto_not_guided"] = None if ack is None else ack.type
+        out["upload"] = c.upload(WAYPOINTS)
+        out["download"] = c.download()
+        out["upload_too_big"] = c.upload([WAYPOINTS[2]] * 5000)[1]
+        out["upload_bad_lat"] = c.upload([WAYPOINTS[0], (16, rel, (0, 0, 0, 0), 14e6, 0.0, 8.0)])[1]
+        out["list_after_bad"] = c.download()[0]
+        out["fence_list"] = c.upload([], mission_type=1)[1]
+        out["ftp_param"] = ftp_open(c, b"@PARAM/param.pck?withdefaults=1")
+        out["ftp_missing"] = ftp_open(c, b"/no/such/file")
+        out["upload_again"] = c.upload(WAYPOINTS)[1]
+        c.m.mav.mission_set_current_send(1, 1, 2)
+        cur = c.until(lambda m: m.get_type() == "MISSION_CURRENT" and m.seq == 2, 3)
+        out["set_current"] = None if cur is None else (cur.seq, cur.total, cur.mission_state, cur.mission_mode)
+        c.m.mav.mission_set_current_send(1, 1, 1)
+        c.m.mav.mission_request_send(1, 1, 2, 0)
+        it = c.reply(("MISSION_ITEM", "MISSION_ITEM_INT"))
+        out["request_float"] = None if it is None else (it.get_type(), it.seq, round(it.x, 4) != 0)
+
+        c.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, GUIDED)
+        out["reposition_landed"] = c.command_int(M.MAV_CMD_DO_REPOSITION, rel, (-1, 1, 0, 0), x, y, 8.0)
+        c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        out["auto_landed"] = c.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, AUTO)
+        c.wait_s(4.0)
+        out["auto_landed_alt_m"] = round(c.here()[2], 1)
+        hb = c.heartbeat()
+        out["auto_landed_state"] = None if hb is None else (hb.custom_mode, bool(hb.base_mode & 128))
+
+        c.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, GUIDED)
+        out["arm"] = c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        out["takeoff"] = c.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 8.0)
+        c.until(lambda m: m.get_type() == "GLOBAL_POSITION_INT" and m.relative_alt > 7500, 30)
+
+        x, y = c.offset(10.0, 0.0)
+        out["reposition_int"] = c.command_int(M.MAV_CMD_DO_REPOSITION, rel, (-1, 1, 0, 0), x, y, 8.0)
+        out["reposition_int_s"] = c.reach(10.0, 0.0, 30)
+        x, y = c.offset(0.0, 0.0)
+        out["reposition_long"] = c.command(M.MAV_CMD_DO_REPOSITION, -1, 1, 0, 0, x * 1e-7, y * 1e-7, 8.0)
+        out["reposition_long_s"] = c.reach(0.0, 0.0, 20)
+        out["reposition_zero"] = c.command_int(M.MAV_CMD_DO_REPOSITION, rel, (-1, 1, 0, 0), 0, 0, 8.0)
+
+        out["reposition_bad_frame"] = c.command_int(M.MAV_CMD_DO_REPOSITION, 1, (-1, 1), x, y, 8.0)
+
+        x, y = c.offset(0.0, 10.0)
+        c.m.mav.mission_item_int_send(1, 1, 0, rel, M.MAV_CMD_NAV_WAYPOINT, 2, 0, 0, 0, 0, 0, x, y, 8.0)
+        ack = c.reply(("MISSION_ACK",))
+        out["goto_item_int"] = None if ack is None else ack.type
+        out["goto_item_int_s"] = c.reach(0.0, 10.0, 20)
+        c.m.mav.mission_item_send(1, 1, 0, rel, M.MAV_CMD_NAV_WAYPOINT, 2, 0, 0, 0, 0, 0, *c.offset(0.0, 0.0), 8.0)
+        ack = c.reply(("MISSION_ACK",))
+        out["goto_item_float_ints"] = None if ack is None else ack.type  # lat/lon given as deg*1e7 floats
+        lat, lon = (v * 1e-7 for v in c.offset(0.0, 0.0))
+        c.m.mav.mission_item_send(1, 1, 0, 3, M.MAV_CMD_NAV_WAYPOINT, 2, 0, 0, 0, 0, 0, lat, lon, 8.0)
+        ack = c.reply(("MISSION_ACK",))
+        out["goto_item_float"] = None if ack is None else ack.type
+        out["goto_item_float_s"] = c.reach(0.0, 0.0, 20)
+
+        out["change_speed"] = c.command(M.MAV_CMD_DO_CHANGE_SPEED, 1, 2.0, -1, 0)
+        x, y = c.offset(16.0, 0.0)
+        c.command_int(M.MAV_CMD_DO_REPOSITION, rel, (-1, 1, 0, 0), x, y, 8.0)
+        top = 0.0
+        t0 = c.t_s
+        while c.t_s < t0 + 12.0:
+            m = c.read()
+            if m is not None and m.get_type() == "GLOBAL_POSITION_INT":
+                top = max(top, math.hypot(m.vx, m.vy) / 100.0)
+        out["change_speed_top_mps"] = round(top, 2)
+
+
+        c.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, LOITER)
+        x, y = c.offset(0.0, 0.0)
+        out["reposition_loiter_no_flag"] = c.command_int(M.MAV_CMD_DO_REPOSITION, rel, (-1, 0), x, y, 8.0)
+        out["reposition_loiter_flag"] = c.command_int(M.MAV_CMD_DO_REPOSITION, rel, (-1, 1), x, y, 8.0)
+        hb = c.heartbeat()
+        out["reposition_loiter_mode"] = None if hb is None else hb.custom_mode
+        c.reach(0.0, 0.0, 30)
+
+        out["auto"] = c.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, AUTO)
+        reached, current = [], []
+        t0 = c.t_s
+        down = None
+        while c.t_s < t0 + 90.0 and down is None:
+            m = c.read()
+            if m is None:
+                continue
+            if m.get_type() == "MISSION_ITEM_REACHED" and m.seq not in reached:
+                reached.append(m.seq)
+            if m.get_type() == "MISSION_CURRENT" and m.seq not in current:
+                current.append(m.seq)
+            if m.get_type() == "HEARTBEAT" and not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED:
+                down = round(c.t_s - t0, 1)
+        out["auto_reached"], out["auto_current"], out["auto_landed_s"] = reached, current, down
+        out["auto_end_ned"] = tuple(round(v, 1) for v in c.ned())
+        out["texts"] = [t for _, t in c.texts]
+    finally:
+        c.close()
+    return out
