@@ -68,6 +68,13 @@ GLOBAL_FRAMES = {
     M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT: True,
 }
 """Frames a position may be given in -> whether its altitude is above home (else above sea level)."""
+STORED_FRAMES = {
+    M.MAV_FRAME_GLOBAL_INT: M.MAV_FRAME_GLOBAL,
+    M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT: M.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+    M.MAV_FRAME_MISSION: M.MAV_FRAME_GLOBAL,
+}
+"""The frame an item is read back in: ArduCopter stores the _INT frames as their float twins
+and a DO item's frame as GLOBAL (and reads every item back with current = 0)."""
 NAV_NAMES = {
     M.MAV_CMD_NAV_WAYPOINT: "WP",
     M.MAV_CMD_NAV_LOITER_TIME: "LoiterTime",
@@ -296,15 +303,8 @@ class Missions:
                 round(lon * 1e7),
                 alt,
             )
-        fields = (
-            *_source(msg),
-            seq,
-            it.frame,
-            it.command,
-            int(seq == self.current),
-            it.autocontinue,
-            *it.params,
-        )
+        frame = STORED_FRAMES.get(it.frame, it.frame)
+        fields = (*_source(msg), seq, frame, it.command, 0, it.autocontinue, *it.params)
         if as_int:
             return v.mav.mission_item_int_encode(*fields, it.lat_e7, it.lon_e7, it.alt_m, 0)
         return v.mav.mission_item_encode(*fields, it.lat_e7 * 1e-7, it.lon_e7 * 1e-7, it.alt_m, 0)
