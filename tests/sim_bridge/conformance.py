@@ -1,10 +1,14 @@
-"""One scripted MAVLink conversation with an ArduCopter-like vehicle, and what it answered.
+"""One scripted MAVLink conversation with a copter autopilot, and what it answered.
 
-:func:`converse` plays the same script against real ArduCopter SITL and against the bridge's
-emulation (``sim-bridge vehicles``), so that a test can put the two transcripts side by side:
-stream requests, parameters, modes, arming before and after the EKF is ready, DISARM_DELAY,
-takeoff, velocity and position setpoints, GUID_TIMEOUT, a bad command, LAND. Every wait is on
-the vehicle's own clock (``time_boot_ms``), so both may run at any speed-up.
+:func:`converse` plays the same script against real ArduCopter SITL, against the bridge's
+emulation (``sim-bridge vehicles``) and against real PX4 SITL, so that a test can put the
+transcripts side by side: stream requests, parameters, modes, arming before and after the
+estimator is ready, the auto-disarm of an armed vehicle left on the ground, takeoff, velocity
+and position setpoints, what happens when the setpoints stop (ArduPilot's GUID_TIMEOUT, PX4's
+offboard loss), a bad command, LAND. Every wait is on the vehicle's own clock
+(``time_boot_ms``), so any may run at any speed-up. Where the two families speak differently
+(mode numbers, readiness, which parameter, PX4's OFFBOARD that needs a setpoint stream) an
+:class:`Autopilot` says how; the script is the same.
 """
 
 from __future__ import annotations
@@ -13,6 +17,8 @@ import collections
 import math
 import os
 import time
+from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 os.environ["MAVLINK20"] = "1"
@@ -25,22 +31,79 @@ GUIDED, LAND = 4, 9
 STREAMS = {"ATTITUDE": 10.0, "LOCAL_POSITION_NED": 10.0, "EKF_STATUS_REPORT": 2.0, "SYSTEM_TIME": 2.0}
 """Messages requested by MAV_CMD_SET_MESSAGE_INTERVAL and the rates asked (Hz of vehicle time)."""
 EKF_READY = 0x33F
+HOLD_HERE = 3576
+"""type_mask of a position-only setpoint."""
+
+
+@dataclass(frozen=True)
+class Autopilot:
+    """How the script says each step to one autopilot family."""
+
+    guided: tuple[int, int]
+    """DO_SET_MODE param2, param3 of the mode flightlink flies in (main mode, sub mode)."""
+    guided_mode: int
+    """HEARTBEAT.custom_mode of that mode."""
+    land_mode: int
+    streams: dict[str, float]
+    param: tuple[str, float]
+    """A REAL32 parameter read, then set to this value (the one it already has)."""
+    ready: Callable[[Any], bool]
+    """Whether a message says the estimator is ready to fly on a position."""
+    offboard: bool = False
+    """PX4: we send a GCS HEARTBEAT (PX4 sends STATUSTEXT only then); a setpoint stream runs
+    before and during OFFBOARD, which is entered again after a loss; the takeoff is flightlink's,
+    a climb setpoint in OFFBOARD (no MAV_CMD_NAV_TAKEOFF)."""
+
+
+ARDUPILOT = Autopilot(
+    guided=(GUIDED, 0),
+    guided_mode=GUIDED,
+    land_mode=LAND,
+    streams=STREAMS,
+    param=("GUID_TIMEOUT", 3.0),
+    ready=lambda m: m.get_type() == "EKF_STATUS_REPORT" and m.flags & EKF_READY == EKF_READY,
+)
+PX4_OFFBOARD, PX4_LAND = 6 << 16, (4 << 16) | (6 << 24)
+PX4 = Autopilot(
+    guided=(6, 0),
+    guided_mode=PX4_OFFBOARD,
+    land_mode=PX4_LAND,
+    streams={"ATTITUDE": 10.0, "LOCAL_POSITION_NED": 10.0, "SYS_STATUS": 2.0, "SYSTEM_TIME": 2.0},
+    param=("COM_OF_LOSS_T", 1.0),  # the launcher's, times its speed factor: replace() it
+    ready=lambda m: (
+        m.get_type() == "SYS_STATUS"
+        and bool(m.onboard_control_sensors_health & M.MAV_SYS_STATUS_PREARM_CHECK)
+    ),
+    offboard=True,
+)
+"""PX4 packs main mode << 16 | sub mode << 24: OFFBOARD main 6, AUTO.LAND main 4 sub 6."""
 
 
 class Conversation:
     """A pymavlink client that keeps the vehicle's clock and counts what arrives."""
 
-    def __init__(self, url: str, wall_limit_s: float = 300.0) -> None:
+    def __init__(self, url: str, autopilot: Autopilot = ARDUPILOT, wall_limit_s: float = 300.0) -> None:
         self.m = mavutil.mavlink_connection(
             url, source_system=245, source_component=190, retries=100, reconnect_delay=0.2
         )
+        self.autopilot = autopilot
+        self.sysid = 1
+        """The autopilot's system id (from its first HEARTBEAT): PX4 instance i is i + 1."""
+        self.keepalive: tuple[int, tuple, tuple] | None = None
+        """A setpoint (type_mask, pos, vel) resent every 0.2 s of vehicle time (PX4's OFFBOARD)."""
+        self.next_keepalive_s = 0.0
+        self.next_gcs_heartbeat = 0.0
+        self.modes: list[tuple[float, int]] = []
+        """(vehicle time, custom_mode) at each change shown in HEARTBEAT."""
         self.t_ms: int | None = None
         self.texts: list[tuple[int | None, str]] = []
+        self.text_id = 0
         self.counts: collections.Counter[str] = collections.Counter()
         self.last: dict[str, Any] = {}
         self.wall_end = time.monotonic() + wall_limit_s
 
     def read(self) -> Any:
+        self._send_due()
         msg = self.m.recv_match(blocking=True, timeout=0.1)
         if time.monotonic() > self.wall_end:
             raise TimeoutError("conversation: over its wall-clock limit")
@@ -52,8 +115,28 @@ class Conversation:
         self.counts[kind] += 1
         self.last[kind] = msg
         if kind == "STATUSTEXT":
-            self.texts.append((self.t_ms, msg.text))
+            if getattr(msg, "chunk_seq", 0) and self.texts and msg.id == self.text_id:
+                self.texts[-1] = (self.texts[-1][0], (self.texts[-1][1] + msg.text).strip())  # PX4
+            else:
+                self.texts.append((self.t_ms, msg.text.strip()))
+            self.text_id = getattr(msg, "id", 0)
+        elif kind == "HEARTBEAT":
+            if not self.modes:
+                self.sysid = msg.get_srcSystem()
+            if not self.modes or self.modes[-1][1] != msg.custom_mode:
+                self.modes.append((self.t_s, msg.custom_mode))
         return msg
+
+    def _send_due(self) -> None:
+        """PX4 only: our GCS HEARTBEAT once a wall second, the keep-alive setpoint."""
+        if not self.autopilot.offboard:
+            return
+        if time.monotonic() >= self.next_gcs_heartbeat:
+            self.next_gcs_heartbeat = time.monotonic() + 1.0
+            self.m.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        if self.keepalive is not None and self.t_s >= self.next_keepalive_s:
+            self.next_keepalive_s = self.t_s + 0.2
+            self.setpoint(*self.keepalive)
 
     @property
     def t_s(self) -> float:
@@ -77,7 +160,7 @@ class Conversation:
     def command(self, cmd: int, *params: float) -> int | None:
         """COMMAND_LONG -> the MAV_RESULT of its COMMAND_ACK (None: no ACK within 3 vehicle s)."""
         p = list(params) + [0.0] * (7 - len(params))
-        self.m.mav.command_long_send(1, 1, cmd, 0, *p)
+        self.m.mav.command_long_send(self.sysid, 1, cmd, 0, *p)
         ack = self.until(lambda m: m.get_type() == "COMMAND_ACK" and m.command == cmd, 3.0)
         return None if ack is None else ack.result
 
@@ -90,8 +173,22 @@ class Conversation:
 
     def setpoint(self, type_mask: int, pos=(0.0, 0.0, 0.0), vel=(0.0, 0.0, 0.0)) -> None:
         self.m.mav.set_position_target_local_ned_send(
-            0, 1, 1, M.MAV_FRAME_LOCAL_NED, type_mask, *pos, *vel, 0, 0, 0, 0, 0
+            0, self.sysid, 1, M.MAV_FRAME_LOCAL_NED, type_mask, *pos, *vel, 0, 0, 0, 0, 0
         )
+
+    def here(self) -> tuple[float, float, float]:
+        lp = self.last["LOCAL_POSITION_NED"]
+        return (lp.x, lp.y, lp.z)
+
+    def enter_guided(self, pos: tuple[float, float, float] | None = None) -> tuple[int | None, bool]:
+        """DO_SET_MODE to the guided mode (PX4: after 1 s of a stream of ``pos``, default here,
+        which keeps running); its ACK and whether HEARTBEAT shows it."""
+        a = self.autopilot
+        if a.offboard:
+            self.keepalive = (HOLD_HERE, pos or self.here(), (0.0, 0.0, 0.0))
+            self.wait_s(1.0)
+        ack = self.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, *a.guided)
+        return ack, self.heartbeat(lambda h: h.custom_mode == a.guided_mode) is not None
 
     def speed(self) -> float:
         lp = self.last["LOCAL_POSITION_NED"]
@@ -105,9 +202,10 @@ class Conversation:
         self.m.close()
 
 
-def converse(url: str) -> dict[str, Any]:
+def converse(url: str, autopilot: Autopilot = ARDUPILOT) -> dict[str, Any]:
     """Play the script against the vehicle at ``url``; its answers, by step."""
-    c = Conversation(url)
+    a = autopilot
+    c = Conversation(url, a)
     out: dict[str, Any] = {}
     try:
         hb = c.heartbeat(vehicle_s=30)
@@ -118,26 +216,29 @@ def converse(url: str) -> dict[str, Any]:
 
         out["interval"] = {
             name: c.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, getattr(M, f"MAVLINK_MSG_ID_{name}"), 1e6 / hz)
-            for name, hz in STREAMS.items()
+            for name, hz in a.streams.items()
         }
         out["interval_unknown_id"] = c.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, 9999, 1e5)
         out["bad_command"] = c.command(31010)  # MAV_CMD_USER_1: no vehicle implements it
 
-        c.m.mav.param_request_read_send(1, 1, b"GUID_TIMEOUT", -1)
-        pv = c.until(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == "GUID_TIMEOUT", 3)
+        name, value = a.param
+        c.m.mav.param_request_read_send(c.sysid, 1, name.encode(), -1)
+        pv = c.until(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == name, 3)
         out["param_read"] = None if pv is None else pv.param_value
-        c.m.mav.param_set_send(1, 1, b"GUID_TIMEOUT", 3.0, M.MAV_PARAM_TYPE_REAL32)
-        pv = c.until(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == "GUID_TIMEOUT", 3)
+        c.m.mav.param_set_send(c.sysid, 1, name.encode(), value, M.MAV_PARAM_TYPE_REAL32)
+        pv = c.until(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == name, 3)
         out["param_set_echo"] = None if pv is None else pv.param_value
-        c.m.mav.param_set_send(1, 1, b"NO_SUCH_PARAM", 1.0, M.MAV_PARAM_TYPE_REAL32)
+        c.m.mav.param_set_send(c.sysid, 1, b"NO_SUCH_PARAM", 1.0, M.MAV_PARAM_TYPE_REAL32)
         pv = c.until(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == "NO_SUCH_PARAM", 2)
         out["param_set_unknown_echo"] = pv is not None
-        c.m.mav.param_request_list_send(1, 1)
+        c.m.mav.param_request_list_send(c.sysid, 1)
         pv = c.until(lambda m: m.get_type() == "PARAM_VALUE" and m.param_index == 0, 3)
         out["param_count"] = None if pv is None else pv.param_count
+        if a.offboard and pv is not None:  # PX4 drops ACKs while its link is full of the list
+            c.until(lambda m: m.get_type() == "PARAM_VALUE" and m.param_index == pv.param_count - 1, 30)
 
-        mode_ack = c.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, GUIDED)
-        shown = c.heartbeat(lambda h: h.custom_mode == GUIDED)
+        mode_ack = c.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, *a.guided)
+        shown = c.heartbeat(lambda h: h.custom_mode == a.guided_mode)  # PX4: disarmed, no stream yet
         out["mode_guided"] = (mode_ack, shown is not None)
         out["mode_unknown"] = c.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 42)
 
@@ -145,15 +246,21 @@ def converse(url: str) -> dict[str, Any]:
         result = c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
         c.wait_s(0.5)
         out["arm_before_ready"] = (result, [t for t in c.texts_after(n) if "Arm" in t][:1])
-        ready = c.until(
-            lambda m: m.get_type() == "EKF_STATUS_REPORT" and m.flags & EKF_READY == EKF_READY, 120
-        )
+        ready = c.until(a.ready, 120)
         out["ekf_ready_s"] = None if ready is None else round(c.t_s, 1)
+        if a.offboard:  # PX4 in OFFBOARD without a stream: its checks fail on the mode; stream
+            x, y, z = c.here()
+            t0 = c.t_s
+            out["mode_guided_streamed"] = c.enter_guided((x, y, max(z, 0.0) + 1.0))  # below ground
+            ready = c.until(a.ready, 60)
+            out["ready_streamed_s"] = (
+                None if ready is None else round(c.t_s - t0, 1)
+            )  # after the stream began
 
         c.counts.clear()
         t0 = c.t_s
         c.wait_s(4.0)
-        out["rates_hz"] = {name: round(c.counts[name] / (c.t_s - t0), 1) for name in STREAMS}
+        out["rates_hz"] = {name: round(c.counts[name] / (c.t_s - t0), 1) for name in a.streams}
 
         out["arm"] = c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
         c.heartbeat(lambda h: h.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
@@ -163,13 +270,18 @@ def converse(url: str) -> dict[str, Any]:
 
         out["arm_again"] = c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
         c.heartbeat(lambda h: h.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
-        out["takeoff"] = c.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 5.0)
+        if a.offboard:  # flightlink's PX4 takeoff: OFFBOARD climbs on a position setpoint
+            out["takeoff"] = None
+            c.keepalive = (HOLD_HERE, (*c.here()[:2], -5.0), (0.0, 0.0, 0.0))
+        else:
+            out["takeoff"] = c.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 5.0)
         t0 = c.t_s
         up = c.until(lambda m: m.get_type() == "LOCAL_POSITION_NED" and m.z < -4.5, 30)
         out["takeoff_s"] = None if up is None else round(c.t_s - t0, 1)
         c.wait_s(2.0)
 
         # velocity: 2 m/s north streamed at 5 Hz for 3 s, then silence until GUID_TIMEOUT stops it
+        c.keepalive = None
         start = c.t_s
         rise = None
         while c.t_s < start + 3.0:
@@ -182,10 +294,16 @@ def converse(url: str) -> dict[str, Any]:
         last_sp = c.t_s
         moving = c.until(lambda m: m.get_type() == "LOCAL_POSITION_NED" and math.hypot(m.vx, m.vy) < 0.3, 15)
         out["guid_timeout_stop_s"] = None if moving is None else round(c.t_s - last_sp, 1)
+        left = [(t, mode) for t, mode in c.modes if t >= last_sp]
+        out["stream_lost"] = None if not left else (left[0][1], round(left[0][0] - last_sp, 1))  # mode, s
 
+        if a.offboard:  # PX4 left OFFBOARD: back into it
+            out["mode_guided_after_loss"] = c.enter_guided()
         lp = c.last["LOCAL_POSITION_NED"]
         target = (lp.x - 4.0, lp.y, lp.z)
-        c.setpoint(3576, pos=target)
+        c.setpoint(HOLD_HERE, pos=target)
+        if a.offboard:
+            c.keepalive = (HOLD_HERE, target, (0.0, 0.0, 0.0))
         t0 = c.t_s
         there = c.until(
             lambda m: (
@@ -198,7 +316,8 @@ def converse(url: str) -> dict[str, Any]:
         out["position_s"] = None if there is None else round(c.t_s - t0, 1)
 
         land = c.command(M.MAV_CMD_NAV_LAND, 0, 0, 0, math.nan, math.nan, math.nan, math.nan)
-        shown = c.heartbeat(lambda h: h.custom_mode == LAND)
+        c.keepalive = None
+        shown = c.heartbeat(lambda h: h.custom_mode == a.land_mode)
         down = c.heartbeat(lambda h: not h.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED, 40)
         out["land"] = (land, shown is not None, down is not None)
     finally:
