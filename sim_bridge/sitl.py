@@ -579,7 +579,9 @@ class Launcher:
                 )
         for inst in self.instances:
             try:
-                popen = spawn_child(inst.argv, inst.workdir / "sitl.log", inst.workdir, inst.env)
+                popen = spawn_child(
+                    inst.argv, inst.workdir / "sitl.log", inst.workdir, inst.env, inst.leftovers
+                )
             except OSError as exc:
                 self.stop()
                 raise SitlError(f"cannot start {inst.argv[0]}: {exc.strerror or exc}") from None

@@ -336,7 +336,7 @@ from pathlib import Path
 from sim_bridge.processes import spawn_child
 # the child starts a grandchild in its group, as PX4 starts its startup script and clients
 code = "import subprocess, sys, time; g = subprocess.Popen(['sleep', '120']); print(g.pid, flush=True); time.sleep(120)"
-child = spawn_child([sys.executable, "-c", code], Path(sys.argv[1]))
+child = spawn_child([sys.executable, "-c", code], Path(sys.argv[1]), leftovers=[Path(sys.argv[3])])
 deadline = time.monotonic() + 30
 while not Path(sys.argv[1]).read_text().strip() and time.monotonic() < deadline:
     time.sleep(0.05)  # until the grandchild runs
@@ -351,13 +351,15 @@ time.sleep(120)
 def test_a_child_never_outlives_its_parent(tmp_path, how):
     """The parent-death signal and the reaper: a SIGKILLed parent (no chance to clean up) or one
     that dies of an exception without stopping its child leaves no process behind, not even
-    what the child started."""
+    what the child started, and no file registered as the child's leftover (PX4's /tmp/px4-*)."""
     import subprocess
 
     import psutil
 
+    leftover = tmp_path / "px4_lock-x"
+    leftover.write_text("")
     parent = subprocess.Popen(
-        [sys.executable, "-c", PARENT, str(tmp_path / "child.log"), how],
+        [sys.executable, "-c", PARENT, str(tmp_path / "child.log"), how, str(leftover)],
         stdout=subprocess.PIPE,
         stderr=subprocess.DEVNULL,
         text=True,
@@ -375,6 +377,7 @@ def test_a_child_never_outlives_its_parent(tmp_path, how):
         parent.wait(20)
         for proc in (child, grandchild):
             assert wait_for(lambda p=proc: not p.is_running() or p.status() == psutil.STATUS_ZOMBIE)
+        assert wait_for(lambda: not leftover.exists())
     finally:
         if parent.poll() is None:
             parent.kill()
