@@ -26,6 +26,7 @@ from pathlib import Path
 import psutil
 import pytest
 from flhelpers import StandInWorld, wait_for
+from sitl_helpers import Watched
 
 from sim_bridge.airframe import GeoOrigin
 
@@ -148,6 +149,36 @@ def test_eval_flies_two_px4_vehicles_and_leaves_nothing_behind(tmp_path: Path, s
         assert sum(r.get("phase") == "running" for r in recs) >= 15  # 20 steps, both vehicles decided
     assert processes_under(out) == []
     assert px4_files() == before  # /tmp/px4-sock-i and /tmp/px4_lock-i removed
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGKILL], ids=lambda s: s.name)
+def test_an_interrupted_or_killed_px4_eval_leaves_nothing_behind(
+    tmp_path: Path, steer2: Path, sig: int
+) -> None:
+    """SIGINT/SIGTERM: the harness stops its PX4 instances and flightlinks and removes their
+    /tmp/px4-* files itself (exit 130); SIGKILL: it cannot, and the parent-death signal and the
+    reaper (sim_bridge.processes) do."""
+    argv = [str(BIN / "sim-bridge"), "eval", "--bundle", str(steer2), "--airframe", "px4"]
+    argv += ["--binary", str(PX4_BIN), "--speedup", f"{SPEED:g}", "--out", str(tmp_path / "eval")]
+    w = Watched(argv + ["--timeout-s", "240"])
+    try:
+        assert w.wait_for(
+            lambda: len(w.named("flightlink run")) == 2 and len(w.named("bin/px4 -i")) == 2, 180
+        ), w.output
+        indices = [p.cmdline()[p.cmdline().index("-i") + 1] for p in w.named("bin/px4 -i")]
+        ours = [Path(f"/tmp/{name}-{i}") for i in indices for name in ("px4-sock", "px4_lock")]
+        assert w.wait_for(lambda: all(f.exists() for f in ours), 30), ours
+        w.proc.send_signal(sig)
+        code = w.wait(60)
+    finally:
+        w.close()
+    if sig == signal.SIGKILL:
+        assert code == -signal.SIGKILL
+    else:
+        assert code == 130, w.output
+        assert "interrupted" in w.output and "Traceback" not in w.output
+    assert w.left_alive() == []
+    assert wait_for(lambda: not any(f.exists() for f in ours), 10), [f for f in ours if f.exists()]
 
 
 @pytest.fixture(scope="module")
