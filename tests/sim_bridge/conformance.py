@@ -344,7 +344,9 @@ def converse_gcs(url: str, out: dict[str, Any] | None = None) -> dict[str, Any]:
         out["upload_again"] = c.upload(WAYPOINTS)[1]
         c.m.mav.mission_set_current_send(1, 1, 2)
         cur = c.until(lambda m: m.get_type() == "MISSION_CURRENT" and m.seq == 2, 3)
-        out["set_current"] = None if cur is None else (cur.seq, cur.total, cur.mission_state, cur.mission_mode)
+        out["set_current"] = (
+            None if cur is None else (cur.seq, cur.total, cur.mission_state, cur.mission_mode)
+        )
         c.m.mav.mission_set_current_send(1, 1, 1)
         c.m.mav.mission_request_send(1, 1, 2, 0)
         it = c.reply(("MISSION_ITEM", "MISSION_ITEM_INT"))
@@ -379,7 +381,9 @@ def converse_gcs(url: str, out: dict[str, Any] | None = None) -> dict[str, Any]:
         ack = c.reply(("MISSION_ACK",))
         out["goto_item_int"] = None if ack is None else ack.type
         out["goto_item_int_s"] = c.reach(0.0, 10.0, 20)
-        c.m.mav.mission_item_send(1, 1, 0, rel, M.MAV_CMD_NAV_WAYPOINT, 2, 0, 0, 0, 0, 0, *c.offset(0.0, 0.0), 8.0)
+        c.m.mav.mission_item_send(
+            1, 1, 0, rel, M.MAV_CMD_NAV_WAYPOINT, 2, 0, 0, 0, 0, 0, *c.offset(0.0, 0.0), 8.0
+        )
         ack = c.reply(("MISSION_ACK",))
         out["goto_item_float_ints"] = None if ack is None else ack.type  # lat/lon given as deg*1e7 floats
         lat, lon = (v * 1e-7 for v in c.offset(0.0, 0.0))
@@ -398,7 +402,6 @@ def converse_gcs(url: str, out: dict[str, Any] | None = None) -> dict[str, Any]:
             if m is not None and m.get_type() == "GLOBAL_POSITION_INT":
                 top = max(top, math.hypot(m.vx, m.vy) / 100.0)
         out["change_speed_top_mps"] = round(top, 2)
-
 
         c.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, LOITER)
         x, y = c.offset(0.0, 0.0)

@@ -115,6 +115,9 @@ def test_mavproxy_lists_parameters_and_flies_guided_targets_and_a_mission(
         except TimeoutError:
             raise gcs.fail(what, timeout) from None
 
+    # MAVProxy asks for every stream; the first DISTANCE_SENSOR loads the numba ray caster, which
+    # on a loaded machine held the vehicle long enough for MAVProxy to call the link down: load it now
+    vehicle.ray_source(vehicle.airframe.state.pos_ned_m)
     gcs = Mavproxy(fleet.ports[0], tmp_path)
     try:
         gcs.wait(lambda: gcs.printed("Mode STABILIZE"), 30, "vehicle detected")
@@ -130,7 +133,6 @@ def test_mavproxy_lists_parameters_and_flies_guided_targets_and_a_mission(
         lat, lon = _offset(lat0, lon0, 8.0, 0.0)
         gcs.send(f"guided {lat:.7f} {lon:.7f} 7")  # MAV_CMD_DO_REPOSITION (COMMAND_INT)
         near(8.0, 0.0, 7.0, "guided target by DO_REPOSITION")
-        assert gcs.printed("DO_REPOSITION: ACCEPTED")
 
         gcs.send("set guided_use_reposition 0")  # MAVProxy's other way: MISSION_ITEM_INT, current = 2
         lat, lon = _offset(lat0, lon0, 8.0, 8.0)
@@ -153,5 +155,6 @@ def test_mavproxy_lists_parameters_and_flies_guided_targets_and_a_mission(
         near(0.0, 8.0, 4.0, "mission waypoint")
         watch.wait("HEARTBEAT", lambda m: not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED, 30)
         near(0.0, 8.0, 0.0, "landed at the mission's end", timeout=5)
+        assert not gcs.printed("UNSUPPORTED") and not gcs.printed("FTP: request timed out")
     finally:
         gcs.close()
