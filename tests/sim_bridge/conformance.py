@@ -280,7 +280,7 @@ class GcsConversation(Conversation):
         items = []
         for seq in range(count.count):
             self.m.mav.mission_request_int_send(1, 1, seq, 0)
-            it = self.until(lambda m: m.get_type() == "MISSION_ITEM_INT" and m.seq == seq, 3.0)
+            it = self.until(lambda m, seq=seq: m.get_type() == "MISSION_ITEM_INT" and m.seq == seq, 3.0)
             items.append(None if it is None else (it.command, it.frame, it.current, it.autocontinue))
         self.m.mav.mission_ack_send(1, 1, 0, 0)
         return count.count, items

@@ -13,7 +13,7 @@ import threading
 from pathlib import Path
 
 import pytest
-from conformance import STREAMS, converse
+from conformance import STREAMS, converse, converse_gcs
 from sitl_helpers import ARDUPILOT, free_instance, needs_ardupilot
 
 pytestmark = [needs_ardupilot, pytest.mark.slow]
@@ -37,7 +37,42 @@ SAME = (
 """Steps whose answers must be equal."""
 
 
-def real_transcript(tmp_path: Path) -> dict:
+SAME_GCS = (
+    "clear",
+    "list_after_clear",
+    "auto_empty",
+    "goto_not_guided",
+    "upload",
+    "download",
+    "upload_too_big",
+    "upload_bad_lat",
+    "fence_list",
+    "upload_again",
+    "set_current",
+    "request_float",
+    "reposition_landed",
+    "auto_landed",
+    "auto_landed_alt_m",
+    "auto_landed_state",
+    "arm",
+    "takeoff",
+    "reposition_int",
+    "reposition_long",
+    "reposition_zero",
+    "reposition_bad_frame",
+    "goto_item_int",
+    "goto_item_float_ints",
+    "goto_item_float",
+    "change_speed",
+    "reposition_loiter_no_flag",
+    "reposition_loiter_flag",
+    "reposition_loiter_mode",
+    "auto",
+)
+"""Steps of the ground station's conversation whose answers must be equal."""
+
+
+def real_transcript(tmp_path: Path, converse=converse) -> dict:
     from sim_bridge.airframe import GeoOrigin
     from sim_bridge.sitl import Launcher, ardupilot_instances, find_binary
 
@@ -52,7 +87,7 @@ def real_transcript(tmp_path: Path) -> dict:
         launcher.stop()
 
 
-def emulated_transcript() -> dict:
+def emulated_transcript(converse=converse) -> dict:
     from sim_bridge.vehicles import Fleet, FleetConfig
 
     fleet = Fleet(FleetConfig(n=1, speedup=10, base_port=0, ekf_ready_s=20))  # arming before: refused
@@ -87,3 +122,25 @@ def test_the_emulation_answers_as_real_arducopter(tmp_path: Path) -> None:
     assert real["param_count"] > 1000 and emu["param_count"] < 50
     assert real["takeoff_s"] > 1.5 * emu["takeoff_s"]  # ArduCopter's takeoff ramps its climb rate
     assert real["velocity_rise_s"] > emu["velocity_rise_s"]  # its jerk-limited velocity shaping
+
+
+def test_ground_station_commands_and_missions_are_answered_as_by_real_arducopter(tmp_path: Path) -> None:
+    real, emu = real_transcript(tmp_path, converse_gcs), emulated_transcript(converse_gcs)
+    differ = {k: (real[k], emu[k]) for k in SAME_GCS if real[k] != emu[k]}
+    assert not differ, f"real vs emulated: {differ}"
+    assert real["upload"][1] == 0 and real["reposition_int"] == 0 and real["auto"] == 0  # the script is sane
+
+    def flown(t: dict) -> list[str]:
+        texts = [x for x in t["texts"] if x.startswith(("Mission: ", "Reached command"))]
+        return texts[: texts.index("Mission: 5 Land") + 1]
+
+    assert flown(real) == flown(emu)
+    for t in (real, emu):
+        for step in ("reposition_int_s", "goto_item_int_s", "goto_item_float_s", "auto_landed_s"):
+            assert t[step] is not None, step
+        assert t["change_speed_top_mps"] == pytest.approx(2.0, abs=0.5)
+        assert t["auto_end_ned"] == pytest.approx((12.0, 12.0), abs=1.5)
+        assert set(real["auto_reached"]) <= set(t["auto_reached"])  # ArduCopter coalesces quick ones
+    # the differences that remain, as documented
+    assert real["ftp_param"][0] == 128 and emu["ftp_param"] == (129, 10)  # @PARAM: ACK vs NAK "not found"
+    assert real["list_after_bad"] == 2 and emu["list_after_bad"] == 6  # a refused upload: mix vs kept
