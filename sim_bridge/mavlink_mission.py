@@ -18,7 +18,8 @@ message is answered with was measured on real ArduCopter 4.7 SITL
 - AUTO flies NAV_TAKEOFF, NAV_WAYPOINT (param1 hold s), NAV_LOITER_TIME, NAV_LAND,
   NAV_RETURN_TO_LAUNCH and DO_CHANGE_SPEED items, announcing each ("Mission: 2 WP"), sending
   MISSION_ITEM_REACHED for each item done and "Reached command #N" for waypoints. Landed and
-  armed in AUTO the vehicle waits (no throttle from RC), as ArduCopter without RC does.
+  armed in AUTO the vehicle waits (no throttle from RC), as ArduCopter without RC does, until
+  MAV_CMD_MISSION_START, which lets the takeoff item lift off.
 
 Every coordinate is checked before it is stored or flown: finite, a real latitude and
 longitude, within :data:`MAX_TARGET_M` of the local origin, so hostile input cannot send the
@@ -337,10 +338,13 @@ class Missions:
         return ""
 
     def start(self) -> None:
-        """Enter AUTO: resume at the current item (the first after home if none)."""
+        """Enter AUTO: resume at the current item (the first after home if none), announced at
+        once when armed (on the ground too, where a takeoff then waits for MISSION_START)."""
         if not 0 < self.current < len(self.items) or self.stage == "done":
             self.current = 1
         self.stage = ""
+        if self.v.armed and (it := self._item()) is not None:
+            self._begin(it, self.v.airframe.state)
 
     @property
     def landing(self) -> bool:

@@ -381,6 +381,12 @@ class MavlinkVehicle:
             return M.MAV_RESULT_ACCEPTED if self.takeoff(alt) else M.MAV_RESULT_FAILED
         if cmd == M.MAV_CMD_DO_REPOSITION:
             return self.reposition(msg)
+        if cmd == M.MAV_CMD_MISSION_START:  # AUTO, and a takeoff item may lift off without RC throttle
+            if not self.set_mode(AUTO):
+                return M.MAV_RESULT_FAILED
+            if self.armed and self.landed and self.missions.taking_off:
+                self._lift_off()
+            return M.MAV_RESULT_ACCEPTED
         if cmd == M.MAV_CMD_DO_CHANGE_SPEED:
             kind = _finite_int(msg.param1)
             if kind is None or not math.isfinite(msg.param2):
@@ -545,10 +551,13 @@ class MavlinkVehicle:
         self.guided = GuidedTarget(
             kind="takeoff", pos=(n, e, self.home_ned_m[2] - alt_m), updated_s=self.time_s
         )
+        self._lift_off()
+        return True
+
+    def _lift_off(self) -> None:
         self.landed = False
         self._landed_since = None
         self._armed_landed_since = None
-        return True
 
     def _guided_hold(self, pos: tuple[float, float, float]) -> None:
         """Hold ``pos`` (a position target, as POSITION_TARGET_LOCAL_NED then reports)."""
@@ -667,7 +676,9 @@ class MavlinkVehicle:
                 if delay > 0 and self.time_s - self._armed_landed_since >= delay:
                     self.disarm(force=True, reason="Disarming motors")
             return
-        if self.guided.kind == "takeoff" and self.mode == GUIDED:
+        if (self.guided.kind == "takeoff" and self.mode == GUIDED) or (
+            self.mode == AUTO and self.missions.taking_off
+        ):
             return
         on_ground = s.height_agl_m < SKID_HEIGHT_M + 0.08 and abs(s.vel_ned_mps[2]) < 0.3
         if not on_ground:

@@ -427,6 +427,16 @@ def converse_gcs(url: str, out: dict[str, Any] | None = None) -> dict[str, Any]:
                 down = round(c.t_s - t0, 1)
         out["auto_reached"], out["auto_current"], out["auto_landed_s"] = reached, current, down
         out["auto_end_ned"] = tuple(round(v, 1) for v in c.ned())
+
+        # MISSION_START on the ground: AUTO, and its takeoff lifts off without RC throttle
+        c.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, GUIDED)
+        c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        out["mission_start"] = c.command(M.MAV_CMD_MISSION_START, 0, 0)
+        up = c.until(lambda m: m.get_type() == "GLOBAL_POSITION_INT" and m.relative_alt > 3000, 15)
+        out["mission_start_climbs"] = up is not None
+        hb = c.heartbeat()
+        out["mission_start_mode"] = None if hb is None else hb.custom_mode
+        c.command(M.MAV_CMD_NAV_LAND)
         out["texts"] = [t for _, t in c.texts]
     finally:
         c.close()

@@ -68,6 +68,9 @@ SAME_GCS = (
     "reposition_loiter_flag",
     "reposition_loiter_mode",
     "auto",
+    "mission_start",
+    "mission_start_climbs",
+    "mission_start_mode",
 )
 """Steps of the ground station's conversation whose answers must be equal."""
 
