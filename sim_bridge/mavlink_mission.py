@@ -47,8 +47,8 @@ M = mavlink
 
 MAX_ITEMS = 650
 """Mission size limit (ArduCopter 4.7 SITL: "Only 650 items are supported")."""
-AUTO = 3
-"""ArduCopter's AUTO mode number (custom_mode)."""
+AUTO, GUIDED = 3, 4
+"""ArduCopter's mode numbers (custom_mode) this module needs."""
 MAX_TARGET_M = 10_000.0
 """Largest position or altitude target (m from the local origin) a setpoint, takeoff or mission
 item may ask for. Beyond it a local NED target means nothing to this small-area autopilot (the
@@ -188,7 +188,7 @@ class Missions:
             self._start_upload(msg)
         elif t in ("MISSION_ITEM_INT", "MISSION_ITEM"):
             if msg.current == 2:
-                self._ack(msg, self.v.goto(msg))
+                self._ack(msg, self.goto(msg))
             else:
                 self._receive_item(msg)
         elif t == "MISSION_REQUEST_LIST":
@@ -322,6 +322,44 @@ class Missions:
             state = M.MISSION_STATE_NOT_STARTED
         flying = int(self.v.mode == AUTO and state == M.MISSION_STATE_ACTIVE)
         return self.v.mav.mission_current_encode(self.current, max(len(self.items) - 1, 0), state, flying)
+
+    # ------------------------------------------------------------------ guided targets
+    def reposition(self, msg: mavlink.MAVLink_message) -> int:
+        """MAV_CMD_DO_REPOSITION as ArduCopter's handler (returns the MAV_RESULT): COMMAND_INT
+        only (COMMAND_LONG is UNSUPPORTED), a global frame, a real position (latitude and
+        longitude both 0 are DENIED); outside GUIDED only with
+        MAV_DO_REPOSITION_FLAGS_CHANGE_MODE, which switches to GUIDED. Speed and yaw (param1,
+        param4) are not used, as on Copter."""
+        v = self.v
+        if msg.get_type() != "COMMAND_INT":
+            return M.MAV_RESULT_UNSUPPORTED
+        flags = int(msg.param2) if math.isfinite(msg.param2) else 0
+        if v.mode != GUIDED and not flags & M.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE:
+            return M.MAV_RESULT_DENIED
+        if msg.frame not in GLOBAL_FRAMES:
+            v.text(M.MAV_SEVERITY_WARNING, f"Unknown mavlink coordinate frame {msg.frame}")
+            return M.MAV_RESULT_DENIED
+        lat, lon = msg.x * 1e-7, msg.y * 1e-7
+        checked = check_item(M.MAV_CMD_NAV_WAYPOINT, msg.frame, (0.0,) * 4, lat, lon, msg.z, v)
+        if (msg.x == 0 and msg.y == 0) or checked != M.MAV_MISSION_ACCEPTED:
+            return M.MAV_RESULT_DENIED
+        if not v.ekf_ready or (v.mode != GUIDED and not v.set_mode(GUIDED)):
+            return M.MAV_RESULT_FAILED
+        v.fly_to(target_ned(msg.frame, lat, lon, msg.z, v))
+        return M.MAV_RESULT_ACCEPTED
+
+    def goto(self, msg: mavlink.MAVLink_message) -> int:
+        """MISSION_ITEM(_INT) with current = 2, ArduCopter's guided "fly to" (returns the
+        MAV_MISSION_RESULT): a NAV_WAYPOINT in GUIDED (else MAV_MISSION_ERROR), checked like a
+        mission item."""
+        v = self.v
+        if v.mode != GUIDED or msg.command != M.MAV_CMD_NAV_WAYPOINT:
+            return M.MAV_MISSION_ERROR
+        params, lat, lon = item_fields(msg)
+        result = check_item(msg.command, msg.frame, params, lat, lon, msg.z, v)
+        if result == M.MAV_MISSION_ACCEPTED:
+            v.fly_to(target_ned(msg.frame, lat, lon, msg.z, v))
+        return result
 
     # ------------------------------------------------------------------ AUTO
     def can_start(self) -> str:

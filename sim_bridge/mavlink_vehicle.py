@@ -8,7 +8,7 @@ client written against the bridge works on the real autopilot:
   is sent until a client asks for streams with MAV_CMD_SET_MESSAGE_INTERVAL or
   REQUEST_DATA_STREAM; rates belong to the client that asked. COMMAND_ACKs and replies go to
   the client that sent the command.
-- Modes (custom_mode): STABILIZE 0, GUIDED 4, LOITER 5, RTL 6, LAND 9, by SET_MODE (acked with
+- Modes (custom_mode): STABILIZE 0, AUTO 3, GUIDED 4, LOITER 5, RTL 6, LAND 9, by SET_MODE (acked with
   command id 11, as ArduPilot does) or MAV_CMD_DO_SET_MODE. GUIDED, LOITER and RTL need a
   position estimate ("Mode change to GUIDED failed: requires position"); GUIDED is accepted
   while disarmed once the EKF is ready.
@@ -31,6 +31,10 @@ client written against the bridge works on the real autopilot:
   to what the position controller may command; a yaw rate to the vehicle's maximum.
   Position targets hold indefinitely; velocity and acceleration targets (and any yaw rate)
   expire after GUID_TIMEOUT seconds of vehicle time, after which the vehicle brakes and holds.
+- Ground-station commands and missions (:mod:`sim_bridge.mavlink_mission`): DO_REPOSITION,
+  MISSION_ITEM(_INT) guided "fly to", the mission protocol, AUTO, MISSION_START;
+  DO_CHANGE_SPEED sets GUIDED's or AUTO's speed until the next mode change; MAVFTP is refused
+  at once (no files), so a GCS lists parameters with the parameter protocol.
 - Parameters over the parameter protocol: SYSID_THISMAV, GUID_TIMEOUT, DISARM_DELAY, FENCE_*,
   WPNAV_SPEED*, RTL_ALT, LAND_SPEED, ANGLE_MAX, each with ArduPilot's documented range
   (:data:`PARAM_RANGES`); a PARAM_SET outside it is refused with the old value echoed.
@@ -81,13 +85,10 @@ from sim_bridge.mavlink_messages import (  # noqa: E402, F401  (RAY_ORIENTATIONS
 )
 from sim_bridge.mavlink_mission import (  # noqa: E402, F401  (MAX_TARGET_M: re-exported)
     AUTO,
-    GLOBAL_FRAMES,
+    GUIDED,
     MAX_SPEED_MPS,
     MAX_TARGET_M,
     Missions,
-    check_item,
-    item_fields,
-    target_ned,
 )
 from sim_bridge.mavlink_params import (  # noqa: E402, F401  (PARAM_RANGES, ParamError, default_params: re-exported)
     INT_PARAMS,
@@ -100,7 +101,7 @@ from uavlds.keyfile import KeyFileError, read_key_file  # noqa: E402
 
 log = logging.getLogger(__name__)
 
-STABILIZE, GUIDED, LOITER, RTL, LAND = 0, 4, 5, 6, 9
+STABILIZE, LOITER, RTL, LAND = 0, 5, 6, 9
 MODE_NAMES = {
     STABILIZE: "STABILIZE",
     AUTO: "AUTO",
@@ -380,7 +381,7 @@ class MavlinkVehicle:
                 return M.MAV_RESULT_DENIED
             return M.MAV_RESULT_ACCEPTED if self.takeoff(alt) else M.MAV_RESULT_FAILED
         if cmd == M.MAV_CMD_DO_REPOSITION:
-            return self.reposition(msg)
+            return self.missions.reposition(msg)
         if cmd == M.MAV_CMD_MISSION_START:  # AUTO, and a takeoff item may lift off without RC throttle
             if not self.set_mode(AUTO):
                 return M.MAV_RESULT_FAILED
@@ -429,45 +430,9 @@ class MavlinkVehicle:
             return M.MAV_RESULT_ACCEPTED
         return M.MAV_RESULT_UNSUPPORTED
 
-    def reposition(self, msg: mavlink.MAVLink_message) -> int:
-        """MAV_CMD_DO_REPOSITION as ArduCopter's handler: COMMAND_INT only (COMMAND_LONG is
-        UNSUPPORTED), a global frame, a real position (latitude and longitude both 0 are
-        DENIED); outside GUIDED only with MAV_DO_REPOSITION_FLAGS_CHANGE_MODE, which switches to
-        GUIDED. Speed and yaw (param1, param4) are not used, as on Copter."""
-        if msg.get_type() != "COMMAND_INT":
-            return M.MAV_RESULT_UNSUPPORTED
-        change_mode = (_finite_int(msg.param2) or 0) & M.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE
-        if self.mode != GUIDED and not change_mode:
-            return M.MAV_RESULT_DENIED
-        if msg.frame not in GLOBAL_FRAMES:
-            self.text(M.MAV_SEVERITY_WARNING, f"Unknown mavlink coordinate frame {msg.frame}")
-            return M.MAV_RESULT_DENIED
-        lat, lon = msg.x * 1e-7, msg.y * 1e-7
-        zero = (0.0,) * 4
-        if (
-            msg.x == 0
-            and msg.y == 0
-            or check_item(M.MAV_CMD_NAV_WAYPOINT, msg.frame, zero, lat, lon, msg.z, self)
-        ):
-            return M.MAV_RESULT_DENIED
-        if not self.ekf_ready or (self.mode != GUIDED and not self.set_mode(GUIDED)):
-            return M.MAV_RESULT_FAILED
-        self.guided = GuidedTarget(
-            kind="pos", pos=target_ned(msg.frame, lat, lon, msg.z, self), updated_s=self.time_s
-        )
-        return M.MAV_RESULT_ACCEPTED
-
-    def goto(self, msg: mavlink.MAVLink_message) -> int:
-        """MISSION_ITEM(_INT) with current = 2, ArduCopter's guided "fly to": a NAV_WAYPOINT in
-        GUIDED (else MAV_MISSION_ERROR), checked like a mission item; returns the MAV_MISSION_RESULT."""
-        if self.mode != GUIDED or msg.command != M.MAV_CMD_NAV_WAYPOINT:
-            return M.MAV_MISSION_ERROR
-        params, lat, lon = item_fields(msg)
-        result = check_item(msg.command, msg.frame, params, lat, lon, msg.z, self)
-        if result == M.MAV_MISSION_ACCEPTED:
-            pos = target_ned(msg.frame, lat, lon, msg.z, self)
-            self.guided = GuidedTarget(kind="pos", pos=pos, updated_s=self.time_s)
-        return result
+    def fly_to(self, pos_ned_m: tuple[float, float, float]) -> None:
+        """A GCS's "fly to" (DO_REPOSITION, MISSION_ITEM current = 2): GUIDED's position target."""
+        self.guided = GuidedTarget(kind="pos", pos=pos_ned_m, updated_s=self.time_s)
 
     def change_speed(self, kind: int, speed_mps: float) -> None:
         """DO_CHANGE_SPEED (command or mission item): param1 0/1 horizontal, 2 climb, 3 descent."""

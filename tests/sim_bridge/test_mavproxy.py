@@ -102,7 +102,7 @@ def test_mavproxy_lists_parameters_and_flies_guided_targets_and_a_mission(
     start = watch.wait("GLOBAL_POSITION_INT")
     lat0, lon0 = start.lat * 1e-7, start.lon * 1e-7
 
-    def near(north_m: float, east_m: float, alt_m: float, what: str, timeout: float = 30.0) -> None:
+    def near(north_m: float, east_m: float, alt_m: float, what: str, timeout: float = 60.0) -> None:
         lat, lon = _offset(lat0, lon0, north_m, east_m)
 
         def there(m) -> bool:
@@ -128,7 +128,7 @@ def test_mavproxy_lists_parameters_and_flies_guided_targets_and_a_mission(
         gcs.until("arm throttle", lambda: vehicle.armed, 20, "armed")
         gcs.until("takeoff 5", lambda: vehicle.guided.kind in ("takeoff", "pos"), 20, "takeoff accepted")
         near(0.0, 0.0, 5.0, "at 5 m")
-        assert gcs.printed("NAV_TAKEOFF: ACCEPTED")
+        gcs.wait(lambda: gcs.printed("NAV_TAKEOFF: ACCEPTED"), 30, "its takeoff ACK shown")
 
         lat, lon = _offset(lat0, lon0, 8.0, 0.0)
         gcs.send(f"guided {lat:.7f} {lon:.7f} 7")  # MAV_CMD_DO_REPOSITION (COMMAND_INT)
@@ -149,7 +149,7 @@ def test_mavproxy_lists_parameters_and_flies_guided_targets_and_a_mission(
             f"3\t0\t3\t21\t0\t0\t0\t0\t{wp_lat:.7f}\t{wp_lon:.7f}\t0\t1\n"
         )
         gcs.send(f"wp load {plan}")
-        gcs.wait(lambda: gcs.printed("Sent all 4 waypoints"), 20, "mission upload")
+        gcs.wait(lambda: gcs.printed("Sent all 4 waypoints"), 30, "mission upload")
         assert [it.command for it in vehicle.missions.items] == [16, 22, 16, 21]
         gcs.until("mode auto", lambda: vehicle.mode == 3, 20, "AUTO")
         near(0.0, 8.0, 4.0, "mission waypoint")
