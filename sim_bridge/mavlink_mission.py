@@ -114,6 +114,8 @@ def check_item(
         return M.MAV_MISSION_ACCEPTED if 0.0 < params[1] <= MAX_SPEED_MPS else M.MAV_MISSION_INVALID_PARAM2
     if command in (M.MAV_CMD_NAV_WAYPOINT, M.MAV_CMD_NAV_LOITER_TIME) and not 0.0 <= params[0] <= MAX_HOLD_S:
         return M.MAV_MISSION_INVALID_PARAM1
+    if command == M.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+        return M.MAV_MISSION_ACCEPTED  # no position: any frame
     if frame not in GLOBAL_FRAMES:
         return M.MAV_MISSION_UNSUPPORTED_FRAME
     if not (math.isfinite(lat_deg) and abs(lat_deg) <= 90.0):
@@ -151,6 +153,8 @@ def item_fields(msg: mavlink.MAVLink_message) -> tuple[tuple[float, ...], float,
 @dataclass
 class _Upload:
     client: _Client
+    source: tuple[int, int]
+    """The uploading GCS's (system, component): where a repeated request goes."""
     count: int
     items: list[MissionItem]
     asked_s: float
@@ -170,7 +174,7 @@ class Missions:
         """Item 0 is home (its stored position is not used: it is read back as the current home)."""
         self.current = 0
         self.stage = ""
-        """AUTO's progress on the current item: "" (not started), "fly", "hold", "done"."""
+        """AUTO's progress on the current item: "" (not started), "fly", "hold", "descend", "done"."""
         self._target: tuple[float, float, float] | None = None
         self._hold_until = 0.0
         self._upload: _Upload | None = None
@@ -237,7 +241,7 @@ class Missions:
             self._ack(msg, M.MAV_MISSION_ACCEPTED)
             return
         now = self.v.time_s
-        self._upload = _Upload(self.v.link.serving, msg.count, [], now, now)
+        self._upload = _Upload(self.v.link.serving, _source(msg), msg.count, [], now, now)
         self.v.link.reply(self.v.mav.mission_request_encode(*_source(msg), 0))
 
     def _receive_item(self, msg: mavlink.MAVLink_message) -> None:
@@ -284,12 +288,11 @@ class Missions:
         if up.client not in v.link.clients or now - up.received_s > UPLOAD_TIMEOUT_S:
             self._upload = None
             if up.client in v.link.clients:
-                v.link.send_to(
-                    up.client, v.mav.mission_ack_encode(0, 0, M.MAV_MISSION_OPERATION_CANCELLED, 0)
-                )
+                cancelled = v.mav.mission_ack_encode(*up.source, M.MAV_MISSION_OPERATION_CANCELLED, 0)
+                v.link.send_to(up.client, cancelled)
         elif now - up.asked_s > UPLOAD_RETRY_S:
             up.asked_s = now
-            v.link.send_to(up.client, v.mav.mission_request_encode(0, 0, len(up.items)))
+            v.link.send_to(up.client, v.mav.mission_request_encode(*up.source, len(up.items)))
 
     def _item_message(self, msg: mavlink.MAVLink_message, seq: int, as_int: bool) -> mavlink.MAVLink_message:
         it = self.items[seq]
@@ -388,14 +391,11 @@ class Missions:
     def landing(self) -> bool:
         """AUTO is descending onto a NAV_LAND or the landing of an RTL item."""
         it = self._item()
-        return (
-            it is not None
-            and self.stage == "fly"
-            and (
-                it.command == M.MAV_CMD_NAV_LAND
-                or (it.command == M.MAV_CMD_NAV_RETURN_TO_LAUNCH and self.v.rtl_stage == "land")
-            )
-        )
+        if it is None:
+            return False
+        if it.command == M.MAV_CMD_NAV_LAND:
+            return self.stage == "descend"
+        return it.command == M.MAV_CMD_NAV_RETURN_TO_LAUNCH and self.v.rtl_stage == "land"
 
     @property
     def taking_off(self) -> bool:
@@ -418,8 +418,10 @@ class Missions:
             if it.command == M.MAV_CMD_DO_CHANGE_SPEED:
                 self._next()
                 continue
-            if it.command == M.MAV_CMD_NAV_LAND:
-                return v._descend(s, self._target[0], self._target[1]) if self._over(s, 2) else self._fly(lim)
+            if it.command == M.MAV_CMD_NAV_LAND:  # there at the same altitude, then down (and stay down)
+                if self.stage == "fly" and self._over(s, 2):
+                    self.stage = "descend"
+                return v._descend(s, *self._target[:2]) if self.stage == "descend" else self._fly(lim)
             if it.command == M.MAV_CMD_NAV_RETURN_TO_LAUNCH:
                 return v._rtl(s)
             if self.stage == "fly":

@@ -171,6 +171,33 @@ def test_auto_flies_the_uploaded_mission_and_lands(make_fleet):
         c.close()
 
 
+def test_mission_start_lifts_off_loiters_and_returns_home(make_fleet):
+    fleet = make_fleet(params={"RTL_ALT": 600.0, "LAND_SPEED": 150.0})  # a short return
+    v = fleet.vehicles[0]
+    c = _gcs(fleet)
+    try:
+        plan = [
+            WAYPOINTS[0],
+            (M.MAV_CMD_NAV_TAKEOFF, REL, (0, 0, 0, 0), 0.0, 0.0, 5.0),
+            (M.MAV_CMD_NAV_LOITER_TIME, REL, (2.0, 0, 0, 0), 6.0, 0.0, 5.0),  # 2 s there
+            (M.MAV_CMD_NAV_RETURN_TO_LAUNCH, M.MAV_FRAME_MISSION, (0, 0, 0, 0), 0.0, 0.0, 0.0),
+        ]
+        assert c.upload(plan)[1] == M.MAV_MISSION_ACCEPTED
+        c.until(lambda m: v.ekf_ready, 10)
+        assert c.command(M.MAV_CMD_DO_SET_MODE, CUSTOM, GUIDED) == M.MAV_RESULT_ACCEPTED
+        assert c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
+        assert c.command(M.MAV_CMD_MISSION_START, 0, 0) == M.MAV_RESULT_ACCEPTED  # AUTO, off the ground
+        assert c.reach(6.0, 0.0, 30, tol_m=1.0) is not None
+        t0 = c.t_s
+        c.until(lambda m: m.get_type() == "MISSION_ITEM_REACHED" and m.seq == 2, 20)
+        assert c.t_s - t0 >= 1.5  # held there for the loiter time
+        c.until(lambda m: not v.armed, 60)  # RTL: climbs to RTL_ALT, returns, lands, disarms
+        n, e = c.ned()
+        assert math.hypot(n, e) < 1.0 and v.mode == AUTO
+    finally:
+        c.close()
+
+
 def test_guided_targets_by_reposition_and_mission_item(make_fleet):
     fleet = make_fleet()
     v = fleet.vehicles[0]
