@@ -105,7 +105,7 @@ def test_modes_by_set_mode_and_do_set_mode(make_fleet, client_factory):
     c.wait_ekf()
     assert c.set_mode(LAND) == M.MAV_RESULT_ACCEPTED
     assert c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_FAILED
-    # no missions: an empty list
+    # no mission uploaded yet: an empty list
     c.mav.mission_request_list_send(1, 1, M.MAV_MISSION_TYPE_MISSION)
     assert c.wait("MISSION_COUNT").count == 0
     # unknown commands, unknown streams
