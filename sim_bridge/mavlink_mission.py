@@ -101,7 +101,13 @@ class MissionItem:
 
 
 def check_item(
-    command: int, frame: int, params: tuple[float, ...], lat_deg: float, lon_deg: float, alt_m: float, v
+    command: int,
+    frame: int,
+    params: tuple[float, ...],
+    lat_deg: float,
+    lon_deg: float,
+    alt_m: float,
+    v: MavlinkVehicle,
 ) -> int:
     """MAV_MISSION_ACCEPTED if AUTO (or a guided goto) can fly this item, else the result naming
     the first field that it cannot: the command, the frame, a parameter, x, y or z."""
@@ -134,7 +140,9 @@ def check_item(
     return M.MAV_MISSION_ACCEPTED
 
 
-def target_ned(frame: int, lat_deg: float, lon_deg: float, alt_m: float, v) -> tuple[float, float, float]:
+def target_ned(
+    frame: int, lat_deg: float, lon_deg: float, alt_m: float, v: MavlinkVehicle
+) -> tuple[float, float, float]:
     """Local NED (m) of a checked position; latitude and longitude both 0 mean "where it is now"."""
     if lat_deg == 0.0 and lon_deg == 0.0:
         n, e, _ = v.airframe.state.pos_ned_m
@@ -464,7 +472,7 @@ class Missions:
         return math.hypot(*d) <= radius
 
     def _fly(self, lim: dict[str, float]) -> Setpoint:
-        return Setpoint(pos_ned_m=self._target, **lim)
+        return Setpoint(pos_ned_m=self._target or self.v.airframe.state.pos_ned_m, **lim)
 
     def _next(self) -> None:
         v = self.v
