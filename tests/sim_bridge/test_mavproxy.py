@@ -94,7 +94,9 @@ def _offset(lat: float, lon: float, north_m: float, east_m: float) -> tuple[floa
 def test_mavproxy_lists_parameters_and_flies_guided_targets_and_a_mission(
     make_fleet, client_factory, tmp_path
 ):
-    fleet = make_fleet(speedup=5.0)  # MAVProxy paces itself on the wall clock; keep it moderate
+    # MAVProxy paces itself on the wall clock, and an upload gap of 8 s of vehicle time ends an
+    # upload (as on ArduCopter): a loaded machine needs a moderate speed-up
+    fleet = make_fleet(speedup=3.0)
     vehicle = fleet.vehicles[0]
     watch = client_factory(fleet.ports[0])  # the vehicle's telemetry, as any second GCS sees it
     watch.heartbeat()
