@@ -245,6 +245,9 @@ def test_any_setpoint_gives_the_controller_finite_bounded_targets(vehicle, mask,
             M.MAV_CMD_SET_MESSAGE_INTERVAL,
             M.MAV_CMD_REQUEST_MESSAGE,
             M.MAV_CMD_NAV_LAND,
+            M.MAV_CMD_DO_REPOSITION,
+            M.MAV_CMD_DO_CHANGE_SPEED,
+            M.MAV_CMD_MISSION_START,
         ]
     )
     | st.integers(0, 0xFFFF),
