@@ -9,7 +9,7 @@ client written against the bridge works on the real autopilot:
   REQUEST_DATA_STREAM; rates belong to the client that asked. COMMAND_ACKs and replies go to
   the client that sent the command.
 - Modes (custom_mode): STABILIZE 0, AUTO 3, GUIDED 4, LOITER 5, RTL 6, LAND 9, by SET_MODE (acked with
-  command id 11, as ArduPilot does) or MAV_CMD_DO_SET_MODE. GUIDED, LOITER and RTL need a
+  command id 11, as ArduPilot does) or MAV_CMD_DO_SET_MODE. AUTO, GUIDED, LOITER and RTL need a
   position estimate ("Mode change to GUIDED failed: requires position"); GUIDED is accepted
   while disarmed once the EKF is ready.
 - Arming (MAV_CMD_COMPONENT_ARM_DISARM) is refused with MAV_RESULT_FAILED and a
