@@ -18,7 +18,8 @@ message is answered with was measured on real ArduCopter 4.7 SITL
 - AUTO flies NAV_TAKEOFF, NAV_WAYPOINT (param1 hold s), NAV_LOITER_TIME, NAV_LAND,
   NAV_RETURN_TO_LAUNCH and DO_CHANGE_SPEED items, announcing each ("Mission: 2 WP"), sending
   MISSION_ITEM_REACHED for each item done and "Reached command #N" for waypoints. Landed and
-  armed in AUTO the vehicle waits (no throttle from RC), as ArduCopter without RC does.
+  armed in AUTO the vehicle waits (no throttle from RC), as ArduCopter without RC does, until
+  MAV_CMD_MISSION_START, which lets the takeoff item lift off.
 
 Every coordinate is checked before it is stored or flown: finite, a real latitude and
 longitude, within :data:`MAX_TARGET_M` of the local origin, so hostile input cannot send the
@@ -46,8 +47,8 @@ M = mavlink
 
 MAX_ITEMS = 650
 """Mission size limit (ArduCopter 4.7 SITL: "Only 650 items are supported")."""
-AUTO = 3
-"""ArduCopter's AUTO mode number (custom_mode)."""
+AUTO, GUIDED = 3, 4
+"""ArduCopter's mode numbers (custom_mode) this module needs."""
 MAX_TARGET_M = 10_000.0
 """Largest position or altitude target (m from the local origin) a setpoint, takeoff or mission
 item may ask for. Beyond it a local NED target means nothing to this small-area autopilot (the
@@ -100,7 +101,13 @@ class MissionItem:
 
 
 def check_item(
-    command: int, frame: int, params: tuple[float, ...], lat_deg: float, lon_deg: float, alt_m: float, v
+    command: int,
+    frame: int,
+    params: tuple[float, ...],
+    lat_deg: float,
+    lon_deg: float,
+    alt_m: float,
+    v: MavlinkVehicle,
 ) -> int:
     """MAV_MISSION_ACCEPTED if AUTO (or a guided goto) can fly this item, else the result naming
     the first field that it cannot: the command, the frame, a parameter, x, y or z."""
@@ -113,6 +120,8 @@ def check_item(
         return M.MAV_MISSION_ACCEPTED if 0.0 < params[1] <= MAX_SPEED_MPS else M.MAV_MISSION_INVALID_PARAM2
     if command in (M.MAV_CMD_NAV_WAYPOINT, M.MAV_CMD_NAV_LOITER_TIME) and not 0.0 <= params[0] <= MAX_HOLD_S:
         return M.MAV_MISSION_INVALID_PARAM1
+    if command == M.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+        return M.MAV_MISSION_ACCEPTED  # no position: any frame
     if frame not in GLOBAL_FRAMES:
         return M.MAV_MISSION_UNSUPPORTED_FRAME
     if not (math.isfinite(lat_deg) and abs(lat_deg) <= 90.0):
@@ -131,7 +140,9 @@ def check_item(
     return M.MAV_MISSION_ACCEPTED
 
 
-def target_ned(frame: int, lat_deg: float, lon_deg: float, alt_m: float, v) -> tuple[float, float, float]:
+def target_ned(
+    frame: int, lat_deg: float, lon_deg: float, alt_m: float, v: MavlinkVehicle
+) -> tuple[float, float, float]:
     """Local NED (m) of a checked position; latitude and longitude both 0 mean "where it is now"."""
     if lat_deg == 0.0 and lon_deg == 0.0:
         n, e, _ = v.airframe.state.pos_ned_m
@@ -150,6 +161,8 @@ def item_fields(msg: mavlink.MAVLink_message) -> tuple[tuple[float, ...], float,
 @dataclass
 class _Upload:
     client: _Client
+    source: tuple[int, int]
+    """The uploading GCS's (system, component): where a repeated request goes."""
     count: int
     items: list[MissionItem]
     asked_s: float
@@ -169,7 +182,7 @@ class Missions:
         """Item 0 is home (its stored position is not used: it is read back as the current home)."""
         self.current = 0
         self.stage = ""
-        """AUTO's progress on the current item: "" (not started), "fly", "hold", "done"."""
+        """AUTO's progress on the current item: "" (not started), "fly", "hold", "descend", "done"."""
         self._target: tuple[float, float, float] | None = None
         self._hold_until = 0.0
         self._upload: _Upload | None = None
@@ -187,7 +200,7 @@ class Missions:
             self._start_upload(msg)
         elif t in ("MISSION_ITEM_INT", "MISSION_ITEM"):
             if msg.current == 2:
-                self._ack(msg, self.v.goto(msg))
+                self._ack(msg, self.goto(msg))
             else:
                 self._receive_item(msg)
         elif t == "MISSION_REQUEST_LIST":
@@ -236,7 +249,7 @@ class Missions:
             self._ack(msg, M.MAV_MISSION_ACCEPTED)
             return
         now = self.v.time_s
-        self._upload = _Upload(self.v.link.serving, msg.count, [], now, now)
+        self._upload = _Upload(self.v.link.serving, _source(msg), msg.count, [], now, now)
         self.v.link.reply(self.v.mav.mission_request_encode(*_source(msg), 0))
 
     def _receive_item(self, msg: mavlink.MAVLink_message) -> None:
@@ -283,12 +296,11 @@ class Missions:
         if up.client not in v.link.clients or now - up.received_s > UPLOAD_TIMEOUT_S:
             self._upload = None
             if up.client in v.link.clients:
-                v.link.send_to(
-                    up.client, v.mav.mission_ack_encode(0, 0, M.MAV_MISSION_OPERATION_CANCELLED, 0)
-                )
+                cancelled = v.mav.mission_ack_encode(*up.source, M.MAV_MISSION_OPERATION_CANCELLED, 0)
+                v.link.send_to(up.client, cancelled)
         elif now - up.asked_s > UPLOAD_RETRY_S:
             up.asked_s = now
-            v.link.send_to(up.client, v.mav.mission_request_encode(0, 0, len(up.items)))
+            v.link.send_to(up.client, v.mav.mission_request_encode(*up.source, len(up.items)))
 
     def _item_message(self, msg: mavlink.MAVLink_message, seq: int, as_int: bool) -> mavlink.MAVLink_message:
         it = self.items[seq]
@@ -322,6 +334,44 @@ class Missions:
         flying = int(self.v.mode == AUTO and state == M.MISSION_STATE_ACTIVE)
         return self.v.mav.mission_current_encode(self.current, max(len(self.items) - 1, 0), state, flying)
 
+    # ------------------------------------------------------------------ guided targets
+    def reposition(self, msg: mavlink.MAVLink_message) -> int:
+        """MAV_CMD_DO_REPOSITION as ArduCopter's handler (returns the MAV_RESULT): COMMAND_INT
+        only (COMMAND_LONG is UNSUPPORTED), a global frame, a real position (latitude and
+        longitude both 0 are DENIED); outside GUIDED only with
+        MAV_DO_REPOSITION_FLAGS_CHANGE_MODE, which switches to GUIDED. Speed and yaw (param1,
+        param4) are not used, as on Copter."""
+        v = self.v
+        if msg.get_type() != "COMMAND_INT":
+            return M.MAV_RESULT_UNSUPPORTED
+        flags = int(msg.param2) if math.isfinite(msg.param2) else 0
+        if v.mode != GUIDED and not flags & M.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE:
+            return M.MAV_RESULT_DENIED
+        if msg.frame not in GLOBAL_FRAMES:
+            v.text(M.MAV_SEVERITY_WARNING, f"Unknown mavlink coordinate frame {msg.frame}")
+            return M.MAV_RESULT_DENIED
+        lat, lon = msg.x * 1e-7, msg.y * 1e-7
+        checked = check_item(M.MAV_CMD_NAV_WAYPOINT, msg.frame, (0.0,) * 4, lat, lon, msg.z, v)
+        if (msg.x == 0 and msg.y == 0) or checked != M.MAV_MISSION_ACCEPTED:
+            return M.MAV_RESULT_DENIED
+        if not v.ekf_ready or (v.mode != GUIDED and not v.set_mode(GUIDED)):
+            return M.MAV_RESULT_FAILED
+        v.fly_to(target_ned(msg.frame, lat, lon, msg.z, v))
+        return M.MAV_RESULT_ACCEPTED
+
+    def goto(self, msg: mavlink.MAVLink_message) -> int:
+        """MISSION_ITEM(_INT) with current = 2, ArduCopter's guided "fly to" (returns the
+        MAV_MISSION_RESULT): a NAV_WAYPOINT in GUIDED (else MAV_MISSION_ERROR), checked like a
+        mission item."""
+        v = self.v
+        if v.mode != GUIDED or msg.command != M.MAV_CMD_NAV_WAYPOINT:
+            return M.MAV_MISSION_ERROR
+        params, lat, lon = item_fields(msg)
+        result = check_item(msg.command, msg.frame, params, lat, lon, msg.z, v)
+        if result == M.MAV_MISSION_ACCEPTED:
+            v.fly_to(target_ned(msg.frame, lat, lon, msg.z, v))
+        return result
+
     # ------------------------------------------------------------------ AUTO
     def can_start(self) -> str:
         """Why AUTO cannot start now ('' if it can), as ArduCopter's ModeAuto::init refuses."""
@@ -337,23 +387,23 @@ class Missions:
         return ""
 
     def start(self) -> None:
-        """Enter AUTO: resume at the current item (the first after home if none)."""
+        """Enter AUTO: resume at the current item (the first after home if none), announced at
+        once when armed (on the ground too, where a takeoff then waits for MISSION_START)."""
         if not 0 < self.current < len(self.items) or self.stage == "done":
             self.current = 1
         self.stage = ""
+        if self.v.armed and (it := self._item()) is not None:
+            self._begin(it, self.v.airframe.state)
 
     @property
     def landing(self) -> bool:
         """AUTO is descending onto a NAV_LAND or the landing of an RTL item."""
         it = self._item()
-        return (
-            it is not None
-            and self.stage == "fly"
-            and (
-                it.command == M.MAV_CMD_NAV_LAND
-                or (it.command == M.MAV_CMD_NAV_RETURN_TO_LAUNCH and self.v.rtl_stage == "land")
-            )
-        )
+        if it is None:
+            return False
+        if it.command == M.MAV_CMD_NAV_LAND:
+            return self.stage == "descend"
+        return it.command == M.MAV_CMD_NAV_RETURN_TO_LAUNCH and self.v.rtl_stage == "land"
 
     @property
     def taking_off(self) -> bool:
@@ -376,8 +426,10 @@ class Missions:
             if it.command == M.MAV_CMD_DO_CHANGE_SPEED:
                 self._next()
                 continue
-            if it.command == M.MAV_CMD_NAV_LAND:
-                return v._descend(s, self._target[0], self._target[1]) if self._over(s, 2) else self._fly(lim)
+            if it.command == M.MAV_CMD_NAV_LAND:  # there at the same altitude, then down (and stay down)
+                if self.stage == "fly" and self._over(s, 2):
+                    self.stage = "descend"
+                return v._descend(s, *self._target[:2]) if self.stage == "descend" else self._fly(lim)
             if it.command == M.MAV_CMD_NAV_RETURN_TO_LAUNCH:
                 return v._rtl(s)
             if self.stage == "fly":
@@ -420,7 +472,7 @@ class Missions:
         return math.hypot(*d) <= radius
 
     def _fly(self, lim: dict[str, float]) -> Setpoint:
-        return Setpoint(pos_ned_m=self._target, **lim)
+        return Setpoint(pos_ned_m=self._target or self.v.airframe.state.pos_ned_m, **lim)
 
     def _next(self) -> None:
         v = self.v

@@ -399,7 +399,7 @@ class GcsConversation(Conversation):
         items = []
         for seq in range(count.count):
             self.m.mav.mission_request_int_send(1, 1, seq, 0)
-            it = self.until(lambda m: m.get_type() == "MISSION_ITEM_INT" and m.seq == seq, 3.0)
+            it = self.until(lambda m, seq=seq: m.get_type() == "MISSION_ITEM_INT" and m.seq == seq, 3.0)
             items.append(None if it is None else (it.command, it.frame, it.current, it.autocontinue))
         self.m.mav.mission_ack_send(1, 1, 0, 0)
         return count.count, items
@@ -463,7 +463,9 @@ def converse_gcs(url: str, out: dict[str, Any] | None = None) -> dict[str, Any]:
         out["upload_again"] = c.upload(WAYPOINTS)[1]
         c.m.mav.mission_set_current_send(1, 1, 2)
         cur = c.until(lambda m: m.get_type() == "MISSION_CURRENT" and m.seq == 2, 3)
-        out["set_current"] = None if cur is None else (cur.seq, cur.total, cur.mission_state, cur.mission_mode)
+        out["set_current"] = (
+            None if cur is None else (cur.seq, cur.total, cur.mission_state, cur.mission_mode)
+        )
         c.m.mav.mission_set_current_send(1, 1, 1)
         c.m.mav.mission_request_send(1, 1, 2, 0)
         it = c.reply(("MISSION_ITEM", "MISSION_ITEM_INT"))
@@ -498,7 +500,9 @@ def converse_gcs(url: str, out: dict[str, Any] | None = None) -> dict[str, Any]:
         ack = c.reply(("MISSION_ACK",))
         out["goto_item_int"] = None if ack is None else ack.type
         out["goto_item_int_s"] = c.reach(0.0, 10.0, 20)
-        c.m.mav.mission_item_send(1, 1, 0, rel, M.MAV_CMD_NAV_WAYPOINT, 2, 0, 0, 0, 0, 0, *c.offset(0.0, 0.0), 8.0)
+        c.m.mav.mission_item_send(
+            1, 1, 0, rel, M.MAV_CMD_NAV_WAYPOINT, 2, 0, 0, 0, 0, 0, *c.offset(0.0, 0.0), 8.0
+        )
         ack = c.reply(("MISSION_ACK",))
         out["goto_item_float_ints"] = None if ack is None else ack.type  # lat/lon given as deg*1e7 floats
         lat, lon = (v * 1e-7 for v in c.offset(0.0, 0.0))
@@ -517,7 +521,6 @@ def converse_gcs(url: str, out: dict[str, Any] | None = None) -> dict[str, Any]:
             if m is not None and m.get_type() == "GLOBAL_POSITION_INT":
                 top = max(top, math.hypot(m.vx, m.vy) / 100.0)
         out["change_speed_top_mps"] = round(top, 2)
-
 
         c.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, LOITER)
         x, y = c.offset(0.0, 0.0)
@@ -543,6 +546,16 @@ def converse_gcs(url: str, out: dict[str, Any] | None = None) -> dict[str, Any]:
                 down = round(c.t_s - t0, 1)
         out["auto_reached"], out["auto_current"], out["auto_landed_s"] = reached, current, down
         out["auto_end_ned"] = tuple(round(v, 1) for v in c.ned())
+
+        # MISSION_START on the ground: AUTO, and its takeoff lifts off without RC throttle
+        c.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, GUIDED)
+        c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        out["mission_start"] = c.command(M.MAV_CMD_MISSION_START, 0, 0)
+        up = c.until(lambda m: m.get_type() == "GLOBAL_POSITION_INT" and m.relative_alt > 3000, 15)
+        out["mission_start_climbs"] = up is not None
+        hb = c.heartbeat()
+        out["mission_start_mode"] = None if hb is None else hb.custom_mode
+        c.command(M.MAV_CMD_NAV_LAND)
         out["texts"] = [t for _, t in c.texts]
     finally:
         c.close()

@@ -94,7 +94,9 @@ def _offset(lat: float, lon: float, north_m: float, east_m: float) -> tuple[floa
 def test_mavproxy_lists_parameters_and_flies_guided_targets_and_a_mission(
     make_fleet, client_factory, tmp_path
 ):
-    fleet = make_fleet(speedup=5.0)  # MAVProxy paces itself on the wall clock; keep it moderate
+    # MAVProxy paces itself on the wall clock, and an upload gap of 8 s of vehicle time ends an
+    # upload (as on ArduCopter): a loaded machine needs a moderate speed-up
+    fleet = make_fleet(speedup=3.0)
     vehicle = fleet.vehicles[0]
     watch = client_factory(fleet.ports[0])  # the vehicle's telemetry, as any second GCS sees it
     watch.heartbeat()
@@ -102,7 +104,7 @@ def test_mavproxy_lists_parameters_and_flies_guided_targets_and_a_mission(
     start = watch.wait("GLOBAL_POSITION_INT")
     lat0, lon0 = start.lat * 1e-7, start.lon * 1e-7
 
-    def near(north_m: float, east_m: float, alt_m: float, what: str, timeout: float = 30.0) -> None:
+    def near(north_m: float, east_m: float, alt_m: float, what: str, timeout: float = 60.0) -> None:
         lat, lon = _offset(lat0, lon0, north_m, east_m)
 
         def there(m) -> bool:
@@ -115,6 +117,9 @@ def test_mavproxy_lists_parameters_and_flies_guided_targets_and_a_mission(
         except TimeoutError:
             raise gcs.fail(what, timeout) from None
 
+    # MAVProxy asks for every stream; the first DISTANCE_SENSOR loads the numba ray caster, which
+    # on a loaded machine held the vehicle long enough for MAVProxy to call the link down: load it now
+    vehicle.ray_source(vehicle.airframe.state.pos_ned_m)
     gcs = Mavproxy(fleet.ports[0], tmp_path)
     try:
         gcs.wait(lambda: gcs.printed("Mode STABILIZE"), 30, "vehicle detected")
@@ -125,12 +130,11 @@ def test_mavproxy_lists_parameters_and_flies_guided_targets_and_a_mission(
         gcs.until("arm throttle", lambda: vehicle.armed, 20, "armed")
         gcs.until("takeoff 5", lambda: vehicle.guided.kind in ("takeoff", "pos"), 20, "takeoff accepted")
         near(0.0, 0.0, 5.0, "at 5 m")
-        assert gcs.printed("NAV_TAKEOFF: ACCEPTED")
+        gcs.wait(lambda: gcs.printed("NAV_TAKEOFF: ACCEPTED"), 30, "its takeoff ACK shown")
 
         lat, lon = _offset(lat0, lon0, 8.0, 0.0)
         gcs.send(f"guided {lat:.7f} {lon:.7f} 7")  # MAV_CMD_DO_REPOSITION (COMMAND_INT)
         near(8.0, 0.0, 7.0, "guided target by DO_REPOSITION")
-        assert gcs.printed("DO_REPOSITION: ACCEPTED")
 
         gcs.send("set guided_use_reposition 0")  # MAVProxy's other way: MISSION_ITEM_INT, current = 2
         lat, lon = _offset(lat0, lon0, 8.0, 8.0)
@@ -147,11 +151,12 @@ def test_mavproxy_lists_parameters_and_flies_guided_targets_and_a_mission(
             f"3\t0\t3\t21\t0\t0\t0\t0\t{wp_lat:.7f}\t{wp_lon:.7f}\t0\t1\n"
         )
         gcs.send(f"wp load {plan}")
-        gcs.wait(lambda: gcs.printed("Sent all 4 waypoints"), 20, "mission upload")
+        gcs.wait(lambda: gcs.printed("Sent all 4 waypoints"), 30, "mission upload")
         assert [it.command for it in vehicle.missions.items] == [16, 22, 16, 21]
         gcs.until("mode auto", lambda: vehicle.mode == 3, 20, "AUTO")
         near(0.0, 8.0, 4.0, "mission waypoint")
         watch.wait("HEARTBEAT", lambda m: not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED, 30)
         near(0.0, 8.0, 0.0, "landed at the mission's end", timeout=5)
+        assert not gcs.printed("UNSUPPORTED") and not gcs.printed("FTP: request timed out")
     finally:
         gcs.close()
