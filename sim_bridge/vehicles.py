@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import logging
 import math
+import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -160,6 +161,8 @@ class Fleet:
             raise
         self._wall0: float | None = None
         self._sim0 = 0.0
+        self._rays_ready = threading.Event()
+        threading.Thread(target=self._warm_rays, name="ray-caster-warmup", daemon=True).start()
 
     @property
     def ports(self) -> list[int]:
@@ -169,8 +172,17 @@ class Fleet:
         """New building boxes (M, 6) in u (e.g. a new episode's, from the world server)."""
         self.buildings = np.asarray(buildings, float).reshape(-1, 6)
 
-    def _ray_source(self, pos_ned_m: tuple[float, float, float]) -> list[float]:
-        """Distances (m) along the 9 observation rays from ``pos_ned_m`` to the buildings."""
+    def _warm_rays(self) -> None:
+        """Compile the ray caster off the fleet's thread: numba's first compile takes seconds (25 s
+        on a loaded host), and a GCS asking for every stream at start would see the link stall."""
+        cast_rays(np.zeros((1, 3)), np.zeros((0, 6)), 1.0)
+        self._rays_ready.set()
+
+    def _ray_source(self, pos_ned_m: tuple[float, float, float]) -> list[float] | None:
+        """Distances (m) along the 9 observation rays from ``pos_ned_m`` to the buildings, or
+        None (no DISTANCE_SENSOR sent) while the ray caster is still being compiled."""
+        if not self._rays_ready.is_set():
+            return None
         pos = np.array(ned_m_to_enu_u(pos_ned_m, self.unit_m))
         frac = cast_rays(pos[None, :], self.buildings, self.world.ray_length_u)[0]
         return (frac * self.world.ray_length_u * self.unit_m).tolist()
