@@ -77,6 +77,13 @@ def cmd_replay(args: argparse.Namespace) -> int:
     from flightlink.log import replay
 
     report = replay(args.log, args.bundle, args.vehicle)
+    if not report.decisions:
+        held = ", ".join(f"{phase} {n}" for phase, n in sorted(report.held.items())) or "none"
+        print(
+            f"replayed 0 decisions: the policy never decided in this log (decisions by phase: {held}); "
+            "nothing to compare. 'no_world' means no world server was heard: start sim-bridge world"
+        )
+        return 1
     print(f"replayed {report.decisions} decisions; max |logit difference| {report.max_logit_diff:.3g}")
     if not report.differ:
         print("every decision is the same as logged")

@@ -117,6 +117,8 @@ class ReplayReport:
     """For each decision the model would take differently: seq, time, logged and replayed action."""
     max_logit_diff: float = 0.0
     """Largest absolute difference between logged and replayed logits."""
+    held: dict[str, int] = field(default_factory=dict)
+    """Decision records without a policy decision, by phase (e.g. ``no_world``, ``staging``)."""
 
 
 def replay(log_path: str | Path, bundle: str | Path, vehicle_id: int | None = None) -> ReplayReport:
@@ -136,7 +138,11 @@ def replay(log_path: str | Path, bundle: str | Path, vehicle_id: int | None = No
         log.warning("replaying with a bundle of another layout than the one flown")
     report = ReplayReport()
     for rec in records:
-        if rec.get("kind") != "decision" or rec.get("action") is None:
+        if rec.get("kind") != "decision":
+            continue
+        if rec.get("action") is None:
+            phase = str(rec.get("phase"))
+            report.held[phase] = report.held.get(phase, 0) + 1
             continue
         obs = np.asarray(rec["obs"], dtype=np.float32)
         if obs.shape != (policy.bundle.layout.size,):

@@ -11,7 +11,8 @@ time thus gets decisions 10x faster in wall time, at exactly the same vehicle ti
 Per decision, by the world server's phase: ``staging`` flies to this vehicle's spawn position
 through the safety layer, ``running`` builds the observation, runs the policy, passes the move
 through the safety layer and commands it, ``done`` holds position, as do ``no_world`` (none
-heard yet) and ``world_lost`` (none for ``safety.world_timeout_s``). Any exception in a
+heard yet: said once, with the key and endpoints it listens for) and ``world_lost`` (none for
+``safety.world_timeout_s``). Any exception in a
 decision holds (zero velocity).
 The setpoint goes on the wire at once; the stream thread repeats it until the next decision
 (a velocity at most ``setpoints.velocity_valid_s``). Without fresh position telemetry
@@ -27,6 +28,7 @@ from __future__ import annotations
 
 import collections
 import logging
+import shutil
 import signal
 import threading
 import time
@@ -144,6 +146,7 @@ class DecisionLoop:
         """Wall time (monotonic) the position telemetry went stale; None while it is fresh."""
         self._rerequested = 0.0
         self._world_lost = False
+        self._waiting_for_world = False
         self._hold_at: np.ndarray | None = None
         """Where a hold (no world, done, world lost) began, ENU u; None while moving."""
         self.counters: collections.Counter[str] = collections.Counter()
@@ -330,7 +333,21 @@ class DecisionLoop:
         """The latest snapshot and its phase, or ``no_world`` / ``world_lost`` (say so once)."""
         heard = self.fleet.world()
         if heard is None:
+            if not self._waiting_for_world:
+                self._waiting_for_world = True
+                log.warning(
+                    "waiting for a world: no snapshot on %s yet (Zenoh endpoints %s); holding position. "
+                    "Start the world server, e.g. sim-bridge world --fleet %s --bundle BUNDLE",
+                    self.fleet.world_key,
+                    ", ".join(self.fleet.endpoints) or "none",
+                    self.cfg.fleet,
+                )
+                self._event("waiting_for_world", key=self.fleet.world_key)
             return None, "no_world"
+        if self._waiting_for_world:
+            self._waiting_for_world = False
+            log.warning("world heard on %s: flying the policy", self.fleet.world_key)
+            self._event("world_heard")
         age_wall = time.monotonic() - heard.wall
         lost = (
             age_wall * self.clock.rate > self.cfg.safety.world_timeout_s
@@ -579,17 +596,17 @@ def fly(
             "world": world_to_dict(policy.world),
         },
     )
-    zenoh = with_loopback_defaults(cfg.zenoh, cfg.vehicle_id, policy.n_agents)
-    check_exposure(zenoh)  # refuse an unauthenticated fleet beyond loopback before anything opens
-    fleet = FleetLink(
-        zenoh,
-        cfg.fleet,
-        cfg.vehicle_id,
-        bounds=Bounds.of(policy.world, cfg.safety, policy.n_agents),
-        world_timeout_wall_s=cfg.safety.stale_wall_s,
-    )
-    link = heartbeat = streamer = loop = None
+    fleet = link = heartbeat = streamer = loop = None
     try:
+        zenoh = with_loopback_defaults(cfg.zenoh, cfg.vehicle_id, policy.n_agents)
+        check_exposure(zenoh)  # refuse an unauthenticated fleet beyond loopback before anything opens
+        fleet = FleetLink(
+            zenoh,
+            cfg.fleet,
+            cfg.vehicle_id,
+            bounds=Bounds.of(policy.world, cfg.safety, policy.n_agents),
+            world_timeout_wall_s=cfg.safety.stale_wall_s,
+        )
         link = ms.connect(cfg.link, out / TLOG if cfg.link.tlog else None)
         ms.wait_heartbeat(link, cfg.link.heartbeat_timeout_wall_s)
         heartbeat = ms.HeartbeatSender(link).start()
@@ -628,8 +645,19 @@ def fly(
             heartbeat.stop()
         if link is not None:
             link.close()
-        fleet.close()
+        if fleet is not None:
+            fleet.close()
         dlog.close()
+        if loop is None:
+            _drop_if_silent(out)
+
+
+def _drop_if_silent(out: Path) -> None:
+    """Remove the run folder of a start that ended before any MAVLink was logged (refused
+    connection, no heartbeat, a Zenoh error): it would hold nothing but the log's header."""
+    tlog = out / TLOG
+    if not tlog.exists() or tlog.stat().st_size == 0:
+        shutil.rmtree(out, ignore_errors=True)
 
 
 def _finish(cfg: FlightlinkConfig, link: ms.Link, loop: DecisionLoop, reason: str) -> None:

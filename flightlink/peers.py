@@ -126,6 +126,8 @@ class FleetLink:
         world_timeout_wall_s: float = 10.0,
     ) -> None:
         self.fleet, self.vehicle_id, self.bounds = fleet, vehicle_id, bounds
+        self.endpoints = (*cfg.listen, *cfg.connect)
+        """The Zenoh endpoints this vehicle listens on and connects to (for messages)."""
         self.key = zenoh_net.load_fleet_key(cfg.fleet_key) if cfg.fleet_key else None
         self.window_s = cfg.replay_window_wall_s
         self.world_timeout_wall_s = world_timeout_wall_s
@@ -149,7 +151,7 @@ class FleetLink:
         import zenoh
 
         self._state_key = wire.vehicle_state_key(fleet, vehicle_id)
-        self._world_key = wire.world_state_key(fleet)
+        self._world_key = self.world_key = wire.world_state_key(fleet)
         # REMOTE: our own subscriber need not hear our state (a local echo costs a callback per put)
         self._pub = s.declare_publisher(self._state_key, allowed_destination=zenoh.Locality.REMOTE)
         self._token = s.liveliness().declare_token(wire.alive_key(fleet, vehicle_id))

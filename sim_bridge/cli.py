@@ -63,9 +63,13 @@ def parse_speedup(text: str) -> float:
     return value
 
 
-def add_fleet_arguments(p: argparse.ArgumentParser) -> None:
-    """Options shared by every command that runs JSBSim vehicles."""
-    p.add_argument("--n", type=int, default=5, help="number of vehicles (default 5)")
+def add_fleet_arguments(p: argparse.ArgumentParser, n_help: str | None = None) -> None:
+    """Options shared by every command that runs JSBSim vehicles (``n_help``: another ``--n``,
+    default None)."""
+    if n_help is None:
+        p.add_argument("--n", type=int, default=5, help="number of vehicles (default 5)")
+    else:
+        p.add_argument("--n", type=int, default=None, help=n_help)
     p.add_argument(
         "--speedup",
         type=parse_speedup,
@@ -117,15 +121,17 @@ def add_fleet_arguments(p: argparse.ArgumentParser) -> None:
     )
 
 
-def fleet_from_args(args: argparse.Namespace, buildings=None):  # noqa: ANN201 - heavy types imported late
-    """Build a :class:`sim_bridge.vehicles.Fleet` from :func:`add_fleet_arguments`' options."""
+def fleet_from_args(args: argparse.Namespace, buildings=None, world=None):  # noqa: ANN201 - heavy types imported late
+    """Build a :class:`sim_bridge.vehicles.Fleet` from :func:`add_fleet_arguments`' options
+    (``world``: the WorldConfig to fly in, default ``--world``'s)."""
     from sim_bridge.mavlink_vehicle import SensorNoise, load_signing_key
     from sim_bridge.vehicles import Fleet, FleetConfig, Wind
     from uavlds.config import WorldConfig, load_config
 
     if args.n < 1:
         raise UserError(f"--n: need at least one vehicle, got {args.n}")
-    world = load_config(args.world) if args.world else WorldConfig()
+    if world is None:
+        world = load_config(args.world) if args.world else WorldConfig()
     if buildings is None:
         from uavlds.world import World
 
@@ -256,13 +262,24 @@ def register(sub: argparse._SubParsersAction) -> None:
             "publish a WorldSnapshot on uavlds/<fleet>/world/state every step, with the episode phase "
             "(staging: fly to the spawn points; running; done) and the spawn positions. Positions come "
             "from JSBSim vehicles run in this process (--source fleet, the vehicles' options apply) or "
-            "from the LOCAL_POSITION_NED telemetry of vehicles elsewhere (--source mavlink --connect URL "
-            "per vehicle). Prints the metric table after each episode."
+            "from the GLOBAL_POSITION_INT telemetry of vehicles elsewhere (--source mavlink --connect URL "
+            "per vehicle). With --bundle, the world is the bundle's (the one its policy was trained in). "
+            "Fewer vehicles than the world's UAVs fly as vehicles 0..N-1; the others are absent (flightlink "
+            "sees them as absent peers; the rules park them out of reach). Prints the metric table after "
+            "each episode."
         ),
     )
     p.add_argument("--source", choices=("fleet", "mavlink"), default="fleet")
     p.add_argument(
-        "--connect", nargs="+", metavar="URL", help="--source mavlink: tcp:127.0.0.1:5760 ... per vehicle"
+        "--connect",
+        nargs="+",
+        metavar="URL",
+        help="--source mavlink: tcp:127.0.0.1:5760 ... one per vehicle (at most one per UAV of the world)",
+    )
+    p.add_argument(
+        "--bundle",
+        metavar="DIR",
+        help="serve this policy bundle's world (--world then only replaces fields, e.g. episode_steps)",
     )
     p.add_argument("--fleet", default="sim", help="fleet name in the Zenoh keys (default 'sim')")
     p.add_argument(
@@ -270,7 +287,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--zenoh-connect", nargs="*", default=[], help="Zenoh endpoints to connect to")
     p.add_argument("--episodes", type=int, default=1, help="episodes to run (default 1)")
-    add_fleet_arguments(p)
+    add_fleet_arguments(
+        p,
+        n_help="--source fleet: vehicles that fly (default: one per UAV of the world; fewer: the rest absent)",
+    )
     add_security_arguments(p)
     p.set_defaults(func=_world)
 
@@ -399,13 +419,28 @@ def _world(args: argparse.Namespace) -> int:
     from uavlds.config import WorldConfig, load_config
     from uavlds.zenoh_net import load_fleet_key, security_from_arguments
 
-    world = load_config(args.world) if args.world else WorldConfig()
-    if args.source == "fleet" and args.n != world.n_uavs:
-        raise UserError(f"--n {args.n}: the world has n_uavs = {world.n_uavs}; pass --n {world.n_uavs}")
-    if args.source == "mavlink" and len(args.connect or []) != world.n_uavs:
-        raise UserError(
-            f"--connect: give one MAVLink URL per vehicle ({world.n_uavs}), got {len(args.connect or [])}"
-        )
+    if args.bundle:
+        from pathlib import Path
+
+        from sim_bridge.eval import bundle_world
+
+        world = bundle_world(Path(args.bundle), args.world, None, option="--world")
+    else:
+        world = load_config(args.world) if args.world else WorldConfig()
+    if args.source == "fleet":
+        args.n = world.n_uavs if args.n is None else args.n
+        if not 1 <= args.n <= world.n_uavs:
+            raise UserError(
+                f"--n {args.n}: the world has {world.n_uavs} UAVs; fly 1 to {world.n_uavs} of them"
+            )
+        n_vehicles = args.n
+    else:
+        n_vehicles = len(args.connect or [])
+        if not 1 <= n_vehicles <= world.n_uavs:
+            raise UserError(
+                f"--connect: give one MAVLink URL per vehicle, 1 to {world.n_uavs} (the world's UAVs), "
+                f"got {n_vehicles}"
+            )
     security = security_from_arguments(args)
     session = zenoh_session(args.zenoh_listen, args.zenoh_connect, security)
     key = wire.world_state_key(args.fleet)
@@ -425,13 +460,17 @@ def _world(args: argparse.Namespace) -> int:
         on_episode=lambda b: fleet.set_buildings(b) if fleet is not None else None,
         report=lambda table: print(f"\nepisode finished:\n{table}\n", flush=True),
         name=args.source,
+        n_vehicles=n_vehicles,
     )
+    absent = world.n_uavs - n_vehicles
     print(
-        f"sim-bridge world: fleet {args.fleet!r}, publishing {key} on {args.zenoh_listen or args.zenoh_connect}"
+        f"sim-bridge world: fleet {args.fleet!r}, publishing {key} on {args.zenoh_listen or args.zenoh_connect}; "
+        f"{n_vehicles} of the world's {world.n_uavs} UAVs fly"
+        + (f" (vehicles {n_vehicles}..{world.n_uavs - 1} absent)" if absent else "")
     )
     try:
         if args.source == "fleet":
-            fleet = fleet_from_args(args, buildings=server.world.buildings[0])
+            fleet = fleet_from_args(args, buildings=server.world.buildings[0], world=world)
             for v in fleet.vehicles:
                 print(f"  vehicle {v.index}: sysid {v.sysid}  tcp:{args.bind}:{v.port}")
             sys.stdout.flush()

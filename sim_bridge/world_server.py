@@ -17,6 +17,13 @@ Every update publishes a :class:`uavlds.wire.WorldSnapshot` on ``uavlds/<fleet>/
 (Zenoh, peer mode, explicit ``tcp/127.0.0.1`` endpoints, multicast and gossip scouting off).
 Vehicle id i = UAV index i = MAVLink sysid i + 1 = flightlink ``--vehicle i``.
 
+Fewer vehicles than the world's UAVs (``n_vehicles`` < ``n_uavs``, e.g. three vehicles for a
+five-agent bundle): vehicles 0 .. n_vehicles - 1 fly, the others are *absent*. The observation
+layout is unchanged: flightlink sees a peer it never hears as absent (zeros in its slot, as
+``peer_present`` masks it in training). For the rules the absent UAVs are parked together at
+:data:`PARKED_ENU_U`, far below the map, where no contact of theirs ever changes (so none is
+counted) and no box can be reached; their rewards are left out of the returns.
+
 Where the true positions come from (``sim-bridge world --source``):
 
 - ``fleet``: JSBSim vehicles in this process (``--n``; their MAVLink ports as for
@@ -46,6 +53,10 @@ from uavlds.evaluation import METRICS, EvalResult, episode_record, episode_seeds
 from uavlds.world import EVENTS, World
 
 log = logging.getLogger(__name__)
+
+PARKED_ENU_U = (0.0, 0.0, -1000.0)
+"""World position (u) of every absent UAV: all together (their mutual contact is there from the
+start, so it is never counted), out of reach of every vehicle, hub and pad."""
 
 
 def zenoh_session(
@@ -84,6 +95,7 @@ class WorldServer:
     """Rules on externally given true positions, with the staging/running/done lifecycle.
 
     ``publish(payload: bytes)`` gets every snapshot (None: nothing is published);
+    ``n_vehicles``: how many vehicles fly (default: one per UAV of ``config``; the rest are absent);
     ``on_episode(buildings (M, 6))`` is called when an episode's world is drawn (to update
     ray casting elsewhere); ``report(text)`` gets the metric table after each episode.
     """
@@ -99,9 +111,16 @@ class WorldServer:
         staging_tol_u: float = 0.3,
         done_hold_s: float = 5.0,
         name: str = "jsbsim",
+        n_vehicles: int | None = None,
     ) -> None:
         self.config = config
-        self.n = config.n_uavs
+        self.n = config.n_uavs if n_vehicles is None else n_vehicles
+        if not 1 <= self.n <= config.n_uavs:
+            raise WorldServerError(
+                f"{self.n} vehicles: the world has {config.n_uavs} UAVs; fly 1 to {config.n_uavs} of them"
+            )
+        self._pos = np.tile(np.array(PARKED_ENU_U), (config.n_uavs, 1))
+        self._vel = np.zeros((config.n_uavs, 3))
         self.episodes = episodes
         self.seeds = episode_seeds(seed, episodes)
         self.seed = seed
@@ -135,20 +154,24 @@ class WorldServer:
 
     @property
     def spawn(self) -> np.ndarray:
-        """(N, 3) ENU spawn positions of the current episode."""
-        return self.world.spawn[0]
+        """(n_vehicles, 3) ENU spawn positions of the current episode's flying vehicles."""
+        return self.world.spawn[0, : self.n]
 
     def update(self, time_s: float, pos_enu_u: np.ndarray, vel_enu_u: np.ndarray | None = None) -> None:
         """Feed the vehicles' true state at vehicle time ``time_s``; runs due rule steps, publishes.
 
-        ``pos_enu_u`` (N, 3) world frame, u; ``vel_enu_u`` (N, 3) u/s (observation only).
+        ``pos_enu_u`` (n_vehicles, 3) world frame, u; ``vel_enu_u`` (n_vehicles, 3) u/s
+        (observation only). The absent UAVs stay parked.
         """
         if self.finished:
             return
-        pos = np.asarray(pos_enu_u, dtype=np.float64).reshape(self.n, 3)
-        vel = None if vel_enu_u is None else np.asarray(vel_enu_u, dtype=np.float64).reshape(self.n, 3)
+        self._pos[: self.n] = np.asarray(pos_enu_u, dtype=np.float64).reshape(self.n, 3)
+        pos, vel = self._pos, None
+        if vel_enu_u is not None:
+            self._vel[: self.n] = np.asarray(vel_enu_u, dtype=np.float64).reshape(self.n, 3)
+            vel = self._vel
         if self.phase == "staging":
-            if np.all(np.linalg.norm(pos - self.spawn, axis=1) <= self.staging_tol_u):
+            if np.all(np.linalg.norm(pos[: self.n] - self.spawn, axis=1) <= self.staging_tol_u):
                 self._start_running(time_s, pos, vel)
         elif self.phase == "running":
             while self.next_step_s is not None and time_s + 1e-9 >= self.next_step_s:
@@ -177,7 +200,7 @@ class WorldServer:
     def _rule_step(self, pos: np.ndarray, vel: np.ndarray | None) -> None:
         res = self.world.step_positions(pos[None], None if vel is None else vel[None])
         ep = self._ep
-        ep.returns += res.rewards[0]
+        ep.returns += res.rewards[0, : self.n]
         ep.events += res.events[0]
         if res.terminated[0] or res.truncated[0]:
             self._finish_episode(bool(res.terminated[0]))

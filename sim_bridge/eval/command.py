@@ -27,10 +27,12 @@ from uavlds.evaluation import format_table
 AIRFRAMES = ("jsbsim", "ardupilot", "ardupilot-json", "px4")
 
 
-def bundle_world(bundle: Path, config: Path | None, n_vehicles: int | None) -> WorldConfig:
+def bundle_world(
+    bundle: Path, config: Path | None, n_vehicles: int | None, option: str = "--config"
+) -> WorldConfig:
     """The world to fly: the bundle's own (the world it was trained in), with the fields that
-    ``config`` sets replacing its values (e.g. only ``episode_steps: 400``), checked against
-    what the bundle fixes."""
+    ``config`` (given as ``option``) sets replacing its values (e.g. only ``episode_steps: 400``),
+    checked against what the bundle fixes."""
     import yaml
 
     from policy_export.bundle import read_manifest  # torch-free: checks hashes and layout
@@ -49,7 +51,7 @@ def bundle_world(bundle: Path, config: Path | None, n_vehicles: int | None) -> W
     for name in fixed:
         if getattr(world, name) != getattr(own, name):
             raise EvalError(
-                f"--config {config}: {name} = {getattr(world, name)}, but the bundle was trained with "
+                f"{option} {config}: {name} = {getattr(world, name)}, but the bundle was trained with "
                 f"{getattr(own, name)} (flightlink flies the bundle's); change only the other fields"
             )
     if n_vehicles is not None and n_vehicles != world.n_uavs:

@@ -158,6 +158,34 @@ def test_a_collision_is_counted_on_true_positions():
     assert server.phase == "staging" and not np.array_equal(first_buildings, w.buildings[0])
 
 
+def test_fewer_vehicles_than_uavs_leave_the_rest_absent():
+    """Three vehicles of a five-UAV world: the rules run with UAVs 3 and 4 parked out of reach,
+    which count no contact and no reward, even where the flying ones pass their spawn points."""
+    from sim_bridge.world_server import PARKED_ENU_U, WorldServerError
+    from uavlds.world import EVENTS
+
+    cfg = WorldConfig()
+    with pytest.raises(WorldServerError, match="6 vehicles: the world has 5 UAVs"):
+        WorldServer(cfg, n_vehicles=6)
+    server = WorldServer(cfg, episodes=1, seed=3, n_vehicles=3)
+    absent_spawn = server.world.spawn[0, 3:].copy()
+    assert server.spawn.shape == (3, 3)
+    server.update(0.5, server.spawn.copy())  # the three at their spawn points: it runs
+    assert server.phase == "running"
+    w = server.world.state
+    assert np.allclose(w.pos[0, 3:], PARKED_ENU_U)
+    pos = server.spawn.copy()
+    pos[0], pos[1] = absent_spawn  # flying through where the absent UAVs would have started
+    t = 0.5
+    while server.phase == "running":
+        t += cfg.dt_s
+        server.update(t, pos)
+    counts = dict(zip(EVENTS, server._ep.events))
+    assert counts["uav_collision"] == 0 and counts["boundary_collision"] == 0
+    assert server._ep.returns.shape == (3,)
+    assert server.last_snapshot.payloads.keys() == {0, 1, 2, 3, 4}  # the layout keeps every agent
+
+
 def test_in_process_fleet_stages_then_runs():
     """World server + JSBSim fleet in one process: vehicles flown to their spawn points start the episode."""
     from sim_bridge.mavlink_vehicle import GUIDED, GuidedTarget
