@@ -1,4 +1,5 @@
-# flightlink fleet config: three vehicles on one machine against `sim-bridge vehicles --n 3`.
+# flightlink fleet config: three vehicles on one machine against `sim-bridge world --n 3` (or
+# `sim-bridge vehicles --n 3`).
 # Shared settings at top level; per-vehicle overrides under `vehicles:`.
 # Run one process per vehicle:
 #   flightlink run --bundle bundles/default --vehicle 0 --fleet demo --config configs/fleet-example.yaml
@@ -8,6 +9,7 @@ origin_enu_u: [0.0, 0.0, 0.0]   # the simulated vehicles' LOCAL_NED origin is th
 link:
   autopilot: ardupilot
   telemetry_rate_hz: 20
+  heartbeat_timeout_wall_s: 60  # started beside the simulator: give it time to open its ports
   # signing_key: keys/fleet.key  # MAVLink 2 signing (64 hex digits or a passphrase)
 setpoints:
   mode: velocity                # velocity: type_mask 3527; position: 3576

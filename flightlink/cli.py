@@ -22,7 +22,7 @@ def _overrides(args: argparse.Namespace) -> dict[str, Any]:
     """Nested config overrides from the command line (only the options given)."""
     out: dict[str, Any] = {"fleet": args.fleet}
     link: dict[str, Any] = {}
-    if args.connect:
+    if args.connect is not None:  # an empty URL is refused, not taken for the default
         link["connect"] = args.connect
     if args.autopilot:
         link["autopilot"] = args.autopilot

@@ -137,9 +137,14 @@ class _Transport:
     def __init__(self, url: str, deadline: float) -> None:
         scheme, _, rest = url.partition(":")
         host, _, port = rest.rpartition(":")
-        if scheme not in ("tcp", "udpin", "udpout") or not host or not port.isdigit():
+        if (
+            scheme not in ("tcp", "udpin", "udpout")
+            or not host
+            or not port.isdigit()
+            or not 0 < int(port) < 65536
+        ):
             raise FlightlinkConfigError(
-                f"link.connect: {url!r} is not tcp:HOST:PORT, udpin:HOST:PORT or udpout:HOST:PORT "
+                f"link.connect: {url!r} is not tcp:HOST:PORT, udpin:HOST:PORT or udpout:HOST:PORT, PORT 1-65535 "
                 "(for a serial port, run mavlink-router or mavproxy on it and connect over UDP)"
             )
         self.url, self.closed = url, False

@@ -130,6 +130,12 @@ def fleet_from_args(args: argparse.Namespace, buildings=None, world=None):  # no
 
     if args.n < 1:
         raise UserError(f"--n: need at least one vehicle, got {args.n}")
+    last = args.base_port + 10 * (args.n - 1)
+    if args.base_port < 1 or last > 65535:
+        raise UserError(
+            f"--base-port {args.base_port}: the {args.n} vehicles need TCP ports {args.base_port}..{last}, "
+            "which must lie in 1..65535"
+        )
     if world is None:
         world = load_config(args.world) if args.world else WorldConfig()
     if buildings is None:

@@ -105,6 +105,11 @@ def test_wrong_layout_bundle_is_refused_at_start(tmp_path: Path, bundle3_copy: P
     [
         (["--vehicle", "7"], "vehicle 7 has no actor in this bundle"),
         (["--vehicle", "0", "--connect", "serial:/dev/ttyS0"], "link.connect: 'serial:/dev/ttyS0' is not"),
+        (
+            ["--vehicle", "0", "--connect", "tcp:127.0.0.1:99999"],
+            "link.connect: 'tcp:127.0.0.1:99999' is not",
+        ),
+        (["--vehicle", "0", "--connect", ""], "link.connect: '' is not"),
         (["--vehicle", "0", "--config", "/nonexistent.yaml"], "cannot read fleet config"),
     ],
 )
@@ -122,6 +127,7 @@ def test_user_errors_are_one_line(tmp_path: Path, bundle3: Path, args: list[str]
     out = subprocess.run(cmd + args, capture_output=True, text=True, timeout=60)
     assert out.returncode == 2, out.stderr
     assert message in out.stderr and "Traceback" not in out.stderr
+    assert not list(tmp_path.iterdir())  # a failed start leaves no log folder with only a header
 
 
 def test_replay_cli_reports_differences(tmp_path: Path, bundle3: Path) -> None:

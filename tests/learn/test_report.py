@@ -115,3 +115,16 @@ def test_report_tables_and_figures(study):
     assert float(sig["ddpg", "score"]["difference"]) == pytest.approx(1.5)
     with open(study / "per_run.csv") as f:
         assert len(list(csv.DictReader(f))) == 6
+    assert "identical in every metric" not in readme
+    for name in ("summary.csv", "significance.csv", "per_run.csv"):
+        assert b"\r" not in (study / name).read_bytes()  # one line ending, as the training CSVs
+
+
+def test_rows_identical_in_every_metric_are_flagged():
+    """An ablation whose budget ran no update round reports the same numbers for every switch."""
+    from uavlds.learn.report import METRICS, identical_rows
+
+    same = {k: (1.0, 0.5, 3) for k, _ in METRICS}
+    summary = {"imahac": same, "no_fusion": dict(same), "maac": {**same, "score": (2.0, 0.5, 3)}}
+    assert identical_rows(summary, ["imahac", "no_fusion", "maac"]) == [["imahac", "no_fusion"]]
+    assert identical_rows(summary, ["imahac", "maac"]) == []

@@ -70,7 +70,16 @@ def test_vehicles_process_serves_mavlink_and_stops_on_sigterm():
         (["vehicles", "--world", "/nonexistent.yaml"], "cannot read config"),
         (["vehicles", "--signing-key", "/nonexistent.key"], "cannot read the signing key"),
         (["sitl", "--autopilot", "ardupilot", "--binary", "/nonexistent"], "waf configure"),
-        (["world", "--source", "mavlink", "--connect", "tcp:127.0.0.1:1"], "one MAVLink URL per vehicle"),
+        (
+            ["world", "--source", "mavlink", "--connect", *["tcp:127.0.0.1:1"] * 6],
+            "one MAVLink URL per vehicle, 1 to 5",
+        ),
+        (["world", "--n", "6"], "--n 6: the world has 5 UAVs; fly 1 to 5 of them"),
+        (["world", "--bundle", "/nonexistent"], "no such bundle directory"),
+        (
+            ["vehicles", "--base-port", "70000"],
+            "--base-port 70000: the 5 vehicles need TCP ports 70000..70040",
+        ),
     ],
 )
 def test_user_errors_are_one_line_exit_2(argv, message):

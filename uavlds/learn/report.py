@@ -274,12 +274,20 @@ def _ranking(summary: dict[str, dict[str, tuple]], key: str) -> str:
     return text
 
 
+def identical_rows(summary: dict[str, dict], labels: list[str]) -> list[list[str]]:
+    """Groups of two or more labels whose mean of every metric is the same."""
+    groups: dict[tuple, list[str]] = {}
+    for lab in labels:
+        groups.setdefault(tuple(summary[lab][k][0] for k, _ in METRICS), []).append(lab)
+    return [group for group in groups.values() if len(group) > 1]
+
+
 def _write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
     if not rows:
         path.write_text("")
         return
     with open(path, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w = csv.DictWriter(f, fieldnames=list(rows[0]), lineterminator="\n")  # as every other CSV here
         w.writeheader()
         for row in rows:
             w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in row.items()})
@@ -331,6 +339,14 @@ def _page(study_dir, plan, results, labels, summary, tests) -> str:
     ]
     if missing:
         lines += ["", f"**{missing} planned runs have no result yet**; the statistics below leave them out."]
+    for same in identical_rows(summary, labels):
+        text = (
+            f"Rows {', '.join(same)} are identical in every metric: their policies acted alike, e.g. "
+            "because the budget ended before the first update round (train.learning_starts), so what "
+            "sets them apart never acted. Give them a larger budget."
+        )
+        log.warning("%s", text)
+        lines += ["", f"**{text}**"]
     if plan.get("command"):
         lines += [
             "",
