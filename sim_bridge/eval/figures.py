@@ -14,7 +14,8 @@ def plot_episode(rec: Any, track: np.ndarray, name: str, out: Path) -> tuple[Pat
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from matplotlib.patches import Rectangle
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch, Rectangle
 
     cfg = rec.config
     h = cfg.half_extent_u
@@ -22,7 +23,7 @@ def plot_episode(rec: Any, track: np.ndarray, name: str, out: Path) -> tuple[Pat
     n = rec.pos.shape[1]
     top_path, path_3d = out / "top_view.png", out / "trajectory_3d.png"
 
-    fig, ax = plt.subplots(figsize=(7.5, 7))
+    fig, ax = plt.subplots(figsize=(9.5, 7))
     ax.set(xlim=(-h, h), ylim=(-h, h), aspect="equal", xlabel="x east (u)", ylabel="y north (u)")
     ax.set_title(f"episode 0: {name} (solid) vs kinematic (dashed)")
     for b in rec.buildings:
@@ -40,7 +41,17 @@ def plot_episode(rec: Any, track: np.ndarray, name: str, out: Path) -> tuple[Pat
         if len(track):
             ax.plot(track[:, i, 0], track[:, i, 1], color=c, lw=1.2, label=f"UAV {i}")
             ax.scatter(*track[0, i, :2], color=c, marker="^", s=40, ec="k", zorder=5)
-    ax.legend(loc="upper right", fontsize=8)
+    keys = [  # what the markers mean
+        Patch(color="0.6", label="building"),
+        Patch(fill=False, ec="darkred", lw=2, label="B: big-box hub"),
+        Patch(fill=False, ec="darkgreen", lw=2, label="S: small-box hub"),
+        Line2D([], [], ls="none", marker="o", mfc="none", mec="darkgreen", label="small-box pad"),
+        Line2D([], [], ls="none", marker="s", mfc="none", mec="darkred", label="big-box pad"),
+        Line2D([], [], ls="none", marker="^", mfc="0.7", mec="k", label="start (running phase)"),
+        Line2D([], [], ls="--", color="0.4", lw=0.8, label="kinematic run"),
+    ]
+    uavs, _ = ax.get_legend_handles_labels()
+    ax.legend(handles=uavs + keys, loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=8)
     fig.tight_layout()
     fig.savefig(top_path, dpi=110)
     plt.close(fig)
