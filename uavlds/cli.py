@@ -19,6 +19,7 @@ _MODULES = (
     "uavlds.learn.study",
     "policy_export.cli",
     "uavlds.demo",
+    "uavlds.config_cli",
 )
 """Modules that add subcommands; a module that is not there yet is skipped."""
 

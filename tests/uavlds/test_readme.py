@@ -24,6 +24,7 @@ RUN: dict[str, str] = {
         "uavlds eval --policy heuristic --policy random --episodes 2"
     ),
     "uavlds render --policy heuristic --out episode.png": "uavlds render --policy heuristic --out episode.png",
+    "uavlds config show --world": "uavlds config show --world",
     "uavlds bundle verify bundles/quick && uavlds bundle info bundles/quick": (
         "uavlds bundle verify bundles/default && uavlds bundle info bundles/default"
     ),
