@@ -64,8 +64,8 @@ def parse_speedup(text: str) -> float:
 
 
 def add_fleet_arguments(p: argparse.ArgumentParser, n_help: str | None = None) -> None:
-    """Options shared by every command that runs JSBSim vehicles (``n_help``: another ``--n``,
-    default None)."""
+    """Options shared by every command that runs JSBSim vehicles; with ``n_help``, ``--n`` has
+    that help and no default (the world server: the world's n_uavs)."""
     if n_help is None:
         p.add_argument("--n", type=int, default=5, help="number of vehicles (default 5)")
     else:
