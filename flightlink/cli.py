@@ -66,9 +66,11 @@ def cmd_run(args: argparse.Namespace) -> int:
         return 0
     d = summary["decisions"]
     safety = {k[7:]: v for k, v in d.items() if k.startswith("safety_")}
+    by_policy = d.get("phase_running", 0)
     print(
-        f"flightlink: vehicle {cfg.vehicle_id}: {d.get('decisions', 0)} decisions, "
-        f"safety interventions {safety or 'none'}, latency p99 {summary['latency_ms']['p99']:.2f} ms"
+        f"flightlink: vehicle {cfg.vehicle_id}: {d.get('decisions', 0)} decisions, {by_policy} by the policy"
+        + (" (no world server was heard)" if d.get("phase_no_world") == d.get("decisions") else "")
+        + f", safety interventions {safety or 'none'}, latency p99 {summary['latency_ms']['p99']:.2f} ms"
     )
     return 0
 

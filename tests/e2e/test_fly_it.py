@@ -115,6 +115,7 @@ def test_without_a_world_flightlink_says_so_once_and_replay_finds_nothing(
                 w.proc.terminate()
                 w.proc.wait(20)
     assert fl.output.count("waiting for a world") == 1, fl.output
+    assert "8 decisions, 0 by the policy (no world server was heard)" in fl.output
     assert "uavlds/noworld/world/state" in fl.output
     assert {r["phase"] for r in decisions(tmp_path / "logs")} == {"no_world"}
     replay = subprocess.run(
