@@ -22,7 +22,7 @@ def _overrides(args: argparse.Namespace) -> dict[str, Any]:
     """Nested config overrides from the command line (only the options given)."""
     out: dict[str, Any] = {"fleet": args.fleet}
     link: dict[str, Any] = {}
-    if args.connect:
+    if args.connect is not None:  # an empty URL is refused, not taken for the default
         link["connect"] = args.connect
     if args.autopilot:
         link["autopilot"] = args.autopilot
@@ -66,9 +66,11 @@ def cmd_run(args: argparse.Namespace) -> int:
         return 0
     d = summary["decisions"]
     safety = {k[7:]: v for k, v in d.items() if k.startswith("safety_")}
+    by_policy = d.get("phase_running", 0)
     print(
-        f"flightlink: vehicle {cfg.vehicle_id}: {d.get('decisions', 0)} decisions, "
-        f"safety interventions {safety or 'none'}, latency p99 {summary['latency_ms']['p99']:.2f} ms"
+        f"flightlink: vehicle {cfg.vehicle_id}: {d.get('decisions', 0)} decisions, {by_policy} by the policy"
+        + (" (no world server was heard)" if d.get("phase_no_world") == d.get("decisions") else "")
+        + f", safety interventions {safety or 'none'}, latency p99 {summary['latency_ms']['p99']:.2f} ms"
     )
     return 0
 
@@ -77,6 +79,13 @@ def cmd_replay(args: argparse.Namespace) -> int:
     from flightlink.log import replay
 
     report = replay(args.log, args.bundle, args.vehicle)
+    if not report.decisions:
+        held = ", ".join(f"{phase} {n}" for phase, n in sorted(report.held.items())) or "none"
+        print(
+            f"replayed 0 decisions: the policy never decided in this log (decisions by phase: {held}); "
+            "nothing to compare. 'no_world' means no world server was heard: start sim-bridge world"
+        )
+        return 1
     print(f"replayed {report.decisions} decisions; max |logit difference| {report.max_logit_diff:.3g}")
     if not report.differ:
         print("every decision is the same as logged")
