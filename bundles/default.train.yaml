@@ -30,6 +30,7 @@ algo:
   tau: 0.005
   reward_scale: 10.0
 world:
+  rules: uavlds-v1   # the rules it was trained on (the default is now reference: docs/environment.md)
   n_uavs: 5
   map_size: 9
   n_buildings: 1

@@ -180,12 +180,13 @@ class WorldServer:
         ep.returns += res.rewards[0]
         ep.events += res.events[0]
         if res.terminated[0] or res.truncated[0]:
-            self._finish_episode(bool(res.terminated[0]))
+            self._finish_episode(int(res.shipped_at[0]))
 
-    def _finish_episode(self, shipped_all: bool) -> None:
+    def _finish_episode(self, shipped_at: int) -> None:
         k, ep = self.episode, self._ep
         steps = int(self.world.state.steps[0])
-        record = episode_record(ep.returns, ep.events, steps, shipped_all, self.config.dt_s)
+        shipped_all = shipped_at >= 0
+        record = episode_record(ep.returns, ep.events, steps, shipped_all, self.config.dt_s, shipped_at)
         record["wall_s_per_episode"] = time.perf_counter() - ep.wall_start
         for name, value in record.items():
             self.metrics[name][k] = value

@@ -23,6 +23,8 @@ class ConfigError(ValueError):
 
 
 TRAVEL_TARGETS = ("hub", "box")
+RULES = ("reference", "uavlds-v1")
+"""World rule variants (``WorldConfig.rules``, docs/environment.md "Rules")."""
 
 
 @dataclass(frozen=True)
@@ -66,6 +68,12 @@ class RewardConfig:
 class WorldConfig:
     """The UAV-LDS world. See docs/environment.md for the reference of each default."""
 
+    rules: str = "reference"
+    """Rule variant: ``reference``, the rules of the paper's Unity environment (boxes wait on
+    their hub, attach and delivery by contact, contact-begin collisions, the reference's travel
+    timing, no early end), or ``uavlds-v1``, the rules the shipped bundles were trained on
+    (boxes hang ``box_spawn_height_u`` above their hub, attach and delivery radii, an episode
+    ends once every box is delivered). See docs/environment.md for each difference."""
     n_uavs: int = 5
     """Number of UAVs (agents). The observation holds 7 floats per peer."""
     map_size: int = 13
@@ -83,9 +91,10 @@ class WorldConfig:
     max_big: int = 10
     """Big boxes that appear in an episode (the paper trained with 100)."""
     box_spawn_height_u: float = 5.0
-    """Height above its hub at which a waiting box hangs."""
+    """``uavlds-v1``: height above its hub at which a waiting box hangs (under ``reference``
+    it rests on the hub)."""
     episode_steps: int = 1000
-    """Steps before truncation; an episode ends early once every box is delivered."""
+    """Steps before truncation (``uavlds-v1`` ends an episode early once every box is delivered)."""
     dt_s: float = 0.5
     """Decision period: simulated seconds per env step."""
     speed_u_per_s: float = 1.0
@@ -96,15 +105,33 @@ class WorldConfig:
     uav_radius_u: float = 0.2
     """Collision radius of a UAV (contact with buildings, ground, walls; twice it between UAVs)."""
     attach_radius_u: float = 0.6
-    """A free UAV attaches to a waiting box within this distance of it."""
+    """``uavlds-v1``: a free UAV attaches to a waiting box within this distance of it."""
     tether_u: float = 0.5
-    """A held box hangs this far below its holder (below the pair's midpoint for big boxes)."""
+    """``uavlds-v1``: a held box hangs this far below its holder (below the pair's midpoint
+    for big boxes)."""
     min_hold_alt_u: float = 1.0
     """A holding UAV cannot descend below this height."""
     deliver_radius_u: float = 0.6
-    """Horizontal distance from the pad centre within which a box counts as on its pad."""
+    """``uavlds-v1``: horizontal distance from the pad centre within which a box is on its pad."""
     deliver_height_u: float = 0.6
-    """A box on its pad is delivered once its height is at most this."""
+    """``uavlds-v1``: a box on its pad is delivered once its height is at most this."""
+    small_box_size_u: float = 0.5
+    """``reference``: edge of a small box's cube (a free UAV attaches by touching it)."""
+    big_box_size_u: float = 1.0
+    """``reference``: edge of a big box's cube."""
+    small_pad_size_u: float = 0.7
+    """``reference``: side of a small box's square pad."""
+    big_pad_size_u: float = 1.4
+    """``reference``: side of a big box's square pad."""
+    hang_drop_u: float = 1.2
+    """``reference``: a held box's centre hangs at ``max(hang_min_u, z - hang_drop_u)``, z the
+    holder's height (the pair's midpoint for a big box)."""
+    hang_min_u: float = 0.3
+    """``reference``: the lowest a held box's centre hangs."""
+    pad_reach_u: float = 0.1
+    """``reference``: a held box over its pad touches it (is delivered) once its bottom is at
+    most this high (the reference's box keeps gravity between frames and drops onto the pad
+    from its lowest hang, bottom 0.05 u for a small box)."""
     pair_max_sep_u: float = 5.0
     """Big-box pair separation above which the box drops back to its hub."""
     single_release_dist_u: float = 5.0
@@ -190,17 +217,28 @@ class WorldConfig:
             raise ConfigError(
                 f"world.spawn_xy_u: {self.spawn_xy_u} reaches the walls at {self.half_extent_u}"
             )
-        if self.box_spawn_height_u >= self.ceiling_u:
-            raise ConfigError(f"world.box_spawn_height_u: {self.box_spawn_height_u} is above the ceiling")
-        if self.min_hold_alt_u - self.tether_u < 0:
-            raise ConfigError(
-                "world.min_hold_alt_u: a held box would hang below the ground (min_hold_alt_u < tether_u)"
-            )
-        if self.deliver_height_u < self.min_hold_alt_u - self.tether_u:
-            raise ConfigError(
-                f"world.deliver_height_u: {self.deliver_height_u} is below the lowest a held box can get "
-                f"(min_hold_alt_u - tether_u = {self.min_hold_alt_u - self.tether_u}): no box could be delivered"
-            )
+        if self.rules not in RULES:
+            raise ConfigError(f"world.rules: must be one of {', '.join(RULES)}, got {self.rules!r}")
+        if self.rules == "uavlds-v1":
+            if self.box_spawn_height_u >= self.ceiling_u:
+                raise ConfigError(f"world.box_spawn_height_u: {self.box_spawn_height_u} is above the ceiling")
+            if self.min_hold_alt_u - self.tether_u < 0:
+                raise ConfigError(
+                    "world.min_hold_alt_u: a held box would hang below the ground (min_hold_alt_u < tether_u)"
+                )
+            if self.deliver_height_u < self.min_hold_alt_u - self.tether_u:
+                raise ConfigError(
+                    f"world.deliver_height_u: {self.deliver_height_u} is below the lowest a held box can get "
+                    f"(min_hold_alt_u - tether_u = {self.min_hold_alt_u - self.tether_u}): "
+                    "no box could be delivered"
+                )
+        else:
+            lowest = max(self.hang_min_u, self.min_hold_alt_u - self.hang_drop_u)
+            if lowest - self.small_box_size_u / 2 > self.pad_reach_u:
+                raise ConfigError(
+                    f"world.pad_reach_u: {self.pad_reach_u} is below the lowest a held small box's bottom "
+                    f"can get ({lowest - self.small_box_size_u / 2:.3f}): no small box could be delivered"
+                )
         fit = self.spawn_capacity()
         if self.n_uavs > fit:
             raise ConfigError(

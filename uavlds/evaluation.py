@@ -97,14 +97,21 @@ class EvalResult:
 
 
 def episode_record(
-    returns: np.ndarray, event_counts: np.ndarray, steps: int, shipped_all: bool, dt_s: float
+    returns: np.ndarray,
+    event_counts: np.ndarray,
+    steps: int,
+    shipped_all: bool,
+    dt_s: float,
+    ship_steps: int | None = None,
 ) -> dict[str, float]:
     """The metrics of one finished episode (all of :data:`METRICS` but the wall-clock).
 
     Args:
         returns: (N,) each UAV's summed reward.
         event_counts: (len(EVENTS),) the episode's summed ``StepResult.events``.
-        steps: episode length; ``shipped_all``: every box delivered; ``dt_s``: step period.
+        steps: episode length; ``shipped_all``: every box delivered; ``dt_s``: step period;
+        ``ship_steps``: the step at which the last box was delivered (default ``steps``: an
+        episode that ends when everything is shipped).
     """
     c = dict(zip(EVENTS, np.asarray(event_counts, dtype=float), strict=True))
     return {
@@ -114,7 +121,7 @@ def episode_record(
         "big_delivered": c["big_delivered"],
         "score": c["small_delivered"] + 1.5 * c["big_delivered"],
         "all_shipped": float(shipped_all),
-        "ship_time_s": steps * dt_s if shipped_all else math.nan,
+        "ship_time_s": (steps if ship_steps is None else ship_steps) * dt_s if shipped_all else math.nan,
         "building_collisions": c["building_collision"],
         "uav_collisions": c["uav_collision"],
         "boundary_collisions": c["boundary_collision"],
@@ -177,8 +184,14 @@ def evaluate(
         counts += np.stack([info["events"][n] for n in EVENTS], axis=-1)
         done = np.flatnonzero((term | trunc) & (episode_of >= 0))
         for row in done:
+            shipped_at = int(info["shipped_at"][row])
             record = episode_record(
-                ret[row], counts[row], int(info["episode_steps"][row]), bool(term[row]), config.dt_s
+                ret[row],
+                counts[row],
+                int(info["episode_steps"][row]),
+                shipped_at >= 0,
+                config.dt_s,
+                shipped_at,
             )
             for key, value in record.items():
                 per_episode[key][episode_of[row]] = value

@@ -187,10 +187,12 @@ def _heuristic_kernel(
                 layer_of[i] = layers[min(i, j)]
                 free[i] = False
             elif cargo[e, i] == CARGO_BIG:
-                # Alone on the waiting big box: back off 1 u so that the partner can reach it.
+                # Alone on the waiting big box: back off 1.5 u so that the partner can reach it,
+                # at the box's height or the lowest a holder can fly (the box may rest on its hub).
                 side = _HOLD_OFFSET if big_box[e, 0] < 0.0 else -_HOLD_OFFSET
-                goal[i, 0], goal[i, 1], goal[i, 2] = big_box[e, 0] + side, big_box[e, 1], big_box[e, 2]
-                layer_of[i] = big_box[e, 2]
+                hold_z = max(big_box[e, 2], p.min_hold_alt)
+                goal[i, 0], goal[i, 1], goal[i, 2] = big_box[e, 0] + side, big_box[e, 1], hold_z
+                layer_of[i] = hold_z
                 free[i] = False
         # -- greedy assignment of free UAVs to the open slots ----------------------------------
         n_slots = 0

@@ -34,7 +34,9 @@ def test_fields_under_world_key_and_ints_for_floats(tmp_path: Path) -> None:
         ("rewards:\n  collision: big", "rewards.collision"),
         ("building_height_max_u: 20", "building_height"),
         ("n_uavs: 500", "n_uavs: 500 UAVs"),
-        ("deliver_height_u: 0.2", "deliver_height_u"),
+        ("rules: uavlds-v1\ndeliver_height_u: 0.2", "deliver_height_u"),
+        ("pad_reach_u: 0.01", "pad_reach_u"),
+        ("rules: unity", "world.rules"),
     ],
 )
 def test_bad_values_name_the_field(tmp_path: Path, text: str, field: str) -> None:

@@ -1,4 +1,8 @@
-"""Every cargo rule, reward term and collision of docs/environment.md on hand-built states."""
+"""Every cargo rule, reward term and collision of docs/environment.md on hand-built states.
+
+The hand-built scenarios here run the ``uavlds-v1`` rules (the shipped bundles' rules);
+tests/uavlds/test_world_reference.py has one scenario per rule where ``reference`` differs.
+"""
 
 from __future__ import annotations
 
@@ -8,6 +12,8 @@ import pytest
 from uavlds.config import WorldConfig
 from uavlds.layout import CARGO_BIG, CARGO_NONE, CARGO_SMALL
 from uavlds.world import BOX_DELIVERED, BOX_HELD, BOX_WAITING, EVENTS, REWARD_TERMS, World
+
+V1 = WorldConfig(rules="uavlds-v1")
 
 FAR = np.array([[-5.0, -5.0, 8.0], [-3.0, -5.0, 8.0], [-1.0, -5.0, 8.0], [1.0, -5.0, 8.0], [3.0, -5.0, 8.0]])
 """Parking spots far from everything (the hand-built states put the UAVs under test elsewhere)."""
@@ -25,7 +31,7 @@ def event(res, name: str) -> int:
 @pytest.fixture
 def world() -> World:
     """One world with hubs, a pad and one building at known cells; every UAV parked far away."""
-    w = World(WorldConfig(), n_envs=1, seed=0)
+    w = World(V1, n_envs=1, seed=0)
     s = w.state
     s.buildings[0] = [
         [4.5, 4.5, 0.0, 5.5, 5.5, 2.0],
@@ -170,7 +176,7 @@ def test_travel_reward_is_half_the_progress_towards_the_target(world: World) -> 
 def test_travel_target_box_rewards_approaching_the_nearer_waiting_box() -> None:
     from uavlds.config import RewardConfig
 
-    w = World(WorldConfig(rewards=RewardConfig(travel_target="box")), n_envs=1, seed=0)
+    w = World(WorldConfig(rules="uavlds-v1", rewards=RewardConfig(travel_target="box")), n_envs=1, seed=0)
     s = w.state
     s.hubs[0] = [[0.0, 0.0, 0.0], [2.0, 0.0, 0.0]]
     s.big_box[0], s.small_box[0] = [0.0, 0.0, 5.0], [2.0, 0.0, 5.0]
@@ -277,7 +283,7 @@ def test_step_positions_counts_entering_contact_once(world: World) -> None:
 
 
 def test_episode_terminates_when_every_box_is_delivered() -> None:
-    w = World(WorldConfig(max_small=1, max_big=0), n_envs=1, seed=0)
+    w = World(WorldConfig(rules="uavlds-v1", max_small=1, max_big=0), n_envs=1, seed=0)
     s = w.state
     s.pos[0] = FAR
     hold(w, 0, CARGO_SMALL, 0)
@@ -294,7 +300,7 @@ def test_episode_truncates_at_the_step_limit() -> None:
 
 
 def test_reset_draws_a_valid_world() -> None:
-    cfg = WorldConfig()
+    cfg = V1
     w = World(cfg, n_envs=64, seed=1)
     s = w.state
     cells = lambda xy: set(map(tuple, np.round(xy).astype(int).tolist()))  # noqa: E731
@@ -361,6 +367,7 @@ def test_invariants_under_random_flight() -> None:
     s, r = w.state, cfg.uav_radius_u
     rng = np.random.default_rng(0)
     for _ in range(300):
+        held_before = s.cargo != CARGO_NONE
         res = w.step(rng.integers(0, 7, (64, cfg.n_uavs)))
         lim = cfg.half_extent_u - r
         assert (np.abs(s.pos[..., :2]) <= lim).all()
@@ -370,7 +377,7 @@ def test_invariants_under_random_flight() -> None:
         assert (np.linalg.norm(gap, axis=-1) >= r - 1e-12).all()
         d = np.linalg.norm(s.pos[:, :, None] - s.pos[:, None], axis=-1) + np.eye(cfg.n_uavs) * 99
         assert (d >= 2 * r - 1e-12).all()
-        holding = s.cargo != CARGO_NONE
+        holding = (s.cargo != CARGO_NONE) & held_before  # an attach low down is clamped at the next move
         assert (s.pos[..., 2][holding] >= cfg.min_hold_alt_u).all()
         e, i = np.nonzero(s.partner >= 0)
         assert (s.partner[e, s.partner[e, i]] == i).all() and (s.cargo[e, i] == CARGO_BIG).all()
@@ -380,11 +387,13 @@ def test_invariants_under_random_flight() -> None:
             w.reset(mask=done)
 
 
-def test_rules_on_true_positions_match_the_kinematic_step() -> None:
+@pytest.mark.parametrize("rules", ["reference", "uavlds-v1"])
+def test_rules_on_true_positions_match_the_kinematic_step(rules: str) -> None:
     """The world server's path (rules on given positions) pays what the kinematic env pays."""
     from uavlds.heuristic import HeuristicPolicy
 
-    a, b = World(n_envs=4, seed=9), World(n_envs=4, seed=9)
+    cfg = WorldConfig(rules=rules)
+    a, b = World(cfg, n_envs=4, seed=9), World(cfg, n_envs=4, seed=9)
     planner = HeuristicPolicy(a)
     compared = 0
     for _ in range(300):

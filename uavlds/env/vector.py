@@ -61,7 +61,9 @@ class VectorEnv:
               (equal to ``obs`` in the worlds that did not finish);
             * ``reward_terms``: name -> (E, N) float32, the terms that sum to the reward;
             * ``events``: name -> (E,) int64 counts of this step (deliveries, collisions, ...);
-            * ``episode_steps`` (E,) int64: steps into the episode the step reached.
+            * ``episode_steps`` (E,) int64: steps into the episode the step reached;
+            * ``shipped_at`` (E,) int64: the step at which the episode's last box was
+              delivered, -1 while one is left (``rules: reference`` episodes run on after it).
 
         Arrays are new each step (keep them without copying).
         """
@@ -81,6 +83,7 @@ class VectorEnv:
             "reward_terms": res.term_dict(),
             "events": res.event_dict(),
             "episode_steps": episode_steps,
+            "shipped_at": res.shipped_at,
         }
         return obs, res.rewards, res.terminated, res.truncated, info
 

@@ -37,6 +37,7 @@ from uavlds.world.state import (
     Params,
     StepResult,
     WorldState,
+    hang_height,
 )
 
 __all__ = [
@@ -54,4 +55,5 @@ __all__ = [
     "StepResult",
     "World",
     "WorldState",
+    "hang_height",
 ]

@@ -63,6 +63,11 @@ class World:
 
     def __setstate__(self, state: dict) -> None:
         self.__dict__.update(state)
+        if "rules" not in self.config.__dict__:  # pickled before the variants: uavlds-v1's rules
+            object.__setattr__(self.config, "rules", "uavlds-v1")
+        fresh = WorldState(self.config, self.n_envs)
+        for name, array in fresh.__dict__.items():
+            self.state.__dict__.setdefault(name, array)
         self.params = Params.from_config(self.config)
         self._p = self.params.record()
 
@@ -123,6 +128,9 @@ class World:
             s.small_present,
             s.big_present,
             s.delivered,
+            s.shipped_at,
+            s.contact,
+            s.travel_dist,
         )
 
     # -- the two halves of a step ---------------------------------------------------------------
@@ -176,6 +184,7 @@ class World:
             events=np.empty((e, len(EVENTS)), np.int64),
             terminated=np.empty(e, np.bool_),
             truncated=np.empty(e, np.bool_),
+            shipped_at=np.empty(e, np.int64),
         )
         _rules_kernel(
             self._all,
@@ -189,6 +198,7 @@ class World:
             res.truncated,
             *self.state.world_arrays(),
         )
+        res.shipped_at[:] = self.state.shipped_at
         return res
 
     # -- sensing --------------------------------------------------------------------------------

@@ -73,25 +73,43 @@ def _layout_kernel(
     cells = np.empty(n_cells, np.int64)
     for r in range(rows.shape[0]):
         e = rows[r]
-        # Buildings and the two hubs on distinct random cells (partial Fisher-Yates).
         for c in range(n_cells):
             cells[c] = c
-        for j in range(m + 2):
+        if p.reference:
+            # The two hubs on independent random cells (they may coincide), then the buildings
+            # on distinct cells without a hub: cells[:taken] are the hubs' cells.
+            taken = 0
+            for h in range(2):
+                c = _randint(rng, e, n_cells)
+                k = taken
+                while k < n_cells and cells[k] != c:
+                    k += 1
+                if k < n_cells:
+                    cells[taken], cells[k] = cells[k], cells[taken]
+                    taken += 1
+                cx, cy = _cell_centre(c, p.map_size)
+                hubs[e, h, 0], hubs[e, h, 1], hubs[e, h, 2] = cx, cy, 0.0
+            first = taken
+        else:
+            first = 0
+        # Buildings (and, uavlds-v1, the two hubs after them) on distinct cells (partial Fisher-Yates).
+        hub_cells = 0 if p.reference else 2
+        for j in range(first, first + m + hub_cells):
             k = j + _randint(rng, e, n_cells - j)
             cells[j], cells[k] = cells[k], cells[j]
         for j in range(m):
-            cx, cy = _cell_centre(cells[j], p.map_size)
+            cx, cy = _cell_centre(cells[first + j], p.map_size)
             top = p.height_min + _uniform(rng, e) * (p.height_max - p.height_min)
             buildings[e, j, 0], buildings[e, j, 1], buildings[e, j, 2] = cx - 0.5, cy - 0.5, 0.0
             buildings[e, j, 3], buildings[e, j, 4], buildings[e, j, 5] = cx + 0.5, cy + 0.5, top
-        for h in range(2):
+        for h in range(hub_cells):
             cx, cy = _cell_centre(cells[m + h], p.map_size)
             hubs[e, h, 0], hubs[e, h, 1], hubs[e, h, 2] = cx, cy, 0.0
         # Every box's pad: a random cell without a building or a hub.
-        n_free = n_cells - m - 2
+        used = first + m + hub_cells
         for dests in (small_dest, big_dest):
             for k in range(dests.shape[1]):
-                cx, cy = _cell_centre(cells[m + 2 + _randint(rng, e, n_free)], p.map_size)
+                cx, cy = _cell_centre(cells[used + _randint(rng, e, n_cells - used)], p.map_size)
                 dests[e, k, 0], dests[e, k, 1], dests[e, k, 2] = cx, cy, 0.0
         # Spawn: uniform box, redrawn (a bounded number of times) until clear of peers and buildings.
         for i in range(n):
@@ -119,7 +137,8 @@ def _layout_kernel(
 @_njit
 def _kinematics_kernel(rows, actions, directions, params, buildings, pos, vel, cargo, prev_pos, hit):
     """Lagged velocity, integration, blocked moves: pos (E, N, 3) moves (the old one kept in
-    prev_pos), vel updates, hit (E, N) gets each UAV's contact code."""
+    prev_pos), vel updates, hit (E, N) gets each UAV's contact code (``reference``: a UAV that
+    a peer ran into gets HIT_UAV too, though it did not move)."""
     p = params[0]
     n = pos.shape[1]
     for r in range(rows.shape[0]):
@@ -162,6 +181,8 @@ def _kinematics_kernel(rows, actions, directions, params, buildings, pos, vel, c
                                 vel[e, q, k] = 0.0
                             hit[e, q] = HIT_UAV
                             changed = True
+                        elif p.reference and hit[e, q] == HIT_NONE:
+                            hit[e, q] = HIT_UAV  # the contact is on both bodies
 
 
 @_njit

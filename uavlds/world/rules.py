@@ -25,6 +25,7 @@ from uavlds.world.state import (
     E_SINGLE_RELEASE,
     E_SMALL_DELIVERED,
     E_SMALL_PICKUP,
+    HIT_BOUNDARY,
     HIT_BUILDING,
     HIT_NONE,
     T_BIG_ATTACH,
@@ -62,8 +63,9 @@ def _place_boxes(e, hubs, p, small_wait, big_wait, small_box, big_box, small_pre
     for k in range(3):
         big_box[e, k] = hubs[e, 0, k]
         small_box[e, k] = hubs[e, 1, k]
-    big_box[e, 2] += p.box_height
-    small_box[e, 2] += p.box_height
+    # reference: the box rests on its hub; uavlds-v1: it hangs box_height above it.
+    big_box[e, 2] += p.big_half if p.reference else p.box_height
+    small_box[e, 2] += p.small_half if p.reference else p.box_height
     big_present[e] = big_wait[e] >= 0
     small_present[e] = small_wait[e] >= 0
 
@@ -86,9 +88,12 @@ def _start_kernel(
     small_present,
     big_present,
     delivered,
+    shipped_at,
+    contact,
+    travel_dist,
 ):
     """The cargo of a new episode in worlds ``rows``: every box in the supply, the first of each
-    kind waiting at its hub, nothing delivered, step 0."""
+    kind waiting at its hub, nothing delivered, no contact, step 0."""
     p = params[0]
     for r in range(rows.shape[0]):
         e = rows[r]
@@ -100,12 +105,38 @@ def _start_kernel(
         _place_boxes(e, hubs, p, small_wait, big_wait, small_box, big_box, small_present, big_present)
         delivered[e, 0] = 0
         delivered[e, 1] = 0
+        shipped_at[e] = -1
+        contact[e, :] = HIT_NONE
+        travel_dist[e, :] = 0.0
         steps[e] = 0
 
 
 @_njit
-def _on_pad(x, y, z, pad, p):
-    return (x - pad[0]) ** 2 + (y - pad[1]) ** 2 <= p.deliver_radius**2 and z <= p.deliver_height
+def _delivers(x, y, z, pad, box_half, pad_half, p):
+    """Whether a box held at (x, y) by a holder (a pair's midpoint) at height z is on its pad.
+
+    reference: the box's cube, hanging at max(hang_min, z - hang_drop), touches the square pad;
+    uavlds-v1: the box, tether below, is within the round delivery zone and low enough.
+    """
+    if p.reference:
+        reach = box_half + pad_half
+        bottom = max(p.hang_min, z - p.hang_drop) - box_half
+        return abs(x - pad[0]) < reach and abs(y - pad[1]) < reach and bottom <= p.pad_reach
+    d2 = (x - pad[0]) ** 2 + (y - pad[1]) ** 2
+    return d2 <= p.deliver_radius**2 and z - p.tether <= p.deliver_height
+
+
+@_njit
+def _touches(q, box, box_half, p):
+    """Whether a UAV at q reaches a waiting box: reference, its sphere touches the box's cube;
+    uavlds-v1, it is within the attach radius of the box's centre."""
+    if not p.reference:
+        return _dist(q, box) <= p.attach_radius
+    d2 = 0.0
+    for k in range(3):
+        d = max(abs(q[k] - box[k]) - box_half, 0.0)
+        d2 += d * d
+    return d2 < p.radius * p.radius
 
 
 @_njit
@@ -145,14 +176,18 @@ def _rules_kernel(
     small_present,
     big_present,
     delivered,
+    shipped_at,
     pos,
     vel,
     cargo,
     held,
     partner,
     dest,
+    contact,
+    travel_dist,
 ):
-    """Cargo rules and rewards of one step; ``pos`` already holds the new positions."""
+    """Cargo rules and rewards of one step; ``pos`` already holds the new positions, ``prev_pos``
+    those of the decision, ``hit`` each UAV's contact code of the move."""
     p = params[0]
     n, nt = pos.shape[1], terms.shape[2]
     for r in range(rows.shape[0]):
@@ -178,10 +213,22 @@ def _rules_kernel(
             else:
                 d0 = min(_dist(prev_pos[e, i], hubs[e, 0]), _dist(prev_pos[e, i], hubs[e, 1]))
                 d1 = min(_dist(pos[e, i], hubs[e, 0]), _dist(pos[e, i], hubs[e, 1]))
-            t[T_TRAVEL] = p.r_travel_scale * (d0 - d1)
-            if hit[e, i] != HIT_NONE:
-                t[T_COLLISION] = p.r_collision
-                ev[E_BUILDING_COLLISION + hit[e, i] - HIT_BUILDING] += 1
+            if p.reference:
+                # As the reference: measured at the decision, so a step pays the previous move
+                # (against the distance stored then, whatever its target), nothing at the first.
+                if travel_dist[e, i] != 0.0:
+                    t[T_TRAVEL] = p.r_travel_scale * (travel_dist[e, i] - d0)
+                travel_dist[e, i] = d0
+            else:
+                t[T_TRAVEL] = p.r_travel_scale * (d0 - d1)
+            # Collisions: uavlds-v1 pays every blocked move; reference pays a contact when it
+            # begins and nothing for the ground or the map's bounds (its scene has none to hit).
+            code = hit[e, i]
+            if code != HIT_NONE and not (p.reference and code == contact[e, i]):
+                ev[E_BUILDING_COLLISION + code - HIT_BUILDING] += 1
+                if not (p.reference and code == HIT_BOUNDARY):
+                    t[T_COLLISION] = p.r_collision
+            contact[e, i] = code
         # Lifted big boxes: drop when the pair is too far apart, else deliver on the pad.
         for i in range(n):
             j = partner[e, i]
@@ -198,8 +245,8 @@ def _rules_kernel(
             else:
                 x = 0.5 * (pos[e, i, 0] + pos[e, j, 0])
                 y = 0.5 * (pos[e, i, 1] + pos[e, j, 1])
-                z = 0.5 * (pos[e, i, 2] + pos[e, j, 2]) - p.tether
-                if not _on_pad(x, y, z, big_dest[e, b], p):
+                z = 0.5 * (pos[e, i, 2] + pos[e, j, 2])
+                if not _delivers(x, y, z, big_dest[e, b], p.big_half, p.big_pad_half, p):
                     continue
                 terms[e, i, T_BIG_DELIVER] += p.r_big_deliver
                 terms[e, j, T_BIG_DELIVER] += p.r_big_deliver
@@ -213,7 +260,9 @@ def _rules_kernel(
             if cargo[e, i] != CARGO_SMALL:
                 continue
             b = held[e, i]
-            if _on_pad(pos[e, i, 0], pos[e, i, 1], pos[e, i, 2] - p.tether, small_dest[e, b], p):
+            if _delivers(
+                pos[e, i, 0], pos[e, i, 1], pos[e, i, 2], small_dest[e, b], p.small_half, p.small_pad_half, p
+            ):
                 terms[e, i, T_SMALL_DELIVER] += p.r_small_deliver
                 ev[E_SMALL_DELIVERED] += 1
                 small_status[e, b] = BOX_DELIVERED
@@ -230,7 +279,7 @@ def _rules_kernel(
         s = small_wait[e]
         if s >= 0:
             for i in range(n):
-                if cargo[e, i] == CARGO_NONE and _dist(pos[e, i], small_box[e]) <= p.attach_radius:
+                if cargo[e, i] == CARGO_NONE and _touches(pos[e, i], small_box[e], p.small_half, p):
                     cargo[e, i] = CARGO_SMALL
                     held[e, i] = s
                     dest[e, i, :] = small_dest[e, s]
@@ -242,7 +291,7 @@ def _rules_kernel(
         b = big_wait[e]
         if b >= 0:
             for i in range(n):
-                if cargo[e, i] != CARGO_NONE or _dist(pos[e, i], big_box[e]) > p.attach_radius:
+                if cargo[e, i] != CARGO_NONE or not _touches(pos[e, i], big_box[e], p.big_half, p):
                     continue
                 cargo[e, i] = CARGO_BIG
                 held[e, i] = b
@@ -274,5 +323,10 @@ def _rules_kernel(
                 total += terms[e, i, k]
             rewards[e, i] = total
         steps[e] += 1
-        terminated[e] = delivered[e, 0] == small_status.shape[1] and delivered[e, 1] == big_status.shape[1]
+        shipped = delivered[e, 0] == small_status.shape[1] and delivered[e, 1] == big_status.shape[1]
+        if shipped and shipped_at[e] < 0:
+            shipped_at[e] = steps[e]
+        # reference: no early end (the reference never ends an episode; its trainer cuts at a
+        # step count); uavlds-v1: the episode ends once every box is delivered.
+        terminated[e] = shipped and not p.reference
         truncated[e] = steps[e] >= p.episode_steps and not terminated[e]

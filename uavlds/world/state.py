@@ -107,6 +107,15 @@ class Params(NamedTuple):
     r_travel_to_box: int = 0
     """1: a free UAV's travel target is the nearer waiting box (``travel_target: box``).
     Fields added later go last, with a default, so worlds pickled before still load."""
+    reference: int = 0
+    """1: ``rules: reference``, 0: ``rules: uavlds-v1`` (the switches of docs/environment.md)."""
+    small_half: float = 0.25
+    big_half: float = 0.5
+    small_pad_half: float = 0.35
+    big_pad_half: float = 0.7
+    hang_drop: float = 1.2
+    hang_min: float = 0.3
+    pad_reach: float = 0.1
 
     def record(self) -> np.ndarray:
         """The same numbers as a 1-element structured array: what the kernels take (numba
@@ -152,7 +161,23 @@ class Params(NamedTuple):
             r.travel_scale,
             r.collision,
             int(r.travel_target == "box"),
+            int(c.rules == "reference"),
+            c.small_box_size_u / 2,
+            c.big_box_size_u / 2,
+            c.small_pad_size_u / 2,
+            c.big_pad_size_u / 2,
+            c.hang_drop_u,
+            c.hang_min_u,
+            c.pad_reach_u,
         )
+
+
+def hang_height(config: WorldConfig, holder_z: float) -> float:
+    """Height of a held box's centre under a holder (a pair's midpoint) at ``holder_z``, as the
+    rules of ``config.rules`` hang it (the same formula the rule kernels use)."""
+    if config.rules == "reference":
+        return max(config.hang_min_u, holder_z - config.hang_drop_u)
+    return holder_z - config.tether_u
 
 
 class WorldState:
@@ -165,11 +190,15 @@ class WorldState:
     waiting box or -1; ``small_next``, ``big_next`` (E,) boxes taken from the supply so far;
     ``big_first`` (E,) UAV attached alone to the waiting big box or -1; ``small_box``,
     ``big_box`` (E, 3) waiting box positions and ``small_present``, ``big_present`` (E,);
-    ``delivered`` (E, 2) small and big boxes delivered this episode.
+    ``delivered`` (E, 2) small and big boxes delivered this episode; ``shipped_at`` (E,) the
+    step at which the episode's last box was delivered, -1 before.
 
     Per UAV: ``pos``, ``vel`` (E, N, 3); ``cargo`` (E, N) ``CARGO_*`` (big from the first
     attach on); ``held`` (E, N) index of the held box or -1; ``partner`` (E, N) the other UAV
-    of a lifted big box or -1; ``dest`` (E, N, 3) pad of the held box; ``spawn`` (E, N, 3).
+    of a lifted big box or -1; ``dest`` (E, N, 3) pad of the held box; ``spawn`` (E, N, 3);
+    ``contact`` (E, N) the contact code of the UAV's last step (``reference``: a collision is
+    paid when a contact begins); ``travel_dist`` (E, N) distance to the travel target at the
+    last decision (``reference``: the travel reward pays the previous move; 0 before the first).
     """
 
     def __init__(self, cfg: WorldConfig, n_envs: int) -> None:
@@ -193,6 +222,7 @@ class WorldState:
         self.small_present = np.zeros(e, np.bool_)
         self.big_present = np.zeros(e, np.bool_)
         self.delivered = np.zeros((e, 2), i64)
+        self.shipped_at = np.full(e, -1, i64)
         self.pos = np.zeros((e, n, 3), f64)
         self.vel = np.zeros((e, n, 3), f64)
         self.cargo = np.zeros((e, n), i64)
@@ -200,6 +230,8 @@ class WorldState:
         self.partner = np.full((e, n), -1, i64)
         self.dest = np.zeros((e, n, 3), f64)
         self.spawn = np.zeros((e, n, 3), f64)
+        self.contact = np.zeros((e, n), i64)
+        self.travel_dist = np.zeros((e, n), f64)
 
     def world_arrays(self) -> tuple[np.ndarray, ...]:
         """The arrays the rule kernels take, in their argument order."""
@@ -221,12 +253,15 @@ class WorldState:
             self.small_present,
             self.big_present,
             self.delivered,
+            self.shipped_at,
             self.pos,
             self.vel,
             self.cargo,
             self.held,
             self.partner,
             self.dest,
+            self.contact,
+            self.travel_dist,
         )
 
 
@@ -235,8 +270,10 @@ class StepResult:
     """What one step of E worlds produced.
 
     ``rewards`` (E, N) float32, the sum of ``terms`` (E, N, len(REWARD_TERMS)) float32;
-    ``events`` (E, len(EVENTS)) int64 counts; ``terminated`` (E,) every box delivered;
-    ``truncated`` (E,) step limit reached without that.
+    ``events`` (E, len(EVENTS)) int64 counts; ``terminated`` (E,) every box delivered
+    (``uavlds-v1``; never under ``reference``); ``truncated`` (E,) step limit reached without
+    that; ``shipped_at`` (E,) int64 the step at which the episode's last box was delivered,
+    -1 while one is left.
     """
 
     rewards: np.ndarray
@@ -244,6 +281,7 @@ class StepResult:
     events: np.ndarray
     terminated: np.ndarray
     truncated: np.ndarray
+    shipped_at: np.ndarray
 
     def term_dict(self) -> dict[str, np.ndarray]:
         """Reward term name -> (E, N) float32 view."""
