@@ -1,5 +1,6 @@
 # The default UAV-LDS world, every field spelled out; docs/environment.md explains each.
 # Use: uavlds eval --policy heuristic --config configs/world-default.yaml
+rules: reference
 n_uavs: 5
 map_size: 13
 ceiling_u: 10.0
@@ -19,6 +20,13 @@ tether_u: 0.5
 min_hold_alt_u: 1.0
 deliver_radius_u: 0.6
 deliver_height_u: 0.6
+small_box_size_u: 0.5
+big_box_size_u: 1.0
+small_pad_size_u: 0.7
+big_pad_size_u: 1.4
+hang_drop_u: 1.2
+hang_min_u: 0.3
+pad_reach_u: 0.1
 pair_max_sep_u: 5.0
 single_release_dist_u: 5.0
 ray_length_u: 2.5

@@ -73,8 +73,8 @@ def bench_decisions(bundle: Path, n_decisions: int) -> dict:
         0,
         0,
         ((half, half, 0.0), (-half, -half, 0.0)),
-        (half, half, world.box_spawn_height_u),
-        (-half, -half, world.box_spawn_height_u),
+        (half, half, world.waiting_box_height_u(big=True)),
+        (-half, -half, world.waiting_box_height_u(big=False)),
         ((2.0, 2.0, 0.0, 3.0, 3.0, 1.5),),
         phase="running",
     )

@@ -159,6 +159,19 @@ class WorldConfig:
         """Distance from the map centre to a wall (cells are 1 u)."""
         return self.map_size / 2.0
 
+    def waiting_box_height_u(self, big: bool) -> float:
+        """Height above its hub of a waiting box's centre under these rules (the rule kernels
+        place it so; for code that draws or fakes a world without them)."""
+        if self.rules == "reference":
+            return (self.big_box_size_u if big else self.small_box_size_u) / 2
+        return self.box_spawn_height_u
+
+    def hang_height_u(self, holder_z: float) -> float:
+        """Height of a held box's centre under a holder (a pair's midpoint) at ``holder_z``."""
+        if self.rules == "reference":
+            return max(self.hang_min_u, holder_z - self.hang_drop_u)
+        return holder_z - self.tether_u
+
     @property
     def n_cells(self) -> int:
         """Cells on the ground."""

@@ -19,7 +19,7 @@ from uavlds.config import WorldConfig
 from uavlds.env.vector import VectorEnv
 from uavlds.evaluation import PolicyOrFactory, episode_seeds
 from uavlds.layout import CARGO_BIG, CARGO_SMALL
-from uavlds.world import BOX_DELIVERED, World, hang_height
+from uavlds.world import BOX_DELIVERED, World
 
 log = logging.getLogger(__name__)
 
@@ -203,7 +203,7 @@ def _draw(top, side, rec: Recording, t: int, tethers_every: int = 0) -> None:
             if j > i:
                 p, q = rec.pos[u, i], rec.pos[u, j]
                 mid = (p + q) / 2
-                mid[2] = hang_height(cfg, mid[2])
+                mid[2] = cfg.hang_height_u(mid[2])
                 alpha = 1.0 if u == t else 0.35
                 for ax, (a, b) in ((top, (0, 1)), (side, (0, 2))):
                     ax.plot(

@@ -12,7 +12,7 @@ import pytest
 
 from uavlds.config import ConfigError, WorldConfig
 from uavlds.layout import CARGO_BIG, CARGO_NONE, CARGO_SMALL
-from uavlds.world import BOX_HELD, EVENTS, REWARD_TERMS, World, hang_height
+from uavlds.world import BOX_HELD, EVENTS, REWARD_TERMS, World
 
 FAR = np.array([[-5.0, -5.0, 8.0], [-3.0, -5.0, 8.0], [-1.0, -5.0, 8.0], [1.0, -5.0, 8.0], [3.0, -5.0, 8.0]])
 """Parking spots far from everything."""
@@ -80,9 +80,10 @@ def test_a_waiting_box_rests_on_its_hub(rules: str) -> None:
     """1. The reference's box falls from hub + 5 onto the hub (a Rigidbody with gravity)."""
     w = World(WorldConfig(rules=rules), n_envs=8, seed=2)
     s = w.state
-    lift = np.array([0.5, 0.25]) if rules == "reference" else np.array([5.0, 5.0])
+    lift = (0.5, 0.25) if rules == "reference" else (5.0, 5.0)
     np.testing.assert_array_equal(s.big_box, s.hubs[:, 0] + [0.0, 0.0, lift[0]])
     np.testing.assert_array_equal(s.small_box, s.hubs[:, 1] + [0.0, 0.0, lift[1]])
+    assert (w.config.waiting_box_height_u(big=True), w.config.waiting_box_height_u(big=False)) == lift
 
 
 @BOTH
@@ -119,8 +120,8 @@ def test_a_held_box_hangs_at_max_0_3_and_1_2_below_and_square_pads_deliver_by_co
     hold(w, 0, CARGO_SMALL, 0)
     res = w.step_positions(place(w, {0: (-4.0, 2.0, 1.6)}))
     assert term(res, "small_deliver")[0] == 0.0
-    assert hang_height(w.config, 1.0) == (0.3 if ref else 0.5)
-    assert hang_height(w.config, 3.0) == pytest.approx(1.8 if ref else 2.5)
+    assert w.config.hang_height_u(1.0) == (0.3 if ref else 0.5)
+    assert w.config.hang_height_u(3.0) == pytest.approx(1.8 if ref else 2.5)
 
 
 @BOTH

@@ -37,7 +37,6 @@ from uavlds.world.state import (
     Params,
     StepResult,
     WorldState,
-    hang_height,
 )
 
 __all__ = [
@@ -55,5 +54,4 @@ __all__ = [
     "StepResult",
     "World",
     "WorldState",
-    "hang_height",
 ]

@@ -172,14 +172,6 @@ class Params(NamedTuple):
         )
 
 
-def hang_height(config: WorldConfig, holder_z: float) -> float:
-    """Height of a held box's centre under a holder (a pair's midpoint) at ``holder_z``, as the
-    rules of ``config.rules`` hang it (the same formula the rule kernels use)."""
-    if config.rules == "reference":
-        return max(config.hang_min_u, holder_z - config.hang_drop_u)
-    return holder_z - config.tether_u
-
-
 class WorldState:
     """Arrays of a batch of worlds; E worlds, N UAVs, M buildings, S small and B big boxes.
 
