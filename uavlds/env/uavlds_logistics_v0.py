@@ -23,16 +23,19 @@ Actions
     0 stay, 1 +x, 2 -x, 3 +y, 4 -y, 5 up, 6 down: a commanded velocity of
     ``speed_u_per_s`` followed with a first-order lag.
 
-Rewards (defaults; every term comes back separately in ``infos[agent]["reward_terms"]``)
-    travel ``0.5 (d_prev - d_curr)`` towards the held box's pad or else the nearest hub;
-    small pickup +20, small delivery +20; big box first attach +10, second attach +10 to the
-    first and +20 to the second, delivery +30 each; pair separation over 5 u -15 each (the
-    box goes back to its hub); lone holder farther than 5 u from its box -8; collision
-    (building, peer, ground, wall, ceiling) -10 and the move does not happen.
+Rewards (defaults, ``rules: reference``; every term comes back separately in
+``infos[agent]["reward_terms"]``; docs/environment.md gives ``rules: uavlds-v1``)
+    travel ``0.5 (d_prev - d_curr)`` towards the held box's pad or else the nearest hub,
+    measured at each decision (a step pays the previous move); small pickup +20, small
+    delivery +20; big box first attach +10, second attach +10 to the first and +20 to the
+    second, delivery +30 each; pair separation over 5 u -15 each (the box goes back to its
+    hub); lone holder farther than 5 u from its box -8; collision with a building or a peer
+    -10 to each UAV in the contact, once when it begins; the ground, walls and ceiling block
+    a move and cost nothing.
 
 Episode end
-    Terminated for every agent once every box is delivered; truncated at
-    ``episode_steps`` (1000). Agents leave ``agents`` together.
+    Truncated at ``episode_steps`` (1000) for every agent (``uavlds-v1`` also terminates
+    once every box is delivered). Agents leave ``agents`` together.
 
 Arguments
     ``parallel_env(config=None, render_mode=None)``: ``config`` a
