@@ -16,6 +16,7 @@ from uavlds.config import WorldConfig, config_to_dict, save_config
 from uavlds.layout import ObservationLayout
 
 EASY_WORLD = WorldConfig(
+    rules="uavlds-v1",
     n_uavs=2,
     map_size=7,
     n_buildings=1,
@@ -26,8 +27,9 @@ EASY_WORLD = WorldConfig(
     spawn_z_min_u=1.5,
     spawn_z_max_u=3.0,
 )
-"""Two UAVs, a 7 x 7 map with one building, two small boxes hanging 1 u above their hub,
-80 s episodes: a box is picked up and delivered in ~25 s of flight."""
+"""Two UAVs, a 7 x 7 map with one building, two small boxes hanging 1 u above their hub
+(the ``uavlds-v1`` rules, which the scripted ferry's geometry follows), 80 s episodes: a box
+is picked up and delivered in ~25 s of flight."""
 
 CRUISE_Z_U = 3.0
 """Height of the horizontal legs: above every building (at most 2 u) and its keep-out margin."""

@@ -23,6 +23,7 @@ TINY = {
         "dissim_dim": 8,
     },
     "world": {
+        "rules": "uavlds-v1",  # episodes end once both boxes ship (the demo tests count on it)
         "n_uavs": 2,
         "map_size": 7,
         "n_buildings": 1,
