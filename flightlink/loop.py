@@ -175,11 +175,15 @@ class DecisionLoop:
                 )
             if t.custom_mode != guided:
                 self._give_up(
-                    ModeTakenAway(f"autopilot left mode {guided} (now {t.custom_mode}): stopped commanding")
+                    ModeTakenAway(
+                        f"autopilot left mode {guided} (now {t.custom_mode}): stopped commanding{self._says()}"
+                    )
                 )
             if not t.armed:
                 self._give_up(
-                    ModeTakenAway("vehicle disarmed (by a pilot or its failsafe): stopped commanding")
+                    ModeTakenAway(
+                        f"vehicle disarmed (by a pilot or its failsafe): stopped commanding{self._says()}"
+                    )
                 )
             self._watch_position()
             tick = self._tick(msgs)
@@ -188,6 +192,10 @@ class DecisionLoop:
                 if max_decisions is not None and self.counters["decisions"] >= max_decisions:
                     return "done"
         return "signal"
+
+    def _says(self) -> str:
+        """The autopilot's latest STATUSTEXT of the last 5 wall seconds (PX4: "Failsafe activated")."""
+        return ms.autopilot_says(self.link, time.monotonic() - 5.0)
 
     def _give_up(self, exc: Exception) -> None:
         self.streamer.stop()

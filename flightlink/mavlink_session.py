@@ -577,12 +577,20 @@ def _wait(link: Link, timeout_s: float, what: str, done, timer: VehicleTimer | N
     while not done():
         if timer.elapsed_s() >= timeout_s:
             clock = " of vehicle time" if timer.on_vehicle_clock else ""
-            raise LinkTimeout(f"{what}: not within {timeout_s:g} s{clock}")
+            raise LinkTimeout(
+                f"{what}: not within {timeout_s:g} s{clock}{autopilot_says(link, timer.wall0 - 5.0)}"
+            )
         if timer.stalled_wall_s() > stall_s:
             raise LinkTimeout(f"{what}: the vehicle's clock stood still for {stall_s:g} wall seconds")
         if link.closed:
             raise LinkTimeout(f"{what}: the autopilot closed the link ({link.cfg.connect})")
         link.pump(0.05)
+
+
+def autopilot_says(link: Link, since_wall: float) -> str:
+    """`` (autopilot says: TEXT)`` for its latest STATUSTEXT since ``since_wall``, else ''."""
+    why = link.telemetry.statustext_since(since_wall)
+    return f" (autopilot says: {why})" if why else ""
 
 
 def wait_heartbeat(link: Link, timeout_s: float) -> None:
@@ -722,24 +730,22 @@ def wait_ready(link: Link, timeout_s: float) -> None:
     """Wait until the autopilot can fly on a position: ArduPilot's EKF flags; PX4's pre-arm bit.
 
     PX4 (v1.14+) sets SYS_STATUS's MAV_SYS_STATUS_PREARM_CHECK healthy once its arming checks
-    pass (EKF2 settled: about 36 s of vehicle time in SIH); a timeout names its latest STATUSTEXT.
+    pass (EKF2 settled: about 36 s of vehicle time in SIH). Those checks include the current
+    mode's: disarmed in OFFBOARD with no setpoint stream (left so by an earlier run) they never
+    pass (measured, v1.15), so PX4 is first switched to AUTO.LOITER, which it accepts at once.
     """
     t = link.telemetry
     if link.autopilot.uses_ekf_report:
         what = "EKF not ready (EKF_STATUS_REPORT flags)"
         _wait(link, timeout_s, what, lambda: ekf_ready(t.ekf_flags) and t.local_position is not None)
     else:
+        if t.custom_mode == link.autopilot.guided and not t.armed:
+            log.info("PX4 is disarmed in OFFBOARD with no setpoint stream: switching to AUTO.LOITER")
+            set_mode(link, link.autopilot.hold)
         what = "PX4 arming checks not passed (SYS_STATUS pre-arm bit, HOME_POSITION, LOCAL_POSITION_NED)"
-        try:
-            _wait(
-                link,
-                timeout_s,
-                what,
-                lambda: t.prearm_ok and t.local_position is not None and t.home is not None,
-            )
-        except LinkTimeout as exc:
-            why = t.statustext_since(0.0)
-            raise LinkTimeout(f"{exc}{f' (PX4: {why})' if why else ''}") from None
+        _wait(
+            link, timeout_s, what, lambda: t.prearm_ok and t.local_position is not None and t.home is not None
+        )
     log.info("estimator ready")
 
 

@@ -47,7 +47,11 @@ class Script:
     px4: bool = False
     """Behave like PX4 instead: PX4 mode packing (main << 16 | sub << 24), HOME_POSITION
     and SYS_STATUS's pre-arm bit instead of EKF_STATUS_REPORT, OFFBOARD refused unless setpoints have streamed for 1 s,
-    and no takeoff command: an armed OFFBOARD vehicle goes to the position setpoint's altitude."""
+    and no takeoff command: an armed OFFBOARD vehicle goes to the position setpoint's altitude.
+    As real PX4 v1.15, the pre-arm bit stays unhealthy while it is disarmed in OFFBOARD with no
+    setpoint in the last second (its checks include the mode's)."""
+    start_mode: int = 0
+    """HEARTBEAT.custom_mode at start (e.g. :data:`PX4_OFFBOARD`: left so by an earlier run)."""
     faults: dict[int, str] = field(default_factory=dict)
     """LOCAL_POSITION_NED number, counted from the first setpoint received (the flight's start),
     -> a fault injected there: ``nan`` (that message's position is NaN), ``clock_max`` (that
@@ -91,7 +95,13 @@ def serve(port: int, script: Script, events: Any = None) -> None:
         mav.signing.secret_key = load_signing_key(script.signing_key)
         mav.signing.sign_outgoing = True
         mav.signing.timestamp = int((time.time() - 1420070400) * 100_000)  # 10 us units since 2015
-    state = {"mode": 0, "armed": False, "z": 0.0, "t_ms": script.start_ms, "position_on": True}
+    state = {
+        "mode": script.start_mode,
+        "armed": False,
+        "z": 0.0,
+        "t_ms": script.start_ms,
+        "position_on": True,
+    }
     tries: dict[int, int] = {}
     seen_heartbeat = False
     end = time.monotonic() + script.duration_wall_s
@@ -120,7 +130,9 @@ def serve(port: int, script: Script, events: Any = None) -> None:
                 mav.heartbeat_send(mavlink.MAV_TYPE_QUADROTOR, autopilot, base, state["mode"], 4)
                 if script.px4:
                     mav.home_position_send(0, 0, 0, 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0)
-                    prearm = mavlink.MAV_SYS_STATUS_PREARM_CHECK  # PX4: its arming checks pass
+                    unstreamed = now - state.get("last_setpoint", -1e9) > 1.0
+                    offboard_unfed = state["mode"] == PX4_OFFBOARD and not state["armed"] and unstreamed
+                    prearm = 0 if offboard_unfed else mavlink.MAV_SYS_STATUS_PREARM_CHECK
                     mav.sys_status_send(0, 0, prearm, 0, 0, -1, -1, 0, 0, 0, 0, 0, 0)
                 else:
                     mav.ekf_status_report_send(EKF_REQUIRED, 0, 0, 0, 0, 0)
@@ -154,6 +166,7 @@ def serve(port: int, script: Script, events: Any = None) -> None:
             elif kind == "SET_POSITION_TARGET_LOCAL_NED":
                 emit("setpoint", (msg.type_mask, msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz))
                 state.setdefault("first_setpoint", time.monotonic())
+                state["last_setpoint"] = time.monotonic()
                 offboard = script.px4 and state["mode"] == PX4_OFFBOARD
                 if offboard and state["armed"] and msg.type_mask == 3576:
                     state["z"] = msg.z  # (the scripted vehicle jumps to the target altitude)

@@ -13,7 +13,7 @@ import pytest
 from flhelpers import BIN, StandInWorld, fly_here, free_port, records, start_pilot
 
 from flightlink.policy import Policy
-from flightlink.scripted import Script
+from flightlink.scripted import PX4_OFFBOARD, Script
 from policy_export.bundle import write_manifest
 
 pytestmark = pytest.mark.usefixtures("compiled_kernels")
@@ -162,6 +162,20 @@ def test_px4_sequence_streams_before_offboard(tmp_path: Path, bundle3: Path) -> 
     assert summary["decisions"]["decisions"] == 5
     events = [r["what"] for r in records(tmp_path) if r.get("kind") == "event"]
     assert events == ["airborne", "exit"]
+
+
+def test_px4_left_disarmed_in_offboard_is_switched_to_loiter_first(tmp_path: Path, bundle3: Path) -> None:
+    """Disarmed in OFFBOARD with no setpoint stream (an earlier run's), PX4's arming checks never
+    pass (real PX4 v1.15: 70 s and more); flightlink switches it to AUTO.LOITER, then flies."""
+    port, pilot = start_pilot(Script(step_ms=50, period_wall_s=0.005, px4=True, start_mode=PX4_OFFBOARD))
+    world = StandInWorld("px4off", 1)
+    try:
+        link = {"connect": f"tcp:127.0.0.1:{port}", "autopilot": "px4", "ready_timeout_s": 20.0}
+        summary = fly_here(tmp_path, bundle3, port, world, 5, link=link)
+    finally:
+        pilot.terminate()
+        world.close()
+    assert summary["decisions"]["decisions"] == 5
 
 
 def test_world_server_gone_means_hold(tmp_path: Path, bundle3: Path) -> None:

@@ -127,6 +127,23 @@ def test_refusal_names_command_result_and_statustext() -> None:
     assert "MAV_CMD_NAV_TAKEOFF" in text and "MAV_RESULT_DENIED" in text and "not in GUIDED" in text
 
 
+def test_a_wait_that_times_out_names_the_statustext() -> None:
+    """Accepted, but the climb never comes (as a PX4 whose takeoff stalls): the timeout says
+    what the autopilot said meanwhile."""
+    answers = {mavlink.MAV_CMD_NAV_TAKEOFF: [(mavlink.MAV_RESULT_ACCEPTED, "Takeoff: motors spooling")]}
+    with autopilot(Script(answers=answers)) as (port, _):
+        link = link_to(port)
+        try:
+            ms.wait_heartbeat(link, 10)
+            with pytest.raises(LinkTimeout) as info:
+                ms.takeoff(link, 5.0, 2.0)
+        finally:
+            link.close()
+    assert str(info.value) == (
+        "climb to 4.5 m: not within 2 s of vehicle time (autopilot says: Takeoff: motors spooling)"
+    )
+
+
 def test_in_progress_is_pending_and_lost_acks_are_resent() -> None:
     answers = {
         mavlink.MAV_CMD_DO_SET_MODE: [(mavlink.MAV_RESULT_IN_PROGRESS, "")],
