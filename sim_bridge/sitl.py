@@ -275,8 +275,8 @@ ARDUPILOT_HOWTO = (
 )
 PX4_HOWTO = (
     "PX4 SITL binary not found. Build it with:\n"
-    "  git clone --recursive https://github.com/PX4/PX4-Autopilot && cd PX4-Autopilot\n"
-    "  bash Tools/setup/ubuntu.sh && make px4_sitl\n"
+    "  git clone --recursive --branch v1.15.2 https://github.com/PX4/PX4-Autopilot && cd PX4-Autopilot\n"
+    "  bash Tools/setup/ubuntu.sh --no-nuttx --no-sim-tools && make px4_sitl_default\n"
     "then pass --binary PX4-Autopilot/build/px4_sitl_default/bin/px4"
 )
 
