@@ -291,9 +291,11 @@ class FlightlinkRun:
 
 
 def test_flightlink_flies_px4_and_px4_holds_when_the_stream_stops(px4, steer2: Path, tmp_path: Path) -> None:
-    """The whole checklist on real PX4; position and velocity setpoints as PX4 echoes them; SIGTERM
-    holds (AUTO.LOITER); a second flightlink takes the airborne vehicle back into OFFBOARD; killed,
-    PX4's offboard-loss failsafe holds after COM_OF_LOSS_T of vehicle time."""
+    """The whole checklist on real PX4, which a ground station left disarmed in OFFBOARD (its
+    checks never pass there: flightlink switches it to AUTO.LOITER first); position and velocity
+    setpoints as PX4 echoes them; SIGTERM holds (AUTO.LOITER); a second flightlink takes the
+    airborne vehicle back into OFFBOARD; killed, PX4's offboard-loss failsafe holds after
+    COM_OF_LOSS_T of vehicle time."""
     inst, view = px4
     world = StandInWorld("px4real", 2)
     world.spawn = {0: (-2.0, -1.0, 2.5)}  # ENU u; unit_m 2: NED (-2, -4, -5) m
@@ -301,6 +303,9 @@ def test_flightlink_flies_px4_and_px4_holds_when_the_stream_stops(px4, steer2: P
     speed_mps = 2.0  # the world's 1 u/s
     runs = []
     try:
+        wait_for(lambda: view.hb is not None, 30)
+        view.conn.mav.command_long_send(view.conn.target_system, 1, 176, 0, 1, 6, 0, 0, 0, 0, 0)  # OFFBOARD
+        assert wait_for(lambda: view.hb.custom_mode == OFFBOARD, 30), view.modes
         first = FlightlinkRun(steer2, inst.mavlink, world, tmp_path / "first")
         runs.append(first)
 
@@ -316,6 +321,8 @@ def test_flightlink_flies_px4_and_px4_holds_when_the_stream_stops(px4, steer2: P
         assert wait_for(at_spawn, 180), (view.pt, view.lp, view.modes, first.console())
         armed_modes = [mode for _, mode, armed in view.modes if armed]
         assert armed_modes[0] == OFFBOARD, view.modes  # OFFBOARD accepted (setpoints first), then armed
+        disarmed = [mode for _, mode, armed in view.modes if not armed]
+        assert disarmed[disarmed.index(OFFBOARD) :][:2] == [OFFBOARD, LOITER], view.modes
         assert any(r.get("what") == "airborne" for r in first.records())
 
         world.hubs = ((1.0, 0.0, 0.0), (0.0, 0.0, 0.0))  # the steering policy: action 1, east
