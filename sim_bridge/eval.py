@@ -78,10 +78,12 @@ PX4_STAGING_TOL_M = 1.2
 """Distance (m) from its spawn point at which a PX4 vehicle counts as there: PX4's SIH quadrotor
 wanders in a position hold (horizontal p95 0.55-0.8 m from the setpoint, measured) and its EKF
 origin, which GLOBAL_POSITION_INT is relative to, sits up to 0.5 m from the SIH home."""
-PX4_EVAL_PARAMS = {"COM_DISARM_LAND": -1.0}
+PX4_EVAL_PARAMS = {"COM_DISARM_LAND": -1.0, "SDLOG_MODE": -1}
 """PX4 parameters for evaluation only: a policy that touches the ground near a pad (the world
 server counts a ground collision) flies on, as in the kinematic world, instead of being disarmed
-2 s later by PX4's land detector (measured with the shipped bundle) and lost to the episode."""
+2 s later by PX4's land detector (measured with the shipped bundle) and lost to the episode; and
+no PX4 flight log (SITL's logging profile wrote 800 MB per instance in a 30-minute run: 4 GB in
+``--out`` for five vehicles)."""
 TRACK_HZ = 10.0
 """Rate (vehicle time) at which true positions are recorded for the figures."""
 

@@ -149,6 +149,7 @@ def test_eval_flies_two_px4_vehicles_and_leaves_nothing_behind(tmp_path: Path, s
         assert sum(r.get("phase") == "running" for r in recs) >= 15  # 20 steps, both vehicles decided
     assert processes_under(out) == []
     assert px4_files() == before  # /tmp/px4-sock-i and /tmp/px4_lock-i removed
+    assert not list(out.rglob("*.ulg"))  # SDLOG_MODE -1: no PX4 flight log
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGKILL], ids=lambda s: s.name)
