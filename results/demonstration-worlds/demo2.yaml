@@ -3,3 +3,5 @@
 base: ../imahac-vs-maac-paper-world/imahac-tuned-no_is.yaml
 train:
   demo_envs: 2
+world:
+  rules: uavlds-v1  # the rules these runs were trained on (docs/environment.md)

@@ -3,3 +3,5 @@
 base: ../imahac-vs-maac-paper-world/imahac-tuned-no_is.yaml
 algo:
   critic_loss: huber
+world:
+  rules: uavlds-v1  # the rules these runs were trained on (docs/environment.md)

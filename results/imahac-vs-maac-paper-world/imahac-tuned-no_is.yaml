@@ -5,3 +5,5 @@ base: ../../configs/imahac-tuned.yaml
 algo:
   importance_sampling: false
   is_beta: 0.4
+world:
+  rules: uavlds-v1  # the rules these runs were trained on (docs/environment.md)

@@ -11,6 +11,7 @@ train:
   steps_per_update: 50
   total_steps: 100000
 world:
+  rules: uavlds-v1  # the rules these runs were trained on (docs/environment.md)
   box_spawn_height_u: 1.0
   episode_steps: 200
   map_size: 7
