@@ -1,13 +1,10 @@
-"""Backends: the local process pool and a real local Ray instance, with a worker killed mid-run."""
+"""The local backend: runs in spawned processes, idempotent, no orphans (Ray: test_cluster.py)."""
 
 import json
 import os
-import signal
 from pathlib import Path
 
-import pytest
-
-from uavlds.learn.backends import ATTEMPTS_NAME, Job, LocalBackend, RayBackend, read_result, run_job
+from uavlds.learn.backends import ATTEMPTS_NAME, Job, LocalBackend, read_result, run_job, source_hash
 from uavlds.learn.common.config import run_config_from_dict
 
 WORLD = {"n_uavs": 2, "map_size": 7, "n_buildings": 1, "max_small": 2, "max_big": 0, "episode_steps": 60}
@@ -40,6 +37,7 @@ def test_run_job_is_idempotent_and_results_are_tied_to_the_config(tmp_path):
     job = tiny_job(tmp_path, "a", 200, checkpoint_every=100)
     result = run_job(job)
     assert result["env_steps"] == 200 and len(result["eval"]["score"]) == 2
+    assert result["code"]["hash"] == source_hash() == attempts(job)[0]["code"]
     assert run_job(job) == result and len(attempts(job)) == 1  # finished: not run again
     other = Job(**{**job.__dict__, "eval_episodes": 3})
     assert read_result(job) is not None and read_result(other) is None
@@ -90,49 +88,3 @@ def test_a_killed_study_leaves_no_worker_training_on(tmp_path):
         assert gone, "the worker outlived its parent"
     finally:
         parent.kill()
-
-
-@pytest.fixture
-def local_ray():
-    ray = pytest.importorskip("ray")
-    ray.init(
-        address="local",
-        num_cpus=2,
-        include_dashboard=False,
-        _node_ip_address="127.0.0.1",
-        object_store_memory=80 * 1024 * 1024,
-        log_to_driver=False,
-    )
-    try:
-        yield ray
-    finally:
-        ray.shutdown()
-
-
-@pytest.mark.slow
-def test_ray_backend_resumes_a_run_whose_worker_was_killed(tmp_path, local_ray):
-    victim = tiny_job(tmp_path, "victim", 3000, seed=0, checkpoint_every=300)
-    other = tiny_job(tmp_path, "other", 600, seed=1, checkpoint_every=300)
-    killed = []
-
-    def tick():  # kill the victim's worker once it has a checkpoint and has not finished
-        if killed or not (Path(victim.run_dir) / "checkpoint.pt").exists():
-            return
-        first = attempts(victim)
-        if first and not (Path(victim.run_dir) / "result.json").exists():
-            os.kill(first[0]["pid"], signal.SIGKILL)
-            killed.append(first[0]["pid"])
-
-    outcomes = {o[0].run_dir: o for o in RayBackend(workers=2).run([victim, other], tick)}
-    assert killed, "the victim finished before it could be killed"
-    for job in (victim, other):
-        _, result, error = outcomes[job.run_dir]
-        assert error is None and result["env_steps"] == job.config["train"]["total_steps"]
-        assert len(result["eval"]["score"]) == 2
-    tries = attempts(victim)
-    assert len(tries) == 2 and tries[0]["pid"] == killed[0] != tries[1]["pid"]
-    assert 300 <= tries[1]["start_step"] < 3000  # the retry resumed from a checkpoint
-    assert len(attempts(other)) == 1
-    # the resumed run's CSV has every episode once: 3000 steps of 2 worlds, 60-step episodes
-    rows = (Path(victim.run_dir) / "train.csv").read_text().splitlines()[1:]
-    assert [int(r.split(",")[1]) for r in rows] == list(range(1, 51))

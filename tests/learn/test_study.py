@@ -7,7 +7,7 @@ import pytest
 import yaml
 
 from uavlds.cli import UserError, main
-from uavlds.learn.study import ABLATION_SWITCHES, plan
+from uavlds.learn.study import ABLATION_SWITCHES, other_code, plan
 
 WORLD = {"n_uavs": 2, "map_size": 7, "n_buildings": 1, "max_small": 2, "max_big": 0, "episode_steps": 60}
 SMALL = {"batch_size": 32, "num_updates": 1, "critic_hidden": 16, "pol_hidden": 16}
@@ -79,6 +79,33 @@ def test_ablation_turns_each_switch_off_in_turn(tmp_path):
 def test_bad_input_is_one_user_error(tmp_path, change, message):
     with pytest.raises(UserError, match=message):
         plan(args(tmp_path, **change))
+
+
+def test_a_study_with_runs_of_other_code_is_refused(tmp_path, capsys):
+    jobs = plan(args(tmp_path))
+    assert other_code(jobs) == {}
+    run = tmp_path / "out" / "runs" / jobs[0].name
+    run.mkdir(parents=True)
+    lines = [json.dumps({"code": jobs[0].code["hash"]}), json.dumps({"pid": 1})]
+    (run / "attempts.jsonl").write_text("\n".join(lines))
+    assert other_code(jobs) == {jobs[0].name: {"unknown"}}  # an attempt that did not record its code
+    argv = [
+        "compare",
+        "--algos",
+        "ddpg,mappo",
+        "--seeds",
+        "2",
+        "--budget",
+        "400",
+        "--out",
+        str(tmp_path / "out"),
+    ]
+    assert main([*argv, "--config", str(tmp_path / "study.yaml")]) == 2
+    error = capsys.readouterr().err
+    assert (
+        "1 runs were trained by other code (e.g. ddpg_s0: source unknown" in error and "--mixed-code" in error
+    )
+    assert not (tmp_path / "out" / "study.json").exists()  # refused before anything was written
 
 
 @pytest.mark.slow

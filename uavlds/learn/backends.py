@@ -1,22 +1,25 @@
-"""Where the runs of a study execute: a process pool on this machine, or a Ray cluster.
+"""Where the runs of a study execute: a process pool on this machine, or a Ray cluster
+(:mod:`uavlds.learn.cluster`).
 
 A :class:`Job` is one training run (algorithm, seed, config, directory) followed by the
-final evaluation of its checkpoint; :func:`run_job` does both and is idempotent: it resumes
+final evaluation of its checkpoint; :func:`train_job` does both and is idempotent: it resumes
 the run from its last checkpoint (the trainer's ``--resume``) and returns the saved result
 of a run that is already finished. That is what makes a run survive the death of its
-worker: whoever runs the job again (Ray's task retry, the local pool's resubmission, or the
-user re-running ``uavlds compare``) continues from the checkpoint.
+worker: whoever runs the job again (the cluster backend's retry, the local pool's
+resubmission, or the user re-running ``uavlds compare``) continues from the checkpoint.
 
-Both backends take the jobs and a ``tick`` callable (called about once a second while
-waiting, for the progress display) and yield ``(job, result, error)`` as runs finish, at
-most ``workers`` at a time. With Ray every node must see the study's directory at the same
-path (a shared filesystem) and have this package installed (docs/baselines.md).
+Both backends take the jobs, a ``tick`` callable (called about once a second while waiting,
+for the progress display) and a ``note`` callable (one line for the user: placement,
+retries, workers' warnings), and yield ``(job, result, error)`` as runs finish, at most
+``workers`` at a time. Every attempt and every result records the code that ran it
+(:func:`code_version`).
 """
 
 from __future__ import annotations
 
+import functools
+import hashlib
 import json
-import logging
 import math
 import os
 import socket
@@ -26,9 +29,10 @@ from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-log = logging.getLogger(__name__)
+if TYPE_CHECKING:
+    from uavlds.learn.cluster import RayBackend
 
 RESULT_NAME = "result.json"
 ATTEMPTS_NAME = "attempts.jsonl"
@@ -49,7 +53,7 @@ class Job:
     config: dict[str, Any]
     """Run config (train/algo/world sections; ``train.total_steps`` is the budget)."""
     run_dir: str
-    """Absolute run directory (checkpoints, CSVs, result.json)."""
+    """Absolute run directory on the study's machine (checkpoints, CSVs, result.json)."""
     eval_episodes: int
     """Final evaluation episodes, on the fixed seeds of ``eval_seed``."""
     eval_seed: int
@@ -57,7 +61,10 @@ class Job:
     """Final evaluation with moves drawn from the policy (``uavlds eval --sample``, seeded by
     ``eval_seed``) instead of its greedy moves."""
     threads: int = 1
-    """torch threads of the run (one per worker keeps K workers on K cores)."""
+    """torch threads of the run (one per worker keeps K workers on K cores; a Ray task
+    reserves this many CPUs)."""
+    code: dict[str, str] = field(default_factory=dict)
+    """The study's :func:`code_version`; a cluster node that would run other code refuses the job."""
     extra: dict[str, Any] = field(default_factory=dict)
     """Anything the study wants back in the result (not used by the run)."""
 
@@ -66,9 +73,32 @@ class Job:
         return Path(self.run_dir).name
 
 
-def read_result(job: Job) -> dict[str, Any] | None:
-    """The saved result of a finished ``job`` (None when absent or from another config)."""
-    path = Path(job.run_dir) / RESULT_NAME
+@functools.cache
+def source_hash() -> str:
+    """16 hex digits of SHA-256 over the package's Python sources (path and content): what
+    :mod:`uavlds.learn.cluster` ships to the nodes, so equal hashes mean the same code."""
+    import uavlds
+
+    root = Path(uavlds.__file__).resolve().parent
+    digest = hashlib.sha256()
+    for path in sorted(root.rglob("*.py")):
+        digest.update(path.relative_to(root).as_posix().encode() + b"\0" + path.read_bytes() + b"\0")
+    return digest.hexdigest()[:16]
+
+
+def code_version() -> dict[str, str]:
+    """The code that trains: the package ``version``, its :func:`source_hash` and the ``git``
+    commit of the source tree ("unknown" where there is none, e.g. code shipped to a node)."""
+    import uavlds
+    from uavlds.learn.checkpoint import code_revision
+
+    return {"version": uavlds.__version__, "hash": source_hash(), "git": code_revision()}
+
+
+def read_result(job: Job, run_dir: Path | None = None) -> dict[str, Any] | None:
+    """The saved result of a finished ``job`` in ``run_dir`` (default: the job's), None when
+    absent or from another config."""
+    path = Path(run_dir or job.run_dir) / RESULT_NAME
     try:
         result = json.loads(path.read_text())
     except (OSError, ValueError):
@@ -79,15 +109,31 @@ def read_result(job: Job) -> dict[str, Any] | None:
 def _job_key(job: Job) -> dict[str, Any]:
     """What a result must match to count as this job's (JSON round-tripped)."""
     key = asdict(job)
-    for volatile in ("threads", "extra", "run_dir"):
+    for volatile in ("threads", "code", "extra", "run_dir"):
         key.pop(volatile)
     return json.loads(json.dumps(key))
 
 
 def run_job(job: Job) -> dict[str, Any]:
-    """Train ``job`` (resuming its checkpoint), evaluate the final checkpoint, save and
-    return the result (see :func:`_result`). A finished job returns its saved result."""
-    done = read_result(job)
+    """:func:`train_job` in the job's own directory (the local backend's task)."""
+    return train_job(job, Path(job.run_dir))
+
+
+def train_job(
+    job: Job,
+    run_dir: Path,
+    where: dict[str, Any] | None = None,
+    on_start: Callable[[dict[str, Any]], None] | None = None,
+    on_checkpoint: Callable[[int], None] | None = None,
+) -> dict[str, Any]:
+    """Train ``job`` in ``run_dir`` (resuming its checkpoint), evaluate the final checkpoint,
+    save and return the result (see :func:`_result`). A finished job returns its saved result.
+
+    ``where`` (e.g. the Ray node) goes into the attempt's record in ``attempts.jsonl``, which
+    ``on_start`` gets once the run has resumed; ``on_checkpoint(env_step)`` is called after
+    every complete checkpoint (the cluster backend ships the run's files then).
+    """
+    done = read_result(job, run_dir)
     if done is not None:
         return done
     from uavlds.evaluation import evaluate
@@ -97,17 +143,28 @@ def run_job(job: Job) -> dict[str, Any]:
     from uavlds.learn.common.trainer import Trainer
 
     setup_cpu(job.threads)
-    run_dir = Path(job.run_dir)
     run = run_config_from_dict(job.algo, job.config)
     trainer = Trainer(run, job.seed, run_dir, resume=True, progress=False)
     attempt = {
         "pid": os.getpid(),
         "host": socket.gethostname(),
+        **(where or {}),
         "start_step": trainer.env_step,
         "time": time.time(),
+        "code": source_hash(),
     }
     with open(run_dir / ATTEMPTS_NAME, "a") as f:  # who ran it, from which step (resume tests, forensics)
         f.write(json.dumps(attempt) + "\n")
+    if on_start:
+        on_start(attempt)
+    if on_checkpoint:
+        save = trainer.save
+
+        def save_and_report() -> None:  # the trainer's loop calls self.save() for every checkpoint
+            save()
+            on_checkpoint(trainer.env_step)
+
+        trainer.save = save_and_report
     try:
         trainer.train()
     finally:
@@ -138,7 +195,7 @@ def _result(
 ) -> dict[str, Any]:
     """The saved result: the job, training time per episode, per-episode evaluation metrics
     (lists per metric key of :data:`uavlds.evaluation.METRICS`; None where undefined, e.g. the
-    ship time of an episode that did not ship everything).
+    ship time of an episode that did not ship everything) and the code that trained it.
 
     Training time per episode is the run's collection and update seconds scaled to one
     episode of ``episode_steps`` env steps (the paper's "runtime per episode").
@@ -155,6 +212,7 @@ def _result(
         "update_s_per_episode": timing["update_s"] * per_episode,
         "train_s_per_episode": timing["wall_s"] * per_episode,
         "eval": episodes,
+        "code": code_version(),
         "extra": job.extra,
     }
 
@@ -184,7 +242,9 @@ class LocalBackend:
     def __init__(self, workers: int, max_retries: int = 2) -> None:
         self.workers, self.max_retries = max(1, workers), max_retries
 
-    def run(self, jobs: list[Job], tick: Callable[[], None]) -> Iterator[Outcome]:
+    def run(
+        self, jobs: list[Job], tick: Callable[[], None], note: Callable[[str], None] = print
+    ) -> Iterator[Outcome]:
         import multiprocessing as mp
 
         queue, tries = list(jobs), {j.run_dir: 0 for j in jobs}
@@ -209,61 +269,20 @@ class LocalBackend:
                             if tries[job.run_dir] > self.max_retries:
                                 yield job, None, "its worker process died (retries exhausted)"
                             else:
-                                log.warning("%s: worker died, resubmitting (it resumes)", job.name)
+                                note(f"{job.name}: its worker process died; resubmitted, it resumes")
                                 queue.append(job)
                         except Exception as exc:  # a failed run must not stop the study
                             yield job, None, _one_line(exc)
 
 
-class RayBackend:
-    """Runs jobs as Ray tasks (one CPU each) on the cluster at ``address``, or on a local Ray
-    instance when no address is given and none is running. A task whose worker dies is
-    retried by Ray (``max_retries``) and resumes from its checkpoint."""
-
-    def __init__(self, address: str | None = None, workers: int | None = None, max_retries: int = 3) -> None:
-        self.address, self.workers, self.max_retries = address, workers, max_retries
-
-    def run(self, jobs: list[Job], tick: Callable[[], None]) -> Iterator[Outcome]:
-        try:
-            import ray
-        except ModuleNotFoundError:
-            from uavlds.cli import UserError
-
-            raise UserError("--backend ray needs Ray: pip install '.[cluster]'") from None
-        started = not ray.is_initialized()
-        if started:
-            kwargs = (
-                {"address": self.address}
-                if self.address
-                else {"num_cpus": self.workers, "include_dashboard": False}
-            )
-            ray.init(log_to_driver=False, **kwargs)
-        task = ray.remote(num_cpus=1, max_retries=self.max_retries)(run_job)
-        queue, running = list(jobs), {}
-        limit = self.workers or len(jobs)
-        try:
-            while queue or running:
-                while queue and len(running) < limit:
-                    job = queue.pop(0)
-                    running[task.remote(job)] = job
-                ready, _ = ray.wait(list(running), num_returns=1, timeout=1.0)
-                tick()
-                for ref in ready:
-                    job = running.pop(ref)
-                    try:
-                        yield job, ray.get(ref), None
-                    except Exception as exc:  # RayTaskError wraps the run's own exception
-                        cause = getattr(exc, "cause", None) or exc
-                        yield job, None, _one_line(cause)
-        finally:
-            if started:
-                ray.shutdown()
-
-
-def make_backend(name: str, workers: int, address: str | None = None) -> LocalBackend | RayBackend:
+def make_backend(name: str, workers: int | None, address: str | None = None) -> LocalBackend | RayBackend:
+    """The backend ``name``; ``workers`` None: this machine's CPUs (local) or the cluster's
+    CPUs over each run's threads (ray)."""
     if name == "local":
-        return LocalBackend(workers)
+        return LocalBackend(workers or os.cpu_count() or 1)
     if name == "ray":
+        from uavlds.learn.cluster import RayBackend
+
         return RayBackend(address, workers)
     from uavlds.cli import UserError
 

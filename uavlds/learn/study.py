@@ -19,7 +19,6 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import os
 import shlex
 import sys
 from pathlib import Path
@@ -53,8 +52,15 @@ def register(commands) -> None:
     p.add_argument("--config", default=None, help="config YAML (train:, world:, and per-algorithm sections)")
     p.add_argument("--backend", choices=("local", "ray"), default="local", help="where runs execute")
     p.add_argument("--address", default=None, help="Ray cluster address HOST:PORT (default: start Ray here)")
-    p.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="runs at the same time")
-    p.add_argument("--threads", type=int, default=1, help="torch threads per run")
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        help="runs at the same time (default: this machine's CPUs; with Ray the cluster's CPUs / --threads)",
+    )
+    p.add_argument(
+        "--threads", type=int, default=1, help="torch threads per run (with Ray: CPUs reserved per run)"
+    )
     p.add_argument("--eval-episodes", type=int, default=10, help="final evaluation episodes per run")
     p.add_argument("--eval-seed", type=int, default=20_250_521, help="seed of the fixed evaluation worlds")
     p.add_argument(
@@ -64,6 +70,11 @@ def register(commands) -> None:
         "default: greedy. Changing it re-evaluates finished runs without retraining them",
     )
     p.add_argument("--title", default=None, help="report title (default: the --out name)")
+    p.add_argument(
+        "--mixed-code",
+        action="store_true",
+        help="continue a study whose runs were trained by other code (refused without it)",
+    )
     p.add_argument(
         "--report-only",
         action="store_true",
@@ -105,7 +116,7 @@ def plan(args: argparse.Namespace) -> list:
     """The study's jobs; every run config is validated here, before anything starts."""
     from uavlds.cli import UserError
     from uavlds.config import ConfigError
-    from uavlds.learn.backends import Job
+    from uavlds.learn.backends import Job, code_version
     from uavlds.learn.common.config import TrainConfig, read_config_file, run_config_from_dict
     from uavlds.learn.registry import ALGORITHMS
 
@@ -124,6 +135,7 @@ def plan(args: argparse.Namespace) -> list:
     if budget < 1:
         raise UserError(f"--budget: must be positive, got {budget}")
     runs = Path(args.out).resolve() / "runs"
+    code = code_version()
     jobs = []
     for label, algo, overrides in variants(algos, args.ablation):
         data = run_config_data(file_data, algo, overrides, budget)
@@ -144,6 +156,7 @@ def plan(args: argparse.Namespace) -> list:
                     eval_seed=args.eval_seed,
                     eval_sample=args.sample,
                     threads=args.threads,
+                    code=code,
                     extra={"overrides": overrides},
                 )
             )
@@ -202,7 +215,23 @@ class StudyProgress:
 # ----------------------------------------------------------------------------- the command
 
 
+def other_code(jobs: list) -> dict[str, set[str]]:
+    """Runs of the study with an attempt by other code than this (run name -> source hashes;
+    "unknown" for attempts that did not record it), from their ``attempts.jsonl``."""
+    from uavlds.learn.backends import ATTEMPTS_NAME
+
+    found = {}
+    for job in jobs:
+        path = Path(job.run_dir) / ATTEMPTS_NAME
+        lines = path.read_text().splitlines() if path.exists() else []
+        hashes = {json.loads(line).get("code", "unknown") for line in lines if line.strip()}
+        if hashes - {job.code["hash"]}:
+            found[job.name] = hashes - {job.code["hash"]}
+    return found
+
+
 def _compare(args: argparse.Namespace) -> int:
+    from uavlds.cli import UserError
     from uavlds.learn.backends import make_backend, read_result
     from uavlds.learn.report import write_report
 
@@ -210,12 +239,18 @@ def _compare(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if args.report_only:
         if not (out / PLAN_NAME).exists():
-            from uavlds.cli import UserError
-
             raise UserError(f"{out}: no {PLAN_NAME} here; run the study first")
         print(f"wrote {write_report(out)}")
         return 0
     jobs = plan(args)
+    mixed = other_code(jobs)
+    if mixed and not args.mixed_code:
+        name, hashes = next(iter(mixed.items()))
+        raise UserError(
+            f"{out}: {len(mixed)} runs were trained by other code (e.g. {name}: source {', '.join(sorted(hashes))}; "
+            f"this is {jobs[0].code['hash']}); a study mixes no code versions: pick a new --out, "
+            "or pass --mixed-code to continue anyway"
+        )
     out.mkdir(parents=True, exist_ok=True)
     study = {
         "title": args.title or out.name,
@@ -230,6 +265,7 @@ def _compare(args: argparse.Namespace) -> int:
         "configs": {j.label: j.config for j in jobs},
         "runs": [Path(j.run_dir).name for j in jobs],
         "command": shlex.join(["uavlds", *sys.argv[1:]]),
+        "code": jobs[0].code,
     }
     (out / PLAN_NAME).write_text(json.dumps(study, indent=1))
     failures: list[str] = []
@@ -240,7 +276,7 @@ def _compare(args: argparse.Namespace) -> int:
     progress = StudyProgress(jobs, {j.run_dir for j in jobs if j not in todo})
     backend = make_backend(args.backend, args.workers, args.address)
     try:
-        for job, result, error in backend.run(todo, progress.tick):
+        for job, result, error in backend.run(todo, progress.tick, progress.bar.write) if todo else ():
             progress.done(job, result is not None)
             if error:
                 failures.append(f"{job.name}: {error}")
