@@ -16,6 +16,7 @@ import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -59,20 +60,38 @@ def ports(first: int) -> list[str]:
     return [*flags, f"--min-worker-port={first + 10}", f"--max-worker-port={first + 39}"]
 
 
-def common(temp: Path) -> list[str]:
-    return [
-        "--node-ip-address=127.0.0.1",
-        "--num-cpus=1",
-        "--object-store-memory=80000000",
-        f"--temp-dir={temp}",
-    ]
+def start_node(flags: list[str], env: dict, mounts: tuple[Path, ...] = ()) -> subprocess.Popen:
+    """``ray start --block`` in its own pid namespace (and mount namespace, with an empty
+    tmpfs over each of ``mounts``): killing the returned process kills the whole node.
+    Returns once the node says it is up; fails the test with its output otherwise."""
+    setup = "".join(f"mount -t tmpfs none {m} && " for m in mounts)
+    command = f"{setup}exec {RAY} start --block --node-ip-address=127.0.0.1 --num-cpus=1 " + " ".join(flags)
+    node = subprocess.Popen(
+        ["unshare", "--user", "--map-root-user", "--mount", "--pid", "--fork", "--kill-child=SIGKILL"]
+        + ["sh", "-c", command],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    output = []
+    for line in node.stdout:  # "Ray runtime started." once the node has registered
+        output.append(line)
+        if "Ray runtime started" in line:
+            threading.Thread(target=node.stdout.read, daemon=True).start()  # keep its pipe drained
+            return node
+    node.kill()
+    node.wait()
+    pytest.fail("a Ray node did not start:\n" + "".join(output[-30:]))
 
 
 @pytest.fixture(scope="module")
 def cluster():
-    """(root, env, the second node's process, its scratch root); the head is stopped at the end."""
-    if not shutil.which("unshare"):
-        pytest.skip("needs unshare (util-linux) for the node without a shared disk")
+    """(root, env, the second node's process, its scratch root); both nodes are killed at the end."""
+    if subprocess.run(
+        ["unshare", "--user", "--map-root-user", "--mount", "true"], capture_output=True
+    ).returncode:
+        pytest.skip("needs unshare with user and mount namespaces, for the node without a shared disk")
     root = Path(tempfile.mkdtemp(prefix="uvray", dir="/tmp"))  # short: Ray's socket paths are limited
     env = {
         **os.environ,
@@ -84,62 +103,29 @@ def cluster():
         "RAY_USAGE_STATS_ENABLED": "0",
         "PYTHONPATH": str(Path(uavlds.__file__).parents[1]),
     }
-    head_env = {**env, "UAVLDS_SCRATCH": str(root / "head-scratch")}
-    head = [RAY, "start", "--head", f"--port={GCS_PORT}", "--include-dashboard=false"]
-    head += ["--ray-client-server-port=20390", *common(root / "h"), *ports(20400)]
-    subprocess.run(head, env=head_env, check=True, capture_output=True, timeout=120)
-    private = root / "node2"  # inside the tmpfs of the second node's own namespace
-    installed = Path(
-        subprocess.check_output(
-            [sys.executable, "-c", "import uavlds; print(uavlds.__file__)"],
-            cwd="/",
-            env={k: v for k, v in env.items() if k != "PYTHONPATH"},
-            text=True,
-        ).strip()
-    ).parent
-    script = (
-        f"mount -t tmpfs none {root} && mount -t tmpfs none {installed} && mkdir -p {private} && "
-        f"exec {RAY} start --address=127.0.0.1:{GCS_PORT} --block {' '.join(common(private / 't'))} "
-        f"{' '.join(ports(20450))}"
+    clean = {k: v for k, v in env.items() if k != "PYTHONPATH"}  # the second node: no checkout
+    installed = subprocess.check_output(
+        [sys.executable, "-c", "import uavlds; print(uavlds.__file__)"], cwd="/", env=clean, text=True
     )
-    node_env = {**env, "UAVLDS_SCRATCH": str(private / "scratch")}
-    node_env.pop("PYTHONPATH")  # this node has neither the project's checkout nor its package
-    node = subprocess.Popen(
-        [
-            "unshare",
-            "--user",
-            "--map-root-user",
-            "--mount",
-            "--pid",
-            "--fork",
-            "--kill-child=SIGKILL",
-            "sh",
-            "-c",
-            script,
-        ],
-        env=node_env,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-    )
+    nodes = []
     try:
-        yield root, env, node, private / "scratch"
+        head = ["--head", f"--port={GCS_PORT}", "--include-dashboard=false", "--ray-client-server-port=20390"]
+        head += ["--object-store-memory=80000000", f"--temp-dir={root / 'h'}", *ports(20400)]
+        nodes.append(start_node(head, {**env, "UAVLDS_SCRATCH": str(root / "head-scratch")}))
+        private = root / "n"  # inside the second node's tmpfs over root
+        second = [
+            f"--address=127.0.0.1:{GCS_PORT}",
+            "--object-store-memory=80000000",
+            f"--temp-dir={private / 't'}",
+        ]
+        second_env = {**clean, "UAVLDS_SCRATCH": str(private / "scratch")}
+        nodes.append(start_node([*second, *ports(20450)], second_env, (root, Path(installed.strip()).parent)))
+        yield root, env, nodes[1], private / "scratch"
     finally:
-        node.kill()
-        node.wait()
-        subprocess.run([RAY, "stop", "--force"], env=head_env, capture_output=True, timeout=60)
+        for node in nodes:
+            node.kill()
+            node.wait()
         shutil.rmtree(root, ignore_errors=True)
-
-
-def nodes_alive(env: dict) -> int:
-    code = "import ray; ray.init(address='auto', logging_level='ERROR'); print(sum(n['Alive'] for n in ray.nodes()))"
-    out = subprocess.run(
-        [sys.executable, "-c", code],
-        env={**env, "RAY_ADDRESS": f"127.0.0.1:{GCS_PORT}"},
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
-    return int(out.stdout.strip().splitlines()[-1]) if out.returncode == 0 else 0
 
 
 def attempts(run: Path) -> list[dict]:
@@ -149,10 +135,6 @@ def attempts(run: Path) -> list[dict]:
 
 def test_a_study_is_whole_on_the_driver_after_its_node_died(cluster):
     root, env, node, node_scratch = cluster
-    deadline = time.monotonic() + 120
-    while nodes_alive(env) < 2 and time.monotonic() < deadline:
-        assert node.poll() is None, node.stderr.read().decode()[-2000:]
-        time.sleep(1)
     config = root / "study.yaml"
     config.write_text(yaml.safe_dump(CONFIG))
     out = root / "study"

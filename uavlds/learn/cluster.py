@@ -46,7 +46,7 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
-from uavlds.learn.backends import RESULT_NAME, Job, Outcome, read_result, source_hash, train_job
+from uavlds.learn.backends import RESULT_NAME, Job, Outcome, _one_line, read_result, source_hash, train_job
 
 SCRATCH_ENV = "UAVLDS_SCRATCH"
 SHIP_LIMIT_MB = 2048
@@ -204,9 +204,7 @@ def attempt(
             outcome["result"] = train_job(job, run_dir, {**where, "dir": str(run_dir)}, start, send_files)
             outcome["files"], outcome["present"] = changed_files(run_dir, sent, limit_mb)
         except BaseException as exc:  # reported to the driver, which decides
-            outcome["error"] = (
-                f"{type(exc).__name__}: {str(exc).strip().splitlines()[0] if str(exc).strip() else ''}"
-            )
+            outcome["error"] = _one_line(exc)
             outcome["traceback"] = traceback.format_exc()
         finally:
             messages.put(None)
@@ -311,14 +309,15 @@ class RayBackend:
             )
         limit = self.workers or max(1, cpus // threads)
         note(f"Ray: {len(nodes)} nodes, {cpus} CPUs; up to {limit} runs at a time, {threads} CPUs each")
-        task = ray.remote(attempt).options(
-            max_retries=0,  # the driver retries, from the checkpoint it holds (see the module doc)
-            num_returns="streaming",
-            runtime_env={
+        task = ray.remote(attempt)
+        every = {
+            "max_retries": 0,  # the driver retries, from the checkpoint it holds (see the module doc)
+            "num_returns": "streaming",
+            "runtime_env": {
                 "py_modules": [str(Path(uavlds.__file__).resolve().parent)],
                 "excludes": ["__pycache__"],
             },
-        )
+        }
         packages = pinned_packages()
         queue_, running = deque(jobs), {}
         tries = {j.run_dir: 0 for j in jobs}
@@ -332,7 +331,7 @@ class RayBackend:
                     except ShipError as exc:
                         yield job, None, f"its checkpoint cannot travel: {exc}"
                         continue
-                    options: dict[str, Any] = {"num_cpus": job.threads}
+                    options: dict[str, Any] = {**every, "num_cpus": job.threads}
                     if refused:
                         options["label_selector"] = {"ray.io/node-id": f"!in({','.join(refused)})"}
                     running[task.options(**options).remote(job, seed, packages, self.limit_mb)] = [job, None]
