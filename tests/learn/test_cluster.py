@@ -60,14 +60,25 @@ def ports(first: int) -> list[str]:
     return [*flags, f"--min-worker-port={first + 10}", f"--max-worker-port={first + 39}"]
 
 
-def start_node(flags: list[str], env: dict, mounts: tuple[Path, ...] = ()) -> subprocess.Popen:
+def start_node(name: str, flags: list[str], env: dict, mounts: tuple[Path, ...] = ()) -> subprocess.Popen:
     """``ray start --block`` in its own pid namespace (and mount namespace, with an empty
     tmpfs over each of ``mounts``): killing the returned process kills the whole node.
     Returns once the node says it is up; fails the test with its output otherwise."""
     setup = "".join(f"mount -t tmpfs none {m} && " for m in mounts)
-    command = f"{setup}exec {RAY} start --block --node-ip-address=127.0.0.1 --num-cpus=1 " + " ".join(flags)
+    command = f"{setup}exec {RAY} start --block --node-ip-address=127.0.0.1 --num-cpus=1 "
+    command += "--object-store-memory=80000000 --include-log-monitor=false " + " ".join(flags)
     node = subprocess.Popen(
-        ["unshare", "--user", "--map-root-user", "--mount", "--pid", "--fork", "--kill-child=SIGKILL"]
+        # setsid: a session of its own, so the node gets a machine's share of the CPU (autogroups)
+        [
+            "setsid",
+            "unshare",
+            "--user",
+            "--map-root-user",
+            "--mount",
+            "--pid",
+            "--fork",
+            "--kill-child=SIGKILL",
+        ]
         + ["sh", "-c", command],
         env=env,
         stdout=subprocess.PIPE,
@@ -82,7 +93,7 @@ def start_node(flags: list[str], env: dict, mounts: tuple[Path, ...] = ()) -> su
             return node
     node.kill()
     node.wait()
-    pytest.fail("a Ray node did not start:\n" + "".join(output[-30:]))
+    pytest.fail(f"the {name} did not start:\n" + "".join(output[-5:]))
 
 
 @pytest.fixture(scope="module")
@@ -109,17 +120,22 @@ def cluster():
     )
     nodes = []
     try:
-        head = ["--head", f"--port={GCS_PORT}", "--include-dashboard=false", "--ray-client-server-port=20390"]
-        head += ["--object-store-memory=80000000", f"--temp-dir={root / 'h'}", *ports(20400)]
-        nodes.append(start_node(head, {**env, "UAVLDS_SCRATCH": str(root / "head-scratch")}))
-        private = root / "n"  # inside the second node's tmpfs over root
-        second = [
-            f"--address=127.0.0.1:{GCS_PORT}",
-            "--object-store-memory=80000000",
-            f"--temp-dir={private / 't'}",
+        head = [
+            "--head",
+            f"--port={GCS_PORT}",
+            "--include-dashboard=false",
+            "--ray-client-server-port=20390",
         ]
+        head += [f"--temp-dir={root / 'h'}", *ports(20400)]
+        nodes.append(start_node("head node", head, {**env, "UAVLDS_SCRATCH": str(root / "head-scratch")}))
+        private = root / "n"  # inside the second node's tmpfs over root
+        second = [f"--address=127.0.0.1:{GCS_PORT}", f"--temp-dir={private / 't'}"]
         second_env = {**clean, "UAVLDS_SCRATCH": str(private / "scratch")}
-        nodes.append(start_node([*second, *ports(20450)], second_env, (root, Path(installed.strip()).parent)))
+        nodes.append(
+            start_node(
+                "second node", [*second, *ports(20450)], second_env, (root, Path(installed.strip()).parent)
+            )
+        )
         yield root, env, nodes[1], private / "scratch"
     finally:
         for node in nodes:
@@ -172,7 +188,10 @@ def test_a_study_is_whole_on_the_driver_after_its_node_died(cluster):
                 if on_node and (run / "checkpoint.pt").exists() and not (run / "result.json").exists():
                     victim = run
             time.sleep(0.2)
-        assert victim is not None, "no run of the second node had sent a checkpoint"
+        if victim is None:
+            driver.kill()
+            said = driver.communicate()[0]
+            pytest.fail(f"no run of the second node had sent a checkpoint; the driver said:\n{said[-3000:]}")
         os.kill(node.pid, signal.SIGKILL)  # the node, all its processes, its disk: gone
         node.wait()
         log, _ = driver.communicate(timeout=240)

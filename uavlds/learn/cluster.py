@@ -237,6 +237,14 @@ def attempt(
 # ----------------------------------------------------------------------------- the driver's side
 
 
+def code_env() -> dict[str, Any]:
+    """The job's runtime environment: this process's ``uavlds`` package as ``py_modules``
+    (uploaded once by ``ray.init``, unpacked on every node in front of whatever it has)."""
+    import uavlds
+
+    return {"py_modules": [str(Path(uavlds.__file__).resolve().parent)], "excludes": ["__pycache__"]}
+
+
 def _short(node: str) -> str:
     return node[:8]
 
@@ -245,7 +253,9 @@ class RayBackend:
     """Runs jobs on the Ray cluster at ``address`` (``HOST:PORT`` of its head; None: a Ray
     instance on this machine), at most ``workers`` at a time (None: the cluster's CPUs over
     each run's threads). Each run reserves ``job.threads`` CPUs. A run whose worker or node
-    died is submitted again, up to ``max_retries`` times, from the driver's last checkpoint."""
+    died is submitted again, up to ``max_retries`` times, from the driver's last checkpoint.
+    The code travels with ``ray.init`` (:func:`code_env`); in a process where Ray is running
+    already, its own runtime environment applies (and the nodes' check still guards it)."""
 
     def __init__(
         self,
@@ -285,7 +295,7 @@ class RayBackend:
         try:
             # Workers' output is forwarded by attempt() as messages, not Ray's log stream (it
             # would land in the middle of the progress bar); Ray's own logging: errors only.
-            ray.init(log_to_driver=False, logging_level=logging.ERROR, **where)
+            ray.init(log_to_driver=False, logging_level=logging.ERROR, runtime_env=code_env(), **where)
         except Exception as exc:  # no cluster there, a wrong or missing token, another Ray version
             first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
             raise UserError(
@@ -296,7 +306,6 @@ class RayBackend:
     def _run(
         self, ray, jobs: list[Job], tick: Callable[[], None], note: Callable[[str], None]
     ) -> Iterator[Outcome]:
-        import uavlds
         from uavlds.cli import UserError
 
         nodes = [n for n in ray.nodes() if n["Alive"]]
@@ -313,10 +322,6 @@ class RayBackend:
         every = {
             "max_retries": 0,  # the driver retries, from the checkpoint it holds (see the module doc)
             "num_returns": "streaming",
-            "runtime_env": {
-                "py_modules": [str(Path(uavlds.__file__).resolve().parent)],
-                "excludes": ["__pycache__"],
-            },
         }
         packages = pinned_packages()
         queue_, running = deque(jobs), {}
