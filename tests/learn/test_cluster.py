@@ -149,6 +149,7 @@ def attempts(run: Path) -> list[dict]:
     return [json.loads(line) for line in path.read_text().splitlines()] if path.exists() else []
 
 
+@pytest.mark.slow
 def test_a_study_is_whole_on_the_driver_after_its_node_died(cluster):
     root, env, node, node_scratch = cluster
     config = root / "study.yaml"
@@ -197,6 +198,7 @@ def test_a_study_is_whole_on_the_driver_after_its_node_died(cluster):
         log, _ = driver.communicate(timeout=240)
     finally:
         driver.kill()
+    print(log)  # what the user saw (pytest -s, or with a failure)
     assert driver.returncode == 0, log[-3000:]
     readme = (out / "README.md").read_text()
     assert "| ddpg | 2 |" in readme and "no result yet" not in readme

@@ -108,6 +108,27 @@ def test_a_study_with_runs_of_other_code_is_refused(tmp_path, capsys):
     assert not (tmp_path / "out" / "study.json").exists()  # refused before anything was written
 
 
+def test_lines_printed_while_the_study_runs_go_above_its_bar(tmp_path, capsys):
+    """The bar is on stderr; a line printed meanwhile (a note, a message Ray prints) must end
+    up there as a whole line, not spliced into the bar."""
+    import contextlib
+
+    from uavlds.learn.study import StudyProgress
+
+    progress = StudyProgress(plan(args(tmp_path)), set())
+    with contextlib.redirect_stdout(progress):
+        print("ddpg_s0: node 1a2b3c4d", end="")
+        print(" (10.0.0.7, host), from step 0\nsecond line")
+    progress.close()
+    out, err = capsys.readouterr()
+    lines = err.replace("\r", "\n").splitlines()
+    assert (
+        out == ""
+        and "ddpg_s0: node 1a2b3c4d (10.0.0.7, host), from step 0" in lines
+        and "second line" in lines
+    )
+
+
 @pytest.mark.slow
 def test_compare_runs_reports_and_resumes_without_retraining(tmp_path, capsys):
     path = tmp_path / "study.yaml"

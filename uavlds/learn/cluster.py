@@ -412,6 +412,12 @@ def _driver_files(job: Job, limit_mb: float) -> dict[str, bytes]:
 
 def _ray_error(exc: BaseException, ray) -> str:
     """One line for a Ray failure: what died (or the task's own exception), without Ray's paragraphs."""
-    cause = exc.cause if isinstance(exc, ray.exceptions.RayTaskError) and exc.cause else exc
-    text = str(cause).strip().splitlines()
-    return f"{type(cause).__name__}: {text[0][:200]}" if text else type(cause).__name__
+    if isinstance(exc, ray.exceptions.RayTaskError) and exc.cause:  # e.g. the node cannot import uavlds
+        return f"{_one_line(exc.cause)[:200]} (worker at {exc.ip})"
+    known = {
+        ray.exceptions.NodeDiedError: "its node died",
+        ray.exceptions.WorkerCrashedError: "its worker process died",
+        ray.exceptions.ObjectLostError: "a message from it was lost with its node",
+    }
+    said = next((what for kind, what in known.items() if isinstance(exc, kind)), None)
+    return said or f"{type(exc).__name__}: {(str(exc).strip().splitlines() or [''])[0][:200]}"

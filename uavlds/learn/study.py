@@ -17,10 +17,12 @@ off-policy learners (docs/baselines.md, "Counting env steps").
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
 import shlex
 import sys
+import threading
 from pathlib import Path
 from typing import Any
 
@@ -180,11 +182,17 @@ def _last_env_step(run_dir: Path) -> int:
 
 
 class StudyProgress:
-    """One tqdm bar over every env step of the study, fed from the runs' train.csv files."""
+    """One tqdm bar over every env step of the study, fed from the runs' train.csv files.
+
+    It is also a text stream: whole lines written to it print above the bar. The study
+    makes it ``sys.stdout`` while the runs go, so that every line meant for the user (the
+    backend's notes, and the messages Ray itself prints to a driver, e.g. a node marked
+    dead) lands above the bar instead of through it."""
 
     def __init__(self, jobs: list, finished: set[str]) -> None:
         from tqdm import tqdm
 
+        self.pending, self.lock = "", threading.Lock()  # a line not yet ended; writers are threads
         self.jobs, self.finished, self.failed = jobs, set(finished), 0
         self.budget = {j.run_dir: j.config["train"]["total_steps"] for j in jobs}
         self.bar = tqdm(total=sum(self.budget.values()), unit="step", dynamic_ncols=True, desc="study")
@@ -207,6 +215,16 @@ class StudyProgress:
         else:
             self.failed += 1
         self.tick()
+
+    def write(self, text: str) -> int:
+        with self.lock:
+            *lines, self.pending = (self.pending + text).split("\n")
+            for line in lines:
+                self.bar.write(line, file=self.bar.fp)
+        return len(text)
+
+    def flush(self) -> None:
+        self.bar.fp.flush()
 
     def close(self) -> None:
         self.bar.close()
@@ -276,11 +294,12 @@ def _compare(args: argparse.Namespace) -> int:
     progress = StudyProgress(jobs, {j.run_dir for j in jobs if j not in todo})
     backend = make_backend(args.backend, args.workers, args.address)
     try:
-        for job, result, error in backend.run(todo, progress.tick, progress.bar.write) if todo else ():
-            progress.done(job, result is not None)
-            if error:
-                failures.append(f"{job.name}: {error}")
-                progress.bar.write(f"FAILED {job.name}: {error}")
+        with contextlib.redirect_stdout(progress):
+            for job, result, error in backend.run(todo, progress.tick) if todo else ():
+                progress.done(job, result is not None)
+                if error:
+                    failures.append(f"{job.name}: {error}")
+                    print(f"FAILED {job.name}: {error}")
     finally:
         progress.close()
     readme = write_report(out)
