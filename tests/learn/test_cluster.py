@@ -239,6 +239,25 @@ def test_files_are_written_atomically_in_order_and_stale_ones_go(tmp_path):
         changed_files(src, now, limit_mb=0.5)
 
 
+def test_what_ray_prints_to_the_driver_is_cut_to_one_line():
+    import io
+
+    from uavlds.learn.cluster import _Brief
+
+    out = io.StringIO()
+    brief = _Brief(out)
+    brief.write(
+        "ddpg_s1: node 94fa435f (10.0.0.7, vm), from step 0\n\x1b[33m(raylet)\x1b[0m Raylet is terminated."
+    )
+    brief.write(" Last 20 lines of the Raylet logs:\n    [state-dump] Event stats:\n\t(2) lagging\n\n")
+    brief.write("ddpg_s1: its node died on node 94fa435f; retrying from the driver's checkpoint\n")
+    assert out.getvalue().splitlines() == [
+        "ddpg_s1: node 94fa435f (10.0.0.7, vm), from step 0",
+        "Ray: Raylet is terminated. Last 20 lines of the Raylet logs:",
+        "ddpg_s1: its node died on node 94fa435f; retrying from the driver's checkpoint",
+    ]
+
+
 def test_a_node_with_other_code_or_packages_says_what_differs():
     packages = pinned_packages()
     assert {"python", "torch", "numpy", "ray"} <= set(packages) and "pytest" not in packages

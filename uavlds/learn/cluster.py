@@ -30,10 +30,13 @@ Messages from :func:`attempt` to the driver (dicts, ``kind``):
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
+import io
 import logging
 import os
 import queue
+import re
 import shutil
 import socket
 import sys
@@ -245,6 +248,31 @@ def code_env() -> dict[str, Any]:
     return {"py_modules": [str(Path(uavlds.__file__).resolve().parent)], "excludes": ["__pycache__"]}
 
 
+class _Brief(io.TextIOBase):
+    """``sys.stdout`` of the driver while the runs go: Ray prints what its nodes report to
+    the driver (a dead node's raylet comes with a 20-line log excerpt); of each such message
+    the first line goes on, shortened, its indented rest not. Other lines pass unchanged."""
+
+    def __init__(self, out) -> None:
+        self.out, self.pending, self.inside, self.lock = out, "", False, threading.Lock()
+
+    def write(self, text: str) -> int:
+        with self.lock:
+            *lines, self.pending = (self.pending + text).split("\n")
+            for line in lines:
+                plain = re.sub(r"\x1b\[[0-9;]*m", "", line)
+                if plain.startswith("(raylet)"):
+                    self.inside = True
+                    self.out.write(f"Ray: {plain.removeprefix('(raylet)').strip()[:160]}\n")
+                elif not (self.inside and (not plain.strip() or plain[0] in " \t")):
+                    self.inside = False
+                    self.out.write(line + "\n")
+        return len(text)
+
+    def flush(self) -> None:
+        self.out.flush()
+
+
 def _short(node: str) -> str:
     return node[:8]
 
@@ -279,7 +307,8 @@ class RayBackend:
         if started:
             self._connect(ray)
         try:
-            yield from self._run(ray, jobs, tick, note)
+            with contextlib.redirect_stdout(_Brief(sys.stdout)):
+                yield from self._run(ray, jobs, tick, note)
         finally:
             if started:
                 ray.shutdown()
