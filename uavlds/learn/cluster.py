@@ -15,7 +15,9 @@ the driver holds (its last complete checkpoint), to whichever node is free; that
 resumes from that checkpoint. Every attempt gets the study's code (``py_modules``: the
 ``uavlds`` package as the driver has it) and checks, before anything else, that its node
 runs that code and the driver's versions of the pinned packages; a node that cannot
-(another torch, a missing package) refuses, is named, and gets no more runs of the study.
+(another torch, no ray) refuses, is named, and gets no more runs of the study. A node that
+cannot even import the package (no numpy or pyyaml) fails the attempt instead; that counts
+as a retry, and the error names the worker's address.
 
 Messages from :func:`attempt` to the driver (dicts, ``kind``):
 
@@ -306,12 +308,12 @@ class RayBackend:
         started = not ray.is_initialized()
         if started:
             self._connect(ray)
-        try:
-            with contextlib.redirect_stdout(_Brief(sys.stdout)):
+        with contextlib.redirect_stdout(_Brief(sys.stdout)):  # until Ray stops printing
+            try:
                 yield from self._run(ray, jobs, tick, note)
-        finally:
-            if started:
-                ray.shutdown()
+            finally:
+                if started:
+                    ray.shutdown()
 
     def _connect(self, ray) -> None:
         from uavlds.cli import UserError
