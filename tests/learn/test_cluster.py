@@ -273,3 +273,13 @@ def test_every_job_of_a_study_carries_the_code_version(tmp_path):
 
     jobs = plan(args(tmp_path))
     assert all(isinstance(j, Job) and j.code["hash"] == source_hash() for j in jobs)
+
+
+def test_an_address_where_no_head_answers_is_one_user_error(tmp_path):
+    from tests.learn.test_study import args
+    from uavlds.cli import UserError
+    from uavlds.learn.cluster import RayBackend
+    from uavlds.learn.study import plan
+
+    with pytest.raises(UserError, match="--address 127.0.0.1:6498: no Ray head answers there"):
+        next(RayBackend("127.0.0.1:6498").run(plan(args(tmp_path)), lambda: None))

@@ -318,6 +318,16 @@ class RayBackend:
     def _connect(self, ray) -> None:
         from uavlds.cli import UserError
 
+        host, _, port = (self.address or "").rpartition(":")
+        if port.isdigit():  # Ray itself would retry a dead address for minutes
+            try:
+                socket.create_connection((host, int(port)), timeout=5).close()
+            except OSError as exc:
+                raise UserError(
+                    f"--address {self.address}: no Ray head answers there ({exc.strerror or exc}); "
+                    "start one with ray start --head --port=PORT"
+                ) from None
+
         where = (
             {"address": self.address}
             if self.address
