@@ -17,11 +17,12 @@ off-policy learners (docs/baselines.md, "Counting env steps").
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
-import os
 import shlex
 import sys
+import threading
 from pathlib import Path
 from typing import Any
 
@@ -53,8 +54,15 @@ def register(commands) -> None:
     p.add_argument("--config", default=None, help="config YAML (train:, world:, and per-algorithm sections)")
     p.add_argument("--backend", choices=("local", "ray"), default="local", help="where runs execute")
     p.add_argument("--address", default=None, help="Ray cluster address HOST:PORT (default: start Ray here)")
-    p.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="runs at the same time")
-    p.add_argument("--threads", type=int, default=1, help="torch threads per run")
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        help="runs at the same time (default: this machine's CPUs; with Ray the cluster's CPUs / --threads)",
+    )
+    p.add_argument(
+        "--threads", type=int, default=1, help="torch threads per run (with Ray: CPUs reserved per run)"
+    )
     p.add_argument("--eval-episodes", type=int, default=10, help="final evaluation episodes per run")
     p.add_argument("--eval-seed", type=int, default=20_250_521, help="seed of the fixed evaluation worlds")
     p.add_argument(
@@ -64,6 +72,11 @@ def register(commands) -> None:
         "default: greedy. Changing it re-evaluates finished runs without retraining them",
     )
     p.add_argument("--title", default=None, help="report title (default: the --out name)")
+    p.add_argument(
+        "--mixed-code",
+        action="store_true",
+        help="continue a study whose runs were trained by other code (refused without it)",
+    )
     p.add_argument(
         "--report-only",
         action="store_true",
@@ -105,7 +118,7 @@ def plan(args: argparse.Namespace) -> list:
     """The study's jobs; every run config is validated here, before anything starts."""
     from uavlds.cli import UserError
     from uavlds.config import ConfigError
-    from uavlds.learn.backends import Job
+    from uavlds.learn.backends import Job, code_version
     from uavlds.learn.common.config import TrainConfig, read_config_file, run_config_from_dict
     from uavlds.learn.registry import ALGORITHMS
 
@@ -124,6 +137,7 @@ def plan(args: argparse.Namespace) -> list:
     if budget < 1:
         raise UserError(f"--budget: must be positive, got {budget}")
     runs = Path(args.out).resolve() / "runs"
+    code = code_version()
     jobs = []
     for label, algo, overrides in variants(algos, args.ablation):
         data = run_config_data(file_data, algo, overrides, budget)
@@ -144,6 +158,7 @@ def plan(args: argparse.Namespace) -> list:
                     eval_seed=args.eval_seed,
                     eval_sample=args.sample,
                     threads=args.threads,
+                    code=code,
                     extra={"overrides": overrides},
                 )
             )
@@ -167,11 +182,17 @@ def _last_env_step(run_dir: Path) -> int:
 
 
 class StudyProgress:
-    """One tqdm bar over every env step of the study, fed from the runs' train.csv files."""
+    """One tqdm bar over every env step of the study, fed from the runs' train.csv files.
+
+    It is also a text stream: whole lines written to it print above the bar. The study
+    makes it ``sys.stdout`` while the runs go, so that every line meant for the user (the
+    backend's notes, and the messages Ray itself prints to a driver, e.g. a node marked
+    dead) lands above the bar instead of through it."""
 
     def __init__(self, jobs: list, finished: set[str]) -> None:
         from tqdm import tqdm
 
+        self.pending, self.lock = "", threading.Lock()  # a line not yet ended; writers are threads
         self.jobs, self.finished, self.failed = jobs, set(finished), 0
         self.budget = {j.run_dir: j.config["train"]["total_steps"] for j in jobs}
         self.bar = tqdm(total=sum(self.budget.values()), unit="step", dynamic_ncols=True, desc="study")
@@ -195,6 +216,16 @@ class StudyProgress:
             self.failed += 1
         self.tick()
 
+    def write(self, text: str) -> int:
+        with self.lock:
+            *lines, self.pending = (self.pending + text).split("\n")
+            for line in lines:
+                self.bar.write(line, file=self.bar.fp)
+        return len(text)
+
+    def flush(self) -> None:
+        self.bar.fp.flush()
+
     def close(self) -> None:
         self.bar.close()
 
@@ -202,7 +233,23 @@ class StudyProgress:
 # ----------------------------------------------------------------------------- the command
 
 
+def other_code(jobs: list) -> dict[str, set[str]]:
+    """Runs of the study with an attempt by other code than this (run name -> source hashes;
+    "unknown" for attempts that did not record it), from their ``attempts.jsonl``."""
+    from uavlds.learn.backends import ATTEMPTS_NAME
+
+    found = {}
+    for job in jobs:
+        path = Path(job.run_dir) / ATTEMPTS_NAME
+        lines = path.read_text().splitlines() if path.exists() else []
+        hashes = {json.loads(line).get("code", "unknown") for line in lines if line.strip()}
+        if hashes - {job.code["hash"]}:
+            found[job.name] = hashes - {job.code["hash"]}
+    return found
+
+
 def _compare(args: argparse.Namespace) -> int:
+    from uavlds.cli import UserError
     from uavlds.learn.backends import make_backend, read_result
     from uavlds.learn.report import write_report
 
@@ -210,12 +257,18 @@ def _compare(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if args.report_only:
         if not (out / PLAN_NAME).exists():
-            from uavlds.cli import UserError
-
             raise UserError(f"{out}: no {PLAN_NAME} here; run the study first")
         print(f"wrote {write_report(out)}")
         return 0
     jobs = plan(args)
+    mixed = other_code(jobs)
+    if mixed and not args.mixed_code:
+        name, hashes = next(iter(mixed.items()))
+        raise UserError(
+            f"{out}: {len(mixed)} runs were trained by other code (e.g. {name}: source {', '.join(sorted(hashes))}; "
+            f"this is {jobs[0].code['hash']}); a study mixes no code versions: pick a new --out, "
+            "or pass --mixed-code to continue anyway"
+        )
     out.mkdir(parents=True, exist_ok=True)
     study = {
         "title": args.title or out.name,
@@ -230,6 +283,7 @@ def _compare(args: argparse.Namespace) -> int:
         "configs": {j.label: j.config for j in jobs},
         "runs": [Path(j.run_dir).name for j in jobs],
         "command": shlex.join(["uavlds", *sys.argv[1:]]),
+        "code": jobs[0].code,
     }
     (out / PLAN_NAME).write_text(json.dumps(study, indent=1))
     failures: list[str] = []
@@ -240,11 +294,12 @@ def _compare(args: argparse.Namespace) -> int:
     progress = StudyProgress(jobs, {j.run_dir for j in jobs if j not in todo})
     backend = make_backend(args.backend, args.workers, args.address)
     try:
-        for job, result, error in backend.run(todo, progress.tick):
-            progress.done(job, result is not None)
-            if error:
-                failures.append(f"{job.name}: {error}")
-                progress.bar.write(f"FAILED {job.name}: {error}")
+        with contextlib.redirect_stdout(progress):
+            for job, result, error in backend.run(todo, progress.tick) if todo else ():
+                progress.done(job, result is not None)
+                if error:
+                    failures.append(f"{job.name}: {error}")
+                    print(f"FAILED {job.name}: {error}")
     finally:
         progress.close()
     readme = write_report(out)
