@@ -89,12 +89,20 @@ class SafetyConfig:
     close_separation_u: float = 0.6
     """The floor the separation rule holds even when a peer mirrors our move (both decide at
     once), and the whole limit for the big-box partner (UAV contact: twice the radius, 0.4 u)."""
-    reaction_s: float = 0.25
-    """Braking model: a vehicle keeps its velocity this long after a new command (setpoint
-    latency and the autopilot's velocity loop lag) before it decelerates."""
-    brake_accel_u_per_s2: float = 2.0
-    """Braking model: deceleration, u/s^2 (ArduPilot's velocity ramp, 5 m/s^2 = 2.5 u/s^2 at
-    2 m/u, less a margin). Used for the geofence, keep-out and separation rules."""
+    reaction_s: float = 0.65
+    """Braking model, horizontal: a vehicle keeps its velocity this long after a new command
+    (setpoint latency, the autopilot's jerk-limited velocity shaping) before it decelerates at
+    ``brake_accel_u_per_s2``. Used by the geofence, keep-out and separation rules. The four
+    braking defaults are ArduCopter 4.7's measured GUIDED stops (a stop from 0.5, 1 and 1.5 u/s
+    took 0.39, 0.93 and 1.63 u: fitted by 0.63 s and 1.67 u/s^2, rounded to the safe side;
+    docs/sim_bridge.md); ``link.autopilot: px4`` gets :data:`AUTOPILOT_BRAKING`'s."""
+    brake_accel_u_per_s2: float = 1.6
+    """Braking model, horizontal deceleration, u/s^2 (at 2 m/u)."""
+    reaction_z_s: float = 0.2
+    """Braking model, vertical: the reaction time, s (ArduCopter: 0.2 s)."""
+    brake_accel_z_u_per_s2: float = 0.5
+    """Braking model, vertical deceleration, u/s^2 (ArduCopter's WPNAV_ACCEL_Z, 1 m/s^2: a climb or
+    descent at 0.5 and 0.75 u/s stopped within 0.33 and 0.65 u)."""
     max_speed_u_per_s: float = 1.5
     """Commanded speed limit."""
     max_accel_u_per_s2: float = 4.0
@@ -121,6 +129,19 @@ class SafetyConfig:
     """Peer positions and world snapshot coordinates must lie within the world box grown by this, u."""
     on_exit: Literal["hold", "land"] = "hold"
     """On SIGINT/SIGTERM or when the episode ends for good: hold position or land."""
+
+
+AUTOPILOT_BRAKING: dict[str, dict[str, float]] = {
+    "px4": {
+        "reaction_s": 0.25,
+        "brake_accel_u_per_s2": 2.0,
+        "reaction_z_s": 0.25,
+        "brake_accel_z_u_per_s2": 2.0,
+    },
+}
+"""The braking model of the autopilots whose response differs from :class:`SafetyConfig`'s
+defaults (ArduCopter's): filled in by :func:`config_from_dict` where the fleet file sets none.
+PX4 keeps the model flightlink first had (0.25 s, then 2 u/s^2 on every axis)."""
 
 
 @dataclass(frozen=True)
@@ -209,6 +230,7 @@ def _validate(cfg: FlightlinkConfig) -> None:
         "safety.max_speed_u_per_s": cfg.safety.max_speed_u_per_s,
         "safety.max_accel_u_per_s2": cfg.safety.max_accel_u_per_s2,
         "safety.brake_accel_u_per_s2": cfg.safety.brake_accel_u_per_s2,
+        "safety.brake_accel_z_u_per_s2": cfg.safety.brake_accel_z_u_per_s2,
         "safety.decision_deadline_wall_ms": cfg.safety.decision_deadline_wall_ms,
         "safety.peer_timeout_s": cfg.safety.peer_timeout_s,
         "safety.world_timeout_s": cfg.safety.world_timeout_s,
@@ -229,6 +251,7 @@ def _validate(cfg: FlightlinkConfig) -> None:
         "close_separation_u",
         "keepout_margin_u",
         "reaction_s",
+        "reaction_z_s",
         "world_margin_u",
     ):
         if getattr(cfg.safety, name) < 0:
@@ -305,7 +328,12 @@ def _build(cls: type, data: Any, where: str = "") -> Any:
 
 
 def config_from_dict(data: dict[str, Any]) -> FlightlinkConfig:
-    """A validated config from a plain mapping (one vehicle's settings, no ``vehicles:`` section)."""
+    """A validated config from a plain mapping (one vehicle's settings, no ``vehicles:`` section);
+    the braking model of ``link.autopilot`` (:data:`AUTOPILOT_BRAKING`) where ``safety`` sets none."""
+    link, safety = data.get("link"), data.get("safety", {})
+    autopilot = link.get("autopilot") if isinstance(link, dict) else None
+    if autopilot in AUTOPILOT_BRAKING and isinstance(safety, dict):
+        data = {**data, "safety": {**AUTOPILOT_BRAKING[autopilot], **safety}}
     return _build(FlightlinkConfig, data)
 
 

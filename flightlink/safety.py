@@ -3,17 +3,19 @@
 It does not trust the policy. A move is a commanded velocity ``cmd`` (ENU, u/s) held for one
 decision period ``horizon_s``; the next decision is the first chance to change it. The rules
 reason about *stopping points*: a vehicle told to stop keeps its velocity for
-``reaction_s`` (setpoint latency, the autopilot's velocity loop), then decelerates at
-``brake_accel_u_per_s2`` (the airframe's velocity ramp, less a margin). The rules, in order,
+``reaction_s`` (setpoint latency, the autopilot's velocity shaping), then decelerates at
+``brake_accel_u_per_s2``; vertically ``reaction_z_s`` and ``brake_accel_z_u_per_s2`` (the
+autopilot's measured response: :func:`response`). The rules, in order,
 each named in the returned interventions when it changed the move:
 
 ``speed``      the commanded speed is scaled down to the limit;
 ``geofence``   each axis's speed towards a wall, the ground or the ceiling is limited so that
                the stopping point after the move stays in the world box shrunk by a margin
                (a vehicle outside it is pulled back in within one period);
-``keepout``    a move whose stopping point lies inside a building of the known map grown by a
-               margin, deeper than the vehicle already is, becomes hover; if the stopping
-               point only clips the margin, the move is first shifted sideways out of it;
+``keepout``    a move whose path to its stopping point goes into a building of the known map
+               grown by a margin, deeper than the vehicle already is (or drifts to in its
+               reaction time), becomes hover; if it
+               only clips the margin, the move is first shifted sideways out of it;
 ``separation`` the move against braking now, for every fresh peer (the peer holding its
                velocity until its next decision, braking, or mirroring our move): a move
                whose track comes closer to a peer than the limit, and heads towards it or
@@ -50,6 +52,9 @@ KEEPOUT_CLEAR_U = 0.02
 """A move sideways out of a building's margin aims this far beyond it."""
 NOT_CLOSER_TOL_U = 1e-6
 """A move is "closer than braking" only beyond this (float noise of equal tracks)."""
+PATH_SAMPLES = 17
+"""Points on a move's path to its stopping point that the keep-out rule tests (every 0.1 u of a
+1.6 u stop; a grown building is at least 1.5 u wide)."""
 MAX_COORD_U = 1e6
 """An own position beyond this (or not finite) is no position: hover (``nan``)."""
 MAX_TRACK_STEPS = 400
@@ -90,16 +95,23 @@ def penetration(p: np.ndarray, boxes: np.ndarray) -> np.ndarray:
     return np.minimum(p - boxes[:, :3], boxes[:, 3:] - p).min(axis=1)
 
 
+def response(cfg: SafetyConfig) -> tuple[np.ndarray, np.ndarray]:
+    """The braking model per ENU axis: reaction times (3,) s and decelerations (3,) u/s^2."""
+    r, rz = cfg.reaction_s, cfg.reaction_z_s
+    a, az = cfg.brake_accel_u_per_s2, cfg.brake_accel_z_u_per_s2
+    return np.array((r, r, rz)), np.array((a, a, az))
+
+
 def stop_point(
     pos: np.ndarray, vel: np.ndarray, cmd: np.ndarray, horizon_s: float, cfg: SafetyConfig
 ) -> np.ndarray:
     """Where a vehicle at ``pos`` moving at ``vel`` comes to rest, per axis, (3,) u, if it keeps
     ``vel`` for the reaction time, flies ``cmd`` (3,) for ``horizon_s`` and then brakes."""
-    a = cfg.brake_accel_u_per_s2
-    return pos + vel * cfg.reaction_s + cmd * horizon_s + cmd * np.abs(cmd) / (2.0 * a)
+    r, a = response(cfg)
+    return pos + vel * r + cmd * horizon_s + cmd * np.abs(cmd) / (2.0 * a)
 
 
-def speed_to_stop_within(room: np.ndarray, horizon_s: float, brake_accel: float) -> np.ndarray:
+def speed_to_stop_within(room: np.ndarray, horizon_s: float, brake_accel: float | np.ndarray) -> np.ndarray:
     """The largest speed ``v`` (>= 0) whose :func:`stop_point` lies within ``room`` (>= 0): ``v T + v^2 / 2a = room``."""
     return brake_accel * (np.sqrt(horizon_s**2 + 2.0 * np.maximum(room, 0.0) / brake_accel) - horizon_s)
 
@@ -112,10 +124,11 @@ def fence_speed_limits(
     The room left after the reaction time at ``vel``; with none left (or outside the fence)
     the command must bring the vehicle back within ``T``.
     """
-    drift = vel * cfg.reaction_s
+    r, a = response(cfg)
+    drift = vel * r
 
     def towards(room: np.ndarray) -> np.ndarray:
-        inside = speed_to_stop_within(room, horizon_s, cfg.brake_accel_u_per_s2)
+        inside = speed_to_stop_within(room, horizon_s, a)
         return np.where(room >= 0.0, inside, room / horizon_s)
 
     return -towards(pos + drift - fence.lo), towards(fence.hi - pos - drift)
@@ -126,20 +139,20 @@ def predict_tracks(
 ) -> np.ndarray:
     """Positions of K vehicles on a :data:`TRACK_STEP_S` grid: (K, 3) each, ``hold_s`` (K,) -> (n_steps + 1, K, 3) u.
 
-    Each keeps ``vel`` for ``cfg.reaction_s``, then steers its velocity towards ``cmd`` at
-    ``cfg.brake_accel_u_per_s2`` for ``hold_s`` (the move), then brakes to rest at that rate.
+    Each keeps ``vel`` for the reaction time of each axis (:func:`response`), then steers its
+    velocity towards ``cmd`` for ``hold_s`` (the move), then brakes to rest; the velocity
+    change takes ``|dv / a|`` seconds (each axis at its deceleration ``a``, all ending at once).
     ``hold_s = 0`` is braking now.
     """
     p, v = np.array(pos, np.float64), np.array(vel, np.float64)
-    stop_at = cfg.reaction_s + np.asarray(hold_s, np.float64)[:, None]
-    dv_max = cfg.brake_accel_u_per_s2 * TRACK_STEP_S
+    r, a = response(cfg)
+    stop_at = r + np.asarray(hold_s, np.float64)[:, None]  # (K, 3)
     out = [p.copy()]
     for k in range(n_steps):
         t = k * TRACK_STEP_S
-        if t >= cfg.reaction_s:
-            dv = np.where(t < stop_at, cmd, 0.0) - v
-            norm = np.linalg.norm(dv, axis=1, keepdims=True)
-            v = v + dv * np.minimum(1.0, dv_max / np.maximum(norm, 1e-12))
+        dv = np.where(t < stop_at, cmd, 0.0) - v
+        need_s = np.linalg.norm(dv / a, axis=1, keepdims=True)
+        v = v + np.where(t >= r, dv * np.minimum(1.0, TRACK_STEP_S / np.maximum(need_s, 1e-12)), 0.0)
         p = p + v * TRACK_STEP_S
         out.append(p.copy())
     return np.stack(out)
@@ -171,8 +184,9 @@ def separation_violations(
     closing = towards @ cmd  # (K,) our move's speed towards each peer
     extra = np.maximum(closing + np.einsum("kj,kj->k", peer_vel, towards), 0.0)
     mirror = peer_vel - towards * extra[:, None]
-    speed = max(np.linalg.norm(vel), np.linalg.norm(cmd), np.linalg.norm(mirror, axis=1).max())
-    steps = np.ceil((cfg.reaction_s + horizon_s + speed / cfg.brake_accel_u_per_s2) / TRACK_STEP_S) + 1
+    r, a = response(cfg)
+    brake_s = np.linalg.norm(np.vstack([vel, cmd, mirror]) / a, axis=1).max()  # the longest stop
+    steps = np.ceil((r.max() + horizon_s + brake_s) / TRACK_STEP_S) + 1
     n_steps = int(min(np.nan_to_num(steps, nan=MAX_TRACK_STEPS), MAX_TRACK_STEPS))
     zeros, hold = np.zeros((k, 3)), np.full(k, horizon_s)
     # rows: own move, own braking, then the peers holding their velocity, braking, mirroring us
@@ -228,20 +242,41 @@ def big_box_partners(me: int, payloads: Mapping[int, Any], peer_ids: np.ndarray)
     return np.array([int(v) in mine for v in peer_ids], bool)
 
 
+def deepest_on_path(
+    pos: np.ndarray, vel: np.ndarray, cmd: np.ndarray, grown: np.ndarray, horizon_s: float, cfg: SafetyConfig
+) -> tuple[np.ndarray, np.ndarray]:
+    """Along the move's path, sampled at :data:`PATH_SAMPLES` points from where the reaction time
+    carries the vehicle anyway (``pos + vel * reaction``) straight to its :func:`stop_point`: how
+    deep it goes into each box of ``grown`` (M, 6), (M,) u, and where, (M, 3). Not the stopping
+    point alone: ArduCopter's stops (1.6 u from 1.5 u/s) reach past the far side of a 1 u
+    building grown by its margin."""
+    drift = pos + vel * response(cfg)[0]
+    stop = stop_point(pos, vel, cmd, horizon_s, cfg)
+    points = drift + np.linspace(0.0, 1.0, PATH_SAMPLES)[:, None] * (stop - drift)  # (S, 3)
+    depth = np.minimum(points[:, None, :] - grown[None, :, :3], grown[None, :, 3:] - points[:, None, :]).min(
+        axis=2
+    )
+    at = depth.argmax(axis=0)  # (M,)
+    return depth[at, np.arange(len(grown))], points[at]
+
+
 def _entered(
     pos: np.ndarray, vel: np.ndarray, cmd: np.ndarray, grown: np.ndarray, horizon_s: float, cfg: SafetyConfig
 ) -> np.ndarray:
-    """Which grown buildings (M,) the move's stopping point lies in deeper than the vehicle is now."""
-    stop = stop_point(pos, vel, cmd, horizon_s, cfg)
-    return penetration(stop, grown) > np.maximum(penetration(pos, grown), 0.0)
+    """Which grown buildings (M,) the move's path to its stopping point goes into deeper than the
+    vehicle is now or drifts to anyway in its reaction time."""
+    depth, _ = deepest_on_path(pos, vel, cmd, grown, horizon_s, cfg)
+    drift = pos + vel * response(cfg)[0]
+    return depth > np.maximum(np.maximum(penetration(pos, grown), penetration(drift, grown)), 0.0)
 
 
 def _out_of_margin(
     pos: np.ndarray, vel: np.ndarray, cmd: np.ndarray, box: np.ndarray, horizon_s: float, cfg: SafetyConfig
 ) -> np.ndarray | None:
-    """``cmd`` with one horizontal axis changed so the stopping point leaves ``box`` (6,) by its
-    nearest side face, or None if that face is farther than the keep-out margin (the stopping
-    point is over the building itself, not in the margin around it).
+    """``cmd`` with one horizontal axis changed so the stopping point leaves ``box`` (6,) by the
+    side face nearest to it (to the path's deepest point in the box where the stopping point lies
+    beyond it), or None if that face is farther than the keep-out margin (the move ends over or
+    passes through the building itself, not the margin around it).
 
     Until the vehicle is clear of the box along the shift's axis, where it is and where its
     present velocity would carry it before it stops, the rest of the move does not head into
@@ -250,16 +285,19 @@ def _out_of_margin(
     corner and side (reports/fidelity, default-v3 episodes 5 and 10; default-maac episode 23,
     carried into the margin by its own momentum). The move goes on from a later decision,
     once clear."""
-    stop = stop_point(pos, vel, cmd, horizon_s, cfg)
-    depths = np.array([stop[0] - box[0], box[3] - stop[0], stop[1] - box[1], box[4] - stop[1]])
+    deep = stop_point(pos, vel, cmd, horizon_s, cfg)
+    if penetration(deep, box[None])[0] <= 0.0:  # the stopping point is beyond it: the path crosses it
+        _, (deep,) = deepest_on_path(pos, vel, cmd, box[None], horizon_s, cfg)
+    depths = np.array([deep[0] - box[0], box[3] - deep[0], deep[1] - box[1], box[4] - deep[1]])
     face = int(np.argmin(depths))
     if depths[face] > cfg.keepout_margin_u:
         return None
     axis, sign = face // 2, (-1.0, 1.0)[face % 2]
     target = (box[axis] - KEEPOUT_CLEAR_U) if sign < 0 else (box[axis + 3] + KEEPOUT_CLEAR_U)
-    room = target - pos[axis] - vel[axis] * cfg.reaction_s
+    r, a = response(cfg)
+    room = target - pos[axis] - vel[axis] * r[axis]
     out = cmd.copy()
-    out[axis] = np.sign(room) * speed_to_stop_within(abs(room), horizon_s, cfg.brake_accel_u_per_s2)
+    out[axis] = np.sign(room) * speed_to_stop_within(abs(room), horizon_s, a[axis])
     coast = stop_point(pos, vel, vel, 0.0, cfg)[axis]  # braking now from the present velocity
     if box[axis] < pos[axis] < box[axis + 3] or box[axis] < coast < box[axis + 3]:
         for j in {0, 1, 2} - {axis}:

@@ -413,6 +413,17 @@ process, and a host at load average ~19 once held two such vehicles below a vehi
 15 wall seconds."""
 
 
+EMULATION_BRAKING = {
+    "reaction_s": 0.25,
+    "brake_accel_u_per_s2": 2.0,
+    "reaction_z_s": 0.25,
+    "brake_accel_z_u_per_s2": 2.0,
+}
+"""flightlink's braking model for ``--airframe jsbsim``: the emulation's velocity target ramps
+at 2.5 u/s^2 on every axis (90 % of a 2 m/s step in 0.8 s), quicker than the real ArduCopter
+whose response is flightlink's default (docs/sim_bridge.md, "Conformance with real ArduCopter")."""
+
+
 SIM_HEARTBEAT_TIMEOUT_WALL_S = 60.0
 """flightlink's wait for the first HEARTBEAT (and for a vehicle clock that stands still) in the
 harness: N flightlinks and N SITL instances start at once on a shared host."""
@@ -420,7 +431,7 @@ harness: N flightlinks and N SITL instances start at once on a shared host."""
 
 def write_flightlink_config(user: Path | None, out: Path, airframe: str = "jsbsim") -> Path:
     """The fleet YAML every flightlink gets: ``user``'s, with the harness's link limits for
-    ``airframe`` where it sets none."""
+    ``airframe`` (and the emulation's braking model for ``jsbsim``) where it sets none."""
     import yaml
 
     data: dict[str, Any] = {}
@@ -434,6 +445,10 @@ def write_flightlink_config(user: Path | None, out: Path, airframe: str = "jsbsi
     link = data.setdefault("link", {})
     link.setdefault("link_lost_wall_s", SIM_LINK_LOST_WALL_S[airframe])
     link.setdefault("heartbeat_timeout_wall_s", SIM_HEARTBEAT_TIMEOUT_WALL_S)
+    if airframe == "jsbsim":
+        safety = data.setdefault("safety", {})
+        for key, value in EMULATION_BRAKING.items():
+            safety.setdefault(key, value)
     path = out / "flightlink.yaml"
     path.write_text(yaml.safe_dump(data, sort_keys=False))
     return path

@@ -2,7 +2,8 @@
 
 The separation tests fly hand-made encounters through :func:`check_move` with a point-mass
 vehicle (:func:`fly`) that is a little quicker than the braking model assumes, like the JSBSim
-vehicles (velocity ramp 2.5 u/s^2 and a short lag, against the model's 2.0 u/s^2 after 0.25 s).
+vehicles (velocity ramp 2.5 u/s^2 and a short lag, against the model's 2.0 u/s^2 after 0.25 s:
+:data:`EMULATION`). The last tests fly real ArduCopter's measured response against flightlink's defaults.
 """
 
 from __future__ import annotations
@@ -26,11 +27,21 @@ from flightlink.safety import (
     stop_point,
 )
 
-CFG = SafetyConfig(max_speed_u_per_s=1.5, max_accel_u_per_s2=4.0, min_separation_u=1.0, keepout_margin_u=0.5)
+EMULATION = {
+    "reaction_s": 0.25,
+    "brake_accel_u_per_s2": 2.0,
+    "reaction_z_s": 0.25,
+    "brake_accel_z_u_per_s2": 2.0,
+}
+"""The braking model for the JSBSim emulation (sim_bridge.eval.EMULATION_BRAKING), which :func:`fly`'s
+vehicle imitates; flightlink's defaults are real ArduCopter's slower response (tested at the end)."""
+CFG = SafetyConfig(
+    max_speed_u_per_s=1.5, max_accel_u_per_s2=4.0, min_separation_u=1.0, keepout_margin_u=0.5, **EMULATION
+)
 FENCE = Fence.from_world(half_extent_u=6.5, ceiling_u=10.0, margin_u=0.5)
 NO_BUILDINGS = np.zeros((0, 6))
 NO_PEERS = np.zeros((0, 3))
-DEFAULTS = SafetyConfig()
+DEFAULTS = SafetyConfig(**EMULATION)
 CONTACT_U = 0.4
 """UAV-UAV contact in the default world: twice ``uav_radius_u``."""
 
@@ -123,9 +134,13 @@ def test_a_braking_track_stops_after_the_reaction_time_and_the_braking_distance(
     assert move[-1, 0, 0] == pytest.approx(
         0.25 + 0.25, abs=0.03
     )  # from rest: 0.25 s still, 0.5 s ramp, brake
-    cfg2 = SafetyConfig(reaction_s=0.25, brake_accel_u_per_s2=2.0)
-    stop = stop_point(np.zeros(3), np.array([2.0, 0, 0]), np.array([1.0, 0, -2]), 0.5, cfg2)
-    np.testing.assert_allclose(stop, (0.5 + 0.75, 0, -2.0))  # 0.25 s at 2 u/s, then the move and braking
+    stop = stop_point(np.zeros(3), np.array([2.0, 0, 0]), np.array([1.0, 0, -2]), 0.5, cfg)
+    # x: 0.25 s at 2 u/s, then the move and braking; z: the vertical model (0.2 s, 0.5 u/s^2)
+    np.testing.assert_allclose(stop, (0.5 + 0.75, 0, -1.0 - 4.0))
+    same = SafetyConfig(**EMULATION)
+    np.testing.assert_allclose(
+        stop_point(np.zeros(3), np.zeros(3), np.array([1.0, 0, -2]), 0.5, same), (0.75, 0, -2)
+    )
 
 
 # -- geofence ----------------------------------------------------------------------------------------
@@ -184,12 +199,16 @@ def test_a_pad_next_to_a_building_can_be_reached_with_the_default_margin() -> No
     UAV of radius 0.2 u keeps 0.15 u of air), refused by the old 0.5 u margin."""
     building = (-0.5, -0.5, 0.0, 0.5, 0.5, 2.0)  # cell (0, 0); the pad is the cell at x = 1
     above_pad = (1.0 - 0.15, 0.0, 2.8)  # at cruise height, 0.8 u above the roof
-    defaults = SafetyConfig()
+    defaults = DEFAULTS
     assert defaults.keepout_margin_u + 0.0 < 0.5 - 0.15  # the descent's column is outside the grown box
     out = check(above_pad, (0, 0, -1), prev=(0, 0, -1), buildings=building, cfg=defaults)
     assert out.interventions == () and out.vel[2] == pytest.approx(-1.0)
     old = check(
-        above_pad, (0, 0, -1), prev=(0, 0, -1), buildings=building, cfg=SafetyConfig(keepout_margin_u=0.5)
+        above_pad,
+        (0, 0, -1),
+        prev=(0, 0, -1),
+        buildings=building,
+        cfg=SafetyConfig(keepout_margin_u=0.5, **EMULATION),
     )
     assert "keepout" in old.interventions
     assert 0.5 - 0.15 - 0.2 > 0  # and the UAV itself clears the wall
@@ -353,7 +372,7 @@ def test_separating_vehicles_are_never_blocked(
     peer = pos + gap * n
     out = check(
         pos, -away_speed * n, prev=-own_speed * n, peers=[peer], own_vel=-own_speed * n,
-        peer_vel=(peer_speed * n + peer_side * side)[None], cfg=SafetyConfig(max_accel_u_per_s2=100.0),
+        peer_vel=(peer_speed * n + peer_side * side)[None], cfg=SafetyConfig(max_accel_u_per_s2=100.0, **EMULATION),
     )  # fmt: skip
     assert "separation" not in out.interventions
 
@@ -433,3 +452,105 @@ def test_braking_model_settings_are_checked() -> None:
         config_from_dict({"safety": {"reaction_s": -0.1}})
     with pytest.raises(FlightlinkConfigError, match="separation_lookahead_s: unknown field"):
         config_from_dict({"safety": {"separation_lookahead_s": 0.5}})  # the old rule's setting is gone
+
+
+def test_the_braking_model_follows_the_autopilot() -> None:
+    assert config_from_dict({}).safety == SafetyConfig()  # ArduCopter's response, the default
+    px4 = config_from_dict({"link": {"autopilot": "px4"}}).safety
+    assert (px4.reaction_s, px4.brake_accel_u_per_s2, px4.reaction_z_s, px4.brake_accel_z_u_per_s2) == (
+        0.25,
+        2.0,
+        0.25,
+        2.0,
+    )
+    own = config_from_dict({"link": {"autopilot": "px4"}, "safety": {"reaction_s": 0.4}}).safety
+    assert own.reaction_s == 0.4 and own.brake_accel_u_per_s2 == 2.0  # the fleet file wins, key by key
+    with pytest.raises(FlightlinkConfigError, match="safety.brake_accel_z_u_per_s2: must be positive"):
+        config_from_dict({"safety": {"brake_accel_z_u_per_s2": 0}})
+
+
+# -- real ArduCopter's response --------------------------------------------------------------------------
+
+
+class ArduCopterResponse:
+    """ArduCopter 4.7 SITL's GUIDED velocity response (its own quad model), per axis: the velocity
+    target is shaped with an acceleration limit and a jerk limit and the vehicle follows it with
+    a first-order lag; descents are limited to WPNAV_SPEED_DN (1.5 m/s = 0.75 u/s).
+
+    Horizontal 1.67 u/s^2, 2.5 u/s^3 (PSC_JERK_XY 5 m/s^3), lag 0.33 s; vertical 0.5 u/s^2
+    (WPNAV_ACCEL_Z 1 m/s^2), 2.5 u/s^3, 0.05 s. These reproduce the stops measured on the real
+    binary (docs/sim_bridge.md): 0.39, 0.93, 1.63 u from 0.5, 1, 1.5 u/s level; 0.33, 0.65 u
+    from 0.5, 0.75 u/s vertically (the model here: 0.38, 0.94, 1.64; 0.32, 0.66)."""
+
+    ACCEL, JERK, LAG_S = np.array([1.67, 1.67, 0.5]), np.array([2.5, 2.5, 2.5]), np.array([0.33, 0.33, 0.05])
+    DT = 0.01
+
+    def __init__(self, pos, vel) -> None:
+        self.pos, self.vel = np.array(pos, float), np.array(vel, float)
+        self.target, self.accel = self.vel.copy(), np.zeros(3)
+
+    def step(self, cmd: np.ndarray) -> None:
+        cmd = np.array(cmd, float)
+        cmd[2] = max(cmd[2], -0.75)
+        err = cmd - self.target
+        # the acceleration that jerk can still bring to 0 exactly as the error closes
+        want = np.sign(err) * np.minimum(self.ACCEL, np.sqrt(2.0 * self.JERK * np.abs(err)))
+        self.accel += np.clip(want - self.accel, -self.JERK * self.DT, self.JERK * self.DT)
+        self.target += self.accel * self.DT
+        self.vel += (self.target - self.vel) * self.DT / self.LAG_S
+        self.pos += self.vel * self.DT
+
+
+def clearance(pos: np.ndarray, building: np.ndarray) -> float:
+    """Distance from a point to a box, u (0 inside)."""
+    return float(np.linalg.norm(np.maximum(np.maximum(building[:3] - pos, pos - building[3:]), 0.0)))
+
+
+def closest_to_building(building, start, vel, want, cfg, decisions=16) -> float:
+    """Fly an ArduCopter-like vehicle through the safety layer, the policy asking for ``want``
+    every 0.5 s period: its closest approach to ``building`` (UAV contact below 0.2 u)."""
+    copter = ArduCopterResponse(start, vel)
+    cmd, closest = np.array(vel, float), np.inf
+    for _ in range(decisions):
+        out = check_move(
+            copter.pos, np.array(want, float), cmd, 0.5, 0.5, FENCE, building[None], NO_PEERS, cfg,
+            own_vel=copter.vel.copy(),
+        )  # fmt: skip
+        cmd = out.vel.astype(float)
+        for _ in range(50):
+            copter.step(cmd)
+            closest = min(closest, clearance(copter.pos, building))
+    return closest
+
+
+def test_the_arducopter_response_reproduces_the_measured_stops() -> None:
+    for v, measured in ((0.5, 0.39), (1.0, 0.93), (1.5, 1.63)):
+        copter = ArduCopterResponse((0, 0, 4), (v, 0, 0))
+        for _ in range(600):
+            copter.step(np.zeros(3))
+        assert copter.pos[0] == pytest.approx(measured, abs=0.04)
+        braking = stop_point(np.zeros(3), np.array([v, 0, 0]), np.array([v, 0, 0]), 0.0, SafetyConfig())
+        assert braking[0] >= measured - 0.01  # flightlink's model of the stop is not shorter
+    copter = ArduCopterResponse((0, 0, 4), (0, 0, -0.75))
+    for _ in range(600):
+        copter.step(np.zeros(3))
+    assert 4.0 - copter.pos[2] == pytest.approx(0.65, abs=0.04)
+    down = np.array([0, 0, -0.75])
+    assert stop_point(np.zeros(3), down, down, 0.0, SafetyConfig())[2] <= -0.65
+
+
+def test_an_arducopter_flown_at_a_building_stops_clear_of_it() -> None:
+    """reports/fidelity, ardupilot-default episode 1 and ardupilot-paper-maac episode 1: a building
+    contact on real ArduCopter that the kinematic run did not have. The keep-out rule braked on
+    the emulation's model (2 u/s^2 after 0.25 s), which ArduCopter's jerk-limited response does
+    not follow: a vehicle flown at a wall ran through the 0.25 u margin into the building.
+    flightlink's default model (ArduCopter's measured stops) keeps it clear, level and from above;
+    at 1.5 u/s its stopping point lies past the building, so the keep-out rule tests the path."""
+    side = np.array([2.0, -0.5, 0.0, 3.0, 0.5, 2.0])
+    old = SafetyConfig(**EMULATION)
+    assert closest_to_building(side, (0, 0, 1), (1.0, 0, 0), (1.0, 0, 0), old) < 0.2  # the contact
+    assert closest_to_building(side, (0, 0, 1), (1.0, 0, 0), (1.0, 0, 0), SafetyConfig()) > 0.2
+    fast = closest_to_building(side, (-2, 0, 1), (1.5, 0, 0), (1.5, 0, 0), SafetyConfig())
+    assert fast > 0.2  # its stopping point lies beyond the building: the path through it is refused
+    roof = np.array([-0.5, -0.5, 0.0, 0.5, 0.5, 1.2])
+    assert closest_to_building(roof, (0, 0, 3.5), (0, 0, -0.75), (0, 0, -1), SafetyConfig()) > 0.2
