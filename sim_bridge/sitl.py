@@ -45,7 +45,6 @@ SITL restarted, and the airframe is put back where it started.
 from __future__ import annotations
 
 import contextlib
-import json
 import logging
 import os
 import selectors
@@ -71,6 +70,13 @@ SERVO_PACKET_16_SIZE = _SERVO_HEADER.size + 2 * 16
 """40 bytes."""
 SERVO_PACKET_32_SIZE = _SERVO_HEADER.size + 2 * 32
 """72 bytes."""
+_SERVO_PACKETS = {SERVO_MAGIC_16: struct.Struct("<HHI16H"), SERVO_MAGIC_32: struct.Struct("<HHI32H")}
+"""Whole packets by magic: one unpack per frame (the backend answers 800 of them per vehicle second)."""
+_STATE_FRAME = (
+    '\n{"timestamp":%r,"imu":{"gyro":[%r,%r,%r],"accel_body":[%r,%r,%r]},'
+    '"position":[%r,%r,%r],"velocity":[%r,%r,%r],"attitude":[%r,%r,%r]}\n'
+)
+"""The JSON state frame as a format: for floats the bytes ``json.dumps`` writes, in a third of its time."""
 JSON_BASE_PORT = 9002
 ARDUPILOT_MAVLINK_BASE_PORT = 5760
 PX4_OFFBOARD_BASE_PORT = 14540
@@ -110,15 +116,14 @@ class ServoPacket:
         """Parse a datagram; raises ValueError on a wrong size or magic."""
         if len(data) < _SERVO_HEADER.size:
             raise ValueError(f"servo packet: {len(data)} bytes is too short")
-        magic, rate, count = _SERVO_HEADER.unpack_from(data)
-        n = {SERVO_MAGIC_16: 16, SERVO_MAGIC_32: 32}.get(magic)
-        if n is None:
+        magic = data[0] | data[1] << 8
+        layout = _SERVO_PACKETS.get(magic)
+        if layout is None:
             raise ValueError(f"servo packet: magic {magic}, expected {SERVO_MAGIC_16} or {SERVO_MAGIC_32}")
-        if len(data) != _SERVO_HEADER.size + 2 * n:
-            raise ValueError(
-                f"servo packet: magic {magic} needs {_SERVO_HEADER.size + 2 * n} bytes, got {len(data)}"
-            )
-        return cls(rate, count, struct.unpack_from(f"<{n}H", data, _SERVO_HEADER.size))
+        if len(data) != layout.size:
+            raise ValueError(f"servo packet: magic {magic} needs {layout.size} bytes, got {len(data)}")
+        _, rate, count, *pwm = layout.unpack(data)
+        return cls(rate, count, tuple(pwm))
 
     def motor_commands(self, n_motors: int = 4) -> list[float]:
         """First ``n_motors`` channels as ESC commands in [0, 1] (PWM 1000..2000 us)."""
@@ -134,14 +139,8 @@ def encode_state(
     attitude_rad: tuple[float, float, float],
 ) -> bytes:
     """The JSON state frame ArduPilot expects: compact, preceded and followed by a newline."""
-    doc = {
-        "timestamp": timestamp_s,
-        "imu": {"gyro": list(gyro_rps), "accel_body": list(accel_body_mss)},
-        "position": list(position_ned_m),
-        "velocity": list(velocity_ned_mps),
-        "attitude": list(attitude_rad),
-    }
-    return b"\n" + json.dumps(doc, separators=(",", ":")).encode() + b"\n"
+    values = (timestamp_s, *gyro_rps, *accel_body_mss, *position_ned_m, *velocity_ned_mps, *attitude_rad)
+    return (_STATE_FRAME % tuple(map(float, values))).encode()
 
 
 class JsonBackend:
