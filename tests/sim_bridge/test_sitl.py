@@ -460,3 +460,29 @@ def test_decision_stats_tolerate_telemetry_times_off_the_period(tmp_path):
     assert stats["decisions"] == 4 and stats["latency_p99_ms"] == 3.0
     assert (stats["decision_errors"], stats["position_lost"], stats["inputs_dropped"]) == (2, 1, 6)
     assert stats["tracking_err_u_per_s"] == pytest.approx(0.0, abs=1e-9)  # achieved 1 u/s both times
+
+
+def test_the_harness_gives_flightlink_the_airframes_braking_model(tmp_path):
+    """flightlink brakes on real ArduCopter's measured response by default; the harness flies the
+    quicker JSBSim emulation with the emulation's model, unless the user's fleet file sets one."""
+    from flightlink.config import SafetyConfig, load_fleet_config
+    from sim_bridge.eval import write_flightlink_config
+
+    def braking(airframe, user=None, overrides=None):
+        s = load_fleet_config(write_flightlink_config(user, tmp_path, airframe), 0, overrides or {}).safety
+        return s.reaction_s, s.brake_accel_u_per_s2, s.reaction_z_s, s.brake_accel_z_u_per_s2
+
+    quick = (0.25, 2.0, 0.25, 2.0)
+    d = SafetyConfig()
+    assert braking("jsbsim") == quick
+    assert braking("ardupilot") == braking("ardupilot-json") == (0.65, 1.6, 0.2, 0.5)
+    assert (d.reaction_s, d.brake_accel_u_per_s2, d.reaction_z_s, d.brake_accel_z_u_per_s2) == (
+        0.65,
+        1.6,
+        0.2,
+        0.5,
+    )
+    assert braking("px4", overrides={"link": {"autopilot": "px4"}}) == quick  # as flightlink --autopilot px4
+    user = tmp_path / "mine.yaml"
+    user.write_text("safety: {reaction_s: 0.4}\n")
+    assert braking("jsbsim", user)[:2] == (0.4, 2.0)
