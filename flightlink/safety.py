@@ -52,9 +52,13 @@ KEEPOUT_CLEAR_U = 0.02
 """A move sideways out of a building's margin aims this far beyond it."""
 NOT_CLOSER_TOL_U = 1e-6
 """A move is "closer than braking" only beyond this (float noise of equal tracks)."""
-PATH_SAMPLES = 17
-"""Points on a move's path to its stopping point that the keep-out rule tests (every 0.1 u of a
+NOT_DEEPER_TOL_U = 1e-9
+"""A path goes "deeper than braking" only beyond this (float noise of equal tracks)."""
+PATH_SAMPLES = 33
+"""Points on a move's path to its stopping point that the keep-out rule tests (every 0.05 u of a
 1.6 u stop; a grown building is at least 1.5 u wide)."""
+STOP_TRIALS = 61
+"""Commands tried per axis (every 0.05 u/s over +- 1.5 u/s) for the fastest that stops at a point."""
 MAX_COORD_U = 1e6
 """An own position beyond this (or not finite) is no position: hover (``nan``)."""
 MAX_TRACK_STEPS = 400
@@ -102,13 +106,49 @@ def response(cfg: SafetyConfig) -> tuple[np.ndarray, np.ndarray]:
     return np.array((r, r, rz)), np.array((a, a, az))
 
 
+def _ramp(vel: np.ndarray, cmd: np.ndarray, horizon_s: float, a: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Per axis, the move after the reaction time: (direction of the velocity change, its
+    duration, the velocity it ends at). Slowing down or reversing, the velocity goes from
+    ``vel`` towards ``cmd`` at ``a`` for at most ``horizon_s``; speeding up, it is ``cmd`` at
+    once (the worst case: a vehicle still accelerating brakes later than one at steady speed)."""
+    faster = (cmd * vel >= 0.0) & (np.abs(cmd) >= np.abs(vel))
+    sign = np.where(faster, 0.0, np.sign(cmd - vel))
+    t_ramp = np.where(faster, 0.0, np.minimum(np.abs(cmd - vel) / a, horizon_s))
+    return sign, t_ramp, np.where(faster, cmd, vel + sign * a * t_ramp)
+
+
 def stop_point(
     pos: np.ndarray, vel: np.ndarray, cmd: np.ndarray, horizon_s: float, cfg: SafetyConfig
 ) -> np.ndarray:
-    """Where a vehicle at ``pos`` moving at ``vel`` comes to rest, per axis, (3,) u, if it keeps
-    ``vel`` for the reaction time, flies ``cmd`` (3,) for ``horizon_s`` and then brakes."""
+    """Where a vehicle at ``pos`` moving at ``vel`` comes to rest, per axis, (3,) u: it keeps
+    ``vel`` for the reaction time, then its velocity goes towards ``cmd`` (3,) for ``horizon_s``
+    and then to zero, at the deceleration of :func:`response` (a vehicle faster than its command
+    brakes from its own velocity, not from the command's)."""
     r, a = response(cfg)
-    return pos + vel * r + cmd * horizon_s + cmd * np.abs(cmd) / (2.0 * a)
+    sign, t_ramp, v_end = _ramp(vel, cmd, horizon_s, a)
+    ramp = vel * t_ramp + 0.5 * sign * a * t_ramp**2 + v_end * (horizon_s - t_ramp)
+    return pos + vel * r + ramp + v_end * np.abs(v_end) / (2.0 * a)
+
+
+def track_points(
+    pos: np.ndarray, vel: np.ndarray, cmd: np.ndarray, horizon_s: float, cfg: SafetyConfig, n: int
+) -> np.ndarray:
+    """The path of :func:`stop_point`'s model at ``n`` times from now to the stop: (n, 3) u."""
+    r, a = response(cfg)
+    sign, t_ramp, v_end = _ramp(vel, cmd, horizon_s, a)
+    t_brake = np.abs(v_end) / a
+    t = np.linspace(0.0, float(np.max(r + horizon_s + t_brake)), n)[:, None]
+    t_react = np.minimum(t, r)
+    t_r = np.clip(t - r, 0.0, t_ramp)
+    t_hold = np.clip(t - r - t_ramp, 0.0, horizon_s - t_ramp)
+    t_b = np.clip(t - r - horizon_s, 0.0, t_brake)
+    return (
+        pos
+        + vel * (t_react + t_r)
+        + 0.5 * sign * a * t_r**2
+        + v_end * (t_hold + t_b)
+        - 0.5 * np.sign(v_end) * a * t_b**2
+    )
 
 
 def speed_to_stop_within(room: np.ndarray, horizon_s: float, brake_accel: float | np.ndarray) -> np.ndarray:
@@ -245,14 +285,12 @@ def big_box_partners(me: int, payloads: Mapping[int, Any], peer_ids: np.ndarray)
 def deepest_on_path(
     pos: np.ndarray, vel: np.ndarray, cmd: np.ndarray, grown: np.ndarray, horizon_s: float, cfg: SafetyConfig
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Along the move's path, sampled at :data:`PATH_SAMPLES` points from where the reaction time
-    carries the vehicle anyway (``pos + vel * reaction``) straight to its :func:`stop_point`: how
-    deep it goes into each box of ``grown`` (M, 6), (M,) u, and where, (M, 3). Not the stopping
-    point alone: ArduCopter's stops (1.6 u from 1.5 u/s) reach past the far side of a 1 u
-    building grown by its margin."""
-    drift = pos + vel * response(cfg)[0]
-    stop = stop_point(pos, vel, cmd, horizon_s, cfg)
-    points = drift + np.linspace(0.0, 1.0, PATH_SAMPLES)[:, None] * (stop - drift)  # (S, 3)
+    """Along the move's path to its :func:`stop_point`, sampled at :data:`PATH_SAMPLES` times
+    (:func:`track_points`): how deep it goes into each box of ``grown`` (M, 6), (M,) u, and
+    where, (M, 3). Not the stopping point alone: ArduCopter's stops (1.6 u from 1.5 u/s) reach
+    past the far side of a 1 u building grown by its margin, and a vehicle descending while it
+    is told to fly level goes on down for a while."""
+    points = track_points(pos, vel, cmd, horizon_s, cfg, PATH_SAMPLES)  # (S, 3)
     depth = np.minimum(points[:, None, :] - grown[None, :, :3], grown[None, :, 3:] - points[:, None, :]).min(
         axis=2
     )
@@ -264,10 +302,10 @@ def _entered(
     pos: np.ndarray, vel: np.ndarray, cmd: np.ndarray, grown: np.ndarray, horizon_s: float, cfg: SafetyConfig
 ) -> np.ndarray:
     """Which grown buildings (M,) the move's path to its stopping point goes into deeper than the
-    vehicle is now or drifts to anyway in its reaction time."""
+    vehicle is now or goes anyway if it brakes now (its momentum is not the move's doing)."""
     depth, _ = deepest_on_path(pos, vel, cmd, grown, horizon_s, cfg)
-    drift = pos + vel * response(cfg)[0]
-    return depth > np.maximum(np.maximum(penetration(pos, grown), penetration(drift, grown)), 0.0)
+    braking, _ = deepest_on_path(pos, vel, np.zeros(3), grown, 0.0, cfg)
+    return depth > np.maximum(np.maximum(penetration(pos, grown), braking), 0.0) + NOT_DEEPER_TOL_U
 
 
 def _out_of_margin(
@@ -294,16 +332,32 @@ def _out_of_margin(
         return None
     axis, sign = face // 2, (-1.0, 1.0)[face % 2]
     target = (box[axis] - KEEPOUT_CLEAR_U) if sign < 0 else (box[axis + 3] + KEEPOUT_CLEAR_U)
-    r, a = response(cfg)
-    room = target - pos[axis] - vel[axis] * r[axis]
     out = cmd.copy()
-    out[axis] = np.sign(room) * speed_to_stop_within(abs(room), horizon_s, a[axis])
+    out[axis] = _fastest_to_stop_at(pos, vel, out, axis, target, horizon_s, cfg)
     coast = stop_point(pos, vel, vel, 0.0, cfg)[axis]  # braking now from the present velocity
     if box[axis] < pos[axis] < box[axis + 3] or box[axis] < coast < box[axis + 3]:
         for j in {0, 1, 2} - {axis}:
             if (pos[j] <= box[j] and out[j] > 0) or (pos[j] >= box[j + 3] and out[j] < 0):
                 out[j] = 0.0
     return out
+
+
+def _fastest_to_stop_at(
+    pos: np.ndarray,
+    vel: np.ndarray,
+    cmd: np.ndarray,
+    axis: int,
+    target: float,
+    horizon_s: float,
+    cfg: SafetyConfig,
+) -> float:
+    """The command on ``axis`` (towards ``target``, u/s) whose :func:`stop_point` comes closest to
+    ``target`` without passing it; away from it at full speed where even braking now passes it."""
+    towards = 1.0 if target >= pos[axis] else -1.0
+    trial = np.repeat(cmd[None], STOP_TRIALS, axis=0)
+    trial[:, axis] = towards * np.linspace(cfg.max_speed_u_per_s, -cfg.max_speed_u_per_s, STOP_TRIALS)
+    ok = towards * (target - stop_point(pos, vel, trial, horizon_s, cfg)[:, axis]) >= 0.0
+    return float(trial[np.argmax(ok), axis]) if ok.any() else -towards * cfg.max_speed_u_per_s
 
 
 def _limit_to_fence_and_buildings(

@@ -135,8 +135,9 @@ def test_a_braking_track_stops_after_the_reaction_time_and_the_braking_distance(
         0.25 + 0.25, abs=0.03
     )  # from rest: 0.25 s still, 0.5 s ramp, brake
     stop = stop_point(np.zeros(3), np.array([2.0, 0, 0]), np.array([1.0, 0, -2]), 0.5, cfg)
-    # x: 0.25 s at 2 u/s, then the move and braking; z: the vertical model (0.2 s, 0.5 u/s^2)
-    np.testing.assert_allclose(stop, (0.5 + 0.75, 0, -1.0 - 4.0))
+    # x: 0.25 s at 2 u/s, slowing to 1 u/s at 2 u/s^2 (the whole period), braking; z: at -2 u/s
+    # at once (speeding up is taken as immediate), then the vertical model's braking (0.5 u/s^2)
+    np.testing.assert_allclose(stop, (0.5 + 0.75 + 0.25, 0, -1.0 - 4.0))
     same = SafetyConfig(**EMULATION)
     np.testing.assert_allclose(
         stop_point(np.zeros(3), np.zeros(3), np.array([1.0, 0, -2]), 0.5, same), (0.75, 0, -2)
@@ -203,12 +204,12 @@ def test_a_pad_next_to_a_building_can_be_reached_with_the_default_margin() -> No
     assert defaults.keepout_margin_u + 0.0 < 0.5 - 0.15  # the descent's column is outside the grown box
     out = check(above_pad, (0, 0, -1), prev=(0, 0, -1), buildings=building, cfg=defaults)
     assert out.interventions == () and out.vel[2] == pytest.approx(-1.0)
-    old = check(
+    old = check(  # from hover: a vehicle already descending would be carried into that margin anyway
         above_pad,
         (0, 0, -1),
-        prev=(0, 0, -1),
         buildings=building,
         cfg=SafetyConfig(keepout_margin_u=0.5, **EMULATION),
+        own_vel=np.zeros(3),
     )
     assert "keepout" in old.interventions
     assert 0.5 - 0.15 - 0.2 > 0  # and the UAV itself clears the wall
@@ -554,3 +555,16 @@ def test_an_arducopter_flown_at_a_building_stops_clear_of_it() -> None:
     assert fast > 0.2  # its stopping point lies beyond the building: the path through it is refused
     roof = np.array([-0.5, -0.5, 0.0, 0.5, 0.5, 1.2])
     assert closest_to_building(roof, (0, 0, 3.5), (0, 0, -0.75), (0, 0, -1), SafetyConfig()) > 0.2
+
+
+def test_an_arducopter_descending_while_told_to_fly_level_does_not_sink_into_a_building() -> None:
+    """reports/fidelity, ardupilot-paper-maac (10 episodes with ArduCopter's braking model),
+    episode 2: vehicle 3, 0.43 u above a roof's grown top and 0.35 u short of its west face,
+    still descending at about 0.5 u/s, was told east (level) onto the roof. The keep-out rule
+    took it as level at once after the reaction time, ArduCopter went on down while it flew
+    east, and touched the building. The model brakes a vehicle faster than its command from its
+    own velocity, so the move is refused until the descent has stopped."""
+    building = np.array([3.5, -4.5, 0.0, 4.5, -3.5, 1.37])
+    assert closest_to_building(building, (3.15, -3.55, 1.8), (0, 0, -0.5), (1, 0, 0), SafetyConfig(), 8) > 0.2
+    braking = stop_point(np.zeros(3), np.array([0, 0, -0.5]), np.zeros(3), 0.5, SafetyConfig())
+    assert braking[2] == pytest.approx(-0.1 - 0.25)  # 0.2 s at 0.5 u/s, then 0.5^2 / (2 x 0.5)
