@@ -1,6 +1,6 @@
 """Markdown tables of one or more ``sim-bridge eval`` runs (their metrics.json), for README.md.
 
-    python reports/fidelity/summarize.py reports/fidelity/default reports/fidelity/sep05
+python reports/fidelity/summarize.py reports/fidelity/default reports/fidelity/sep05
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ def mean(values: list) -> float:
 def run_row(name: str, doc: dict) -> str:
     kin, fl = doc["per_episode"]["kinematic"], doc["per_episode"].get(doc["airframe"])
     if fl is None:
-        return f"| {name} | no episode flown | | | | | | |"
+        return f"| {name} | no episode flown | | | | | | | | | |"
     k = len(fl["score"])
     ks, fs = mean(kin["score"][:k]), mean(fl["score"])
     retained = 100 * fs / ks if ks else float("nan")
@@ -32,17 +32,31 @@ def run_row(name: str, doc: dict) -> str:
         f"| {name} | {k} | {ks:.2f} | {fs:.2f} | {retained:.0f} % | "
         f"{coll(kin, 'building_collisions'):.0f} / {coll(kin, 'uav_collisions'):.0f} → "
         f"{coll(fl, 'building_collisions'):.0f} / {coll(fl, 'uav_collisions'):.0f} | "
+        f"{', '.join(map(str, collisions_added(kin, fl))) or 'none'} | "
         f"{mean(si['total']):.0f} ({rules}) | {t['skipped_ticks']:.0f}, p99 {t['latency_p99_ms']:.0f} ms | "
         f"{t['tracking_err_u_per_s']:.2f} vs {t['kinematic_tracking_err_u_per_s']:.2f} | "
         f"{doc['achieved_speedup']:.1f}x, {doc['wall_s'] / 60:.1f} min |"
     )
 
 
+def collisions_added(kin: dict, fl: dict) -> list[int]:
+    """Episodes whose flight had more building or more UAV-UAV contacts than their kinematic run."""
+    return [
+        e
+        for e in range(len(fl["score"]))
+        if any(fl[key][e] > kin[key][e] for key in ("building_collisions", "uav_collisions"))
+    ]
+
+
 def episodes_table(doc: dict) -> list[str]:
     kin, fl = doc["per_episode"]["kinematic"], doc["per_episode"][doc["airframe"]]
     si = doc["safety_interventions"]
     rules = [r for r in sorted(si) if r != "total"]
-    head = "| episode | Score kin. | Score flight | small kin./flight | big kin./flight | collisions b/u kin. → flight | " + " | ".join(rules) + " |"
+    head = (
+        "| episode | Score kin. | Score flight | small kin./flight | big kin./flight | collisions b/u kin. → flight | "
+        + " | ".join(rules)
+        + " |"
+    )
     lines = [head, "|" + "---|" * (6 + len(rules))]
     for e in range(len(fl["score"])):
         lines.append(
@@ -58,8 +72,10 @@ def episodes_table(doc: dict) -> list[str]:
 
 def main(paths: list[str]) -> None:
     docs = {Path(p).name: json.loads((Path(p) / "metrics.json").read_text()) for p in paths}
-    print("| run | episodes | Score kinematic | Score flight | retained | collisions building / UAV (kin. → flight, total) | safety interventions per episode | skipped periods, latency | velocity tracking error flight vs kinematic (u/s) | clock, wall |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    print(
+        "| run | episodes | Score kinematic | Score flight | retained | collisions building / UAV (kin. → flight, total) | episodes with a collision added | safety interventions per episode | skipped periods, latency | velocity tracking error flight vs kinematic (u/s) | clock, wall |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for name, doc in docs.items():
         print(run_row(name, doc))
     for name, doc in docs.items():
