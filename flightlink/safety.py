@@ -179,20 +179,23 @@ def predict_tracks(
 ) -> np.ndarray:
     """Positions of K vehicles on a :data:`TRACK_STEP_S` grid: (K, 3) each, ``hold_s`` (K,) -> (n_steps + 1, K, 3) u.
 
-    Each keeps ``vel`` for the reaction time of each axis (:func:`response`), then steers its
-    velocity towards ``cmd`` for ``hold_s`` (the move), then brakes to rest; the velocity
-    change takes ``|dv / a|`` seconds (each axis at its deceleration ``a``, all ending at once).
-    ``hold_s = 0`` is braking now.
+    Each keeps ``vel`` for the longest reaction time of :func:`response` (one for every axis, so
+    that a move's track runs straight along it: a move sideways of a peer never closes on it),
+    then steers its velocity towards ``cmd`` for ``hold_s`` (the move), then brakes to rest; the
+    velocity change takes ``|dv / a|`` seconds (each axis at its deceleration ``a``, all ending
+    at once). ``hold_s = 0`` is braking now.
     """
     p, v = np.array(pos, np.float64), np.array(vel, np.float64)
-    r, a = response(cfg)
-    stop_at = r + np.asarray(hold_s, np.float64)[:, None]  # (K, 3)
+    r_axes, a = response(cfg)
+    r = float(r_axes.max())
+    stop_at = r + np.asarray(hold_s, np.float64)[:, None]  # (K, 1)
     out = [p.copy()]
     for k in range(n_steps):
         t = k * TRACK_STEP_S
-        dv = np.where(t < stop_at, cmd, 0.0) - v
-        need_s = np.linalg.norm(dv / a, axis=1, keepdims=True)
-        v = v + np.where(t >= r, dv * np.minimum(1.0, TRACK_STEP_S / np.maximum(need_s, 1e-12)), 0.0)
+        if t >= r:
+            dv = np.where(t < stop_at, cmd, 0.0) - v
+            need_s = np.linalg.norm(dv / a, axis=1, keepdims=True)
+            v = v + dv * np.minimum(1.0, TRACK_STEP_S / np.maximum(need_s, 1e-12))
         p = p + v * TRACK_STEP_S
         out.append(p.copy())
     return np.stack(out)

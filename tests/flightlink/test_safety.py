@@ -568,3 +568,17 @@ def test_an_arducopter_descending_while_told_to_fly_level_does_not_sink_into_a_b
     assert closest_to_building(building, (3.15, -3.55, 1.8), (0, 0, -0.5), (1, 0, 0), SafetyConfig(), 8) > 0.2
     braking = stop_point(np.zeros(3), np.array([0, 0, -0.5]), np.zeros(3), 0.5, SafetyConfig())
     assert braking[2] == pytest.approx(-0.1 - 0.25)  # 0.2 s at 0.5 u/s, then 0.5^2 / (2 x 0.5)
+
+
+def test_a_move_slid_past_a_peer_below_is_not_refused_with_arducopters_response() -> None:
+    """The staging of an ardupilot-default run: vehicle 3, 0.74 u above and beside vehicle 0
+    (hovering at its spawn point), told down and south past it to its own. Slid sideways of the
+    peer the move was still refused, for good, while the separation tracks started the vertical
+    part of the move 0.45 s before the horizontal one (ArduCopter's shorter vertical reaction):
+    the track first closed in. The tracks use one reaction time, so the slid move is flown."""
+    peers = np.array([[0.64, -0.1, 2.28], [1.56, 0.45, 2.02], [-1.37, -0.31, 1.76], [-1.68, -1.68, 2.43]])
+    out = check(
+        (0.99, 0.01, 2.92), (0.34, -0.82, -0.47), peers=peers, cfg=SafetyConfig(), own_vel=np.zeros(3)
+    )
+    assert out.interventions == ("separation",)
+    assert np.linalg.norm(out.vel) > 0.5  # slid past, not hover
