@@ -32,7 +32,7 @@ def run_row(name: str, doc: dict) -> str:
         f"| {name} | {k} | {ks:.2f} | {fs:.2f} | {retained:.0f} % | "
         f"{coll(kin, 'building_collisions'):.0f} / {coll(kin, 'uav_collisions'):.0f} → "
         f"{coll(fl, 'building_collisions'):.0f} / {coll(fl, 'uav_collisions'):.0f} | "
-        f"{', '.join(map(str, collisions_added(kin, fl))) or 'none'} | "
+        f"{_episodes(collisions_added(kin, fl))} | "
         f"{mean(si['total']):.0f} ({rules}) | {t['skipped_ticks']:.0f}, p99 {t['latency_p99_ms']:.0f} ms | "
         f"{t['tracking_err_u_per_s']:.2f} vs {t['kinematic_tracking_err_u_per_s']:.2f} | "
         f"{doc['achieved_speedup']:.1f}x, {doc['wall_s'] / 60:.1f} min |"
@@ -46,6 +46,10 @@ def collisions_added(kin: dict, fl: dict) -> list[int]:
         for e in range(len(fl["score"]))
         if any(fl[key][e] > kin[key][e] for key in ("building_collisions", "uav_collisions"))
     ]
+
+
+def _episodes(ks: list[int]) -> str:
+    return f"episode{'s' if len(ks) > 1 else ''} {', '.join(map(str, ks))}" if ks else "none"
 
 
 def episodes_table(doc: dict) -> list[str]:
