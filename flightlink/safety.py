@@ -13,9 +13,9 @@ each named in the returned interventions when it changed the move:
                the stopping point after the move stays in the world box shrunk by a margin
                (a vehicle outside it is pulled back in within one period);
 ``keepout``    a move whose path to its stopping point goes into a building of the known map
-               grown by a margin, deeper than the vehicle already is (or drifts to in its
-               reaction time), becomes hover; if it
-               only clips the margin, the move is first shifted sideways out of it;
+               grown by a margin, deeper than the vehicle already is (or would go braking
+               now), becomes hover; if it only clips the margin, the move is first shifted
+               sideways out of it;
 ``separation`` the move against braking now, for every fresh peer (the peer holding its
                velocity until its next decision, braking, or mirroring our move): a move
                whose track comes closer to a peer than the limit, and heads towards it or
