@@ -41,7 +41,12 @@ Modules, one responsibility each:
 
 from sim_bridge.eval.children import EvalError, free_port, free_port_block
 from sim_bridge.eval.command import bundle_world, register, run_eval
-from sim_bridge.eval.harness import SITL_STARTUP_TIMEOUT_S, STARTUP_TIMEOUT_WALL_S, HarnessRun
+from sim_bridge.eval.harness import (
+    SITL_STARTUP_TIMEOUT_S,
+    STARTUP_TIMEOUT_WALL_S,
+    HarnessRun,
+    write_flightlink_config,
+)
 from sim_bridge.eval.metrics import decision_stats, interventions, interventions_table
 
 __all__ = [
@@ -57,4 +62,5 @@ __all__ = [
     "interventions_table",
     "register",
     "run_eval",
+    "write_flightlink_config",
 ]
