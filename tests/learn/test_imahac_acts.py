@@ -293,7 +293,7 @@ def test_bench_reports_what_acted_on_its_batches():
     buf = algo.make_buffer(1000, n, d)
     _fill(buf, 1000, rng)
     with one_thread():
-        acted = bench_updates(algo, buf, rounds=2)[3]
+        acted = bench_updates(algo, buf, rounds=2)
     assert 0.2 < acted["dissim_active_fraction"] < 0.8
     spread = acted["tt_per_time_factor"]
     assert 0.0 <= spread["min"] <= spread["median"] <= spread["max"] <= 1 - np.exp(-0.95) + 1e-12

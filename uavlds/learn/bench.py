@@ -23,6 +23,7 @@ whatever the numbers.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import time
 from pathlib import Path
@@ -30,6 +31,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from uavlds.cli import UserError
 from uavlds.learn.common.config import load_run_config
 from uavlds.learn.common.nets import setup_cpu
 
@@ -63,19 +65,24 @@ def _fill(buffer, n: int, rng: np.random.Generator) -> None:
         )
 
 
-def bench_updates(algo, buffer, rounds: int) -> tuple[float, float, float, dict]:
-    """(wall seconds per round, CPU seconds per round, FLOPs per round, what acted) of
-    ``algo.update_step`` on sampled batches (medians over ``rounds``; the last item as
-    :func:`acting`)."""
+def bench_updates(algo, buffer, rounds: int, reference=None) -> dict:
+    """Median wall and CPU seconds per round of ``algo.update_step`` on sampled batches, its
+    FLOPs per round and what acted (as :func:`acting`); with a ``reference``
+    (:class:`uavlds.learn.reference_maac.ReferenceMAAC`) its round too, timed alternately
+    with ours on the same batches, so that the two see the same load."""
     from torch.utils.flop_counter import FlopCounterMode
 
     batch_size = algo.cfg.batch_size
+    ref_gen = torch.Generator().manual_seed(1)
     for _ in range(3):  # warm-up: allocator, oneDNN kernels
-        algo.update_step(buffer.sample(batch_size, algo.rng))
+        batch = buffer.sample(batch_size, algo.rng)
+        algo.update_step(batch)
+        if reference is not None:
+            reference.update_step(batch, ref_gen)
     counter = FlopCounterMode(display=False)
     with counter:
         algo.update_step(buffer.sample(batch_size, algo.rng))
-    wall, cpu, active, factors = [], [], [], []
+    wall, cpu, ref_wall, ref_cpu, active, factors = [], [], [], [], [], []
     for _ in range(rounds):
         w0, c0 = time.perf_counter(), time.process_time()
         batch = buffer.sample(batch_size, algo.rng)
@@ -86,12 +93,21 @@ def bench_updates(algo, buffer, rounds: int) -> tuple[float, float, float, dict]
         wall.append(time.perf_counter() - w0)
         cpu.append(time.process_time() - c0)
         active.append(logs.get("dissim_active_fraction"))
-    return (
-        float(np.median(wall)),
-        float(np.median(cpu)),
-        float(counter.get_total_flops()),
-        acting(active, factors),
-    )
+        if reference is not None:
+            w0, c0 = time.perf_counter(), time.process_time()
+            reference.update_step(buffer.sample(batch_size, algo.rng), ref_gen)
+            ref_wall.append(time.perf_counter() - w0)
+            ref_cpu.append(time.process_time() - c0)
+    out = {
+        "round_s": float(np.median(wall)),
+        "round_cpu_s": float(np.median(cpu)),
+        "flops_per_update": float(counter.get_total_flops()),
+        **acting(active, factors),
+    }
+    if reference is not None:
+        out["reference_round_s"] = float(np.median(ref_wall))
+        out["reference_round_cpu_s"] = float(np.median(ref_cpu))
+    return out
 
 
 def acting(active: list[float | None], factors: list[np.ndarray]) -> dict:
@@ -130,51 +146,86 @@ def bench_rollout(algo, run, steps: int) -> tuple[float, float]:
 
 
 def run_bench(args: argparse.Namespace) -> int:
-    import os
-
     from uavlds.layout import ObservationLayout
+    from uavlds.learn.common.nets import machine
+    from uavlds.learn.reference_maac import ReferenceMAAC
     from uavlds.learn.registry import build
 
     setup_cpu(args.threads)
     run = load_run_config(args.config or DEFAULT_CONFIG, args.algo)
-    world = run.world
+    if args.precision and hasattr(run.algo_cfg, "precision"):
+        run = dataclasses.replace(run, algo_cfg=dataclasses.replace(run.algo_cfg, precision=args.precision))
+    world, cfg = run.world, run.algo_cfg
     d = ObservationLayout(world.n_uavs).size
-    algo = build(run.algo, run.algo_cfg, world.n_uavs, d, 7, seed=0)
+    algo = build(run.algo, cfg, world.n_uavs, d, 7, seed=0)
     buffer = algo.make_buffer(20_000, world.n_uavs, d, run.train.buffer_obs_dtype)
     _fill(buffer, 20_000, np.random.default_rng(0))
-    round_s, round_cpu_s, flops, acted = bench_updates(algo, buffer, args.rounds)
+    reference = None
+    if args.reference:
+        if run.algo not in ("maac", "imahac"):
+            raise UserError(f"--reference: the reference round is MAAC's; --algo {run.algo} has none")
+        torch.manual_seed(0)
+        reference = ReferenceMAAC(_reference_config(cfg), world.n_uavs, d, 7)
+    timed = bench_updates(algo, buffer, args.rounds, reference)
+    round_s, round_cpu_s, flops = timed["round_s"], timed["round_cpu_s"], timed["flops_per_update"]
     rollout, rollout_cpu = bench_rollout(algo, run, steps=2000)
-    per_episode_rounds = world.episode_steps / run.train.steps_per_update * run.algo_cfg.num_updates
+    per_episode_rounds = world.episode_steps / run.train.steps_per_update * cfg.num_updates
     episode = {"collect": world.episode_steps / rollout, "update": per_episode_rounds * round_s}
-    dtype = torch.bfloat16 if getattr(run.algo_cfg, "precision", "fp32") == "bf16" else torch.float32
-    peak, peak_cpu = matmul_peak_flops(dtype)
+    precision = getattr(cfg, "precision", "fp32")
+    peaks = {
+        name: matmul_peak_flops(dtype) for name, dtype in (("fp32", torch.float32), ("bf16", torch.bfloat16))
+    }
+    peak, peak_cpu = peaks[precision]
     result = {
+        "algo": run.algo,
+        "batch_size": cfg.batch_size,
+        "precision": precision,
+        "machine": machine(),
+        "round_ms": round_s * 1e3,
+        "round_cpu_ms": round_cpu_s * 1e3,
         "updates_per_s": 1.0 / round_s,
         "rollout_env_steps_per_s": rollout,
         "episode_s": episode,
         "flops_per_update": flops,
+        "matmul_peak_gflops": {k: v[0] / 1e9 for k, v in peaks.items()},
+        "matmul_peak_gflops_per_cpu_s": {k: v[1] / 1e9 for k, v in peaks.items()},
         "peak_fraction": flops / round_s / peak,
-        **acted,
+        "peak_fraction_cpu": flops / round_cpu_s / peak_cpu,
+        "dissim_active_fraction": timed["dissim_active_fraction"],
+        "tt_per_time_factor": timed["tt_per_time_factor"],
     }
-    load = os.getloadavg()[0]
+    m = result["machine"]
     print(
-        f"uavlds bench learn: {args.algo}, {world.n_uavs} UAVs, batch {run.algo_cfg.batch_size}, {args.threads} threads"
+        f"uavlds bench learn: {run.algo}, {world.n_uavs} UAVs, batch {cfg.batch_size}, {precision}, {m['threads']} threads"
     )
-    print(f"  machine load (1 min): {load:.2f} on {os.cpu_count()} CPUs: shared machines give noisy numbers")
-    name = str(dtype).split(".")[-1]
-    cpu_episode = world.episode_steps / rollout_cpu + per_episode_rounds * round_cpu_s
+    print(f"  CPU: {m['cpu']}, {m['cpus']} CPUs, vector units {' '.join(m['vector_units']) or 'none'}")
+    print(f"  machine load (1 min): {m['load_1min']:.2f}: on a shared machine compare the CPU-second column")
     print("                        wall-clock          per CPU-second of this process")
     print(f"  update round          {round_s * 1e3:8.1f} ms         {round_cpu_s * 1e3:8.1f} ms")
+    if reference is not None:
+        ref_s, ref_cpu_s = timed["reference_round_s"], timed["reference_round_cpu_s"]
+        result.update(
+            reference_round_ms=ref_s * 1e3,
+            reference_round_cpu_ms=ref_cpu_s * 1e3,
+            ratio_to_reference=round_s / ref_s,
+            ratio_to_reference_cpu=round_cpu_s / ref_cpu_s,
+        )
+        print(
+            f"  reference MAAC round  {ref_s * 1e3:8.1f} ms         {ref_cpu_s * 1e3:8.1f} ms   (fp32, alternated)"
+        )
+        print(f"  ours / reference      {round_s / ref_s:8.2f}            {round_cpu_s / ref_cpu_s:8.2f}")
     print(
         f"  achieved              {flops / round_s / 1e9:8.0f} GFLOP/s    {flops / round_cpu_s / 1e9:8.0f} GFLOP/CPU-s"
     )
-    print(f"  matmul peak ({name})  {peak / 1e9:8.0f} GFLOP/s    {peak_cpu / 1e9:8.0f} GFLOP/CPU-s")
+    for name, (p, p_cpu) in peaks.items():
+        print(f"  matmul peak ({name})    {p / 1e9:8.0f} GFLOP/s    {p_cpu / 1e9:8.0f} GFLOP/CPU-s")
     print(
-        f"  fraction of peak      {result['peak_fraction']:8.0%}            {flops / round_cpu_s / peak_cpu:8.0%}"
+        f"  fraction of {precision} peak  {result['peak_fraction']:8.0%}            {result['peak_fraction_cpu']:8.0%}"
     )
     print(
         f"  rollout               {rollout:8.0f} steps/s    {rollout_cpu:8.0f} steps/CPU-s ({run.train.n_envs} envs)"
     )
+    cpu_episode = world.episode_steps / rollout_cpu + per_episode_rounds * round_cpu_s
     print(
         f"  1000-step episode     {episode['collect'] + episode['update']:8.3f} s          {cpu_episode:8.3f} CPU-s"
     )
@@ -182,13 +233,32 @@ def run_bench(args: argparse.Namespace) -> int:
         f"    = collect {episode['collect']:.3f} s + update {episode['update']:.3f} s "
         f"({per_episode_rounds:g} rounds of {flops / 1e9:.2f} GFLOP)"
     )
-    if acted["dissim_active_fraction"] is not None:
-        print(f"  dissimilarity pairs   {acted['dissim_active_fraction']:8.1%} with a non-zero weight")
-    if acted["tt_per_time_factor"] is not None:
-        f = acted["tt_per_time_factor"]
+    if timed["dissim_active_fraction"] is not None:
+        print(f"  dissimilarity pairs   {timed['dissim_active_fraction']:8.1%} with a non-zero weight")
+    if timed["tt_per_time_factor"] is not None:
+        f = timed["tt_per_time_factor"]
         print(
             f"  TT-PER time factor    min {f['min']:.3f}, median {f['median']:.3f}, max {f['max']:.3f} (sampled slots)"
         )
     if args.json:
         print(json.dumps(result))
     return 0
+
+
+def _reference_config(cfg):
+    """MAAC's config with the sizes of ``cfg`` (an IMAHAC config is timed against plain MAAC,
+    which is what the reference implements), in fp32 as the reference computes."""
+    from uavlds.learn.maac import MAACConfig
+
+    keep = (
+        "batch_size",
+        "critic_hidden",
+        "pol_hidden",
+        "attend_heads",
+        "q_lr",
+        "pi_lr",
+        "gamma",
+        "tau",
+        "reward_scale",
+    )
+    return MAACConfig(precision="fp32", **{k: getattr(cfg, k) for k in keep})

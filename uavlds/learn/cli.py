@@ -74,6 +74,18 @@ def register(commands) -> None:
     p.add_argument("--config", default=None, help="training config (default: configs/paper.yaml's values)")
     p.add_argument("--threads", type=int, default=2, help="torch threads")
     p.add_argument("--rounds", type=int, default=30, help="update rounds to time")
+    p.add_argument(
+        "--precision",
+        choices=("auto", "bf16", "fp32"),
+        default=None,
+        help="override the config's algo.precision (MAAC, IMAHAC)",
+    )
+    p.add_argument(
+        "--reference",
+        action="store_true",
+        help="also time the straightforward MAAC round (per-agent modules, loops, as the reference code) "
+        "alternately with ours, and print the ratio",
+    )
 
 
 def _train(args: argparse.Namespace) -> int:

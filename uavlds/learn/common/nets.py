@@ -359,6 +359,68 @@ def setup_cpu(threads: int | None) -> None:
     torch.set_flush_denormal(True)
 
 
+def native_bf16() -> bool:
+    """Whether this CPU multiplies bfloat16 in hardware (AVX512-BF16 or AMX tiles), which
+    is where bf16 autocast is faster than fp32."""
+    cpu = torch.cpu
+    return any(
+        getattr(cpu, name, lambda: False)()
+        for name in ("_is_avx512_bf16_supported", "_is_amx_tile_supported")
+    )
+
+
+def resolve_device(name: str) -> torch.device:
+    """``auto`` (CUDA where torch sees a GPU, else the CPU), ``cpu`` or ``cuda[:i]``.
+
+    Raises :class:`uavlds.cli.UserError` (one line) when CUDA is asked for and absent.
+    """
+    from uavlds.cli import UserError
+
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name == "cpu":
+        return torch.device("cpu")
+    if name.split(":")[0] != "cuda":
+        raise UserError(f"--device {name}: must be auto, cpu or cuda[:index]")
+    if not torch.cuda.is_available():
+        build = "a CPU-only build" if torch.version.cuda is None else f"CUDA {torch.version.cuda}"
+        raise UserError(
+            f"--device {name}: no CUDA GPU is visible to torch {torch.__version__} ({build}); use --device cpu"
+        )
+    return torch.device(name)
+
+
+def machine() -> dict:
+    """What a speed figure was measured on: CPU model, its vector units as torch uses them,
+    torch threads, and the 1-minute load average (on a shared machine it matters)."""
+    import os
+    import platform
+
+    model, flags = platform.processor() or platform.machine(), set()
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                key, _, value = line.partition(":")
+                if key.strip() == "model name":
+                    model = value.strip()
+                elif key.strip() == "flags":
+                    flags = set(value.split())
+                    break
+    except OSError:
+        pass
+    units = [u for u in ("avx2", "fma", "avx512f", "avx512_bf16", "amx_bf16", "amx_tile") if u in flags]
+    return {
+        "cpu": model,
+        "cpus": os.cpu_count(),
+        "vector_units": units,
+        "torch_cpu_capability": torch.backends.cpu.get_cpu_capability(),
+        "native_bf16": native_bf16(),
+        "threads": torch.get_num_threads(),
+        "load_1min": os.getloadavg()[0],
+        "torch": torch.__version__,
+    }
+
+
 def keep_freed_memory() -> bool:
     """Ask glibc to keep freed blocks instead of returning them to the kernel.
 
