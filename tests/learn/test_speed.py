@@ -76,3 +76,65 @@ def test_machine_names_the_cpu_and_its_vector_units():
     assert m["cpu"] and m["threads"] == torch.get_num_threads()
     assert m["torch_cpu_capability"] in ("DEFAULT", "NO AVX", "AVX2", "AVX512", "ZVECTOR", "VSX")
     assert set(m["vector_units"]) <= {"avx2", "fma", "avx512f", "avx512_bf16", "amx_bf16", "amx_tile"}
+
+
+def test_time_to_score_stops_at_the_first_evaluation_that_reaches_the_goal(tiny_config, tmp_path):
+    from uavlds.learn.common.config import load_run_config
+    from uavlds.learn.time_to_score import heuristic_score, time_to_score
+
+    run = load_run_config(tiny_config, "maac")
+    cpu = torch.device("cpu")
+    # Score >= 0 always: a target of 0 is reached at the first evaluation.
+    got = time_to_score(run, 0, tmp_path / "a", target=0.0, budget_s=3600, eval_every=200, device=cpu)
+    assert got["reached"] and got["env_steps"] == 200 and len(got["evaluations"]) == 1
+    assert got["train_minutes"] > 0
+    # An unreachable target stops at the budget (0 s: after the first evaluation) unreached.
+    got = time_to_score(run, 0, tmp_path / "b", target=1e9, budget_s=0, eval_every=200, device=cpu)
+    assert not got["reached"] and got["env_steps"] is None and len(got["evaluations"]) == 1
+    assert got["heuristic_score"] == pytest.approx(heuristic_score(run.world, 2, run.train.eval_seed))
+
+
+def test_time_to_score_cli_prints_the_machine_in_its_json_and_refuses_a_missing_gpu(tiny_config):
+    import json
+    import subprocess
+    import sys
+
+    base = [sys.executable, "-m", "uavlds.cli", "bench", "time-to-score", "--algo", "maac", "--config"]
+    res = subprocess.run(
+        [*base, str(tiny_config), "--eval-every", "200", "--budget-minutes", "0", "--threads", "1", "--json"],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert res.returncode == 0, res.stderr
+    out = json.loads(res.stdout.strip().splitlines()[-1])
+    assert out["machine"]["cpu"] and out["machine"]["threads"] == 1 and out["machine"]["device"] == "cpu"
+    assert out["evaluations"][0]["env_steps"] == 200
+    if torch.cuda.is_available():
+        return
+    res = subprocess.run(
+        [*base, str(tiny_config), "--device", "cuda"], capture_output=True, text=True, timeout=300
+    )
+    assert (
+        res.returncode == 2 and "--device cuda: no CUDA GPU" in res.stderr and "Traceback" not in res.stderr
+    )
+
+
+def test_device_helpers_on_the_cpu():
+    from uavlds.learn.common.nets import generator, restore_generator, to_device, to_host
+
+    a, b = np.arange(6, dtype=np.float32).reshape(2, 3), np.arange(4)
+    ta, tb = to_device([a, b], torch.device("cpu"))
+    assert ta.data_ptr() == a.ctypes.data and tb.dtype == torch.int64  # no copy on the CPU
+    assert to_host({"x": torch.tensor(2.5), "y": 1.0}) == {"x": 2.5, "y": 1.0}
+    g = generator(torch.device("cpu"), 7)
+    state = g.get_state()
+    first = torch.rand(3, generator=g)
+    restore_generator(g, state)
+    torch.testing.assert_close(torch.rand(3, generator=g), first)
+    # A state of another device kind (another size): a stream seeded from it, the same every time.
+    foreign = torch.arange(16, dtype=torch.uint8)
+    restore_generator(g, foreign)
+    x = torch.rand(3, generator=g)
+    restore_generator(g, foreign)
+    torch.testing.assert_close(torch.rand(3, generator=g), x)

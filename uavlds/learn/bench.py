@@ -147,23 +147,26 @@ def bench_rollout(algo, run, steps: int) -> tuple[float, float]:
 
 def run_bench(args: argparse.Namespace) -> int:
     from uavlds.layout import ObservationLayout
-    from uavlds.learn.common.nets import machine
+    from uavlds.learn.common.nets import machine, resolve_device
     from uavlds.learn.reference_maac import ReferenceMAAC
     from uavlds.learn.registry import build
 
+    device = resolve_device(args.device)
     setup_cpu(args.threads)
     run = load_run_config(args.config or DEFAULT_CONFIG, args.algo)
     if args.precision and hasattr(run.algo_cfg, "precision"):
         run = dataclasses.replace(run, algo_cfg=dataclasses.replace(run.algo_cfg, precision=args.precision))
     world, cfg = run.world, run.algo_cfg
     d = ObservationLayout(world.n_uavs).size
-    algo = build(run.algo, cfg, world.n_uavs, d, 7, seed=0)
+    algo = build(run.algo, cfg, world.n_uavs, d, 7, seed=0, device=device)
     buffer = algo.make_buffer(20_000, world.n_uavs, d, run.train.buffer_obs_dtype)
     _fill(buffer, 20_000, np.random.default_rng(0))
     reference = None
     if args.reference:
-        if run.algo not in ("maac", "imahac"):
-            raise UserError(f"--reference: the reference round is MAAC's; --algo {run.algo} has none")
+        if device.type != "cpu" or run.algo not in ("maac", "imahac"):
+            raise UserError(
+                f"--reference: the reference round is MAAC's on the CPU, not {run.algo} on {device}"
+            )
         torch.manual_seed(0)
         reference = ReferenceMAAC(_reference_config(cfg), world.n_uavs, d, 7)
     timed = bench_updates(algo, buffer, args.rounds, reference)
@@ -180,7 +183,7 @@ def run_bench(args: argparse.Namespace) -> int:
         "algo": run.algo,
         "batch_size": cfg.batch_size,
         "precision": precision,
-        "machine": machine(),
+        "machine": {**machine(), "device": str(device)},
         "round_ms": round_s * 1e3,
         "round_cpu_ms": round_cpu_s * 1e3,
         "updates_per_s": 1.0 / round_s,

@@ -275,7 +275,8 @@ class CheckpointPolicy:
                 f"observation shape {obs.shape} does not fit the checkpoint "
                 f"(E, {self.meta['n_agents']}, {self.meta['obs_dim']})"
             )
-        logits = self.actor(torch.from_numpy(obs)).numpy()
+        device = next(self.actor.parameters()).device  # a training run's actor may be on a GPU
+        logits = self.actor(torch.from_numpy(obs).to(device)).cpu().numpy()
         if self.rng is None:
             return logits.argmax(-1).astype(np.int64)
         return sample_fleet_moves(logits, self.rng)

@@ -1,4 +1,4 @@
-"""``uavlds train``, ``uavlds plot`` and ``uavlds bench learn``.
+"""``uavlds train``, ``uavlds plot``, ``uavlds bench learn`` and ``uavlds bench time-to-score``.
 
 torch is imported inside the handlers only, so that ``uavlds eval --policy heuristic`` and
 ``uavlds --help`` never load it.
@@ -41,6 +41,7 @@ def register(commands) -> None:
         "threads it records (giving others is refused)",
     )
     p.add_argument("--threads", type=int, default=None, help="torch threads (default or 0: torch's default)")
+    _device_argument(p)
     p.add_argument("--no-progress", action="store_true", help="no progress bar (for logs)")
 
     p = commands.add("plot", "learning curves of runs: mean and band over seeds (paper Fig. 5/6)", _plot)
@@ -74,6 +75,37 @@ def register(commands) -> None:
     p.add_argument("--config", default=None, help="training config (default: configs/paper.yaml's values)")
     p.add_argument("--threads", type=int, default=2, help="torch threads")
     p.add_argument("--rounds", type=int, default=30, help="update rounds to time")
+    _device_argument(p)
+
+    p = commands.add_bench(
+        "time-to-score",
+        "train from scratch until the sampled evaluation reaches --target x the heuristic's Score; "
+        "wall minutes and env steps",
+        _time_to_score,
+    )
+    p.add_argument("--algo", choices=ALGORITHMS, required=True)
+    p.add_argument(
+        "--config", required=True, help="training config (its world, schedule and evaluation worlds)"
+    )
+    p.add_argument(
+        "--target", type=float, default=0.5, help="fraction of the heuristic's Score (default 0.5)"
+    )
+    p.add_argument(
+        "--budget-minutes",
+        type=float,
+        default=60.0,
+        help="give up after this much training time (default 60)",
+    )
+    p.add_argument(
+        "--eval-every",
+        type=int,
+        default=None,
+        help="env steps between evaluations (default: train.eval_every)",
+    )
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
+    p.add_argument("--out", default=None, help="keep the run here (default: a temporary directory)")
+    _device_argument(p)
     p.add_argument(
         "--precision",
         choices=("auto", "bf16", "fp32"),
@@ -88,13 +120,29 @@ def register(commands) -> None:
     )
 
 
+def _time_to_score(args: argparse.Namespace) -> int:
+    from uavlds.learn.time_to_score import run_time_to_score
+
+    return run_time_to_score(args)
+
+
+def _device_argument(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--device",
+        default="cpu",
+        help="where the networks, optimisers and sampled batches live: auto (CUDA if torch sees a GPU), "
+        "cpu (default) or cuda[:i]; the worlds always run on the CPU",
+    )
+
+
 def _train(args: argparse.Namespace) -> int:
     import logging
 
     from uavlds.learn.common.config import load_run_config
-    from uavlds.learn.common.nets import setup_cpu
+    from uavlds.learn.common.nets import resolve_device, setup_cpu
     from uavlds.learn.common.trainer import Trainer
 
+    device = resolve_device(args.device)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
     recorded = _recorded_run(Path(args.out)) if args.resume else None
     if recorded is None:
@@ -106,7 +154,7 @@ def _train(args: argparse.Namespace) -> int:
         run, seed = load_run_config(args.config, args.algo), args.seed or 0
     else:
         run, seed = _resumed_run(args, recorded)
-    trainer = Trainer(run, seed, args.out, resume=args.resume, progress=not args.no_progress)
+    trainer = Trainer(run, seed, args.out, resume=args.resume, progress=not args.no_progress, device=device)
 
     def stop(signum, frame) -> None:  # Ctrl-C or SIGTERM: finish the step, checkpoint, exit
         if trainer.stop_requested:

@@ -25,7 +25,13 @@ from torch import nn
 from uavlds.learn.actors import MLPActor
 from uavlds.learn.common.critics import StackedMLP, batch_tensors, update_rounds
 from uavlds.learn.common.gumbel import gumbel_softmax
-from uavlds.learn.common.nets import per_agent_clip_grad_norm_, soft_update_
+from uavlds.learn.common.nets import (
+    generator,
+    per_agent_clip_grad_norm_,
+    restore_generator,
+    soft_update_,
+    to_host,
+)
 from uavlds.learn.common.replay import Batch, ReplayBuffer
 from uavlds.learn.maac import rollout_actions
 
@@ -103,11 +109,13 @@ class DDPG:
     centralised = False
     """Whether critic i sees every agent's observation and action (MADDPG) or only its own."""
 
-    def __init__(self, cfg: DDPGConfig, n_agents: int, obs_dim: int, n_actions: int, seed: int) -> None:
+    def __init__(
+        self, cfg: DDPGConfig, n_agents: int, obs_dim: int, n_actions: int, seed: int, device: str = "cpu"
+    ) -> None:
         cfg.validate()
-        self.cfg, self.n, self.n_actions = cfg, n_agents, n_actions
+        self.cfg, self.n, self.n_actions, self.device = cfg, n_agents, n_actions, torch.device(device)
         torch.manual_seed(seed)
-        self.gen = torch.Generator().manual_seed(seed + 1)
+        self.gen = generator(self.device, seed + 1)
         self.rng = np.random.default_rng(seed + 2)  # replay sampling
         self.actor = MLPActor(n_agents, obs_dim, n_actions, cfg.pol_hidden)
         self.target_actor = MLPActor(n_agents, obs_dim, n_actions, cfg.pol_hidden)
@@ -116,6 +124,8 @@ class DDPG:
         self.target_critic = StackedMLP(n_agents, critic_in, cfg.critic_hidden, 1)
         self.target_actor.load_state_dict(self.actor.state_dict())
         self.target_critic.load_state_dict(self.critic.state_dict())
+        for net in (self.actor, self.target_actor, self.critic, self.target_critic):
+            net.to(self.device)
         self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.pi_lr)
         self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=cfg.q_lr)
         self.updates = 0
@@ -159,7 +169,7 @@ class DDPG:
     def load_state_dict(self, state: dict) -> None:
         for k in ("actor", "target_actor", "critic", "target_critic", "actor_opt", "critic_opt"):
             getattr(self, k).load_state_dict(state[k])
-        self.gen.set_state(state["gen"])
+        restore_generator(self.gen, state["gen"])
         self.rng.bit_generator.state = state["rng"]
         self.updates = int(state["updates"])
 
@@ -168,7 +178,7 @@ class DDPG:
     def update_step(self, batch: Batch) -> dict[str, float]:
         """Critic step, actor step, soft target updates on one batch."""
         c = self.cfg
-        obs, next_obs, act, rew, done = batch_tensors(batch)
+        obs, next_obs, act, rew, done = batch_tensors(batch, self.device)
         act_1h = F.one_hot(act, self.n_actions).float()
 
         # ALGO LOGIC: critic towards y = r + γ Q'(o', a' = onehot of the target actors' sample)
@@ -201,11 +211,6 @@ class DDPG:
         with torch.no_grad():
             log_p = torch.log_softmax(logits, -1)
             entropy = -(log_p.exp() * log_p).sum(-1).mean()
-        return {
-            "q_loss": float(q_loss.detach()) / self.n,
-            "pol_loss": float(pi_loss.detach()) / self.n,
-            "q_grad_norm": float(q_grad.mean()),
-            "pi_grad_norm": float(pi_grad.mean()),
-            "entropy": float(entropy),
-            "q_mean": float(q.detach().mean()),
-        }
+        logs = {"q_loss": q_loss, "pol_loss": pi_loss, "q_grad_norm": q_grad.mean()}
+        logs = to_host({**logs, "pi_grad_norm": pi_grad.mean(), "entropy": entropy, "q_mean": q.mean()})
+        return {**logs, "q_loss": logs["q_loss"] / self.n, "pol_loss": logs["pol_loss"] / self.n}

@@ -28,12 +28,16 @@ from uavlds.learn.common.nets import (
     eval_mode,
     fast_kernels_,
     fp32_linear,
+    generator,
     leaky_relu,
     native_bf16,
     one_thread,
     per_agent_clip_grad_norm_,
+    restore_generator,
     shared_batch_norm,
     soft_update_,
+    to_device,
+    to_host,
 )
 from uavlds.learn.common.replay import Batch, PrioritySpec, ReplayBuffer
 from uavlds.learn.imahac import DissimilarityLayer, head_cosine_mean
@@ -282,10 +286,7 @@ class AttentionCritic(nn.Module):
         logits = torch.einsum("ibhd,jbhd->ijbh", queries, keys).float()
         scaled = (logits / math.sqrt(self.d_k)).masked_fill(self.self_mask[:, :, None, None], float("-inf"))
         weights = torch.softmax(scaled, dim=1)  # (N_i, N_j, B, heads), zero on j == i
-        # Σ_j w_ij v_j as a broadcast product summed over j: an einsum makes it B·heads
-        # (N x N) @ (N x d_k) GEMMs, whose forward + backward took 4-5x as long here
-        # (fp32, 1 thread, B = 1024: 105 against 22 ms with the logits' einsum).
-        self.heads_out = (weights.to(values.dtype).unsqueeze(-1) * values.unsqueeze(0)).sum(1)
+        self.heads_out = attend(weights.to(values.dtype), values)
         attended = self.heads_out.reshape(n, b, -1)
         parts = [s, attended]
         if self.dissim is not None:
@@ -299,6 +300,19 @@ class AttentionCritic(nn.Module):
         """Σ_i Σ_heads mean_{batch, j != i}(logit²): the reference's per-agent regulariser, summed."""
         n, _, b, _ = logits.shape
         return logits.square().masked_fill(self.self_mask[:, :, None, None], 0.0).sum() / (b * (n - 1))
+
+
+def attend(weights: torch.Tensor, values: torch.Tensor) -> torch.Tensor:
+    """Σ_j w_ij v_j: weights (N_i, N_j, B, heads), values (N_j, B, heads, d_k) -> (N_i, B, heads, d_k).
+
+    In bfloat16 an einsum (B·heads batched (N x N) @ (N x d_k) GEMMs, oneDNN's bf16 kernel);
+    in float32 a broadcast product summed over j, since the fp32 batched GEMM of such tiny
+    matrices is slow. Forward + backward with the logits, B = 1024, 1 thread of an AMD EPYC
+    (AVX-512): bf16 15 ms einsum against 25 broadcast; fp32 78 ms einsum against 29.
+    """
+    if values.dtype == torch.bfloat16:
+        return torch.einsum("ijbh,jbhd->ibhd", weights, values)
+    return (weights.unsqueeze(-1) * values.unsqueeze(0)).sum(1)
 
 
 # ----------------------------------------------------------------------------- losses
@@ -342,7 +356,8 @@ def policy_loss(
 
 def sample_actions(logits: torch.Tensor, generator: torch.Generator | None) -> torch.Tensor:
     """One categorical draw per row of (..., A) logits, via the Gumbel-max trick."""
-    u = torch.rand(logits.shape, generator=generator).clamp_(min=1e-20)
+    device = generator.device if generator is not None else logits.device
+    u = torch.rand(logits.shape, generator=generator, device=device).clamp_(min=1e-20)
     return torch.argmax(logits.detach().float() - torch.log(-torch.log(u)), dim=-1)
 
 
@@ -350,15 +365,17 @@ def sample_actions(logits: torch.Tensor, generator: torch.Generator | None) -> t
 def rollout_actions(
     actor: StackedActor, obs: np.ndarray, generator: torch.Generator | None, explore: bool
 ) -> np.ndarray:
-    """(E, N, D) float32 -> (E, N) int64 for every world and agent in one batched pass.
+    """(E, N, D) float32 -> (E, N) int64 for every world and agent in one batched pass, on
+    the device of the actor's weights (one copy there and one back).
 
     A sample of π when exploring, its argmax otherwise. The actor runs in eval mode (rollouts
     use the running BatchNorm statistics) and is handed back in the mode it came in.
     """
+    device = next(actor.parameters()).device
     with one_thread(), eval_mode(actor):
-        logits = actor.forward_stacked(torch.from_numpy(obs).transpose(0, 1))
+        logits = actor.forward_stacked(torch.from_numpy(obs).to(device).transpose(0, 1))
         a = sample_actions(logits, generator) if explore else logits.argmax(-1)
-    return a.transpose(0, 1).numpy().astype(np.int64)
+    return a.transpose(0, 1).cpu().numpy().astype(np.int64)
 
 
 # ----------------------------------------------------------------------------- algorithm
@@ -369,11 +386,13 @@ class MAAC:
 
     on_policy = False
 
-    def __init__(self, cfg: MAACConfig, n_agents: int, obs_dim: int, n_actions: int, seed: int) -> None:
+    def __init__(
+        self, cfg: MAACConfig, n_agents: int, obs_dim: int, n_actions: int, seed: int, device: str = "cpu"
+    ) -> None:
         cfg.validate(n_agents)
-        self.cfg, self.n = cfg, n_agents
+        self.cfg, self.n, self.device = cfg, n_agents, torch.device(device)
         torch.manual_seed(seed)
-        self.gen = torch.Generator().manual_seed(seed + 1)
+        self.gen = generator(self.device, seed + 1)
         self.rng = np.random.default_rng(seed + 2)  # replay sampling
         actor_cls = FusionActor if cfg.fusion_actor else MLPActor
         actor_kw = {"sensor_hidden": cfg.sensor_hidden, "skip": cfg.fusion_skip} if cfg.fusion_actor else {}
@@ -384,7 +403,7 @@ class MAAC:
         self.target_actor.load_state_dict(self.actor.state_dict())
         self.target_critic.load_state_dict(self.critic.state_dict())
         for net in (self.actor, self.target_actor, self.critic, self.target_critic):
-            net.train()  # BatchNorm uses batch statistics in updates, as the reference
+            net.to(self.device).train()  # BatchNorm uses batch statistics in updates, as the reference
             fast_kernels_(net)
         # fused: one kernel for all parameters, 0.3 ms a critic step against 2.9 ms for
         # torch's default per-parameter loop on CPU (the same update up to float rounding).
@@ -456,7 +475,7 @@ class MAAC:
         for opt in (self.actor_opt, self.critic_opt):
             for group in opt.param_groups:  # a checkpoint's groups bring their own flags back
                 group["fused"], group["foreach"] = True, None
-        self.gen.set_state(state["gen"])
+        restore_generator(self.gen, state["gen"])
         self.rng.bit_generator.state = state["rng"]
         self.updates = int(state["updates"])
 
@@ -472,7 +491,7 @@ class MAAC:
         return c.reward_scale_start * (c.reward_scale / c.reward_scale_start) ** f
 
     def _autocast(self):
-        return torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.cfg.precision == "bf16")
+        return torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.cfg.precision == "bf16")
 
     def _onehot(self, a: torch.Tensor) -> torch.Tensor:
         """(N, B) -> (N, B, A) float, an agent-major view of batch-major storage."""
@@ -489,11 +508,11 @@ class MAAC:
         c = self.cfg
         reward_scale = self.reward_scale()
         # Agent-major views (N, B, D) of the batch-major arrays: the batch norms read those.
-        obs = torch.from_numpy(batch.obs).transpose(0, 1)
-        next_obs = torch.from_numpy(batch.next_obs).transpose(0, 1)
-        act = torch.from_numpy(batch.act).T  # (N, B)
-        rew = torch.from_numpy(batch.rew).T
-        done = torch.from_numpy(batch.done)
+        weight = [] if batch.weight is None else [batch.weight]
+        obs, next_obs, act, rew, done, *weight = to_device(
+            [batch.obs, batch.next_obs, batch.act, batch.rew, batch.done, *weight], self.device
+        )
+        obs, next_obs, act, rew = obs.transpose(0, 1), next_obs.transpose(0, 1), act.T, rew.T  # (N, B, ...)
 
         # Critic: y from the target policies' sampled next actions and the target critic.
         with torch.no_grad(), self._autocast():
@@ -508,8 +527,8 @@ class MAAC:
         q = all_q.gather(-1, act.unsqueeze(-1)).squeeze(-1)
         td = q - q_target
         per_item = td_loss(td, c.critic_loss, c.huber_delta)
-        if batch.weight is not None:
-            per_item = torch.from_numpy(batch.weight) * per_item
+        if weight:
+            per_item = weight[0] * per_item
         q_loss = per_item.mean(1).sum() + c.attend_reg * self.critic.attention_penalty(logits)
         dissim_active = self.critic.dissim.active_fraction() if self.critic.dissim is not None else None
         with torch.set_grad_enabled(c.head_dissim_reg > 0):
@@ -547,16 +566,16 @@ class MAAC:
         entropy = -(probs * log_probs).sum(-1).mean()
         td_sq = td.detach().square()
         logs = {
-            "q_loss": float(q_loss.detach()),
-            "td_sq": float(td_sq.mean(1).sum()),
-            "pol_loss": float(pi_loss.detach()) / self.n,
-            "q_grad_norm": float(q_grad),
-            "pi_grad_norm": float(pi_grad.mean()),
-            "entropy": float(entropy.detach()),
-            "q_mean": float(q.detach().mean()),
+            "q_loss": q_loss,
+            "td_sq": td_sq.mean(1).sum(),
+            "pol_loss": pi_loss / self.n,
+            "q_grad_norm": q_grad,
+            "pi_grad_norm": pi_grad.mean(),
+            "entropy": entropy,
+            "q_mean": q.mean(),
             "reward_scale": reward_scale,
-            "head_dissim": 1.0 - float(head_cos.detach()),
+            "head_dissim": 1.0 - head_cos,
         }
         if dissim_active is not None:
             logs["dissim_active_fraction"] = dissim_active
-        return logs, td_sq.mean(0).numpy()
+        return to_host(logs), td_sq.mean(0).cpu().numpy()

@@ -27,6 +27,7 @@ from torch import nn
 
 from uavlds.learn.actors import MLPActor
 from uavlds.learn.common.critics import StackedMLP
+from uavlds.learn.common.nets import generator, restore_generator, to_device, to_host
 from uavlds.learn.common.replay import ReplayBuffer
 from uavlds.learn.maac import rollout_actions
 
@@ -141,15 +142,17 @@ class MAPPO:
 
     on_policy = True
 
-    def __init__(self, cfg: MAPPOConfig, n_agents: int, obs_dim: int, n_actions: int, seed: int) -> None:
+    def __init__(
+        self, cfg: MAPPOConfig, n_agents: int, obs_dim: int, n_actions: int, seed: int, device: str = "cpu"
+    ) -> None:
         cfg.validate()
-        self.cfg, self.n = cfg, n_agents
+        self.cfg, self.n, self.device = cfg, n_agents, torch.device(device)
         torch.manual_seed(seed)
-        self.gen = torch.Generator().manual_seed(seed + 1)
+        self.gen = generator(self.device, seed + 1)
         self.actor = MLPActor(n_agents, obs_dim, n_actions, cfg.pol_hidden)
         self.value = CentralValue(n_agents, obs_dim, cfg.critic_hidden)
         for net in (self.actor, self.value):
-            net.eval()  # input normalisation is frozen except in _refresh_input_statistics
+            net.to(self.device).eval()  # input normalisation is frozen except in _refresh_input_statistics
         self.opt = torch.optim.Adam([*self.actor.parameters(), *self.value.parameters()], lr=cfg.lr, eps=1e-5)
         self.n_envs = 0  # E, seen by act(); the rollout is (T, E)
         self.consumed = 0  # buffer.pushed at the end of the last rollout used
@@ -199,7 +202,7 @@ class MAPPO:
     def load_state_dict(self, state: dict) -> None:
         for k in ("actor", "value", "opt"):
             getattr(self, k).load_state_dict(state[k])
-        self.gen.set_state(state["gen"])
+        restore_generator(self.gen, state["gen"])
         self.n_envs, self.consumed, self.updates = (int(state[k]) for k in ("n_envs", "consumed", "updates"))
 
     # --- one PPO iteration
@@ -213,23 +216,30 @@ class MAPPO:
         """PPO epochs on a (T, E, ...) rollout (the arrays of ``ReplayBuffer.last``)."""
         c = self.cfg
         t_len, e = roll["act"].shape[:2]
-        obs = torch.from_numpy(roll["obs"].astype(np.float32, copy=False)).flatten(0, 1)  # (T*E, N, D)
-        next_obs = torch.from_numpy(roll["next_obs"].astype(np.float32, copy=False)).flatten(0, 1)
-        act = torch.from_numpy(roll["act"].astype(np.int64)).flatten(0, 1)  # (T*E, N)
+        obs, next_obs, act, rew, done, end = to_device(
+            [
+                roll["obs"].astype(np.float32, copy=False),
+                roll["next_obs"].astype(np.float32, copy=False),
+                roll["act"].astype(np.int64),
+                roll["rew"].astype(np.float32, copy=False),
+                roll["done"].astype(np.float32),
+                (roll["done"] | roll["trunc"]).astype(np.float32),
+            ],
+            self.device,
+        )
+        obs, next_obs, act = obs.flatten(0, 1), next_obs.flatten(0, 1), act.flatten(0, 1)  # (T*E, ...)
         with torch.no_grad():
             old_log_pi, _ = self.log_probs(obs, act)
             value = self.value(obs).view(t_len, e, self.n)
             next_value = self.value(next_obs).view(t_len, e, self.n)
-            done = torch.from_numpy(roll["done"].astype(np.float32))
-            end = torch.from_numpy((roll["done"] | roll["trunc"]).astype(np.float32))
-            adv, ret = gae(torch.from_numpy(roll["rew"]), value, next_value, done, end, c.gamma, c.gae_lambda)
+            adv, ret = gae(rew, value, next_value, done, end, c.gamma, c.gae_lambda)
         b_adv, b_ret, b_value = adv.flatten(0, 1), ret.flatten(0, 1), value.flatten(0, 1)
 
         # ALGO LOGIC: epochs of minibatch steps on the clipped surrogate + value + entropy
         n_rows = len(obs)
-        clipfracs, approx_kl = [], torch.zeros(())
+        clipfracs, approx_kl = [], torch.zeros((), device=self.device)
         for _ in range(c.update_epochs):
-            perm = torch.randperm(n_rows, generator=self.gen)
+            perm = torch.randperm(n_rows, generator=self.gen, device=self.device)
             for start in range(0, n_rows, c.batch_size):
                 mb = perm[start : start + c.batch_size]
                 new_log_pi, entropy = self.log_probs(obs[mb], act[mb])
@@ -237,7 +247,7 @@ class MAPPO:
                 ratio = logratio.exp()
                 with torch.no_grad():
                     approx_kl = ((ratio - 1) - logratio).mean()
-                    clipfracs.append(float(((ratio - 1.0).abs() > c.clip_coef).float().mean()))
+                    clipfracs.append(((ratio - 1.0).abs() > c.clip_coef).float().mean())
                 mb_adv = b_adv[mb]
                 if c.norm_adv and len(mb) > 1:
                     mb_adv = (mb_adv - mb_adv.mean(0)) / (mb_adv.std(0) + 1e-8)
@@ -254,15 +264,17 @@ class MAPPO:
         self._refresh_input_statistics(obs)
         self.updates += 1
         var_y = b_ret.var()
-        explained_var = 1.0 - (b_ret - b_value).var() / var_y if var_y > 0 else torch.tensor(float("nan"))
-        return {
-            "pol_loss": float(pg_loss.detach()),
-            "v_loss": float(v_loss.detach()),
-            "entropy": float(entropy_loss.detach()),
-            "approx_kl": float(approx_kl),
-            "clipfrac": float(np.mean(clipfracs)),
-            "explained_variance": float(explained_var),
-        }
+        explained_var = torch.where(var_y > 0, 1.0 - (b_ret - b_value).var() / var_y, float("nan"))
+        return to_host(
+            {
+                "pol_loss": pg_loss,
+                "v_loss": v_loss,
+                "entropy": entropy_loss,
+                "approx_kl": approx_kl,
+                "clipfrac": torch.stack(clipfracs).double().mean(),
+                "explained_variance": explained_var,
+            }
+        )
 
     @torch.no_grad()
     def _refresh_input_statistics(self, obs: torch.Tensor) -> None:

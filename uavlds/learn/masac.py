@@ -27,7 +27,13 @@ import torch.nn.functional as F
 
 from uavlds.learn.actors import MLPActor
 from uavlds.learn.common.critics import StackedMLP, batch_tensors, joint_actions, joint_obs, update_rounds
-from uavlds.learn.common.nets import per_agent_clip_grad_norm_, soft_update_
+from uavlds.learn.common.nets import (
+    generator,
+    per_agent_clip_grad_norm_,
+    restore_generator,
+    soft_update_,
+    to_host,
+)
 from uavlds.learn.common.replay import Batch, ReplayBuffer
 from uavlds.learn.maac import rollout_actions, sample_actions
 
@@ -118,11 +124,13 @@ class MASAC:
 
     on_policy = False
 
-    def __init__(self, cfg: MASACConfig, n_agents: int, obs_dim: int, n_actions: int, seed: int) -> None:
+    def __init__(
+        self, cfg: MASACConfig, n_agents: int, obs_dim: int, n_actions: int, seed: int, device: str = "cpu"
+    ) -> None:
         cfg.validate()
-        self.cfg, self.n, self.n_actions = cfg, n_agents, n_actions
+        self.cfg, self.n, self.n_actions, self.device = cfg, n_agents, n_actions, torch.device(device)
         torch.manual_seed(seed)
-        self.gen = torch.Generator().manual_seed(seed + 1)
+        self.gen = generator(self.device, seed + 1)
         self.rng = np.random.default_rng(seed + 2)
         self.actor = MLPActor(n_agents, obs_dim, n_actions, cfg.pol_hidden)
         critic_in = n_agents * (obs_dim + n_actions)  # joint obs + joint action with own slot zeroed
@@ -130,7 +138,11 @@ class MASAC:
         self.critic = StackedMLP(2 * n_agents, critic_in, cfg.critic_hidden, n_actions)
         self.target_critic = StackedMLP(2 * n_agents, critic_in, cfg.critic_hidden, n_actions)
         self.target_critic.load_state_dict(self.critic.state_dict())
-        self.log_alpha = torch.full((n_agents,), math.log(cfg.init_alpha), requires_grad=True)
+        for net in (self.actor, self.critic, self.target_critic):
+            net.to(self.device)
+        self.log_alpha = torch.full(
+            (n_agents,), math.log(cfg.init_alpha), device=self.device, requires_grad=True
+        )
         self.target_entropy = cfg.target_entropy_scale * math.log(n_actions)
         self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.pi_lr)
         self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=cfg.q_lr)
@@ -181,7 +193,7 @@ class MASAC:
             getattr(self, k).load_state_dict(state[k])
         with torch.no_grad():
             self.log_alpha.copy_(state["log_alpha"])
-        self.gen.set_state(state["gen"])
+        restore_generator(self.gen, state["gen"])
         self.rng.bit_generator.state = state["rng"]
         self.updates = int(state["updates"])
 
@@ -189,7 +201,7 @@ class MASAC:
 
     def update_step(self, batch: Batch) -> dict[str, float]:
         c = self.cfg
-        obs, next_obs, act, rew, done = batch_tensors(batch)
+        obs, next_obs, act, rew, done = batch_tensors(batch, self.device)
         act_1h = F.one_hot(act, self.n_actions).float()
         alpha = self.log_alpha.exp().detach()
 
@@ -225,13 +237,16 @@ class MASAC:
         soft_update_(self.target_critic, self.critic, c.tau)
         self.updates += 1
         entropy = -(probs * log_probs).sum(-1).mean()
-        return {
-            "q_loss": float(q_loss.detach()) / self.n,
-            "pol_loss": float(pi_loss.detach()) / self.n,
-            "alpha_loss": float(a_loss.detach()) / self.n,
-            "alpha": float(self.log_alpha.detach().exp().mean()),
-            "q_grad_norm": float(q_grad.mean()),
-            "pi_grad_norm": float(pi_grad.mean()),
-            "entropy": float(entropy.detach()),
-            "q_mean": float(q1.detach().mean()),
-        }
+        logs = to_host(
+            {
+                "q_loss": q_loss,
+                "pol_loss": pi_loss,
+                "alpha_loss": a_loss,
+                "alpha": self.log_alpha.detach().exp().mean(),
+                "q_grad_norm": q_grad.mean(),
+                "pi_grad_norm": pi_grad.mean(),
+                "entropy": entropy,
+                "q_mean": q1.mean(),
+            }
+        )
+        return {**logs, **{k: logs[k] / self.n for k in ("q_loss", "pol_loss", "alpha_loss")}}

@@ -1,7 +1,7 @@
 """Algorithms by name: what ``uavlds train --algo NAME`` builds.
 
 An entry gives the config dataclass, the preset that distinguishes the name (IMAHAC is MAAC's
-class with its four switches on) and a builder ``(cfg, n_agents, obs_dim, n_actions, seed) ->
+class with its four switches on) and a builder ``(cfg, n_agents, obs_dim, n_actions, seed, device=) ->
 Algorithm``. The baselines add their own entries here.
 """
 
@@ -106,5 +106,8 @@ def algo_config(name: str, overrides: dict[str, Any] | None = None) -> Any:
     return spec.config_cls(**values)
 
 
-def build(name: str, cfg: Any, n_agents: int, obs_dim: int, n_actions: int, seed: int) -> Any:
-    return get_spec(name).build(cfg, n_agents, obs_dim, n_actions, seed)
+def build(
+    name: str, cfg: Any, n_agents: int, obs_dim: int, n_actions: int, seed: int, device: Any = "cpu"
+) -> Any:
+    """The named learner with its networks, optimisers and generator on ``device``."""
+    return get_spec(name).build(cfg, n_agents, obs_dim, n_actions, seed, device=device)

@@ -13,7 +13,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from uavlds.learn.common.nets import StackedBatchNorm, StackedLinear, fp32_linear, leaky_relu
+from uavlds.learn.common.nets import StackedBatchNorm, StackedLinear, fp32_linear, leaky_relu, to_device
 from uavlds.learn.common.replay import Batch, ReplayBuffer
 
 
@@ -52,19 +52,25 @@ def joint_actions(own: torch.Tensor, others: torch.Tensor) -> torch.Tensor:
     the differentiable sample of π_i in slot i of critic i and the replayed actions elsewhere.
     """
     n, b, a = own.shape
-    eye = torch.eye(n, dtype=own.dtype).view(n, 1, n, 1)
+    eye = torch.eye(n, dtype=own.dtype, device=own.device).view(n, 1, n, 1)
     joint = eye * own.unsqueeze(2) + (1.0 - eye) * others.transpose(0, 1).unsqueeze(0)
     return joint.reshape(n, b, n * a)
 
 
-def batch_tensors(batch: Batch) -> tuple[torch.Tensor, ...]:
-    """A replay batch as agent-major tensors: obs, next_obs (N, B, D), act (N, B) int64,
-    rew (N, B), done (B,)."""
-    obs = torch.from_numpy(batch.obs).transpose(0, 1).contiguous()
-    next_obs = torch.from_numpy(batch.next_obs).transpose(0, 1).contiguous()
-    act = torch.from_numpy(batch.act).T.contiguous()
-    rew = torch.from_numpy(batch.rew).T.contiguous()
-    return obs, next_obs, act, rew, torch.from_numpy(batch.done)
+def batch_tensors(batch: Batch, device: torch.device | None = None) -> tuple[torch.Tensor, ...]:
+    """A replay batch as agent-major tensors on ``device`` (CPU by default; one host-to-device
+    copy for the floats, :func:`uavlds.learn.common.nets.to_device`): obs, next_obs (N, B, D),
+    act (N, B) int64, rew (N, B), done (B,)."""
+    obs, next_obs, act, rew, done = to_device(
+        [batch.obs, batch.next_obs, batch.act, batch.rew, batch.done], device or torch.device("cpu")
+    )
+    return (
+        obs.transpose(0, 1).contiguous(),
+        next_obs.transpose(0, 1).contiguous(),
+        act.T.contiguous(),
+        rew.T.contiguous(),
+        done,
+    )
 
 
 def update_rounds(

@@ -15,7 +15,8 @@ import torch
 
 def gumbel_noise(shape: torch.Size, generator: torch.Generator | None) -> torch.Tensor:
     """Standard Gumbel(0, 1) samples, ``-log(-log(u))`` with u ~ U(0, 1) kept off 0."""
-    u = torch.rand(shape, generator=generator).clamp_(min=1e-20)
+    device = generator.device if generator is not None else None
+    u = torch.rand(shape, generator=generator, device=device).clamp_(min=1e-20)
     return -torch.log(-torch.log(u).clamp_(max=-1e-20))
 
 

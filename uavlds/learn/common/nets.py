@@ -15,6 +15,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -102,7 +103,8 @@ class StackedBatchNorm(nn.Module):
         running_mean = self.running_mean[..., start : start + dim]
         running_var = self.running_var[..., start : start + dim]
         shared = None if x.requires_grad else _shared_norms  # only data is shared
-        key = (x._version, self.eps, torch.is_autocast_enabled("cpu"), torch.get_autocast_dtype("cpu"))
+        dev = x.device.type
+        key = (x._version, self.eps, torch.is_autocast_enabled(dev), torch.get_autocast_dtype(dev))
         entry = next((e for e in shared or () if e.x is x and e.key == key), None)
         if entry is not None:  # the same batch, normalised before in this block
             if entry.stats is None:
@@ -147,9 +149,9 @@ class StackedBatchNorm(nn.Module):
         # Back to agent-major in one copy, already in the autocast dtype that the next
         # layer (always a StackedLinear) would cast it to.
         y = y.view(b, n, d).transpose(0, 1)
-        if not torch.is_autocast_enabled("cpu"):
+        if not torch.is_autocast_enabled(x.device.type):
             return y.contiguous()
-        return y.to(torch.get_autocast_dtype("cpu"), memory_format=torch.contiguous_format)
+        return y.to(torch.get_autocast_dtype(x.device.type), memory_format=torch.contiguous_format)
 
     def _move_running(
         self,
@@ -236,9 +238,10 @@ class StackedLayerNorm(nn.Module):
         self.bias = nn.Parameter(torch.zeros(n, 1, dim))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        if self.autocast_out and torch.is_autocast_enabled("cpu"):
-            dtype = torch.get_autocast_dtype("cpu")
-            with torch.autocast("cpu", enabled=False):
+        dev = x.device.type
+        if self.autocast_out and torch.is_autocast_enabled(dev):
+            dtype = torch.get_autocast_dtype(dev)
+            with torch.autocast(dev, enabled=False):
                 y = F.layer_norm(x.to(dtype), x.shape[-1:], eps=self.eps)
                 return torch.addcmul(self.bias.to(dtype), y, self.weight.to(dtype))
         x = F.layer_norm(x.float(), x.shape[-1:], eps=self.eps)
@@ -284,7 +287,7 @@ def fp32_linear(layer: StackedLinear, x: torch.Tensor) -> torch.Tensor:
     Used for output layers (Q values, logits): their FLOPs are negligible, and a bfloat16
     result (8-bit mantissa) would round a Q value of 50 to the nearest 0.25.
     """
-    with torch.autocast("cpu", enabled=False):
+    with torch.autocast(x.device.type, enabled=False):
         return layer(x.float())
 
 
@@ -388,6 +391,49 @@ def resolve_device(name: str) -> torch.device:
             f"--device {name}: no CUDA GPU is visible to torch {torch.__version__} ({build}); use --device cpu"
         )
     return torch.device(name)
+
+
+def generator(device: torch.device, seed: int) -> torch.Generator:
+    """A seeded generator on ``device``: the learners draw their actions and noise on the
+    device their networks are on (a CPU generator cannot fill a CUDA tensor)."""
+    return torch.Generator(device=device).manual_seed(seed)
+
+
+def restore_generator(gen: torch.Generator, state: torch.Tensor) -> None:
+    """``gen.set_state(state)``, or, for a state saved by a generator of another device kind
+    (a CPU run resumed on a GPU: the two streams have different states), a stream seeded from
+    that state, so the resume is deterministic but not the stream the run would have drawn."""
+    try:
+        gen.set_state(state)
+    except RuntimeError:
+        gen.manual_seed(int.from_bytes(bytes(state.flatten()[-8:].tolist()), "little") % (1 << 63))
+
+
+def to_device(arrays: list[np.ndarray], device: torch.device) -> list[torch.Tensor]:
+    """Numpy arrays as tensors on ``device``. On the CPU they share the arrays' memory; on
+    another device the float32 ones travel in one host-to-device copy (concatenated, then
+    split there) and the others one each (a replay batch: obs, next_obs, rewards, done in the
+    first, the int64 actions in the second)."""
+    if device.type == "cpu":
+        return [torch.from_numpy(a) for a in arrays]
+    floats = [a for a in arrays if a.dtype == np.float32]
+    packed = torch.from_numpy(np.concatenate([a.ravel() for a in floats])).pin_memory()
+    parts = iter(packed.to(device, non_blocking=True).split([a.size for a in floats]))
+    return [
+        next(parts).view(a.shape)
+        if a.dtype == np.float32
+        else torch.from_numpy(a).to(device, non_blocking=True)
+        for a in arrays
+    ]
+
+
+def to_host(logs: dict[str, torch.Tensor | float]) -> dict[str, float]:
+    """A learner's logs as Python floats, with one device-to-host copy for all its tensors."""
+    keys = [k for k, v in logs.items() if isinstance(v, torch.Tensor)]
+    if not keys:
+        return dict(logs)
+    values = torch.stack([logs[k].detach().float().reshape(()) for k in keys]).cpu().tolist()
+    return {**logs, **dict(zip(keys, values))}
 
 
 def machine() -> dict:

@@ -162,7 +162,13 @@ class Trainer:
     """Runs one training run into ``out`` (see the module docstring for what it needs)."""
 
     def __init__(
-        self, run: RunConfig, seed: int, out: str | Path, resume: bool = False, progress: bool = True
+        self,
+        run: RunConfig,
+        seed: int,
+        out: str | Path,
+        resume: bool = False,
+        progress: bool = True,
+        device: str | torch.device = "cpu",
     ):
         from uavlds.env import VectorEnv
         from uavlds.learn.registry import build
@@ -171,7 +177,8 @@ class Trainer:
         t = run.train
         self.env = VectorEnv(t.n_envs, run.world, seed=seed)
         n, d = self.env.n_agents, self.env.obs_size
-        self.algo: Algorithm = build(run.algo, run.algo_cfg, n, d, self.env.n_actions, seed)
+        # The networks, optimisers and sampled batches on ``device``, the worlds on the CPU.
+        self.algo: Algorithm = build(run.algo, run.algo_cfg, n, d, self.env.n_actions, seed, device=device)
         if t.demo_envs and getattr(self.algo, "on_policy", False):
             raise ConfigError(
                 f"train.demo_envs: {run.algo} learns on-policy and cannot use demonstrations; "
