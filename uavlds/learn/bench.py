@@ -5,8 +5,13 @@
 * rollout env steps/s: the trainer's collection loop (batched ``act`` with sampling,
   ``VectorEnv.step``, replay push) without updates;
 * seconds per 1000-step episode of the config's schedule, collection and updates apart;
-* FLOPs of one round (torch's FlopCounterMode: matmuls forward and backward) and the
-  fraction of this machine's measured matmul peak (bf16 or fp32, as the config computes);
+* FLOPs of one round (torch's FlopCounterMode: matmuls forward and backward), this machine's
+  measured matmul peak in fp32 and in bf16, and the fraction of the one the config computes in;
+* the machine: CPU model, its vector units (AVX2, AVX-512, AVX512-BF16, AMX), threads, device,
+  load average;
+* with ``--reference`` (MAAC and IMAHAC, CPU): the straightforward MAAC round of
+  :mod:`uavlds.learn.reference_maac` with the config's sizes, in fp32, timed alternately
+  with ours on the same kind of batches, and the ratio of the two;
 * whether IMAHAC's contributions act on the timed batches: ``dissim_active_fraction`` (the
   share of pairs of agents with a non-zero dissimilarity weight, mean over the rounds) and
   ``tt_per_time_factor`` (min, median, max of TT-PER's ``1 - e^{-K T}`` over the sampled

@@ -77,6 +77,19 @@ def register(commands) -> None:
     p.add_argument("--rounds", type=int, default=30, help="update rounds to time")
     _device_argument(p)
 
+    p.add_argument(
+        "--precision",
+        choices=("auto", "bf16", "fp32"),
+        default=None,
+        help="override the config's algo.precision (MAAC, IMAHAC)",
+    )
+    p.add_argument(
+        "--reference",
+        action="store_true",
+        help="also time the straightforward MAAC round (per-agent modules, loops, as the reference code) "
+        "alternately with ours, and print the ratio",
+    )
+
     p = commands.add_bench(
         "time-to-score",
         "train from scratch until the sampled evaluation reaches --target x the heuristic's Score; "
@@ -106,18 +119,6 @@ def register(commands) -> None:
     p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
     p.add_argument("--out", default=None, help="keep the run here (default: a temporary directory)")
     _device_argument(p)
-    p.add_argument(
-        "--precision",
-        choices=("auto", "bf16", "fp32"),
-        default=None,
-        help="override the config's algo.precision (MAAC, IMAHAC)",
-    )
-    p.add_argument(
-        "--reference",
-        action="store_true",
-        help="also time the straightforward MAAC round (per-agent modules, loops, as the reference code) "
-        "alternately with ours, and print the ratio",
-    )
 
 
 def _time_to_score(args: argparse.Namespace) -> int:

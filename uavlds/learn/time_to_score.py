@@ -35,18 +35,18 @@ def heuristic_score(world, episodes: int, seed: int) -> float:
     return float(result.summary()["score"]["mean"])
 
 
-def sampled_score(trainer) -> float:
-    """Mean Score of the trainer's policy with sampled moves on the evaluation worlds (the
-    policy of ``uavlds eval --checkpoint --sample --seed eval_seed``)."""
+def sampled_score(trainer, episodes: int, seed: int) -> float:
+    """Mean Score of the trainer's policy with sampled moves on ``episodes`` evaluation worlds
+    from ``seed`` (the policy of ``uavlds eval --checkpoint --sample --seed SEED``)."""
     from uavlds.evaluation import evaluate
     from uavlds.learn.checkpoint import CheckpointPolicy
     from uavlds.learn.common.nets import eval_mode
 
-    t, env = trainer.run.train, trainer.env
+    env = trainer.env
     meta = {"n_agents": env.n_agents, "obs_dim": env.obs_size}
     with eval_mode(trainer.algo.actor):
-        policy = CheckpointPolicy(trainer.algo.actor, meta, sample_seed=t.eval_seed)
-        result = evaluate(policy, trainer.run.world, t.eval_episodes, t.eval_seed, name=trainer.run.algo)
+        policy = CheckpointPolicy(trainer.algo.actor, meta, sample_seed=seed)
+        result = evaluate(policy, trainer.run.world, episodes, seed, name=trainer.run.algo)
     return float(result.summary()["score"]["mean"])
 
 
@@ -78,7 +78,7 @@ def time_to_score(
         while trainer.env_step < t.total_steps:
             trainer.train(min(trainer.env_step + eval_every, t.total_steps))
             e0 = time.perf_counter()
-            score = sampled_score(trainer)
+            score = sampled_score(trainer, t.eval_episodes, t.eval_seed)
             eval_s += time.perf_counter() - e0
             train_s = trainer.collect_s + trainer.update_s
             row = {"env_steps": trainer.env_step, "train_minutes": train_s / 60, "score": score}
