@@ -99,7 +99,9 @@ def test_time_to_score_cli_prints_the_machine_in_its_json_and_refuses_a_missing_
     import subprocess
     import sys
 
-    base = [sys.executable, "-m", "uavlds.cli", "bench", "time-to-score", "--algo", "maac", "--config"]
+    # As the installed ``uavlds`` runs it (under ``-m uavlds.cli`` the module's UserError is another class).
+    main = "import sys; from uavlds.cli import main; sys.exit(main())"
+    base = [sys.executable, "-c", main, "bench", "time-to-score", "--algo", "maac", "--config"]
     res = subprocess.run(
         [*base, str(tiny_config), "--eval-every", "200", "--budget-minutes", "0", "--threads", "1", "--json"],
         capture_output=True,
