@@ -1,0 +1,142 @@
+"""The fast update round against the straightforward one, the bench and the device switch."""
+
+import copy
+
+import numpy as np
+import pytest
+import torch
+
+from uavlds.cli import UserError
+from uavlds.layout import ObservationLayout
+from uavlds.learn.bench import _fill
+from uavlds.learn.common.nets import machine, resolve_device
+from uavlds.learn.maac import MAAC, MAACConfig
+from uavlds.learn.reference_maac import ReferenceMAAC
+
+N = 5
+D = ObservationLayout(N).size
+
+
+def _as_reference(algo: MAAC, of: str) -> ReferenceMAAC:
+    """``algo``'s parameters (of="data") or gradients (of="grad") laid out as the reference's."""
+    twin = copy.deepcopy(algo)
+    if of == "grad":
+        for net, source in ((twin.actor, algo.actor), (twin.critic, algo.critic)):
+            for p, s in zip(net.parameters(), source.parameters()):
+                p.data = s.grad.clone()
+    return ReferenceMAAC.from_stacked(twin)
+
+
+def _pairs(ours: ReferenceMAAC, ref: ReferenceMAAC, grads: bool):
+    nets = [(a, b) for a, b in zip(ours.policies, ref.policies)] + [(ours.critic, ref.critic)]
+    if not grads:
+        nets += [(a, b) for a, b in zip(ours.target_policies, ref.target_policies)]
+        nets.append((ours.target_critic, ref.target_critic))
+    for a, b in nets:
+        for (name, p), q in zip(a.named_parameters(), b.parameters()):
+            yield name, p.detach(), (q.grad if grads else q.detach())
+
+
+def test_update_step_matches_the_straightforward_formulation_at_fp32():
+    cfg = MAACConfig(batch_size=128, critic_hidden=64, pol_hidden=64, attend_heads=4, precision="fp32")
+    algo = MAAC(cfg, N, D, 7, seed=3)
+    buf = algo.make_buffer(2000, N, D)
+    _fill(buf, 2000, np.random.default_rng(0))
+    with torch.no_grad():  # a critic whose attention is not uniform, so the weights matter
+        for p in (algo.critic.key.weight, algo.critic.query.weight):
+            p.mul_(8.0)
+    algo.target_critic.load_state_dict(algo.critic.state_dict())
+    ref = ReferenceMAAC.from_stacked(algo)
+    gen = torch.Generator().set_state(algo.gen.get_state())
+    for _ in range(2):  # the second step starts from Adam states with history
+        batch = buf.sample(cfg.batch_size, algo.rng)
+        logs, _ = algo.update_step(batch)
+        ref_logs = ref.update_step(batch, gen)
+        assert logs["q_loss"] == pytest.approx(ref_logs["q_loss"], rel=1e-5)
+        for name, mine, theirs in _pairs(_as_reference(algo, "grad"), ref, grads=True):
+            torch.testing.assert_close(mine, theirs, rtol=1e-4, atol=1e-6, msg=f"gradient of {name}")
+    for name, mine, theirs in _pairs(_as_reference(algo, "data"), ref, grads=False):
+        torch.testing.assert_close(mine, theirs, rtol=1e-4, atol=1e-5, msg=f"weight {name}")
+
+
+def test_missing_cuda_is_one_clear_line():
+    assert resolve_device("cpu") == torch.device("cpu")
+    assert resolve_device("auto").type == ("cuda" if torch.cuda.is_available() else "cpu")
+    if torch.cuda.is_available():
+        pytest.skip("this machine has CUDA")
+    with pytest.raises(UserError, match=r"--device cuda: no CUDA GPU .*use --device cpu") as e:
+        resolve_device("cuda")
+    assert "\n" not in str(e.value)
+    with pytest.raises(UserError, match="must be auto, cpu or cuda"):
+        resolve_device("tpu")
+
+
+def test_machine_names_the_cpu_and_its_vector_units():
+    m = machine()
+    assert m["cpu"] and m["threads"] == torch.get_num_threads()
+    assert m["torch_cpu_capability"] in ("DEFAULT", "NO AVX", "AVX2", "AVX512", "ZVECTOR", "VSX")
+    assert set(m["vector_units"]) <= {"avx2", "fma", "avx512f", "avx512_bf16", "amx_bf16", "amx_tile"}
+
+
+def test_time_to_score_stops_at_the_first_evaluation_that_reaches_the_goal(tiny_config, tmp_path):
+    from uavlds.learn.common.config import load_run_config
+    from uavlds.learn.time_to_score import heuristic_score, time_to_score
+
+    run = load_run_config(tiny_config, "maac")
+    cpu = torch.device("cpu")
+    # Score >= 0 always: a target of 0 is reached at the first evaluation.
+    got = time_to_score(run, 0, tmp_path / "a", target=0.0, budget_s=3600, eval_every=200, device=cpu)
+    assert got["reached"] and got["env_steps"] == 200 and len(got["evaluations"]) == 1
+    assert got["train_minutes"] > 0
+    # An unreachable target stops at the budget (0 s: after the first evaluation) unreached.
+    got = time_to_score(run, 0, tmp_path / "b", target=1e9, budget_s=0, eval_every=200, device=cpu)
+    assert not got["reached"] and got["env_steps"] is None and len(got["evaluations"]) == 1
+    assert got["heuristic_score"] == pytest.approx(heuristic_score(run.world, 2, run.train.eval_seed))
+
+
+def test_time_to_score_cli_prints_the_machine_in_its_json_and_refuses_a_missing_gpu(tiny_config):
+    import json
+    import subprocess
+    import sys
+
+    # As the installed ``uavlds`` runs it (under ``-m uavlds.cli`` the module's UserError is another class).
+    main = "import sys; from uavlds.cli import main; sys.exit(main())"
+    base = [sys.executable, "-c", main, "bench", "time-to-score", "--algo", "maac", "--config"]
+    res = subprocess.run(
+        [*base, str(tiny_config), "--eval-every", "200", "--budget-minutes", "0", "--threads", "1", "--json"],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert res.returncode == 0, res.stderr
+    out = json.loads(res.stdout.strip().splitlines()[-1])
+    assert out["machine"]["cpu"] and out["machine"]["threads"] == 1 and out["machine"]["device"] == "cpu"
+    assert out["evaluations"][0]["env_steps"] == 200
+    if torch.cuda.is_available():
+        return
+    res = subprocess.run(
+        [*base, str(tiny_config), "--device", "cuda"], capture_output=True, text=True, timeout=300
+    )
+    assert (
+        res.returncode == 2 and "--device cuda: no CUDA GPU" in res.stderr and "Traceback" not in res.stderr
+    )
+
+
+def test_device_helpers_on_the_cpu():
+    from uavlds.learn.common.nets import generator, restore_generator, to_device, to_host
+
+    a, b = np.arange(6, dtype=np.float32).reshape(2, 3), np.arange(4)
+    ta, tb = to_device([a, b], torch.device("cpu"))
+    assert ta.data_ptr() == a.ctypes.data and tb.dtype == torch.int64  # no copy on the CPU
+    assert to_host({"x": torch.tensor(2.5), "y": 1.0}) == {"x": 2.5, "y": 1.0}
+    g = generator(torch.device("cpu"), 7)
+    state = g.get_state()
+    first = torch.rand(3, generator=g)
+    restore_generator(g, state)
+    torch.testing.assert_close(torch.rand(3, generator=g), first)
+    # A state of another device kind (another size): a stream seeded from it, the same every time.
+    foreign = torch.arange(16, dtype=torch.uint8)
+    restore_generator(g, foreign)
+    x = torch.rand(3, generator=g)
+    restore_generator(g, foreign)
+    torch.testing.assert_close(torch.rand(3, generator=g), x)
