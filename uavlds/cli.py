@@ -103,5 +103,9 @@ def main(argv: list[str] | None = None) -> int:
     return run(argv, build_parser())
 
 
-if __name__ == "__main__":
-    sys.exit(main())
+if (
+    __name__ == "__main__"
+):  # `python -m uavlds.cli`: run the imported module, whose UserError the others raise
+    from uavlds.cli import main as installed_main
+
+    sys.exit(installed_main())

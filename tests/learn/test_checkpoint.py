@@ -49,6 +49,19 @@ def test_load_actor_and_policy_of_an_untrained_checkpoint(tmp_path):
         policy.act(np.zeros((2, 5, 84), np.float32))
 
 
+def test_a_checkpoint_from_before_world_rules_existed_reads_as_uavlds_v1(tmp_path):
+    """Checkpoints written before ``world.rules`` were trained on the rules now called uavlds-v1:
+    eval and export must replay them on those, not on the new default."""
+    path = write_untrained_checkpoint(tmp_path / "run", "maac", WorldConfig(n_uavs=2), seed=0)
+    assert load_checkpoint(path)["meta"]["world"]["rules"] == "reference"
+    payload = torch.load(path, weights_only=False)
+    for world in (payload["meta"]["world"], payload["run_config"]["world"]):
+        del world["rules"]
+    torch.save(payload, path)
+    loaded = load_checkpoint(path)
+    assert loaded["meta"]["world"]["rules"] == loaded["run_config"]["world"]["rules"] == "uavlds-v1"
+
+
 def test_sampled_policy_draws_from_the_actor_distribution_and_is_seeded(tmp_path):
     world = WorldConfig(n_uavs=2, max_big=0)
     path = write_untrained_checkpoint(tmp_path / "run", "maac", world, seed=2)

@@ -133,6 +133,9 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
         raise CheckpointError(f"{file}: not a readable checkpoint ({type(exc).__name__}: {exc})") from None
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         raise CheckpointError(f"{file}: not a uavlds checkpoint of format {FORMAT}")
+    for world in (payload.get("meta", {}).get("world"), payload.get("run_config", {}).get("world")):
+        if isinstance(world, dict):  # written before world.rules existed: trained on uavlds-v1
+            world.setdefault("rules", "uavlds-v1")
     return payload
 
 

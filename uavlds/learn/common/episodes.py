@@ -63,7 +63,9 @@ class EpisodeTracker:
                     "uav_collisions": uav,
                     "boundary_collisions": boundary,
                     "steps": int(info["episode_steps"][e]),
-                    "completed": int(term[e]),
+                    "completed": int(
+                        info["shipped_at"][e] >= 0
+                    ),  # every box delivered (reference rules never terminate)
                     "world": int(e),
                 }
             )
