@@ -32,11 +32,13 @@ TINY_ALGO = {
 
 
 def tiny_config(algo: str, steps: int) -> dict:
-    """configs/quick.yaml's world and schedule (2 UAVs, small boxes only, 200-step episodes)
-    with ``steps`` env steps and the algorithm's small networks; no evaluations in training."""
+    """configs/quick.yaml's world and schedule (2 UAVs, small boxes only, 200-step episodes) on
+    the uavlds-v1 rules, with ``steps`` env steps and the algorithm's small networks; no
+    evaluations in training."""
     with open("configs/quick.yaml") as f:
         data = yaml.safe_load(f)
     data["algo"] = copy.deepcopy(TINY_ALGO[algo])
+    data["world"]["rules"] = "uavlds-v1"  # walls cost -10 there: the bar below is measured on them
     data["train"].update(total_steps=steps, eval_every=0, checkpoint_every=0, eval_episodes=0)
     return data
 

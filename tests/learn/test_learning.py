@@ -22,6 +22,7 @@ def test_imahac_beats_random_on_a_tiny_world(tmp_path):
     with open("configs/quick.yaml") as f:
         data = yaml.safe_load(f)
     data["train"].update(total_steps=10_000, eval_every=0, checkpoint_every=0, eval_episodes=0)
+    data["world"]["rules"] = "uavlds-v1"  # walls cost -10 there: the bar below is measured on them
     data["algo"].update(critic_hidden=64, pol_hidden=64, sensor_hidden=32, batch_size=128)
     run = run_config_from_dict("imahac", data)
     torch.set_num_threads(1)  # the machine may be shared; one thread is the fastest then

@@ -93,7 +93,7 @@ def test_an_ardupilot_json_vehicle_flies_the_whole_checklist(tmp_path: Path) -> 
     log = decision_log(tmp_path / "logs")
     assert log[0]["kind"] == "header" and log[-1]["kind"] == "summary"
     events = [r for r in log if r["kind"] == "event"]
-    assert [e["what"] for e in events] == ["airborne", "exit"]
+    assert [e["what"] for e in events] == ["airborne", "waiting_for_world", "exit"]  # no world server here
     assert events[-1]["reason"] == "done" and events[-1]["on_exit"] == "land"
     assert log[-1]["decisions"]["decisions"] == 20
     assert 4 in modes and modes[-1] == 9  # GUIDED, then LAND on exit
