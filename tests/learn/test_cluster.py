@@ -31,6 +31,7 @@ from uavlds.learn.cluster import (
     manifest,
     node_problem,
     pinned_packages,
+    task_resources,
     write_files,
 )
 
@@ -273,6 +274,18 @@ def test_every_job_of_a_study_carries_the_code_version(tmp_path):
 
     jobs = plan(args(tmp_path))
     assert all(isinstance(j, Job) and j.code["hash"] == source_hash() for j in jobs)
+
+
+def test_a_run_reserves_its_threads_and_a_gpu_only_on_cuda(tmp_path):
+    from tests.learn.test_study import args
+    from uavlds.learn.study import plan
+
+    a = args(tmp_path)
+    a.threads, a.device = 3, "cuda"
+    (job, *_) = plan(a)
+    assert job.device == "cuda" and task_resources(job) == {"num_cpus": 3, "num_gpus": 1}
+    a.device = "cpu"
+    assert task_resources(plan(a)[0]) == {"num_cpus": 3, "num_gpus": 0}
 
 
 def test_an_address_where_no_head_answers_is_one_user_error(tmp_path):

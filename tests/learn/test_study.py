@@ -40,6 +40,7 @@ def args(tmp_path, **kw) -> argparse.Namespace:
         eval_seed=5,
         sample=False,
         threads=1,
+        device="cpu",
     )
     return argparse.Namespace(**{**base, **kw})
 

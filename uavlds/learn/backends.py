@@ -63,6 +63,9 @@ class Job:
     threads: int = 1
     """torch threads of the run (one per worker keeps K workers on K cores; a Ray task
     reserves this many CPUs)."""
+    device: str = "cpu"
+    """Where the run's networks train (``uavlds train --device``); a Ray task on ``cuda``
+    reserves one GPU."""
     code: dict[str, str] = field(default_factory=dict)
     """The study's :func:`code_version`; a cluster node that would run other code refuses the job."""
     extra: dict[str, Any] = field(default_factory=dict)
@@ -109,7 +112,7 @@ def read_result(job: Job, run_dir: Path | None = None) -> dict[str, Any] | None:
 def _job_key(job: Job) -> dict[str, Any]:
     """What a result must match to count as this job's (JSON round-tripped)."""
     key = asdict(job)
-    for volatile in ("threads", "code", "extra", "run_dir"):
+    for volatile in ("threads", "device", "code", "extra", "run_dir"):
         key.pop(volatile)
     return json.loads(json.dumps(key))
 
@@ -139,12 +142,12 @@ def train_job(
     from uavlds.evaluation import evaluate
     from uavlds.learn.checkpoint import load_policy
     from uavlds.learn.common.config import run_config_from_dict
-    from uavlds.learn.common.nets import setup_cpu
+    from uavlds.learn.common.nets import resolve_device, setup_cpu
     from uavlds.learn.common.trainer import Trainer
 
     setup_cpu(job.threads)
     run = run_config_from_dict(job.algo, job.config)
-    trainer = Trainer(run, job.seed, run_dir, resume=True, progress=False)
+    trainer = Trainer(run, job.seed, run_dir, resume=True, progress=False, device=resolve_device(job.device))
     attempt = {
         "pid": os.getpid(),
         "host": socket.gethostname(),

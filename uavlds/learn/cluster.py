@@ -279,6 +279,12 @@ def _short(node: str) -> str:
     return node[:8]
 
 
+def task_resources(job: Job) -> dict[str, int]:
+    """What one run reserves on its node: ``--threads`` CPUs, and a GPU when it trains on CUDA
+    (``auto`` reserves none: it takes a GPU only where its node happens to have a free one)."""
+    return {"num_cpus": job.threads, "num_gpus": 1 if job.device.startswith("cuda") else 0}
+
+
 class RayBackend:
     """Runs jobs on the Ray cluster at ``address`` (``HOST:PORT`` of its head; None: a Ray
     instance on this machine), at most ``workers`` at a time (None: the cluster's CPUs over
@@ -377,7 +383,7 @@ class RayBackend:
                     except ShipError as exc:
                         yield job, None, f"its checkpoint cannot travel: {exc}"
                         continue
-                    options: dict[str, Any] = {**every, "num_cpus": job.threads}
+                    options: dict[str, Any] = {**every, **task_resources(job)}
                     if refused:
                         options["label_selector"] = {"ray.io/node-id": f"!in({','.join(refused)})"}
                     running[task.options(**options).remote(job, seed, packages, self.limit_mb)] = [job, None]

@@ -63,6 +63,12 @@ def register(commands) -> None:
     p.add_argument(
         "--threads", type=int, default=1, help="torch threads per run (with Ray: CPUs reserved per run)"
     )
+    p.add_argument(
+        "--device",
+        default="cpu",
+        help="where each run's networks train: cpu (default), cuda[:i] (with Ray: one GPU reserved per run) "
+        "or auto (CUDA where the run's node has one)",
+    )
     p.add_argument("--eval-episodes", type=int, default=10, help="final evaluation episodes per run")
     p.add_argument("--eval-seed", type=int, default=20_250_521, help="seed of the fixed evaluation worlds")
     p.add_argument(
@@ -158,6 +164,7 @@ def plan(args: argparse.Namespace) -> list:
                     eval_seed=args.eval_seed,
                     eval_sample=args.sample,
                     threads=args.threads,
+                    device=args.device,
                     code=code,
                     extra={"overrides": overrides},
                 )
