@@ -34,6 +34,12 @@ def decisions(log_dir: Path) -> list[dict]:
     return [r for r in map(json.loads, lines) if r.get("kind") == "decision"]
 
 
+def replay_first_log(logs: Path, bundle: Path) -> subprocess.CompletedProcess:
+    """``flightlink replay`` of vehicle 0's log in ``logs`` against ``bundle``."""
+    cmd = [bin_path("flightlink"), "replay", str(next(logs.glob("*-v0-*"))), "--bundle", str(bundle)]
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+
+
 def test_one_vehicle_of_a_two_agent_bundle_flies_the_policy(tmp_path: Path, ferry_bundle: Path) -> None:
     short = tmp_path / "short.yaml"
     short.write_text("episode_steps: 40\n")  # only this field replaces the bundle's world
@@ -60,18 +66,7 @@ def test_one_vehicle_of_a_two_agent_bundle_flies_the_policy(tmp_path: Path, ferr
         assert "world heard on uavlds/fly1/world/state" in fl.output
     ran = [r for r in decisions(tmp_path / "logs") if r.get("phase") == "running"]
     assert ran and all(r.get("action") is not None for r in ran), fl.output
-    replay = subprocess.run(
-        [
-            bin_path("flightlink"),
-            "replay",
-            str(next((tmp_path / "logs").glob("*-v0-*"))),
-            "--bundle",
-            str(ferry_bundle),
-        ],
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
+    replay = replay_first_log(tmp_path / "logs", ferry_bundle)
     assert replay.returncode == 0 and "every decision is the same" in replay.stdout, replay.stdout
 
 
@@ -118,18 +113,7 @@ def test_without_a_world_flightlink_says_so_once_and_replay_finds_nothing(
     assert "8 decisions, 0 by the policy (no world server was heard)" in fl.output
     assert "uavlds/noworld/world/state" in fl.output
     assert {r["phase"] for r in decisions(tmp_path / "logs")} == {"no_world"}
-    replay = subprocess.run(
-        [
-            bin_path("flightlink"),
-            "replay",
-            str(next((tmp_path / "logs").glob("*-v0-*"))),
-            "--bundle",
-            str(ferry_bundle),
-        ],
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
+    replay = replay_first_log(tmp_path / "logs", ferry_bundle)
     assert replay.returncode == 1, replay.stdout + replay.stderr
     assert "replayed 0 decisions" in replay.stdout and "no_world 8" in replay.stdout
     assert "every decision is the same" not in replay.stdout
