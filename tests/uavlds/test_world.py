@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from world_helpers import hold, place
 
 from uavlds.config import WorldConfig
 from uavlds.layout import CARGO_BIG, CARGO_NONE, CARGO_SMALL
@@ -46,24 +47,6 @@ def world() -> World:
     s.pos[0] = FAR
     s.vel[0] = 0.0
     return w
-
-
-def place(w: World, positions: dict[int, tuple[float, float, float]]) -> np.ndarray:
-    """Current positions with some UAVs moved: (N, 3) to hand to ``step_positions``."""
-    pos = w.state.pos[0].copy()
-    for i, p in positions.items():
-        pos[i] = p
-    return pos
-
-
-def hold(w: World, i: int, cargo: int, box: int, partner: int = -1) -> None:
-    s = w.state
-    s.cargo[0, i] = cargo
-    s.held[0, i] = box
-    s.partner[0, i] = partner
-    s.dest[0, i] = (s.small_dest if cargo == CARGO_SMALL else s.big_dest)[0, box]
-    status = s.small_status if cargo == CARGO_SMALL else s.big_status
-    status[0, box] = BOX_HELD
 
 
 def test_small_pickup_gives_20_and_a_new_box_waits(world: World) -> None:

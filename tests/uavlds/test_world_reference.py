@@ -9,10 +9,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from world_helpers import hold, place
 
 from uavlds.config import ConfigError, WorldConfig
 from uavlds.layout import CARGO_BIG, CARGO_NONE, CARGO_SMALL
-from uavlds.world import BOX_HELD, EVENTS, REWARD_TERMS, World
+from uavlds.world import EVENTS, REWARD_TERMS, World
 
 FAR = np.array([[-5.0, -5.0, 8.0], [-3.0, -5.0, 8.0], [-1.0, -5.0, 8.0], [1.0, -5.0, 8.0], [3.0, -5.0, 8.0]])
 """Parking spots far from everything."""
@@ -46,20 +47,6 @@ def world(rules: str, **overrides) -> World:
     s.small_box[0] = [2.0, 0.0, 5.0 if up else 0.25]
     s.pos[0], s.vel[0] = FAR, 0.0
     return w
-
-
-def place(w: World, positions: dict[int, tuple[float, float, float]]) -> np.ndarray:
-    pos = w.state.pos[0].copy()
-    for i, p in positions.items():
-        pos[i] = p
-    return pos
-
-
-def hold(w: World, i: int, cargo: int, box: int, partner: int = -1) -> None:
-    s = w.state
-    s.cargo[0, i], s.held[0, i], s.partner[0, i] = cargo, box, partner
-    s.dest[0, i] = (s.small_dest if cargo == CARGO_SMALL else s.big_dest)[0, box]
-    (s.small_status if cargo == CARGO_SMALL else s.big_status)[0, box] = BOX_HELD
 
 
 def step(w: World, actions: dict[int, int]):
