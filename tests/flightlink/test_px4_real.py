@@ -26,18 +26,11 @@ from pathlib import Path
 import psutil
 import pytest
 from flhelpers import StandInWorld, wait_for
-from sitl_helpers import Watched
+from sitl_helpers import PX4_BIN, Watched, needs_px4
 
 from sim_bridge.airframe import GeoOrigin
 
-SITL_DIR = Path(
-    os.environ.get("UAVLDS_SITL_DIR") or Path(__file__).resolve().parents[2].parent / "shared" / "sitl"
-)
-PX4_BIN = SITL_DIR / "px4" / "bin" / "px4"
-pytestmark = [
-    pytest.mark.slow,
-    pytest.mark.skipif(not PX4_BIN.is_file(), reason="../shared/sitl/px4 not found: real-PX4 tests need it"),
-]
+pytestmark = [pytest.mark.slow, needs_px4]
 SPEED = 4.0
 """PX4_SIM_SPEED_FACTOR: vehicle seconds per wall second (lock-step)."""
 OFFBOARD = 6 << 16

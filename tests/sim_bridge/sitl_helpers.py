@@ -39,6 +39,12 @@ def ardupilot_dir() -> Path | None:
 ARDUPILOT = ardupilot_dir()
 needs_ardupilot = pytest.mark.skipif(ARDUPILOT is None, reason=ABSENT)
 
+PX4_BIN = Path(os.environ.get("UAVLDS_SITL_DIR") or REPO.parent / "shared" / "sitl") / "px4" / "bin" / "px4"
+"""The real PX4 SITL server (``../shared/sitl/px4/bin/px4`` or under ``UAVLDS_SITL_DIR``)."""
+needs_px4 = pytest.mark.skipif(
+    not PX4_BIN.is_file(), reason="../shared/sitl/px4 not found: real-PX4 tests need it"
+)
+
 
 def free_instance(n: int, json_backend: bool = False) -> int:
     """The first ArduPilot instance number from 20 whose ``n`` instances have every port free

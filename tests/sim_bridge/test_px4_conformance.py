@@ -12,21 +12,14 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
 import time
 from pathlib import Path
 
 import pytest
 from conformance import ARDUPILOT, PX4, STREAMS, converse
+from sitl_helpers import PX4_BIN, needs_px4
 
-SITL_DIR = Path(
-    os.environ.get("UAVLDS_SITL_DIR") or Path(__file__).resolve().parents[2].parent / "shared" / "sitl"
-)
-PX4_BIN = SITL_DIR / "px4" / "bin" / "px4"
-pytestmark = [
-    pytest.mark.slow,
-    pytest.mark.skipif(not PX4_BIN.is_file(), reason="../shared/sitl/px4 not found: real-PX4 tests need it"),
-]
+pytestmark = [pytest.mark.slow, needs_px4]
 SPEED = 4.0
 """PX4_SIM_SPEED_FACTOR; COM_OF_LOSS_T is SPEED s of vehicle time (1 s of wall time)."""
 LOITER = (4 << 16) | (3 << 24)
