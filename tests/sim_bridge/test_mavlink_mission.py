@@ -146,7 +146,7 @@ def test_auto_flies_the_uploaded_mission_and_lands(make_fleet):
         n = len(c.texts)
         assert c.command(M.MAV_CMD_DO_SET_MODE, CUSTOM, AUTO) == M.MAV_RESULT_ACCEPTED
         reached, top = [], 0.0
-        while v.armed and c.t_s < 200:
+        while "Disarming motors" not in c.texts_after(n) and c.t_s < 200:  # as the GCS hears it, not v.armed
             m = c.read()
             if m is not None and m.get_type() == "MISSION_ITEM_REACHED":
                 reached.append(m.seq)
@@ -162,7 +162,7 @@ def test_auto_flies_the_uploaded_mission_and_lands(make_fleet):
             "Mission: 5 Land",
         ]
         assert reached == [1, 2, 3, 4] and 2.0 < top < 3.4  # the mission's DO_CHANGE_SPEED 3 m/s
-        assert not v.armed and "Disarming motors" in c.texts_after(n)
+        assert not v.armed
         c.until(lambda m: m.get_type() == "GLOBAL_POSITION_INT", 2)
         n_m, e_m = c.ned()
         assert math.hypot(n_m - 12.0, e_m - 12.0) < 1.5 and c.here()[2] < 0.3
