@@ -135,7 +135,7 @@ def test_position_and_velocity_setpoints_and_velocity_timeout(make_fleet, client
     lp = c.wait("LOCAL_POSITION_NED", lambda m: m.time_boot_ms > t_sent + 8000)
     assert math.hypot(lp.vx, lp.vy) < 0.1
     y_stop = lp.y
-    assert 3.0 < y_stop - (-2.0) < 4.5  # ~3 s at 1 m/s plus the ramp and the braking distance
+    assert 2.5 < y_stop - (-2.0) < 4.5  # ~3 s at 1 m/s, less the ramp, plus the braking distance
     lp = c.wait("LOCAL_POSITION_NED", lambda m: m.time_boot_ms > t_sent + 20000)
     assert abs(lp.y - y_stop) < 0.1 and abs(lp.z + 6.0) < 0.1
     # a velocity target refreshed faster than GUID_TIMEOUT keeps going

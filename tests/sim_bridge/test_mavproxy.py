@@ -152,6 +152,8 @@ def test_mavproxy_lists_parameters_and_flies_guided_targets_and_a_mission(
         )
         gcs.send(f"wp load {plan}")
         gcs.wait(lambda: gcs.printed("Sent all 4 waypoints"), 30, "mission upload")
+        # MAVProxy prints that when it sends the last item: the vehicle stores the mission a moment later
+        gcs.wait(lambda: len(vehicle.missions.items) == 4, 10, "mission stored on the vehicle")
         assert [it.command for it in vehicle.missions.items] == [16, 22, 16, 21]
         gcs.until("mode auto", lambda: vehicle.mode == 3, 20, "AUTO")
         near(0.0, 8.0, 4.0, "mission waypoint")
