@@ -1,8 +1,15 @@
 """What every test of the suite shares."""
 
+import os
 import sys
 
 import pytest
+
+# torch on one thread unless a test asks for more (``--threads``): the suite's networks are tiny,
+# and on two threads their ops spend more time in parallel regions than in arithmetic (4x the
+# CPU time of one thread on an idle machine, 6x the wall time on a loaded one). Set before torch
+# is imported, and inherited by every process a test starts.
+os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
 @pytest.fixture(autouse=True)
