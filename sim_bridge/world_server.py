@@ -96,6 +96,8 @@ class WorldServer:
 
     ``publish(payload: bytes)`` gets every snapshot (None: nothing is published);
     ``n_vehicles``: how many vehicles fly (default: one per UAV of ``config``; the rest are absent);
+    ``first_episode``: fly episodes ``first_episode`` .. ``episodes - 1`` of the run's seeds (a
+    study continued in parts; ``metrics`` keeps one slot per episode of the whole run);
     ``on_episode(buildings (M, 6))`` is called when an episode's world is drawn (to update
     ray casting elsewhere); ``report(text)`` gets the metric table after each episode.
     """
@@ -112,6 +114,7 @@ class WorldServer:
         done_hold_s: float = 5.0,
         name: str = "jsbsim",
         n_vehicles: int | None = None,
+        first_episode: int = 0,
     ) -> None:
         self.config = config
         self.n = config.n_uavs if n_vehicles is None else n_vehicles
@@ -130,8 +133,10 @@ class WorldServer:
         self.staging_tol_u = staging_tol_u
         self.done_hold_s = done_hold_s
         self.name = name
-        self.world = World(config, n_envs=1, seed=int(self.seeds[0]))
-        self.episode = -1
+        self.world = World(config, n_envs=1, seed=int(self.seeds[first_episode]))
+        if not 0 <= first_episode < episodes:
+            raise WorldServerError(f"first episode {first_episode}: the run has episodes 0 to {episodes - 1}")
+        self.episode = first_episode - 1
         self.phase = "staging"
         self.finished = False
         self.next_step_s: float | None = None
@@ -220,8 +225,8 @@ class WorldServer:
 
     def result(self) -> EvalResult:
         """The finished episodes so far, as the kinematic evaluation reports them."""
-        done = int(np.isfinite(self.metrics["score"]).sum())
-        episodes = {k: v[:done] for k, v in self.metrics.items()}
+        done = np.isfinite(self.metrics["score"])
+        episodes = {k: v[done] for k, v in self.metrics.items()}
         return EvalResult(name=self.name, episodes=episodes, seed=self.seed, config=self.config)
 
     def _publish(self, time_s: float) -> None:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import shutil
 from pathlib import Path
 
@@ -12,7 +13,7 @@ import numpy as np
 
 from sim_bridge.eval.children import EvalError
 from sim_bridge.eval.figures import plot_episode
-from sim_bridge.eval.harness import HarnessRun
+from sim_bridge.eval.harness import Flight, HarnessRun
 from sim_bridge.eval.metrics import (
     ActionRecorder,
     decision_stats,
@@ -21,6 +22,8 @@ from sim_bridge.eval.metrics import (
     kinematic_tracking,
     timing_line,
 )
+from sim_bridge.eval.study import Study
+from sim_bridge.eval.study import identity as study_identity
 from uavlds.config import WorldConfig, config_from_dict, config_to_dict, load_config
 from uavlds.evaluation import format_table
 
@@ -65,11 +68,13 @@ def bundle_world(
 def run_eval(args: argparse.Namespace) -> int:
     """``sim-bridge eval``: kinematic evaluation, the simulated flight, the table and the figures."""
     from policy_export.bundle import load_bundle
-    from uavlds.evaluation import evaluate
+    from uavlds.evaluation import EvalResult, evaluate
     from uavlds.render import record_episode
 
     if args.episodes < 1:
         raise EvalError(f"--episodes: must be at least 1, got {args.episodes}")
+    if args.stop_after is not None and args.stop_after < 1:
+        raise EvalError(f"--stop-after: must be at least 1, got {args.stop_after}")
     bundle = Path(args.bundle)
     world = bundle_world(bundle, args.config, args.n_vehicles)
     if args.airframe != "jsbsim":  # before any work: say how to get a missing SITL binary
@@ -78,11 +83,16 @@ def run_eval(args: argparse.Namespace) -> int:
         args.binary = str(find_binary("px4" if args.airframe == "px4" else "ardupilot", args.binary))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    _clear_logs(out / "logs")
+    study = Study(out, study_identity(args, bundle, config_to_dict(world)))
+    first = study.open(args.resume)
+    _clear_logs(out / "logs", keep=study.fleets())
+    last = args.episodes if args.stop_after is None else min(args.episodes, first + args.stop_after)
     speed = "as fast as possible" if args.speedup == 0 else f"{args.speedup:g}x real time"
+    todo = f"episodes {first} to {last - 1} of {args.episodes}" if first < last else "no episode left"
     print(
-        f"sim-bridge eval: {bundle} on {world.n_uavs} {args.airframe} vehicles, {args.episodes} episode(s) "
-        f"from seed {args.seed}, {world.episode_steps} steps of {world.dt_s:g} s, {speed}; output in {out}",
+        f"sim-bridge eval: {bundle} on {world.n_uavs} {args.airframe} vehicles, {todo} "
+        f"from seed {args.seed}, {world.episode_steps} steps of {world.dt_s:g} s, {speed}; output in {out}"
+        + (f" ({first} finished before, kept)" if first else ""),
         flush=True,
     )
     policy = load_bundle(bundle)
@@ -90,24 +100,43 @@ def run_eval(args: argparse.Namespace) -> int:
     recorder = ActionRecorder(policy)
     recording = record_episode(recorder, world, seed=args.seed)
 
-    flight = HarnessRun(args, bundle, world, out).fly()
-    counts = interventions(out / "logs", flight.windows)
+    flight = Flight(EvalResult.from_records(args.airframe, [], args.seed, world))
+    if first < last:
+        part = {"first_episode": first, "speedup": args.speedup, "loadavg_start": list(os.getloadavg())}
+        harness = HarnessRun(args, bundle, world, out, first, last, on_episode_done=study.save_episode)
+        flight = harness.fly()
+        part.update(
+            fleet=harness.fleet_name,
+            episodes_flown=flight.episodes,
+            wall_s=round(flight.wall_s, 1),
+            loadavg_end=list(os.getloadavg()),
+            problems=flight.events,
+        )
+        study.end_part(part)
+    records = study.records()
+    result = EvalResult.from_records(args.airframe, [r["metrics"] for r in records], args.seed, world)
+    windows = [tuple(r["window_s"]) for r in records]
+    counts = _interventions(out / "logs", records)
     timing = decision_stats(out / "logs", world.dt_s)
     timing["kinematic_tracking_err_u_per_s"] = kinematic_tracking(recording, recorder.actions)
     results = {"kinematic": kinematic}
-    if flight.result.n_episodes:
-        results[args.airframe] = flight.result
+    if records:
+        results[args.airframe] = result
     lines = [
-        f"{bundle}: seed {args.seed}, mean ± 95 % CI over episodes "
-        f"({flight.result.n_episodes} of {args.episodes} flown)",
+        f"{bundle}: seed {args.seed}, mean ± 95 % CI over episodes ({len(records)} of {args.episodes} flown"
+        + (f", in {len(study.parts)} parts" if len(study.parts) > 1 else "")
+        + ")",
         format_table(results),
         interventions_table(counts),
         timing_line(timing),
     ]
-    achieved = flight.running_vehicle_s / flight.running_wall_s if flight.running_wall_s else math.nan
+    running_vehicle_s = sum(r["running_vehicle_s"] for r in records)
+    running_wall_s = sum(r["running_wall_s"] for r in records)
+    achieved = running_vehicle_s / running_wall_s if running_wall_s else math.nan
+    max_gap_s = max([flight.max_tick_gap_wall_s] + [r["max_tick_gap_wall_s"] for r in records])
     lines.append(
         f"clock: {achieved:.1f}x real time achieved while running (asked {args.speedup:g}x; 0 = max); "
-        f"longest stall between control ticks {flight.max_tick_gap_wall_s * 1000:.0f} ms wall"
+        f"longest stall between control ticks {max_gap_s * 1000:.0f} ms wall"
         if math.isfinite(achieved)
         else "clock: not measured (no episode finished)"
     )
@@ -115,12 +144,13 @@ def run_eval(args: argparse.Namespace) -> int:
     table = "\n".join(lines)
     (out / "table.txt").write_text(table + "\n")
     figures: list[Path] = []
-    if flight.tracks:
-        figures = list(plot_episode(recording, flight.tracks[0], args.airframe, out))
+    if records:
+        tracks = [study.track(k) for k in range(len(records))]
+        figures = list(plot_episode(recording, tracks[0], args.airframe, out))
         np.savez_compressed(
             out / "tracks.npz",
             kinematic_episode0=recording.pos,
-            **{f"{args.airframe}_episode{k}": t for k, t in enumerate(flight.tracks)},
+            **{f"{args.airframe}_episode{k}": t for k, t in enumerate(tracks)},
         )
     doc = {
         "bundle": str(bundle),
@@ -129,14 +159,15 @@ def run_eval(args: argparse.Namespace) -> int:
         "episodes_asked": args.episodes,
         "speedup": args.speedup,
         "world": config_to_dict(world),
-        "wall_s": round(flight.wall_s, 1),
+        "wall_s": round(sum(p["wall_s"] for p in study.parts), 1),
         "achieved_speedup": achieved if math.isfinite(achieved) else None,
-        "max_tick_gap_wall_s": flight.max_tick_gap_wall_s,
+        "max_tick_gap_wall_s": max_gap_s,
         "results": {n: r.to_dict() for n, r in results.items()},
         "per_episode": {n: {k: _nulls(v) for k, v in r.episodes.items()} for n, r in results.items()},
         "safety_interventions": {k: _nulls(v) for k, v in counts.items()},
         "decision_stats": {k: (v if math.isfinite(v) else None) for k, v in timing.items()},
-        "windows_s": flight.windows,
+        "windows_s": windows,
+        "parts": study.parts,
         "problems": flight.events,
     }
     (out / "metrics.json").write_text(json.dumps(doc, indent=1, allow_nan=False) + "\n")
@@ -152,14 +183,31 @@ def run_eval(args: argparse.Namespace) -> int:
     return 1 if flight.events else 0
 
 
-def _clear_logs(logs: Path) -> None:
-    """Remove the logs of an earlier run in the same ``--out`` (they would be counted again)."""
+def _interventions(logs: Path, records: list[dict]) -> dict[str, np.ndarray]:
+    """Safety interventions per finished episode, each counted in the logs of the part that flew it
+    (every part's vehicle clock starts anew)."""
+    counts: dict[str, np.ndarray] = {"total": np.zeros(len(records))}
+    fleets = list(dict.fromkeys(r["fleet"] for r in records))
+    for fleet in fleets:
+        ks = [k for k, r in enumerate(records) if r["fleet"] == fleet]
+        part = interventions(logs, [tuple(records[k]["window_s"]) for k in ks], fleet)
+        for name, v in part.items():
+            counts.setdefault(name, np.zeros(len(records)))[ks] = v
+    return counts
+
+
+def _clear_logs(logs: Path, keep: set[str]) -> None:
+    """Remove the logs of an earlier run in the same ``--out`` (they would be counted again), but
+    those of the parts whose episodes a resumed study keeps (fleet names ``keep``)."""
     if not logs.exists():
         return
-    ours = [p for p in logs.iterdir() if (p.is_dir() and "-v" in p.name) or p.name.startswith("flightlink-v")]
-    if len(ours) != len(list(logs.iterdir())):
+    entries = list(logs.iterdir())
+    ours = [p for p in entries if "-v" in p.name and (p.is_dir() or p.name.endswith(".out"))]
+    if len(ours) != len(entries):
         raise EvalError(f"--out: {logs} holds files this harness did not write; choose another --out")
-    shutil.rmtree(logs)
+    for p in ours:
+        if p.name.split("-")[0] not in keep:
+            shutil.rmtree(p) if p.is_dir() else p.unlink()
 
 
 def _nulls(x: np.ndarray) -> list[float | None]:
@@ -229,6 +277,18 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--timeout-s", type=float, default=None, metavar="S", help="end the run after this many wall seconds"
+    )
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="keep the episodes an earlier run of the same study finished in --out and fly the rest "
+        "(nothing there: start at episode 0)",
+    )
+    p.add_argument(
+        "--stop-after",
+        type=int,
+        metavar="N",
+        help="end this run after N more finished episodes (continue it with --resume)",
     )
     p.add_argument("--json", action="store_true", help="print one JSON object as the last line")
     p.set_defaults(func=run_eval)

@@ -8,6 +8,7 @@ import os
 import signal
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -46,6 +47,8 @@ class Flight:
     """Per finished episode: vehicle time (s) when it started running and when it was done."""
     tracks: list[np.ndarray] = field(default_factory=list)
     """Per finished episode: (T, N, 3) true positions (ENU, u) at ``TRACK_HZ`` while running."""
+    episodes: list[int] = field(default_factory=list)
+    """Per finished episode: its index in the study."""
     events: list[str] = field(default_factory=list)
     """What went wrong, one line each (dead processes, missed deadlines, interruption)."""
     interrupted: bool = False
@@ -77,11 +80,28 @@ class Pacer:
             self._anchor = (speedup, now, time_s)
 
 
-class HarnessRun:
-    """World server, vehicles and flightlink processes for one ``sim-bridge eval`` run."""
+EpisodeDone = Callable[[int, dict[str, Any], np.ndarray], None]
+"""Called as each episode ends: (episode, record, (T, N, 3) track); the record holds the world
+server's metrics, the vehicle-time window, the fleet name and the clock figures."""
 
-    def __init__(self, args: argparse.Namespace, bundle: Path, world: WorldConfig, out: Path) -> None:
+
+class HarnessRun:
+    """World server, vehicles and flightlink processes for one ``sim-bridge eval`` run, flying
+    episodes ``first`` .. ``last - 1`` of the study's seeds (default: all of ``args.episodes``)."""
+
+    def __init__(
+        self,
+        args: argparse.Namespace,
+        bundle: Path,
+        world: WorldConfig,
+        out: Path,
+        first: int = 0,
+        last: int | None = None,
+        on_episode_done: EpisodeDone | None = None,
+    ) -> None:
         self.args, self.bundle, self.world, self.out = args, bundle, world, out
+        self.first, self.last = first, args.episodes if last is None else last
+        self.on_episode_done = on_episode_done
         self.n = world.n_uavs
         self.fleet_name = f"eval{os.getpid()}"
         self.children = Children()
@@ -112,7 +132,8 @@ class HarnessRun:
             for j, p in enumerate(ports):
                 if j != i:
                     argv += ["--zenoh-connect", f"tcp/127.0.0.1:{p}"]
-            self.children.start(f"flightlink vehicle {i}", argv, self.out / "logs" / f"flightlink-v{i}.out")
+            console = self.out / "logs" / f"{self.fleet_name}-flightlink-v{i}.out"
+            self.children.start(f"flightlink vehicle {i}", argv, console)
 
     # -- the run --------------------------------------------------------------------------------
 
@@ -128,8 +149,9 @@ class HarnessRun:
         self.fleet = None
         server = WorldServer(
             self.world,
-            episodes=self.args.episodes,
+            episodes=self.last,
             seed=self.args.seed,
+            first_episode=self.first,
             publish=publisher.put,
             on_episode=lambda b: self.fleet.set_buildings(b) if self.fleet is not None else None,
             name=self.args.airframe,
@@ -181,11 +203,8 @@ class HarnessRun:
             t = source.time_s
             if (server.phase, server.episode) != (phase, episode):  # a phase change
                 if phase == "running":
-                    flight.windows.append((run_start_s, t))
-                    flight.running_vehicle_s += t - run_start_s
-                    flight.running_wall_s += time.monotonic() - run_start_wall
-                    flight.tracks.append(np.array(track))
-                    self._report_episode(server, len(flight.windows) - 1, time.monotonic() - wall0)
+                    self._episode_done(server, flight, episode, (run_start_s, t), run_start_wall, track)
+                    self._report_episode(server, episode, time.monotonic() - wall0)
                 if server.phase == "running":
                     started_once = True
                     run_start_s, track, next_track_s = t, [], t
@@ -210,6 +229,35 @@ class HarnessRun:
                     return
             if source.paced:
                 pacer.pace(t, args.speedup if started_once else first_staging_speedup(args.speedup))
+
+    def _episode_done(
+        self,
+        server: Any,
+        flight: Flight,
+        k: int,
+        window: tuple[float, float],
+        start_wall: float,
+        track: list[np.ndarray],
+    ) -> None:
+        """Keep episode ``k``'s window, clock and track, and hand them to ``on_episode_done``."""
+        wall = time.monotonic() - start_wall
+        flight.windows.append(window)
+        flight.episodes.append(k)
+        flight.running_vehicle_s += window[1] - window[0]
+        flight.running_wall_s += wall
+        flight.tracks.append(np.array(track, np.float32).reshape(-1, self.n, 3))
+        if self.on_episode_done is not None:
+            record = {
+                "metrics": {
+                    n: float(v[k]) if math.isfinite(v[k]) else None for n, v in server.metrics.items()
+                },
+                "window_s": list(window),
+                "fleet": self.fleet_name,
+                "running_vehicle_s": window[1] - window[0],
+                "running_wall_s": wall,
+                "max_tick_gap_wall_s": flight.max_tick_gap_wall_s,
+            }
+            self.on_episode_done(k, record, flight.tracks[-1])
 
     def _check(
         self, source: Source, phase: str, phase_age_s: float, started_once: bool, wall_s: float

@@ -14,18 +14,20 @@ import numpy as np
 log = logging.getLogger(__name__)
 
 
-def interventions(log_root: Path, windows: list[tuple[float, float]]) -> dict[str, np.ndarray]:
+def interventions(
+    log_root: Path, windows: list[tuple[float, float]], fleet: str = "*"
+) -> dict[str, np.ndarray]:
     """Safety-layer overrides per episode, by rule: name -> (K,) counts summed over vehicles.
 
-    A decision counts for episode k when its phase was ``running`` and its vehicle time lies in
-    episode k's window. ``total`` sums the rules.
+    A decision of one of ``fleet``'s vehicles counts for episode k when its phase was
+    ``running`` and its vehicle time lies in episode k's window. ``total`` sums the rules.
     """
     counts: dict[str, np.ndarray] = {"total": np.zeros(len(windows))}
     if not windows:
         return counts
     starts = np.array([w[0] for w in windows])
     ends = np.array([w[1] for w in windows])
-    for path in sorted(log_root.glob("*/decisions.jsonl")):
+    for path in sorted(log_root.glob(f"{fleet}-v*/decisions.jsonl")):
         for line in path.read_text().splitlines():
             if '"kind":"decision"' not in line or '"phase":"running"' not in line:
                 continue

@@ -11,6 +11,7 @@ the speed-up is a modest 10.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import signal
 import subprocess
@@ -175,3 +176,41 @@ def test_interventions_are_counted_per_episode_window(tmp_path: Path) -> None:
     assert counts["separation"].tolist() == [2, 0] and counts["keepout"].tolist() == [0, 1]
     assert "geofence" not in counts  # staging decisions are not the policy's
     assert "2.0" in interventions_table(counts)
+
+
+def test_a_study_flown_in_parts_resumes_and_sums_up_as_one_run(tmp_path: Path, ferry_bundle: Path) -> None:
+    """Two parts of one episode each (``--stop-after 1``, then ``--resume``): the second flies only
+    episode 1, keeps episode 0 as the first part wrote it, and writes the tables over both."""
+    out = tmp_path / "study"
+    world = write_world(tmp_path / "short.yaml", dataclasses.replace(EASY_WORLD, episode_steps=20))
+    args = ["--bundle", str(ferry_bundle), "--episodes", "2", "--speedup", "10", "--config", str(world)]
+    args += ["--out", str(out)]
+    first = watched([*args, "--stop-after", "1"])
+    assert first.wait(120) == 0, first.output
+    part1 = json.loads((out / "metrics.json").read_text())
+    assert len(part1["per_episode"]["jsbsim"]["score"]) == 1
+    assert "episode 1: running" not in first.output
+
+    second = watched([*args, "--resume"])
+    assert second.wait(120) == 0, second.output
+    assert "episode 1: running" in second.output and "episode 0: running" not in second.output
+    doc = json.loads((out / "metrics.json").read_text())
+    flown = doc["per_episode"]["jsbsim"]
+    assert len(flown["score"]) == 2 and flown["score"][0] == part1["per_episode"]["jsbsim"]["score"][0]
+    kinematic = [
+        {k: v for k, v in d["per_episode"]["kinematic"].items() if k != "wall_s_per_episode"}
+        for d in (part1, doc)
+    ]
+    assert kinematic[0] == kinematic[1]  # the same K worlds, the same draws
+    assert [p["episodes_flown"] for p in doc["parts"]] == [[0], [1]]
+    assert len(doc["safety_interventions"]["total"]) == 2 and doc["decision_stats"]["decisions"] > 0
+    assert "jsbsim (2 ep)" in (out / "table.txt").read_text()
+    assert len({p["fleet"] for p in doc["parts"]}) == 2  # both parts' logs are kept
+    assert all(any((out / "logs").glob(f"{p['fleet']}-v*")) for p in doc["parts"])
+
+    from sim_bridge.eval import EvalError
+    from sim_bridge.eval.study import STUDY, Study
+
+    asked = json.loads((out / STUDY).read_text())["identity"]
+    with pytest.raises(EvalError, match="another seed"):  # a resumed run must ask the same study
+        Study(out, {**asked, "seed": 7}).open(resume=True)
