@@ -124,6 +124,8 @@ class WorldServer:
             )
         self._pos = np.tile(np.array(PARKED_ENU_U), (config.n_uavs, 1))
         self._vel = np.zeros((config.n_uavs, 3))
+        if not 0 <= first_episode < episodes:
+            raise WorldServerError(f"first episode {first_episode}: the run has episodes 0 to {episodes - 1}")
         self.episodes = episodes
         self.seeds = episode_seeds(seed, episodes)
         self.seed = seed
@@ -134,8 +136,6 @@ class WorldServer:
         self.done_hold_s = done_hold_s
         self.name = name
         self.world = World(config, n_envs=1, seed=int(self.seeds[first_episode]))
-        if not 0 <= first_episode < episodes:
-            raise WorldServerError(f"first episode {first_episode}: the run has episodes 0 to {episodes - 1}")
         self.episode = first_episode - 1
         self.phase = "staging"
         self.finished = False

@@ -158,6 +158,29 @@ def test_a_collision_is_counted_on_true_positions():
     assert server.phase == "staging" and not np.array_equal(first_buildings, w.buildings[0])
 
 
+def test_a_later_part_starts_at_its_episode_of_the_same_seeds():
+    """``first_episode`` (a study resumed in parts) meets the world that episode meets in one
+    whole run, and its result holds only the episodes it finished."""
+    from sim_bridge.world_server import WorldServerError
+
+    cfg = WorldConfig(episode_steps=10)
+    whole = WorldServer(cfg, episodes=3, seed=4, done_hold_s=0.0)
+    t = 0.0
+    while whole.episode < 2:
+        t += 0.5
+        whole.update(t, whole.spawn.copy() if whole.phase == "staging" else whole._pos[: whole.n])
+    part = WorldServer(cfg, episodes=3, seed=4, first_episode=2, done_hold_s=0.0)
+    assert part.episode == 2 and np.array_equal(part.world.buildings[0], whole.world.buildings[0])
+    assert np.array_equal(part.spawn, whole.spawn)
+    t = 0.0
+    while not part.finished:
+        t += 0.5
+        part.update(t, part.spawn.copy())
+    assert part.result().n_episodes == 1 and np.isfinite(part.metrics["score"][2])
+    with pytest.raises(WorldServerError, match="first episode 3"):
+        WorldServer(cfg, episodes=3, first_episode=3)
+
+
 def test_fewer_vehicles_than_uavs_leave_the_rest_absent():
     """Three vehicles of a five-UAV world: the rules run with UAVs 3 and 4 parked out of reach,
     which count no contact and no reward, even where the flying ones pass their spawn points."""
