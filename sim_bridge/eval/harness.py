@@ -100,7 +100,7 @@ class HarnessRun:
         on_episode_done: EpisodeDone | None = None,
     ) -> None:
         self.args, self.bundle, self.world, self.out = args, bundle, world, out
-        self.first, self.last = first, args.episodes if last is None else last
+        self.first, self.last = first, last
         self.on_episode_done = on_episode_done
         self.n = world.n_uavs
         self.fleet_name = f"eval{os.getpid()}"
@@ -149,7 +149,7 @@ class HarnessRun:
         self.fleet = None
         server = WorldServer(
             self.world,
-            episodes=self.last,
+            episodes=self.args.episodes if self.last is None else self.last,
             seed=self.args.seed,
             first_episode=self.first,
             publish=publisher.put,
