@@ -34,6 +34,8 @@ Modules, one responsibility each:
 - :mod:`.command`: the options, the world to fly (:func:`bundle_world`), the run and its outputs;
 - :mod:`.harness`: :class:`HarnessRun`, the flight itself (episodes, pacing, deadlines, tracks);
 - :mod:`.sources`: where the vehicles are (JSBSim fleet or SITL instances, clock, true state);
+- :mod:`.study`: the finished episodes on disk, written as each ends (``--resume`` continues
+  from them, ``--stop-after`` ends a part);
 - :mod:`.children`: the processes and ports the harness owns, :class:`EvalError`;
 - :mod:`.metrics`: safety interventions, decision timing and tracking from the decision logs;
 - :mod:`.figures`: the top view and 3-D view of episode 0.
