@@ -12,10 +12,11 @@ each named in the returned interventions when it changed the move:
 ``geofence``   each axis's speed towards a wall, the ground or the ceiling is limited so that
                the stopping point after the move stays in the world box shrunk by a margin
                (a vehicle outside it is pulled back in within one period);
-``keepout``    a move whose path to its stopping point goes into a building of the known map
-               grown by a margin, deeper than the vehicle already is (or would go braking
-               now), becomes hover; if it only clips the margin, the move is first shifted
-               sideways out of it;
+``keepout``    a move whose path to its stopping point comes within a margin of a building of
+               the known map, and closer to the building than braking now would (the clearance:
+               the distance to the building itself, so a corner is farther than the faces
+               beside it), becomes hover; if it only clips the margin, the move is first
+               shifted sideways out of it;
 ``separation`` the move against braking now, for every fresh peer (the peer holding its
                velocity until its next decision, braking, or mirroring our move): a move
                whose track comes closer to a peer than the limit, and heads towards it or
@@ -52,8 +53,6 @@ KEEPOUT_CLEAR_U = 0.02
 """A move sideways out of a building's margin aims this far beyond it."""
 NOT_CLOSER_TOL_U = 1e-6
 """A move is "closer than braking" only beyond this (float noise of equal tracks)."""
-NOT_DEEPER_TOL_U = 1e-9
-"""A path goes "deeper than braking" only beyond this (float noise of equal tracks)."""
 PATH_SAMPLES = 33
 """Points on a move's path to its stopping point that the keep-out rule tests (every 0.05 u of a
 1.6 u stop; a grown building is at least 1.5 u wide)."""
@@ -99,6 +98,17 @@ def penetration(p: np.ndarray, boxes: np.ndarray) -> np.ndarray:
     return np.minimum(p - boxes[:, :3], boxes[:, 3:] - p).min(axis=1)
 
 
+def clearance(points: np.ndarray, boxes: np.ndarray) -> np.ndarray:
+    """Signed distance from each of ``points`` (S, 3) to each box ``(M, 6)``: (S, M) u. Outside,
+    the Euclidean distance to the box (beside a roof edge, farther than the roof's height above
+    it); inside, minus the depth (:func:`penetration`)."""
+    lo, hi = boxes[None, :, :3], boxes[None, :, 3:]
+    p = points[:, None, :]
+    depth = np.minimum(p - lo, hi - p).min(axis=2)
+    gap = np.linalg.norm(np.maximum(np.maximum(lo - p, p - hi), 0.0), axis=2)
+    return np.where(depth > 0.0, -depth, gap)
+
+
 def response(cfg: SafetyConfig) -> tuple[np.ndarray, np.ndarray]:
     """The braking model per ENU axis: reaction times (3,) s and decelerations (3,) u/s^2."""
     r, rz = cfg.reaction_s, cfg.reaction_z_s
@@ -108,13 +118,18 @@ def response(cfg: SafetyConfig) -> tuple[np.ndarray, np.ndarray]:
 
 def _ramp(vel: np.ndarray, cmd: np.ndarray, horizon_s: float, a: np.ndarray) -> tuple[np.ndarray, ...]:
     """Per axis, the move after the reaction time: (direction of the velocity change, its
-    duration, the velocity it ends at). Slowing down or reversing, the velocity goes from
-    ``vel`` towards ``cmd`` at ``a`` for at most ``horizon_s``; speeding up, it is ``cmd`` at
-    once (the worst case: a vehicle still accelerating brakes later than one at steady speed)."""
+    duration, the velocity it ends at). Slowing down, the velocity goes from ``vel`` towards
+    ``cmd`` at ``a`` for at most ``horizon_s``; speeding up, it is ``cmd`` at once (the worst
+    case: a vehicle still accelerating brakes later than one at steady speed); reversing, it
+    slows down to rest at ``a`` and is then ``cmd`` at once (so a vehicle drifting back at
+    0.02 u/s is not taken as far slower to start than one at rest)."""
     faster = (cmd * vel >= 0.0) & (np.abs(cmd) >= np.abs(vel))
-    sign = np.where(faster, 0.0, np.sign(cmd - vel))
-    t_ramp = np.where(faster, 0.0, np.minimum(np.abs(cmd - vel) / a, horizon_s))
-    return sign, t_ramp, np.where(faster, cmd, vel + sign * a * t_ramp)
+    reverse = cmd * vel < 0.0
+    goal = np.where(reverse, 0.0, cmd)
+    sign = np.where(faster, 0.0, np.sign(goal - vel))
+    t_ramp = np.where(faster, 0.0, np.minimum(np.abs(goal - vel) / a, horizon_s))
+    at_rest = reverse & (np.abs(vel) <= a * horizon_s)
+    return sign, t_ramp, np.where(faster | at_rest, cmd, vel + sign * a * t_ramp)
 
 
 def stop_point(
@@ -285,39 +300,56 @@ def big_box_partners(me: int, payloads: Mapping[int, Any], peer_ids: np.ndarray)
     return np.array([int(v) in mine for v in peer_ids], bool)
 
 
-def deepest_on_path(
-    pos: np.ndarray, vel: np.ndarray, cmd: np.ndarray, grown: np.ndarray, horizon_s: float, cfg: SafetyConfig
+def closest_on_path(
+    pos: np.ndarray,
+    vel: np.ndarray,
+    cmd: np.ndarray,
+    buildings: np.ndarray,
+    horizon_s: float,
+    cfg: SafetyConfig,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Along the move's path to its :func:`stop_point`, sampled at :data:`PATH_SAMPLES` times
-    (:func:`track_points`): how deep it goes into each box of ``grown`` (M, 6), (M,) u, and
-    where, (M, 3). Not the stopping point alone: ArduCopter's stops (1.6 u from 1.5 u/s) reach
+    (:func:`track_points`): its smallest :func:`clearance` to each of ``buildings`` (M, 6), (M,) u,
+    and where, (M, 3). Not the stopping point alone: ArduCopter's stops (1.6 u from 1.5 u/s) reach
     past the far side of a 1 u building grown by its margin, and a vehicle descending while it
     is told to fly level goes on down for a while."""
     points = track_points(pos, vel, cmd, horizon_s, cfg, PATH_SAMPLES)  # (S, 3)
-    depth = np.minimum(points[:, None, :] - grown[None, :, :3], grown[None, :, 3:] - points[:, None, :]).min(
-        axis=2
-    )
-    at = depth.argmax(axis=0)  # (M,)
-    return depth[at, np.arange(len(grown))], points[at]
+    gaps = clearance(points, buildings)
+    at = gaps.argmin(axis=0)  # (M,)
+    return gaps[at, np.arange(len(buildings))], points[at]
 
 
 def _entered(
-    pos: np.ndarray, vel: np.ndarray, cmd: np.ndarray, grown: np.ndarray, horizon_s: float, cfg: SafetyConfig
+    pos: np.ndarray,
+    vel: np.ndarray,
+    cmd: np.ndarray,
+    buildings: np.ndarray,
+    horizon_s: float,
+    cfg: SafetyConfig,
 ) -> np.ndarray:
-    """Which grown buildings (M,) the move's path to its stopping point goes into deeper than the
-    vehicle is now or goes anyway if it brakes now (its momentum is not the move's doing)."""
-    depth, _ = deepest_on_path(pos, vel, cmd, grown, horizon_s, cfg)
-    braking, _ = deepest_on_path(pos, vel, np.zeros(3), grown, 0.0, cfg)
-    return depth > np.maximum(np.maximum(penetration(pos, grown), braking), 0.0) + NOT_DEEPER_TOL_U
+    """Which buildings (M,) the move's path to its stopping point comes within the keep-out margin
+    of, and closer to than braking now does (its momentum is not the move's doing). Inside the
+    margin a move may keep its clearance (fly along the wall or the roof) or widen it, never
+    narrow it (ArduPilot's simple avoidance likewise limits only the velocity towards the
+    obstacle's nearest point, AC_Avoid)."""
+    near, _ = closest_on_path(pos, vel, cmd, buildings, horizon_s, cfg)
+    braking, _ = closest_on_path(pos, vel, np.zeros(3), buildings, 0.0, cfg)
+    return near < np.minimum(braking, cfg.keepout_margin_u) - NOT_CLOSER_TOL_U
 
 
 def _out_of_margin(
-    pos: np.ndarray, vel: np.ndarray, cmd: np.ndarray, box: np.ndarray, horizon_s: float, cfg: SafetyConfig
+    pos: np.ndarray,
+    vel: np.ndarray,
+    cmd: np.ndarray,
+    building: np.ndarray,
+    horizon_s: float,
+    cfg: SafetyConfig,
 ) -> np.ndarray | None:
-    """``cmd`` with one horizontal axis changed so the stopping point leaves ``box`` (6,) by the
-    side face nearest to it (to the path's deepest point in the box where the stopping point lies
-    beyond it), or None if that face is farther than the keep-out margin (the move ends over or
-    passes through the building itself, not the margin around it).
+    """``cmd`` with one horizontal axis changed so the stopping point leaves ``building`` (6,) grown
+    by the keep-out margin by the side face nearest to it (to the path's point closest to the
+    building where the stopping point lies beyond the grown box), or None if that face is
+    farther than the margin (the move ends over or passes through the building itself, not the
+    margin around it).
 
     Until the vehicle is clear of the box along the shift's axis, where it is and where its
     present velocity would carry it before it stops, the rest of the move does not head into
@@ -326,9 +358,10 @@ def _out_of_margin(
     corner and side (reports/fidelity, default-v3 episodes 5 and 10; default-maac episode 23,
     carried into the margin by its own momentum). The move goes on from a later decision,
     once clear."""
+    box = building + np.array([-1, -1, -1, 1, 1, 1]) * cfg.keepout_margin_u
     deep = stop_point(pos, vel, cmd, horizon_s, cfg)
     if penetration(deep, box[None])[0] <= 0.0:  # the stopping point is beyond it: the path crosses it
-        _, (deep,) = deepest_on_path(pos, vel, cmd, box[None], horizon_s, cfg)
+        _, (deep,) = closest_on_path(pos, vel, cmd, building[None], horizon_s, cfg)
     depths = np.array([deep[0] - box[0], box[3] - deep[0], deep[1] - box[1], box[4] - deep[1]])
     face = int(np.argmin(depths))
     if depths[face] > cfg.keepout_margin_u:
@@ -369,31 +402,33 @@ def _limit_to_fence_and_buildings(
     cmd: np.ndarray,
     horizon_s: float,
     fence: Fence,
-    grown: np.ndarray,
+    buildings: np.ndarray,
     cfg: SafetyConfig,
     hit: list[str],
 ) -> np.ndarray:
     """The geofence and keep-out rules on ``cmd`` (3,): the command they leave, naming them in ``hit``.
 
-    A move refused by keep-out whose stopping point only clips a building's margin is first
-    moved sideways out of it (the vehicle descends beside the building instead of hovering
-    for good); if that still enters a building, or the stopping point is over the building
-    itself, it becomes hover.
+    ``buildings`` (M, 6) are the map's boxes, not grown. A move refused by keep-out whose stopping
+    point only clips a building's margin is first moved sideways out of it (the vehicle descends
+    beside the building instead of hovering for good); if that still comes too close to a
+    building, or the stopping point is over the building itself, it becomes hover.
     """
     lo, hi = fence_speed_limits(pos, vel, fence, horizon_s, cfg)
     limited = np.clip(cmd, lo, hi)
     if np.any(limited != cmd):
         hit.append("geofence")
         cmd = limited
-    if len(grown):
-        entered = _entered(pos, vel, cmd, grown, horizon_s, cfg)
+    if len(buildings):
+        entered = _entered(pos, vel, cmd, buildings, horizon_s, cfg)
         if np.any(entered):
             hit.append("keepout")
-            out = _out_of_margin(pos, vel, cmd, grown[np.argmax(entered)], horizon_s, cfg)
+            out = _out_of_margin(pos, vel, cmd, buildings[np.argmax(entered)], horizon_s, cfg)
             if out is not None:
                 out = np.clip(out, lo, hi)
             cmd = (
-                np.zeros(3) if out is None or np.any(_entered(pos, vel, out, grown, horizon_s, cfg)) else out
+                np.zeros(3)
+                if out is None or np.any(_entered(pos, vel, out, buildings, horizon_s, cfg))
+                else out
             )
     return cmd
 
@@ -451,8 +486,7 @@ def check_move(
 
     buildings = np.asarray(buildings, dtype=np.float64).reshape(-1, 6)
     buildings = buildings[np.all(np.isfinite(buildings), axis=1)]
-    grown = buildings + np.array([-1, -1, -1, 1, 1, 1]) * cfg.keepout_margin_u
-    cmd = _limit_to_fence_and_buildings(pos, own, cmd, horizon_s, fence, grown, cfg, hit)
+    cmd = _limit_to_fence_and_buildings(pos, own, cmd, horizon_s, fence, buildings, cfg, hit)
 
     peers = np.asarray(peers, dtype=np.float64).reshape(-1, 3)
     pv = np.zeros_like(peers) if peer_vel is None else np.asarray(peer_vel, np.float64).reshape(-1, 3)
@@ -471,7 +505,7 @@ def check_move(
                 n = (q - pos) / max(float(np.linalg.norm(q - pos)), 1e-9)
                 cmd = cmd - max(float(cmd @ n), 0.0) * n
             slid: list[str] = []
-            cmd = _limit_to_fence_and_buildings(pos, own, cmd, horizon_s, fence, grown, cfg, slid)
+            cmd = _limit_to_fence_and_buildings(pos, own, cmd, horizon_s, fence, buildings, cfg, slid)
             if "keepout" in slid or np.any(
                 separation_violations(pos, own, cmd, horizon_s, peers, pv, limit, cfg)
             ):

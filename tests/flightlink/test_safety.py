@@ -12,7 +12,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from flightlink.config import SafetyConfig, config_from_dict
@@ -21,6 +21,7 @@ from flightlink.safety import (
     Fence,
     big_box_partners,
     check_move,
+    closest_on_path,
     fence_speed_limits,
     penetration,
     predict_tracks,
@@ -582,3 +583,75 @@ def test_a_move_slid_past_a_peer_below_is_not_refused_with_arducopters_response(
     )
     assert out.interventions == ("separation",)
     assert np.linalg.norm(out.vel) > 0.5  # slid past, not hover
+
+
+ROOF = np.array([3.5, -4.5, 0.0, 4.5, -3.5, 1.37])
+"""The roof of ardupilot-paper-maac episode 2's encounters (reports/fidelity, "Real ArduCopter SITL")."""
+
+
+def test_a_vehicle_sinking_beside_a_roof_edge_keeps_its_clearance() -> None:
+    """The keep-out rule compares clearances to the building itself, not depths into its grown box.
+    A vehicle 0.22 u beside a roof edge and 0.22 u above it (0.31 u from the edge) is inside the
+    grown box by 0.03 u, and so is a point 0.22 u above the roof: by depth, flying over the roof
+    is no deeper than braking and was allowed, though it halves the air between the UAV (radius
+    0.2 u) and the roof. By clearance it is refused; along the wall or away it is not."""
+    here = np.array([3.5 - 0.22, -4.0, 1.37 + 0.22])
+    over = check(here, (0.5, 0, 0), buildings=ROOF, cfg=SafetyConfig(), own_vel=np.zeros(3))
+    assert "keepout" in over.interventions and over.vel[0] <= 0.0
+    along = check(here, (0, 0.5, 0), buildings=ROOF, cfg=SafetyConfig(), own_vel=np.zeros(3))
+    assert along.interventions == ()
+    up = check(here, (0, 0, 0.5), buildings=ROOF, cfg=SafetyConfig(), own_vel=np.zeros(3))
+    assert up.interventions == ()
+
+
+def test_an_arducopter_sinking_beside_a_roof_edge_is_not_let_onto_the_roof() -> None:
+    """ardupilot-paper-maac episode 2 (6 building contacts, kinematic 0; ardupilot-default episode 4
+    likewise): a vehicle sinking at 0.5 u/s beside a roof edge while it flew at it, its momentum
+    taking it into the corner of the margin whatever it did, was then let fly onto the roof
+    (by depth into the grown box, over the roof was no deeper than over the edge) and touched it.
+    Replayed with ArduCopter's measured response; compared by clearance it stays off the roof."""
+    start, vel = (2.816, -4.0, 2.021), (0.63, -0.29, -0.53)
+    assert closest_to_building(ROOF, start, vel, (0, 0, 0), SafetyConfig(), 8) > 0.2  # braking is clear
+    assert closest_to_building(ROOF, start, vel, (1.41, 0.06, -0.35), SafetyConfig(), 8) > 0.2
+
+
+def test_an_arducopter_drifting_back_is_not_taken_as_slow_to_start_at_a_roof() -> None:
+    """A vehicle drifting back at 0.02 u/s, told at the roof at 1.4 u/s, was taken to reverse at the
+    braking deceleration (its stop 0.4 u on), one at rest to be at the command at once (1.4 u on):
+    ArduCopter stopped 0.6 u on and touched the roof. A reversal now slows down to rest and is
+    then at the command at once, as from rest."""
+    drifting = stop_point(np.zeros(3), np.array([-0.02, 0, 0]), np.array([1.4, 0, 0]), 0.5, SafetyConfig())
+    at_rest = stop_point(np.zeros(3), np.zeros(3), np.array([1.4, 0, 0]), 0.5, SafetyConfig())
+    assert drifting[0] == pytest.approx(at_rest[0], abs=0.05)
+    start, vel = (2.79, -4.0, 1.596), (-0.02, 0.08, -0.07)
+    assert closest_to_building(ROOF, start, vel, (1.44, -0.35, -0.28), SafetyConfig(), 8) > 0.2
+
+
+def path_clearance(pos, vel, cmd, horizon_s, cfg) -> float:
+    return float(closest_on_path(pos, vel, cmd, ROOF[None], horizon_s, cfg)[0][0])
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    pos=st.tuples(
+        st.floats(2.9, 3.9), st.floats(-4.5, -3.5), st.floats(0.8, 1.9)
+    ),  # about the west roof edge
+    vel=st.tuples(st.floats(-1.0, 1.0), st.floats(-1.0, 1.0), st.floats(-0.75, 0.75)),
+    want=st.tuples(st.floats(-1.5, 1.5), st.floats(-1.5, 1.5), st.floats(-1.5, 1.5)),
+    emulation=st.booleans(),
+)
+@example(pos=(3.28, -4.0, 1.59), vel=(0.0, 0.0, 0.0), want=(0.5, 0.0, 0.0), emulation=False)  # over the edge
+def test_no_allowed_move_brings_the_path_closer_to_a_building(pos, vel, want, emulation) -> None:
+    """Whatever the state and the policy's move, the move flightlink lets through has a path to its
+    stopping point that stays out of the keep-out margin, or comes no closer to the building
+    than braking now (for ArduCopter's and the emulation's braking models; the vehicle about a
+    roof edge, where the margin's faces meet)."""
+    cfg = SafetyConfig(**EMULATION) if emulation else SafetyConfig()
+    pos, vel = np.array(pos), np.array(vel)
+    if penetration(pos, ROOF[None])[0] > 0.0:
+        return  # inside the building: nothing to keep out of
+    out = check(pos, want, prev=vel, buildings=ROOF, cfg=cfg, own_vel=vel).vel.astype(float)
+    if not np.any(out):
+        return  # hover: braking now
+    braking = path_clearance(pos, vel, np.zeros(3), 0.0, cfg)
+    assert path_clearance(pos, vel, out, 0.5, cfg) >= min(cfg.keepout_margin_u, braking) - 1e-6
