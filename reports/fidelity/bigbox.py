@@ -10,8 +10,10 @@ the approach decisions; how many of them the safety layer changed, and by which 
 separation refusals of a move that would have ended within the attach radius, and those with
 the holder within 1 u; the median distance to the holder at those refusals; how far the
 flown move of one decision period missed the commanded one (u, from the logged positions);
-the closest any approacher came to the box centre; and the separation interventions within
-``--near`` u of a big box or a big-box holder against all of them.
+the closest any approacher came to the box centre; the separation interventions within
+``--near`` u of a big box or a big-box holder against all of them; and each vehicle's offset
+between the position flightlink flies by and the one the world's rules judge (see
+:func:`position_bias`). Last, the lifts per approach decision by that offset.
 
 python reports/fidelity/bigbox.py out/fidelity/px4-paper-maac
 """
@@ -85,8 +87,9 @@ def lone_holder(events: list[tuple[float, int, str]], t: float) -> int | None:
     return lone
 
 
-def kinematic_events(bundle: Path, world: dict, episodes: int, seed: int) -> np.ndarray:
-    """First attaches, lifts and releases of each kinematic episode: (episodes, 3), the worlds
+def kinematic_events(bundle: Path, world: dict, episodes: int, seed: int, near_u: float) -> np.ndarray:
+    """Per kinematic episode: first attaches, lifts, releases, approach decisions and the mean
+    miss of an approach's flown move against the commanded one (u): (episodes, 5). The worlds
     and draws of ``sim-bridge eval``'s kinematic run (:func:`uavlds.evaluation.evaluate`, one
     world per episode)."""
     from policy_export.bundle import load_bundle
@@ -96,15 +99,23 @@ def kinematic_events(bundle: Path, world: dict, episodes: int, seed: int) -> np.
 
     config = config_from_dict(world)
     policy, env = load_bundle(bundle), VectorEnv(episodes, config, seed=seed)
-    rows = np.arange(episodes, dtype=np.int64)
-    env.world.reset_rows(rows, episode_seeds(seed, episodes))
-    obs, counts, running = env.world.observe(), np.zeros((episodes, 3), np.int64), np.ones(episodes, bool)
+    env.world.reset_rows(np.arange(episodes, dtype=np.int64), episode_seeds(seed, episodes))
+    obs, running = env.world.observe(), np.ones(episodes, bool)
+    counts, miss = np.zeros((episodes, 4)), np.zeros(episodes)
     while running.any():
-        obs, _, term, trunc, info = env.step(policy.act(obs))
+        st = env.world.state
+        near = np.linalg.norm(st.pos - st.big_box[:, None], axis=-1) <= near_u  # (E, N)
+        free = (st.cargo == CARGO_NONE) & (st.big_first >= 0)[:, None] & st.big_present[:, None]
+        approach, before = near & free & running[:, None], st.pos.copy()
+        actions = policy.act(obs)
+        obs, _, term, trunc, info = env.step(actions)
+        want = ACTION_DIRECTIONS[actions] * config.speed_u_per_s * config.dt_s
+        miss += np.where(approach, np.linalg.norm(env.world.state.pos - before - want, axis=-1), 0.0).sum(1)
+        counts[:, 3] += approach.sum(axis=1)
         ev = np.stack([info["events"][n] for n in ("big_first_attach", "big_lift", "single_release")], -1)
-        counts[running] += ev[running]
+        counts[running, :3] += ev[running]
         running &= ~(term | trunc)
-    return counts
+    return np.column_stack([counts, miss / np.maximum(counts[:, 3], 1)])
 
 
 def episode_summary(decisions: list[list[dict]], near_u: float, attach_u: float, dt_s: float) -> dict:
@@ -113,6 +124,7 @@ def episode_summary(decisions: list[list[dict]], near_u: float, attach_u: float,
     c: Counter = Counter(kind for _, _, kind in events)
     c["holder within 1 u at separation"] = 0
     closest, gaps, miss = [], [], []
+    per_vehicle = [0] * len(decisions)
     for me, rows in enumerate(decisions):
         for r, nxt in zip(rows, rows[1:] + [None]):
             obs = np.asarray(r["obs"], np.float64)
@@ -132,6 +144,7 @@ def episode_summary(decisions: list[list[dict]], near_u: float, attach_u: float,
             if own != CARGO_NONE or lone is None or lone == me or not near_box:
                 continue
             c["approach decisions"] += 1
+            per_vehicle[me] += 1
             closest.append(float(np.linalg.norm(pos - box)))
             for name in set(hit):
                 c[f"approach {name}"] += 1
@@ -146,10 +159,33 @@ def episode_summary(decisions: list[list[dict]], near_u: float, attach_u: float,
                 if np.linalg.norm(pos + want * dt_s - box) <= attach_u:
                     c["separation refused a move into the attach radius"] += 1
     out = dict(c)
+    out["approach decisions per vehicle"] = per_vehicle
+    out["lifts per vehicle"] = [
+        sum(w == v and k == "lift" for _, w, k in events) for v in range(len(decisions))
+    ]
     out["closest to the box (u)"] = round(min(closest), 2) if closest else None
     out["approach: flown - commanded move (u, mean)"] = round(float(np.mean(miss)), 3) if miss else None
     out["holder distance at separation (u, median)"] = round(float(np.median(gaps)), 2) if gaps else None
     return out
+
+
+def position_bias(rows: list[dict], track: np.ndarray, t0: float, t1: float) -> np.ndarray:
+    """Mean offset of a vehicle's logged own position (flightlink's, from LOCAL_POSITION_NED) from
+    the world server's (GLOBAL_POSITION_INT, the positions the rules judge): (3,) u, after the
+    time shift (within +- 4 s) that fits best; ``track`` (T,) the world's positions, ``[t0, t1]``
+    its window. The vehicle clocks of a part's vehicles start apart."""
+    t = np.array([r["t_s"] for r in rows])
+    own = np.array([r["pos_enu"] for r in rows])
+    step = (t1 - t0) / len(track)
+    best, bias = np.inf, np.zeros(3)
+    for shift in np.arange(-4.0, 4.01, 0.1):
+        k = np.round((t + shift - t0) / step).astype(int)
+        ok = (k >= 0) & (k < len(track))
+        d = own[ok] - track[k[ok]]
+        err = float(np.median(np.linalg.norm(d, axis=1))) if ok.any() else np.inf
+        if err < best:
+            best, bias = err, d.mean(axis=0)
+    return bias
 
 
 def main() -> None:
@@ -164,13 +200,22 @@ def main() -> None:
     airframe = metrics["airframe"]
     kinematic = metrics["per_episode"]["kinematic"]["big_delivered"]
     flown = metrics["per_episode"][airframe]
-    kin = kinematic_events(Path(metrics["bundle"]), world, metrics["episodes_asked"], metrics["seed"])
+    kin = kinematic_events(
+        Path(metrics["bundle"]), world, metrics["episodes_asked"], metrics["seed"], args.near
+    )
+    by_bias: list[tuple[float, int, int]] = []  # (|bias| u, approach decisions, lifts) per vehicle episode
     for i, path in enumerate(sorted(args.out.glob("episodes/*.json"))):
         rec = json.loads(path.read_text())
         t0, t1 = rec["window_s"]
         logs = sorted((args.out / "logs").glob(f"{rec['fleet']}-v*/decisions.jsonl"))
         rows = [vehicle_decisions(log, t0, t1) for log in logs]
         s = episode_summary(rows, args.near, world["attach_radius_u"], world["dt_s"])
+        track = np.load(path.with_suffix(".npz"))["track"]
+        bias = [position_bias(r, track[:, v], t0, t1) for v, r in enumerate(rows)]
+        s["own position - world's, per vehicle (u)"] = [b.round(2).tolist() for b in bias]
+        by_bias += zip(
+            np.linalg.norm(bias, axis=1), s["approach decisions per vehicle"], s["lifts per vehicle"]
+        )
         print(
             json.dumps(
                 {
@@ -178,8 +223,23 @@ def main() -> None:
                     "big delivered kinematic": kinematic[i] if i < len(kinematic) else None,
                     "big delivered flight": flown["big_delivered"][i],
                     "pair drops flight": flown["pair_drops"][i],
-                    "kinematic first/lift/release": kin[i].tolist(),
+                    "kinematic first/lift/release/approach decisions/miss (u)": kin[i].round(3).tolist(),
                     **s,
+                }
+            )
+        )
+    a = np.array(by_bias)
+    for lo, hi in ((0.0, 0.2), (0.2, 0.35), (0.35, np.inf)):
+        sel = (a[:, 0] >= lo) & (a[:, 0] < hi)
+        lifts = int(a[sel, 2].sum())
+        print(
+            json.dumps(
+                {
+                    "own position offset (u)": f"{lo:g} to {hi:g}",
+                    "vehicle episodes": int(sel.sum()),
+                    "approach decisions": int(a[sel, 1].sum()),
+                    "lifts": lifts,
+                    "approach decisions per lift": round(a[sel, 1].sum() / lifts, 1) if lifts else None,
                 }
             )
         )
