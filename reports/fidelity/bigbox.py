@@ -173,7 +173,8 @@ def position_bias(rows: list[dict], track: np.ndarray, t0: float, t1: float) -> 
     """Mean offset of a vehicle's logged own position (flightlink's, from LOCAL_POSITION_NED) from
     the world server's (GLOBAL_POSITION_INT, the positions the rules judge): (3,) u, after the
     time shift (within +- 4 s) that fits best; ``track`` (T,) the world's positions, ``[t0, t1]``
-    its window. The vehicle clocks of a part's vehicles start apart."""
+    its window. The vehicle clocks of a part's vehicles start apart. A frame offset repeats
+    over a part's episodes; an offset that changes from one to the next is the fit's noise."""
     t = np.array([r["t_s"] for r in rows])
     own = np.array([r["pos_enu"] for r in rows])
     step = (t1 - t0) / len(track)
