@@ -283,7 +283,7 @@ class AttentionCritic(nn.Module):
         queries = self.query(s_attn).view(n, b, self.heads, self.d_k)
         # Logits laid out (i, j, B, heads): the softmax over j then runs over a strided axis,
         # which torch does ~20x faster than over a contiguous axis of length N - 1.
-        logits = torch.einsum("ibhd,jbhd->ijbh", queries, keys).float()
+        logits = pair_dots(queries, keys).float()
         scaled = (logits / math.sqrt(self.d_k)).masked_fill(self.self_mask[:, :, None, None], float("-inf"))
         weights = torch.softmax(scaled, dim=1)  # (N_i, N_j, B, heads), zero on j == i
         self.heads_out = attend(weights.to(values.dtype), values)
@@ -302,17 +302,45 @@ class AttentionCritic(nn.Module):
         return logits.square().masked_fill(self.self_mask[:, :, None, None], 0.0).sum() / (b * (n - 1))
 
 
+class _PairDots(torch.autograd.Function):
+    """q (N_i, B, heads, d_k), k (N_j, B, heads, d_k) -> q·k (N_i, N_j, B, heads).
+
+    The forward is torch's einsum (one batched GEMM over B·heads). Autograd's backward of it
+    hands the batched GEMM the gradient in the (i, j, B, heads) layout, whose matrices have
+    no unit stride, and torch then multiplies the B·heads (N x N) matrices one at a time
+    with a copy each; this backward lays the gradient out (B, heads, i, j) first (0.1 M
+    floats). Forward + backward of the attention, B = 1024, 1 thread of an AMD EPYC: 18 ms
+    with this and :func:`attend`'s GEMM, 115 ms before.
+    """
+
+    @staticmethod
+    def forward(ctx, q: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
+        ctx.save_for_backward(q, k)
+        return torch.einsum("ibhd,jbhd->ijbh", q, k)
+
+    @staticmethod
+    def backward(ctx, g: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        q, k = ctx.saved_tensors
+        g = g.to(q.dtype).permute(2, 3, 0, 1).contiguous()  # (B, heads, i, j)
+        dq = torch.matmul(g, k.permute(1, 2, 0, 3)).permute(2, 0, 1, 3)
+        dk = torch.matmul(g.transpose(-1, -2), q.permute(1, 2, 0, 3)).permute(2, 0, 1, 3)
+        return dq, dk
+
+
+def pair_dots(q: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
+    """Σ_d q[i, b, h, d] k[j, b, h, d] for every pair of agents: (N_i, N_j, B, heads)."""
+    return _PairDots.apply(q, k)
+
+
 def attend(weights: torch.Tensor, values: torch.Tensor) -> torch.Tensor:
     """Σ_j w_ij v_j: weights (N_i, N_j, B, heads), values (N_j, B, heads, d_k) -> (N_i, B, heads, d_k).
 
-    In bfloat16 an einsum (B·heads batched (N x N) @ (N x d_k) GEMMs, oneDNN's bf16 kernel);
-    in float32 a broadcast product summed over j, since the fp32 batched GEMM of such tiny
-    matrices is slow. Forward + backward with the logits, B = 1024, 1 thread of an AMD EPYC
-    (AVX-512): bf16 15 ms einsum against 25 broadcast; fp32 78 ms einsum against 29.
+    B·heads batched (N x N) @ (N x d_k) GEMMs, with the weights copied to the (B, heads, i, j)
+    layout first (0.1 M floats), so that the GEMM and both products of its backward get
+    matrices with a unit stride (see :class:`_PairDots`); the output is a permuted view.
     """
-    if values.dtype == torch.bfloat16:
-        return torch.einsum("ijbh,jbhd->ibhd", weights, values)
-    return (weights.unsqueeze(-1) * values.unsqueeze(0)).sum(1)
+    w = weights.permute(2, 3, 0, 1).contiguous()
+    return torch.matmul(w, values.permute(1, 2, 0, 3)).permute(2, 0, 1, 3)
 
 
 # ----------------------------------------------------------------------------- losses
