@@ -140,3 +140,32 @@ def test_device_helpers_on_the_cpu():
     x = torch.rand(3, generator=g)
     restore_generator(g, foreign)
     torch.testing.assert_close(torch.rand(3, generator=g), x)
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16])
+def test_attention_products_have_einsums_values_and_gradients(dtype):
+    from uavlds.learn.maac import attend, pair_dots
+
+    n, b, heads, d_k = 5, 64, 4, 8
+    gen = torch.Generator().manual_seed(0)
+    # q, k, v as the critic makes them: (N, B, heads * d_k) projections viewed per head.
+    q, k, v = (torch.randn(n, b, heads * d_k, generator=gen).to(dtype).requires_grad_() for _ in range(3))
+    w = torch.softmax(torch.randn(n, n, b, heads, generator=gen), dim=1).to(dtype).requires_grad_()
+    g_logits, g_out = torch.randn(n, n, b, heads, generator=gen), torch.randn(n, b, heads, d_k, generator=gen)
+
+    def run(dots, mix):
+        for t in (q, k, v, w):
+            t.grad = None
+        qh, kh, vh = (t.view(n, b, heads, d_k) for t in (q, k, v))
+        logits, out = dots(qh, kh), mix(w, vh)
+        ((logits.float() * g_logits).sum() + (out.float() * g_out).sum()).backward()
+        return [logits, out] + [t.grad.clone() for t in (q, k, v, w)]
+
+    ours = run(pair_dots, attend)
+    plain = run(
+        lambda a, c: torch.einsum("ibhd,jbhd->ijbh", a, c), lambda a, c: torch.einsum("ijbh,jbhd->ibhd", a, c)
+    )
+    tol = {"rtol": 1e-5, "atol": 1e-5} if dtype == torch.float32 else {"rtol": 2e-2, "atol": 5e-2}
+    for name, mine, theirs in zip(("logits", "out", "dq", "dk", "dv", "dw"), ours, plain):
+        assert mine.dtype == theirs.dtype == dtype, name
+        torch.testing.assert_close(mine.float(), theirs.float(), **tol, msg=name)
