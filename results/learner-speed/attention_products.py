@@ -1,6 +1,7 @@
 """Forward + backward CPU time of the critic's attention products (5 agents, batch 1024,
-4 heads of 32): the einsums of before 2026-12-20 against ``maac.pair_dots`` and
-``maac.attend``, in bf16 autocast and in fp32.
+4 heads of 32): the einsums of before 2026-12-20 (in fp32 the second one was a broadcast
+product summed over j) against ``maac.pair_dots`` and ``maac.attend``, in bf16 autocast and
+in fp32.
 
 Usage: python results/learner-speed/attention_products.py THREADS
 """
@@ -19,6 +20,10 @@ VARIANTS = {
     "einsum logits + einsum attend (before)": (
         lambda q, k: torch.einsum("ibhd,jbhd->ijbh", q, k),
         lambda w, v: torch.einsum("ijbh,jbhd->ibhd", w, v),
+    ),
+    "einsum logits + broadcast sum (fp32 before)": (
+        lambda q, k: torch.einsum("ibhd,jbhd->ijbh", q, k),
+        lambda w, v: (w.unsqueeze(-1) * v.unsqueeze(0)).sum(1),
     ),
     "pair_dots + attend (now)": (pair_dots, attend),
 }
