@@ -309,8 +309,8 @@ class _PairDots(torch.autograd.Function):
     hands the batched GEMM the gradient in the (i, j, B, heads) layout, whose matrices have
     no unit stride, and torch then multiplies the B·heads (N x N) matrices one at a time
     with a copy each; this backward lays the gradient out (B, heads, i, j) first (0.1 M
-    floats). Forward + backward of the attention, B = 1024, 1 thread of an AMD EPYC: 18 ms
-    with this and :func:`attend`'s GEMM, 115 ms before.
+    floats). Forward + backward of the attention, B = 1024, 1 thread of an AMD EPYC: 9-26 ms
+    with this and :func:`attend`'s GEMM, 33-97 ms before (results/learner-speed).
     """
 
     @staticmethod
