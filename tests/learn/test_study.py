@@ -2,6 +2,7 @@
 
 import argparse
 import json
+import shutil
 
 import pytest
 import yaml
@@ -155,3 +156,26 @@ def test_compare_runs_reports_and_resumes_without_retraining(tmp_path, capsys):
     for run in plan_file["runs"]:
         assert (out / "runs" / run / "train.csv").read_text() == rows[run]
         assert json.loads((out / "runs" / run / "result.json").read_text())["job"]["eval_sample"] is True
+
+
+@pytest.mark.slow
+def test_a_study_whose_runs_dir_is_gone_resumes_from_its_kept_files(tmp_path, capsys):
+    """OUT/runs/ is not committed; OUT/kept/ is: a clone elsewhere reports and resumes from it."""
+    path = tmp_path / "study.yaml"
+    path.write_text(yaml.safe_dump(CONFIG))
+    out = tmp_path / "study"
+    argv = ["compare", "--algos", "ddpg", "--seeds", "2", "--budget", "160", "--out", str(out)]
+    argv += ["--config", str(path), "--workers", "2", "--eval-episodes", "2"]
+    assert main(argv) == 0
+    kept = sorted(p.name for p in (out / "kept" / "ddpg_s0").iterdir())
+    assert "result.json" in kept and "train.csv" in kept and "checkpoint.pt" not in kept
+    shutil.rmtree(out / "runs")
+    assert main(["compare", "--out", str(out), "--report-only"]) == 0
+    assert "| ddpg | 2 |" in (out / "README.md").read_text()
+    shutil.rmtree(out / "runs")
+    capsys.readouterr()
+    assert main(argv) == 0
+    printed = capsys.readouterr().out
+    assert "2 finished runs copied back" in printed and "2 already finished; 0 to train" in printed
+    for run in ("ddpg_s0", "ddpg_s1"):
+        assert len((out / "runs" / run / "attempts.jsonl").read_text().splitlines()) == 1

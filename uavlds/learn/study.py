@@ -8,6 +8,11 @@ pool, or a Ray cluster); a run that already has its result is not trained again,
 interrupted one resumes from its checkpoint, so re-running the same command continues the
 study. The report (:mod:`uavlds.learn.report`) is written to ``OUT/README.md`` at the end.
 
+``OUT/runs/`` (checkpoints, replay buffers) is not meant to be committed; each finished run's
+small files (result, config, CSVs) are copied to ``OUT/kept/NAME/``, which is. On a machine
+where ``OUT/runs/`` did not survive, the same command copies them back and neither retrains
+nor re-evaluates those runs; ``--report-only`` reports from them.
+
 ``--ablation`` runs IMAHAC with each of its four switches off in turn instead.
 
 Counting: a run's budget is env steps summed over its parallel worlds, the same for on- and
@@ -21,6 +26,7 @@ import contextlib
 import json
 import logging
 import shlex
+import shutil
 import sys
 import threading
 from pathlib import Path
@@ -32,6 +38,18 @@ DEFAULT_ALGOS = "imahac,maac,masac,mappo,maddpg,ddpg"
 ABLATION_SWITCHES = ("fusion_actor", "dissimilarity", "pre_ln", "tt_per")
 REFERENCE = "imahac"
 PLAN_NAME = "study.json"
+KEPT_DIR = "kept"
+KEPT_FILES = (
+    "result.json",
+    "attempts.jsonl",
+    "config.yaml",
+    "train.csv",
+    "eval.csv",
+    "eval_sampled.csv",
+    "demo.csv",
+    "losses.csv",
+)
+"""What ``OUT/kept/NAME/`` keeps of a finished run: everything but its checkpoints and buffer."""
 
 
 def register(commands) -> None:
@@ -255,6 +273,37 @@ def other_code(jobs: list) -> dict[str, set[str]]:
     return found
 
 
+def keep_run(run_dir: Path) -> None:
+    """Copy a finished run's :data:`KEPT_FILES` to ``OUT/kept/NAME/`` (``run_dir`` is ``OUT/runs/NAME``)."""
+    kept = run_dir.parent.parent / KEPT_DIR / run_dir.name
+    kept.mkdir(parents=True, exist_ok=True)
+    for name in KEPT_FILES:
+        if (run_dir / name).exists():
+            shutil.copy2(run_dir / name, kept / name)
+
+
+def restore_kept(out: Path, names: list[str]) -> list[str]:
+    """Copy the kept files of runs that ``OUT/runs/`` has neither a result nor a checkpoint of
+    back into it (a study resumed on another machine, from the committed copies); returns
+    their names."""
+    from uavlds.learn.backends import RESULT_NAME
+    from uavlds.learn.checkpoint import has_checkpoint
+
+    restored = []
+    for name in names:
+        kept, run_dir = out / KEPT_DIR / name, out / "runs" / name
+        if (
+            (kept / RESULT_NAME).exists()
+            and not (run_dir / RESULT_NAME).exists()
+            and not has_checkpoint(run_dir)
+        ):
+            run_dir.mkdir(parents=True, exist_ok=True)
+            for path in kept.iterdir():
+                shutil.copy2(path, run_dir / path.name)
+            restored.append(name)
+    return restored
+
+
 def _compare(args: argparse.Namespace) -> int:
     from uavlds.cli import UserError
     from uavlds.learn.backends import make_backend, read_result
@@ -265,9 +314,13 @@ def _compare(args: argparse.Namespace) -> int:
     if args.report_only:
         if not (out / PLAN_NAME).exists():
             raise UserError(f"{out}: no {PLAN_NAME} here; run the study first")
+        restore_kept(out, json.loads((out / PLAN_NAME).read_text())["runs"])
         print(f"wrote {write_report(out)}")
         return 0
     jobs = plan(args)
+    restored = restore_kept(out, [j.name for j in jobs])
+    if restored:
+        print(f"{len(restored)} finished runs copied back from {out / KEPT_DIR}")
     mixed = other_code(jobs)
     if mixed and not args.mixed_code:
         name, hashes = next(iter(mixed.items()))
@@ -295,6 +348,9 @@ def _compare(args: argparse.Namespace) -> int:
     (out / PLAN_NAME).write_text(json.dumps(study, indent=1))
     failures: list[str] = []
     todo = [j for j in jobs if read_result(j) is None]
+    for job in jobs:
+        if job not in todo:
+            keep_run(Path(job.run_dir))
     print(
         f"{len(jobs)} runs, {len(jobs) - len(todo)} already finished; {len(todo)} to train on {args.backend}"
     )
@@ -304,6 +360,8 @@ def _compare(args: argparse.Namespace) -> int:
         with contextlib.redirect_stdout(progress):
             for job, result, error in backend.run(todo, progress.tick) if todo else ():
                 progress.done(job, result is not None)
+                if result is not None:
+                    keep_run(Path(job.run_dir))
                 if error:
                     failures.append(f"{job.name}: {error}")
                     print(f"FAILED {job.name}: {error}")
