@@ -25,4 +25,4 @@ world:
   n_buildings: 3               # Table 2
   max_small: 10                # Table 2 has 100; the default world has 10 (docs/learning.md)
   max_big: 10
-  episode_steps: 1000
+  episode_steps: 1000           # our reading of Table 2's "Number of episodes 1000" (the paper gives no length; docs/learning.md)
