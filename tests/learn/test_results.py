@@ -11,6 +11,9 @@ from uavlds.learn.common.config import load_run_config
 
 ROOT = Path(__file__).resolve().parents[2]
 RESULTS = ROOT / "results"
+COMPARE_STUDIES = {"imahac-contributions-small-world": "compare"}
+"""`uavlds compare` studies (results folder -> its --out): compare keeps their finished runs in
+OUT/kept/ itself, not collect.py."""
 
 
 def _script(name: str):
@@ -41,7 +44,16 @@ def test_every_experiment_has_its_readme_and_its_runs():
             assert (RESULTS / run / "train.csv").is_file() and (RESULTS / run / "config.yaml").is_file(), run
     assert sorted(p.parent.name for p in RESULTS.glob("*/README.md")) == sorted(
         [*collect.EXPERIMENTS, "learner-speed", "world-rules-reference-vs-v1"]  # benchmarks, no training runs
+        + list(COMPARE_STUDIES)
     )
+
+
+def test_every_compare_study_keeps_what_its_report_is_built_from():
+    for name, out in COMPARE_STUDIES.items():
+        study = RESULTS / name / out
+        assert (study / "study.json").is_file() and (study / "README.md").is_file(), name
+        for run in (study / "kept").glob("*"):
+            assert all((run / f).is_file() for f in ("result.json", "config.yaml", "train.csv")), run
 
 
 @pytest.mark.parametrize(
