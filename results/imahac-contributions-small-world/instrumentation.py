@@ -1,11 +1,14 @@
-"""The contributions' instrumentation per run, from the committed ``compare/kept/*/losses.csv``.
+"""The contributions' instrumentation per run, from the committed ``losses.csv`` files.
 
 Usage (from the repository root): ``.venv/bin/python results/imahac-contributions-small-world/instrumentation.py``
-writes ``instrumentation.md`` beside this file. Per run, over its update rounds (one
-``losses.csv`` row per logged round) in two windows, the whole run and its last quarter of env
-steps: the mean share of dissimilarity pairs with a non-zero weight (eq. 2), the means of the
-TT-PER time factor's min / median / max over the buffer (eq. 4's 1 - e^{-K T}), and the mean
-head-dissimilarity term (1 - mean cosine between the attention heads' outputs, l.143).
+writes ``instrumentation.md`` beside this file. Runs: the finished ones (``compare/kept/``,
+which ``uavlds compare`` fills) and the snapshots of unfinished ones (``progress/``, copied
+from ``compare/runs/`` by hand while they train; a run in both is read from ``kept/``).
+Per run, over its logged update rounds in two windows, the whole run and its last quarter
+of env steps: the mean share of dissimilarity pairs with a non-zero weight (eq. 2), the
+means of the TT-PER time factor's min / median / max over the buffer (eq. 4's 1 - e^{-K T}),
+and the mean head-dissimilarity term (1 - mean cosine between the attention heads' outputs,
+l.143). "-": not logged (the switch is off).
 """
 
 import csv
@@ -13,7 +16,7 @@ import math
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-KEPT = HERE / "compare" / "kept"
+SOURCES = ((HERE / "compare" / "kept", "finished"), (HERE / "progress", "unfinished"))
 COLUMNS = (
     ("dissim_active_fraction", "dissim. pairs active"),
     ("tt_per_factor_min", "TT-PER factor min"),
@@ -29,22 +32,26 @@ def _mean(rows: list[dict[str, str]], key: str) -> float:
 
 
 def table() -> str:
-    """One Markdown row per kept run and window (NaN, shown as "-": not logged, the switch is off)."""
-    head = ["run", "env steps", "window", *(name for _, name in COLUMNS)]
+    """One Markdown row per run and window."""
+    head = ["run", "status", "env steps logged", "window", *(name for _, name in COLUMNS)]
     lines = ["| " + " | ".join(head) + " |", "|---" * len(head) + "|"]
-    for path in sorted(KEPT.glob("*/losses.csv")):
-        with open(path) as f:
-            rows = list(csv.DictReader(f))
-        if not rows:
-            continue
-        last = int(rows[-1]["env_step"])
-        for window, part in (
-            ("all", rows),
-            ("last 25 %", [r for r in rows if int(r["env_step"]) >= 0.75 * last]),
-        ):
-            cells = [_mean(part, key) for key, _ in COLUMNS]
-            shown = ["-" if math.isnan(v) else f"{v:.3f}" for v in cells]
-            lines.append(f"| {path.parent.name} | {last:,} | {window} | " + " | ".join(shown) + " |")
+    seen = set()
+    for folder, status in SOURCES:
+        for path in sorted(folder.glob("*/losses.csv")):
+            if path.parent.name in seen:
+                continue
+            seen.add(path.parent.name)
+            with open(path) as f:
+                rows = list(csv.DictReader(f))
+            if not rows:
+                continue
+            last = int(rows[-1]["env_step"])
+            quarter = [r for r in rows if int(r["env_step"]) >= 0.75 * last]
+            for window, part in (("all", rows), ("last 25 %", quarter)):
+                shown = ["-" if math.isnan(v) else f"{v:.3f}" for v in (_mean(part, k) for k, _ in COLUMNS)]
+                lines.append(
+                    f"| {path.parent.name} | {status} | {last:,} | {window} | " + " | ".join(shown) + " |"
+                )
     return "\n".join(lines) + "\n"
 
 
