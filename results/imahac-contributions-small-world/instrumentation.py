@@ -1,14 +1,18 @@
-"""The contributions' instrumentation per run, from the committed ``losses.csv`` files.
+"""The contributions' instrumentation and the evaluations during training, per run, from the
+committed CSVs.
 
 Usage (from the repository root): ``.venv/bin/python results/imahac-contributions-small-world/instrumentation.py``
 writes ``instrumentation.md`` beside this file. Runs: the finished ones (``compare/kept/``,
 which ``uavlds compare`` fills) and the snapshots of unfinished ones (``progress/``, copied
-from ``compare/runs/`` by hand while they train; a run in both is read from ``kept/``).
-Per run, over its logged update rounds in two windows, the whole run and its last quarter
-of env steps: the mean share of dissimilarity pairs with a non-zero weight (eq. 2), the
-means of the TT-PER time factor's min / median / max over the buffer (eq. 4's 1 - e^{-K T}),
-and the mean head-dissimilarity term (1 - mean cosine between the attention heads' outputs,
-l.143). "-": not logged (the switch is off).
+from ``compare/runs/`` while they train; a run in both is read from ``kept/``).
+
+* Instrumentation (``losses.csv``), over the logged update rounds of the whole run and of its
+  last quarter of env steps: the mean share of dissimilarity pairs with a non-zero weight
+  (eq. 2), the means of the TT-PER time factor's min / median / max over the buffer (eq. 4's
+  1 - e^{-K T}), the mean head-dissimilarity term (1 - mean cosine between the attention
+  heads' outputs, l.143). "-": not logged (the switch is off).
+* Evaluations during training (``eval_sampled.csv`` / ``eval.csv``): Score of 4 episodes
+  every 20k env steps on the worlds of seed 1,000,000, moves drawn from the policy / greedy.
 """
 
 import csv
@@ -26,35 +30,65 @@ COLUMNS = (
 )
 
 
+def _read(path: Path) -> list[dict[str, str]]:
+    if not path.exists():
+        return []
+    with open(path) as f:
+        return list(csv.DictReader(f))
+
+
 def _mean(rows: list[dict[str, str]], key: str) -> float:
     values = [float(r[key]) for r in rows if r.get(key) not in (None, "")]
     return sum(values) / len(values) if values else math.nan
 
 
-def table() -> str:
-    """One Markdown row per run and window."""
-    head = ["run", "status", "env steps logged", "window", *(name for _, name in COLUMNS)]
+def _markdown(head: list[str], rows: list[list[str]]) -> str:
     lines = ["| " + " | ".join(head) + " |", "|---" * len(head) + "|"]
-    seen = set()
+    return "\n".join(lines + ["| " + " | ".join(r) + " |" for r in rows]) + "\n"
+
+
+def run_dirs() -> list[tuple[Path, str]]:
+    """(run folder, "finished" / "unfinished") of every run; a finished one from ``kept/``."""
+    found: dict[str, tuple[Path, str]] = {}
     for folder, status in SOURCES:
-        for path in sorted(folder.glob("*/losses.csv")):
-            if path.parent.name in seen:
-                continue
-            seen.add(path.parent.name)
-            with open(path) as f:
-                rows = list(csv.DictReader(f))
-            if not rows:
-                continue
-            last = int(rows[-1]["env_step"])
-            quarter = [r for r in rows if int(r["env_step"]) >= 0.75 * last]
-            for window, part in (("all", rows), ("last 25 %", quarter)):
-                shown = ["-" if math.isnan(v) else f"{v:.3f}" for v in (_mean(part, k) for k, _ in COLUMNS)]
-                lines.append(
-                    f"| {path.parent.name} | {status} | {last:,} | {window} | " + " | ".join(shown) + " |"
+        for run in sorted(p for p in folder.glob("*") if p.is_dir()):
+            found.setdefault(run.name, (run, status))
+    return sorted(found.values())
+
+
+def instrumentation() -> str:
+    """One row per run and window."""
+    rows = []
+    for run, status in run_dirs():
+        losses = _read(run / "losses.csv")
+        if not losses:
+            continue
+        last = int(losses[-1]["env_step"])
+        quarter = [r for r in losses if int(r["env_step"]) >= 0.75 * last]
+        for window, part in (("all", losses), ("last 25 %", quarter)):
+            shown = ["-" if math.isnan(v) else f"{v:.3f}" for v in (_mean(part, k) for k, _ in COLUMNS)]
+            rows.append([run.name, status, f"{last:,}", window, *shown])
+    return _markdown(["run", "status", "env steps logged", "window", *(n for _, n in COLUMNS)], rows)
+
+
+def curves() -> str:
+    """One row per run: "sampled / greedy" Score at every evaluation step."""
+    scores: dict[str, dict[int, list[str]]] = {}
+    for run, _ in run_dirs():
+        for name in ("eval_sampled.csv", "eval.csv"):
+            for r in _read(run / name):
+                scores.setdefault(run.name, {}).setdefault(int(r["env_step"]), []).append(
+                    f"{float(r['score']):.2f}"
                 )
-    return "\n".join(lines) + "\n"
+    steps = sorted({s for by_step in scores.values() for s in by_step})
+    rows = [[name, *(" / ".join(by_step.get(s, ["-"])) for s in steps)] for name, by_step in scores.items()]
+    return _markdown(["run", *(f"{s // 1000}k" for s in steps)], rows)
 
 
 if __name__ == "__main__":
-    (HERE / "instrumentation.md").write_text(table())
-    print(table(), end="")
+    text = (
+        f"Instrumentation:\n\n{instrumentation()}\n"
+        f"Score of the evaluations during training (sampled / greedy, 4 episodes each):\n\n{curves()}"
+    )
+    (HERE / "instrumentation.md").write_text(text)
+    print(text, end="")
