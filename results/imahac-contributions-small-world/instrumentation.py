@@ -11,6 +11,8 @@ from ``compare/runs/`` while they train; a run in both is read from ``kept/``).
   (eq. 2), the means of the TT-PER time factor's min / median / max over the buffer (eq. 4's
   1 - e^{-K T}), the mean head-dissimilarity term (1 - mean cosine between the attention
   heads' outputs, l.143). "-": not logged (the switch is off).
+* Training episodes (``train.csv``: the learner's worlds, moves drawn from its policy; the
+  heuristic's demonstration world is in ``demo.csv``): mean Score per 10k env steps.
 * Evaluations during training (``eval_sampled.csv`` / ``eval.csv``): Score of 4 episodes
   every 20k env steps on the worlds of seed 1,000,000, moves drawn from the policy / greedy.
 """
@@ -71,6 +73,19 @@ def instrumentation() -> str:
     return _markdown(["run", "status", "env steps logged", "window", *(n for _, n in COLUMNS)], rows)
 
 
+def training_scores(bucket: int = 10_000) -> str:
+    """One row per run: the mean Score of its training episodes in each ``bucket`` of env steps."""
+    means: dict[str, dict[int, float]] = {}
+    for run, _ in run_dirs():
+        by_bucket: dict[int, list[float]] = {}
+        for r in _read(run / "train.csv"):
+            by_bucket.setdefault(int(r["env_step"]) // bucket, []).append(float(r["score"]))
+        means[run.name] = {b: sum(v) / len(v) for b, v in by_bucket.items()}
+    buckets = sorted({b for m in means.values() for b in m})
+    rows = [[name, *(f"{m[b]:.2f}" if b in m else "-" for b in buckets)] for name, m in means.items()]
+    return _markdown(["run", *(f"{b * bucket // 1000}-{(b + 1) * bucket // 1000}k" for b in buckets)], rows)
+
+
 def curves() -> str:
     """One row per run: "sampled / greedy" Score at every evaluation step."""
     scores: dict[str, dict[int, list[str]]] = {}
@@ -88,6 +103,7 @@ def curves() -> str:
 if __name__ == "__main__":
     text = (
         f"Instrumentation:\n\n{instrumentation()}\n"
+        f"Mean Score of the training episodes per 10k env steps:\n\n{training_scores()}\n"
         f"Score of the evaluations during training (sampled / greedy, 4 episodes each):\n\n{curves()}"
     )
     (HERE / "instrumentation.md").write_text(text)
