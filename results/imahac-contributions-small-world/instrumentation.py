@@ -74,15 +74,19 @@ def instrumentation() -> str:
 
 
 def training_scores(bucket: int = 10_000) -> str:
-    """One row per run: the mean Score of its training episodes in each ``bucket`` of env steps."""
-    means: dict[str, dict[int, float]] = {}
+    """One row per run: the mean Score of its training episodes in each ``bucket`` of env steps,
+    ± the 95 % Student-t half-width over those episodes (within one run: it says how well the
+    run's mean is known, not how much seeds differ)."""
+    from uavlds.learn.report import mean_ci
+
+    cells: dict[str, dict[int, str]] = {}
     for run, _ in run_dirs():
         by_bucket: dict[int, list[float]] = {}
         for r in _read(run / "train.csv"):
             by_bucket.setdefault(int(r["env_step"]) // bucket, []).append(float(r["score"]))
-        means[run.name] = {b: sum(v) / len(v) for b, v in by_bucket.items()}
-    buckets = sorted({b for m in means.values() for b in m})
-    rows = [[name, *(f"{m[b]:.2f}" if b in m else "-" for b in buckets)] for name, m in means.items()]
+        cells[run.name] = {b: "{:.2f} ± {:.2f}".format(*mean_ci(v)[:2]) for b, v in by_bucket.items()}
+    buckets = sorted({b for c in cells.values() for b in c})
+    rows = [[name, *(c.get(b, "-") for b in buckets)] for name, c in cells.items()]
     return _markdown(["run", *(f"{b * bucket // 1000}-{(b + 1) * bucket // 1000}k" for b in buckets)], rows)
 
 
