@@ -1,4 +1,4 @@
-"""The ``flightlink`` command: ``run`` a vehicle, ``replay`` a decision log, ``bench`` the runtime.
+"""The ``flightlink`` command: ``run`` a vehicle, ``replay`` or ``plot`` a run's logs, ``bench`` the runtime.
 
 Errors that are the user's to fix (a wrong bundle, an unreachable autopilot, a bad config
 field) and flight-ending events (link lost, mode taken away) print one line and exit with
@@ -11,6 +11,7 @@ import argparse
 import logging
 import os
 import sys
+from pathlib import Path
 from typing import Any
 
 from uavlds.zenoh_net import add_security_arguments
@@ -99,6 +100,15 @@ def cmd_replay(args: argparse.Namespace) -> int:
     return 1
 
 
+def cmd_plot(args: argparse.Namespace) -> int:
+    from flightlink.plot import load_flight, plot_flight
+
+    flight = load_flight(args.run)
+    out = plot_flight(flight, args.out or Path(args.run) / "flight.png")
+    print(f"picture: {out}")
+    return 0
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     from flightlink.bench import run_bench
 
@@ -158,6 +168,15 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--vehicle", type=int, help="actor to use (default: the logged vehicle's)")
     rp.add_argument("--show", type=int, default=20, help="differing decisions to list")
     rp.set_defaults(func=cmd_replay)
+
+    pl = sub.add_parser(
+        "plot",
+        help="one PNG of a run: track (top view), commanded vs achieved velocity, safety interventions",
+        description="Draw a run folder's tlog and decision log into one PNG (default RUN_DIR/flight.png).",
+    )
+    pl.add_argument("run", metavar="RUN_DIR", help="a flightlink run folder (decisions.jsonl + mavlink.tlog)")
+    pl.add_argument("--out", metavar="FILE", help="the PNG to write (default RUN_DIR/flight.png)")
+    pl.set_defaults(func=cmd_plot)
 
     bench = sub.add_parser(
         "bench",

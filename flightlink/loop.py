@@ -147,6 +147,8 @@ class DecisionLoop:
         self._rerequested = 0.0
         self._world_lost = False
         self._waiting_for_world = False
+        self._world_episode: int | None = None
+        """The episode of the last world logged as a ``world`` event (its buildings and hubs)."""
         self._hold_at: np.ndarray | None = None
         """Where a hold (no world, done, world lost) began, ENU u; None while moving."""
         self.counters: collections.Counter[str] = collections.Counter()
@@ -356,6 +358,11 @@ class DecisionLoop:
             self._waiting_for_world = False
             log.warning("world heard on %s: flying the policy", self.fleet.world_key)
             self._event("world_heard")
+        if heard.value.episode != self._world_episode:  # once per episode: its map, for flightlink plot
+            self._world_episode = heard.value.episode
+            self._event(
+                "world", episode=heard.value.episode, hubs=heard.value.hubs, buildings=heard.value.buildings
+            )
         age_wall = time.monotonic() - heard.wall
         lost = (
             age_wall * self.clock.rate > self.cfg.safety.world_timeout_s

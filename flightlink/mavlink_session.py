@@ -701,6 +701,7 @@ TELEMETRY = {
     "POSITION_TARGET_LOCAL_NED": 4.0,  # the setpoint echo
     "EXTENDED_SYS_STATE": 2.0,
     "HOME_POSITION": 1.0,
+    "GLOBAL_POSITION_INT": 4.0,  # not read: for ground stations and map tools on the same link
 }
 """Messages we ask for and their rates (Hz of vehicle time; None: the configured telemetry rate)."""
 

@@ -1,5 +1,6 @@
 """The README's "fly it" recipe with real processes: ``sim-bridge world`` for fewer vehicles than
-the bundle has agents, ``flightlink run`` per vehicle, ``flightlink replay`` of its log.
+the bundle has agents, ``flightlink run`` per vehicle, ``flightlink replay`` and ``flightlink plot``
+of its log.
 
 The bundle is the scripted two-agent ferry of ``e2e_helpers``; only vehicle 0 (the ferry) flies,
 agent 1 is absent. A short episode (40 steps, 20 s of vehicle time) keeps the test brief: it
@@ -68,6 +69,11 @@ def test_one_vehicle_of_a_two_agent_bundle_flies_the_policy(tmp_path: Path, ferr
     assert ran and all(r.get("action") is not None for r in ran), fl.output
     replay = replay_first_log(tmp_path / "logs", ferry_bundle)
     assert replay.returncode == 0 and "every decision is the same" in replay.stdout, replay.stdout
+    run = next((tmp_path / "logs").glob("*-v0-*"))
+    plot = subprocess.run(
+        [bin_path("flightlink"), "plot", str(run)], capture_output=True, text=True, timeout=120
+    )
+    assert plot.returncode == 0 and (run / "flight.png").stat().st_size > 0, plot.stderr
 
 
 def test_without_a_world_flightlink_says_so_once_and_replay_finds_nothing(

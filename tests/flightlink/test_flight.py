@@ -126,6 +126,59 @@ def test_fleet_of_three_flies_a_bundle(tmp_path: Path, bundle3: Path) -> None:
     report = replay(run, bundle3)
     assert report.decisions >= 12 and report.differ == [] and report.max_logit_diff == 0.0
 
+    # plot: the tlog's track lines up with the decisions (frames and vehicle clock), the world heard is drawn
+    from flightlink.plot import load_flight, plot_flight
+
+    flight = load_flight(run)
+    assert flight.hubs == [world.hubs] and flight.achieved is not None
+    at = {t: p for t, p in zip(flight.track_t_s, flight.track)}
+    placed = [d for d in fls[0].decisions() if d["t_s"] in at]
+    assert len(placed) >= 0.9 * len(fls[0].decisions())  # each decision was taken on a logged sample
+    for d in placed:
+        np.testing.assert_allclose(at[d["t_s"]], d["pos_enu"], atol=1e-5)
+    assert plot_flight(flight, tmp_path / "flight.png").stat().st_size > 0
+
+
+def test_global_position_int_is_asked_for_and_streamed_for_map_tools() -> None:
+    """Ground stations and map tools on flightlink's link show the track: flightlink asks for
+    GLOBAL_POSITION_INT at 4 Hz of vehicle time (it flies on LOCAL_POSITION_NED only), and the
+    emulation streams it on that connection, at the vehicle's home."""
+    from flightlink import mavlink_session as ms
+    from flightlink.config import LinkConfig
+
+    vehicles = Vehicles(1, SPEEDUP)
+    link = ms.connect(
+        LinkConfig(connect=vehicles.url(0), heartbeat_timeout_wall_s=15, command_timeout_wall_s=5)
+    )
+    got: dict[str, list] = {"GLOBAL_POSITION_INT": [], "LOCAL_POSITION_NED": [], "HOME_POSITION": []}
+    try:
+        ms.wait_heartbeat(link, 10)
+        ms.request_telemetry(link, 20)
+        end = time.monotonic() + 60
+
+        def enough() -> bool:
+            for msg in link.pump(0.05):
+                got.get(msg.get_type(), []).append(msg)
+            return len(got["GLOBAL_POSITION_INT"]) >= 20 and got["HOME_POSITION"]
+
+        while not enough() and time.monotonic() < end:
+            pass
+    finally:
+        link.close()
+        vehicles.close()
+    gpi = got["GLOBAL_POSITION_INT"]
+    assert len(gpi) >= 20, {k: len(v) for k, v in got.items()}
+    rate_hz = (len(gpi) - 1) / ((gpi[-1].time_boot_ms - gpi[0].time_boot_ms) / 1000.0)
+    assert 3.0 <= rate_hz <= 5.0, rate_hz  # 4 Hz of vehicle time, not the 20 Hz position stream
+    home = got["HOME_POSITION"][-1]
+    local = {m.time_boot_ms: m for m in got["LOCAL_POSITION_NED"]}
+    same_time = [g for g in gpi if g.time_boot_ms in local]
+    assert same_time
+    for g in same_time:  # the position of LOCAL_POSITION_NED, in degrees and mm from home
+        lp = local[g.time_boot_ms]
+        assert abs(g.relative_alt / 1000.0 + (lp.z - home.z)) < 0.01  # height above home
+        assert abs((g.lat - home.latitude) * 1e-7 * 111_000.0 - (lp.x - home.x)) < 0.05
+
 
 def enu(ned: tuple[float, float, float], unit_m: float = 2.0) -> np.ndarray:
     """Ground truth NED metres -> world ENU units (the vehicles' origin is the world origin)."""
