@@ -19,6 +19,7 @@ import pytest
 from flhelpers import BIN, CTX, Flightlink, StandInWorld, fly_here, free_port, records, start_pilot, wait_for
 
 from flightlink.config import SafetyConfig, ZenohConfig
+from flightlink.mavlink_session import TELEMETRY
 from flightlink.peers import FleetLink
 from flightlink.plausibility import Bounds, state_problem, world_problem
 from flightlink.safety import Fence, check_move
@@ -151,7 +152,8 @@ def test_position_switched_off_holds_and_asks_again(tmp_path: Path, steer2: Path
     running = [e for e in evs if e[0] == "setpoint" and e[2][0] == 3527]
     assert any(zero_velocity(e) for e in running)
     cmds = [e[2] for e in evs if e[0] == "command"]
-    assert cmds.count(511) >= 8  # the start's SET_MESSAGE_INTERVALs and at least one more
+    started = len(TELEMETRY) + 1  # the start's SET_MESSAGE_INTERVALs (+ EKF_STATUS_REPORT)
+    assert cmds.count(511) >= started + 1  # and at least one more
 
 
 def test_sigterm_while_blind_does_not_fly_back(tmp_path: Path, steer2: Path) -> None:
