@@ -44,14 +44,45 @@ def test_vehicle_0_refuses_a_bundle_whose_agent_2_model_is_broken(tmp_path: Path
     assert out.stderr.count("\n") == 1 and not (tmp_path / "logs").exists()
 
 
-def test_an_edited_manifest_never_flies(tmp_path: Path, bundle3_copy: Path) -> None:
-    """Issue 25 item 2: flightlink took its geofence from an edited world.map_size."""
+def _swap_actions(m: dict) -> None:
+    a = m["layout"]["actions"]  # "forward" (+x) and "backward" (-x) trade directions
+    a[1]["direction_enu"], a[2]["direction_enu"] = a[2]["direction_enu"], a[1]["direction_enu"]
+
+
+def _map_size(m: dict) -> None:
+    m["world"]["map_size"] = 25
+
+
+def _obs_field(m: dict) -> None:
+    next(f for f in m["layout"]["fields"] if f["name"] == "peers")["start"] += 1
+
+
+@pytest.mark.parametrize(
+    ("edit", "rehashed"),
+    [(_map_size, None), (_swap_actions, "layout.actions = "), (_obs_field, "layout.fields = ")],
+    ids=["world", "actions", "obs-fields"],
+)
+def test_an_edited_manifest_never_flies(
+    tmp_path: Path, bundle3_copy: Path, edit, rehashed: str | None
+) -> None:
+    """Issue 25 item 2: flightlink took its geofence from an edited world.map_size. Any edit of
+    the manifest (the world, the action table, the observation layout) fails its hash: one line,
+    exit 2, no log folder. Re-hashed (`uavlds bundle rehash`, an edit meant), a world edit flies
+    in the edited world, while an action table or observation layout other than this uavlds's
+    is still refused (only a signature keeps out whoever may write the bundle)."""
     path = bundle3_copy / "manifest.json"
     m = json.loads(path.read_text())
-    m["world"]["map_size"] = 25
+    edit(m)
     path.write_text(json.dumps(m, indent=2))
     out = _run(bundle3_copy, tmp_path)
     assert out.returncode == 2 and "manifest_sha256 mismatch" in out.stderr
+    assert out.stderr.count("\n") == 1 and "Traceback" not in out.stderr and not (tmp_path / "logs").exists()
+    write_manifest(bundle3_copy, m)
+    if rehashed is None:
+        assert Policy(bundle3_copy, 0).world.map_size == 25
+    else:
+        with pytest.raises(BundleError, match=rehashed):
+            Policy(bundle3_copy, 0)
 
 
 def test_bundle_key_requires_a_matching_signature(tmp_path: Path, bundle3_copy: Path) -> None:

@@ -66,10 +66,29 @@ def _other_agents_file(m):
     m["agents"][1]["models"]["fp32"] = "agent_0.onnx"
 
 
+def _swap_actions(m):
+    """The action table: "forward" (+x) and "backward" (-x) trade directions."""
+    a = m["layout"]["actions"]
+    a[1]["direction_enu"], a[2]["direction_enu"] = a[2]["direction_enu"], a[1]["direction_enu"]
+
+
+def _obs_field(m):
+    """The observation layout: the peers' slice starts one float later."""
+    [peers] = [f for f in m["layout"]["fields"] if f["name"] == "peers"]
+    peers["start"] += 1
+
+
 @pytest.mark.parametrize(
     "edit",
-    [_set("world.map_size", 25), _set("layout.size", 64), _io_shape, _set("training.note", "x")],
-    ids=["world", "layout", "io", "note"],
+    [
+        _set("world.map_size", 25),
+        _set("layout.size", 64),
+        _io_shape,
+        _set("training.note", "x"),
+        _swap_actions,
+        _obs_field,
+    ],
+    ids=["world", "layout", "io", "note", "actions", "obs-fields"],
 )
 def test_any_manifest_edit_fails_verify_and_load(small_bundle: Path, edit, capsys) -> None:
     """Issue 25 item 2: edited manifests passed verify and flew; the manifest hash refuses them."""
@@ -106,6 +125,8 @@ def test_a_lone_surrogate_in_a_note_hashes(small_bundle: Path) -> None:
         (_set("world.n_uavs", 3), "world.n_uavs = 3"),
         (_set("unit_m", 3.0), "unit_m = 3.0"),
         (_other_agents_file, r"files\['agent_0.onnx'\] says agent 0 variant 'fp32', agents\[1\]"),
+        (_swap_actions, r"layout.actions = .*, but layout"),
+        (_obs_field, r"layout.fields = .*, but layout"),
     ],
 )
 def test_a_rehashed_but_inconsistent_manifest_is_refused(small_bundle: Path, edit, message: str) -> None:
