@@ -27,7 +27,7 @@ class LinkConfig:
     """The MAVLink session with the autopilot."""
 
     connect: str = "tcp:127.0.0.1:5760"
-    """pymavlink-style URL: ``tcp:HOST:PORT``, ``udpin:HOST:PORT``, ``udpout:HOST:PORT`` or a serial device."""
+    """``tcp:HOST:PORT``, ``udpin:HOST:PORT`` or ``udpout:HOST:PORT`` (a serial port: through mavlink-router)."""
     autopilot: Literal["ardupilot", "px4"] = "ardupilot"
     """Which flight stack: selects the mode numbers and the arm/takeoff sequence."""
     system_id: int = 0
