@@ -1,10 +1,10 @@
 """The two env APIs: the batched VectorEnv and the PettingZoo ParallelEnv."""
 
 import numpy as np
-from pettingzoo.test import parallel_api_test, parallel_seed_test
+from pettingzoo.test import api_test, parallel_api_test, parallel_seed_test, seed_test
 
 from uavlds.config import WorldConfig
-from uavlds.env import VectorEnv, parallel_env
+from uavlds.env import VectorEnv, env, parallel_env
 from uavlds.world import REWARD_TERMS
 
 
@@ -56,6 +56,36 @@ def test_parallel_api() -> None:
 
 def test_parallel_seed() -> None:
     parallel_seed_test(lambda: parallel_env(WorldConfig(episode_steps=200)), num_cycles=200)
+
+
+def test_aec_api() -> None:
+    api_test(env(WorldConfig(episode_steps=200)), num_cycles=300)
+
+
+def test_aec_seed() -> None:
+    seed_test(lambda: env(WorldConfig(episode_steps=200)), num_cycles=200)
+
+
+def test_aec_env_flies_the_parallel_env_episode() -> None:
+    """Agents act in turn; after the last one the world steps with every move: the same
+    observations and rewards as the parallel env's step with those moves."""
+    aec, par = env(WorldConfig(episode_steps=30)), parallel_env(WorldConfig(episode_steps=30))
+    aec.reset(seed=3)
+    obs, _ = par.reset(seed=3)
+    rng = np.random.default_rng(0)
+    paid = 0.0
+    for _ in range(30):
+        moves = {a: int(rng.integers(0, 7)) for a in par.agents}
+        for agent in moves:
+            assert aec.agent_selection == agent
+            np.testing.assert_array_equal(aec.observe(agent), obs[agent])
+            aec.step(moves[agent])
+        obs, rew, term, trunc, _ = par.step(moves)
+        for agent in moves:  # par.agents is empty after the last step
+            assert aec.rewards[agent] == rew[agent]
+            assert (aec.terminations[agent], aec.truncations[agent]) == (term[agent], trunc[agent])
+        paid += sum(abs(r) for r in rew.values())
+    assert all(trunc.values()) and paid > 0  # the episode ran to its end, with rewards to compare
 
 
 def test_parallel_env_infos_carry_every_reward_term() -> None:

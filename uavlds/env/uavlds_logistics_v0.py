@@ -4,13 +4,13 @@ A PettingZoo ``ParallelEnv`` over one :class:`uavlds.world.World` (the same kine
 rules and observation as the batched :class:`uavlds.env.VectorEnv`; no second copy).
 
 =================  =====================================================
-Import             ``from uavlds.env import parallel_env``
+Import             ``from uavlds.env import parallel_env`` (``env`` for the AEC API)
 Name               ``uavlds_logistics_v0``
 Agents             ``uav_0`` ... ``uav_{N-1}`` (N = ``config.n_uavs``, 5 by default)
 Action space       ``Discrete(7)``
 Observation space  ``Box(-inf, inf, (D,), float32)``, D = 84 for 5 UAVs
 State space        ``Box(-inf, inf, (N * D,), float32)`` (every agent's observation)
-Parallel API       yes
+Parallel API       yes (``parallel_env()``; ``env()`` is the same under the AEC API)
 =================  =====================================================
 
 Observations
@@ -37,8 +37,14 @@ Episode end
     Truncated at ``episode_steps`` (1000) for every agent (``uavlds-v1`` also terminates
     once every box is delivered). Agents leave ``agents`` together.
 
+AEC API
+    ``env()``: PettingZoo's ``parallel_to_aec`` over ``parallel_env()``. Agents act in turn
+    (``agent_selection``: ``uav_0`` ... ``uav_{N-1}``); the world steps once, with every
+    agent's move, when the last one has acted, so ``env()`` and ``parallel_env()`` fly the
+    same episode from the same seed and moves. Rewards and observations change only then.
+
 Arguments
-    ``parallel_env(config=None, render_mode=None)``: ``config`` a
+    ``parallel_env(config=None, render_mode=None)`` and ``env(...)``: ``config`` a
     :class:`uavlds.config.WorldConfig` (or a path to its YAML); ``render_mode`` None or
     ``"rgb_array"`` (top and side view, :mod:`uavlds.render`).
 
@@ -57,7 +63,7 @@ from typing import Any
 
 import numpy as np
 from gymnasium import spaces
-from pettingzoo import ParallelEnv
+from pettingzoo import AECEnv, ParallelEnv
 
 from uavlds.config import WorldConfig, load_config
 from uavlds.layout import N_ACTIONS, ObservationLayout
@@ -151,3 +157,10 @@ def parallel_env(
 ) -> UAVLDSLogisticsEnv:
     """The UAV-LDS logistics ParallelEnv (see the module docstring)."""
     return UAVLDSLogisticsEnv(config, render_mode)
+
+
+def env(config: WorldConfig | str | Path | None = None, render_mode: str | None = None) -> AECEnv:
+    """The same env under PettingZoo's AEC API (see the module docstring)."""
+    from pettingzoo.utils import parallel_to_aec
+
+    return parallel_to_aec(parallel_env(config, render_mode))
