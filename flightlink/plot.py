@@ -204,7 +204,7 @@ def plot_flight(flight: Flight, out: str | Path) -> Path:
         title=f"vehicle {flight.vehicle_id}: top view"
         + ("" if flight.buildings or flight.hubs else " (no world heard: no buildings or hubs)"),
     )
-    top.legend(loc="upper left", fontsize=7, framealpha=0.8)
+    top.legend(loc="upper center", bbox_to_anchor=(0.5, -0.11), ncols=4, fontsize=7)  # off the map
 
     held = [p != "running" for p in flight.phases]
     for k, (ax, name) in enumerate(zip(axes[:3], ("x east", "y north", "z up"))):
@@ -239,14 +239,10 @@ def plot_flight(flight: Flight, out: str | Path) -> Path:
 
 
 def _shade(ax: Any, t_s: np.ndarray, held: list[bool]) -> None:
-    """Grey spans over the decisions whose ``held`` is true (each lasts until the next decision)."""
+    """Grey spans over each run of decisions whose ``held`` is true (a decision lasts until the next)."""
+    h = np.asarray(held, bool)
     end = np.append(t_s[1:], t_s[-1])
-    k = 0
-    while k < len(held):
-        if held[k]:
-            j = k
-            while j + 1 < len(held) and held[j + 1]:
-                j += 1
-            ax.axvspan(t_s[k], end[j], color="0.9", lw=0, zorder=0)
-            k = j
-        k += 1
+    starts = np.flatnonzero(h & ~np.r_[False, h[:-1]])
+    stops = np.flatnonzero(h & ~np.r_[h[1:], False])
+    for a, b in zip(starts, stops):
+        ax.axvspan(t_s[a], end[b], color="0.9", lw=0, zorder=0)
