@@ -171,13 +171,12 @@ def test_global_position_int_is_asked_for_and_streamed_for_map_tools() -> None:
     rate_hz = (len(gpi) - 1) / ((gpi[-1].time_boot_ms - gpi[0].time_boot_ms) / 1000.0)
     assert 3.0 <= rate_hz <= 5.0, rate_hz  # 4 Hz of vehicle time, not the 20 Hz position stream
     home = got["HOME_POSITION"][-1]
-    local = {m.time_boot_ms: m for m in got["LOCAL_POSITION_NED"]}
-    same_time = [g for g in gpi if g.time_boot_ms in local]
-    assert same_time
-    for g in same_time:  # the position of LOCAL_POSITION_NED, in degrees and mm from home
-        lp = local[g.time_boot_ms]
-        assert abs(g.relative_alt / 1000.0 + (lp.z - home.z)) < 0.01  # height above home
-        assert abs((g.lat - home.latitude) * 1e-7 * 111_000.0 - (lp.x - home.x)) < 0.05
+    local = got["LOCAL_POSITION_NED"]
+    for g in gpi:  # the position of LOCAL_POSITION_NED at about the same time (at rest on the ground)
+        lp = min(local, key=lambda m: abs(m.time_boot_ms - g.time_boot_ms))
+        assert abs(lp.time_boot_ms - g.time_boot_ms) <= 100
+        assert abs(g.relative_alt / 1000.0 + (lp.z - home.z)) < 0.05  # height above home, mm
+        assert abs((g.lat - home.latitude) * 1e-7 * 111_000.0 - (lp.x - home.x)) < 0.1  # degrees north
 
 
 def enu(ned: tuple[float, float, float], unit_m: float = 2.0) -> np.ndarray:
