@@ -53,7 +53,7 @@ class Flight:
     """(T, 3) velocity, u/s; None without a tlog."""
     buildings: list[tuple[float, ...]] = field(default_factory=list)
     """(x_min, y_min, z_min, x_max, y_max, z_max) of every building the run's worlds had."""
-    hubs: list[tuple[float, ...]] = field(default_factory=list)
+    hubs: list[tuple[tuple[float, ...], ...]] = field(default_factory=list)
     """(big hub, small hub) positions of each distinct world heard."""
 
     def interventions(self) -> dict[str, np.ndarray]:
@@ -77,7 +77,7 @@ def load_flight(run: str | Path) -> Flight:
     cfg = header["config"]
     frames = Frames(world.unit_m, tuple(cfg["origin_enu_u"]))
     buildings: list[tuple[float, ...]] = []
-    hubs: list[tuple[float, ...]] = []
+    hubs: list[tuple[tuple[float, ...], ...]] = []
     for rec in records:
         if rec.get("kind") == "event" and rec.get("what") == "world":
             buildings += [tuple(b) for b in rec["buildings"] if tuple(b) not in buildings]
