@@ -232,9 +232,13 @@ def plot_flight(flight: Flight, out: str | Path) -> Path:
     axes[3].yaxis.label.set_size(8)
 
     out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110, bbox_inches="tight")
-    plt.close(fig)
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(out, dpi=110, bbox_inches="tight")
+    except OSError as exc:
+        raise FlightlinkError(f"--out {out}: cannot write the picture ({exc.strerror})") from None
+    finally:
+        plt.close(fig)
     return out
 
 

@@ -118,10 +118,12 @@ def test_the_command_writes_the_png_or_says_why_in_one_line(tmp_path: Path) -> N
     assert out.returncode == 0 and (tmp_path / "elsewhere.png").is_file()
 
     (tmp_path / "empty").mkdir()
-    for folder, message in (
-        (tmp_path / "empty", "not a flightlink run folder (no decisions.jsonl)"),
-        (_run_folder(tmp_path / "empty", decisions=0), "no decisions in this run"),
+    (tmp_path / "a-file").write_text("")
+    for args, message in (
+        ([tmp_path / "empty"], "not a flightlink run folder (no decisions.jsonl)"),
+        ([_run_folder(tmp_path / "empty", decisions=0)], "no decisions in this run"),
+        ([run, "--out", tmp_path / "a-file" / "f.png"], "cannot write the picture"),
     ):
-        out = _plot(str(folder))
+        out = _plot(*map(str, args))
         assert out.returncode == 2 and out.stderr.count("\n") == 1, out.stderr
         assert message in out.stderr and "Traceback" not in out.stderr
