@@ -10,7 +10,7 @@
 #   dissim_cos_of: pre_activation   eq. 2's cosine of the state encoder's output before its
 #       LeakyReLU. After it (the default) two embeddings almost never point apart and every
 #       weight is 0, so DV_i is a constant; before it about half the pairs of random inputs
-#       have a weight (bench learn), 5-20 % in the quick world's critics and about 4 % in the
+#       have a weight (bench learn), 5-20 % in the quick world's critics and 4-5 % in the
 #       small world's (results/imahac-contributions-small-world/): few, but not none.
 #       The paper does not say which; this is the one under which the layer does something.
 #   head_dissim_reg: 0.01     l.143's regulariser: the critic loss rewards the cosine distance
