@@ -16,7 +16,8 @@ each named in the returned interventions when it changed the move:
                the known map, and closer to the building than braking now would (the clearance:
                the distance to the building itself, so a corner is farther than the faces
                beside it), becomes hover; if it only clips the margin, the move is first
-               shifted sideways out of it;
+               shifted sideways out of it; a vehicle inside a margin is given the speed away
+               from the building that leaves it within one period;
 ``separation`` the move against braking now, for every fresh peer (the peer holding its
                velocity until its next decision, braking, or mirroring our move): a move
                whose track comes closer to a peer than the limit, and heads towards it or
@@ -25,7 +26,8 @@ each named in the returned interventions when it changed the move:
                still fails does it become hover. Moving apart or sideways is never refused,
                so hovering next to a peer is never the only way out. The other holder of the
                same big box gets the smaller ``close_separation_u`` (a pair flies close);
-``accel``      the change from the previous command is limited (slew rate).
+``accel``      the change from the previous command is limited (slew rate), unless the slewed
+               move would bring the path closer to a building than braking now.
 
 Policy failures (an exception, NaN logits, a missed deadline) are turned into hover by the
 decision loop before this layer runs, and counted there. Pure functions on numpy arrays.
@@ -430,6 +432,29 @@ def _limit_to_fence_and_buildings(
                 if out is None or np.any(_entered(pos, vel, out, buildings, horizon_s, cfg))
                 else out
             )
+        backed = np.clip(_back_out(pos, cmd, buildings, horizon_s, cfg), lo, hi)
+        if np.any(backed != cmd):
+            hit += [] if "keepout" in hit else ["keepout"]
+            cmd = backed
+    return cmd
+
+
+def _back_out(
+    pos: np.ndarray, cmd: np.ndarray, buildings: np.ndarray, horizon_s: float, cfg: SafetyConfig
+) -> np.ndarray:
+    """``cmd`` with, for each building whose keep-out margin the vehicle is in, at least the speed
+    away from the building's nearest point that leaves the margin within one period: a move
+    that only keeps its clearance would let a vehicle carried into the margin fly on in it (level
+    over a roof 0.17 u above it, ardupilot-paper-maac episode 6). ArduPilot's simple avoidance
+    backs away from an obstacle inside its margin likewise (AVOID_BACKUP_SPD)."""
+    for box in buildings[clearance(pos[None], buildings)[0] < cfg.keepout_margin_u]:
+        away = pos - np.clip(pos, box[:3], box[3:])
+        gap = float(np.linalg.norm(away))
+        if gap == 0.0:
+            continue  # inside the building: no way out to prefer
+        n = away / gap
+        need = (cfg.keepout_margin_u + KEEPOUT_CLEAR_U - gap) / horizon_s
+        cmd = cmd + max(need - float(cmd @ n), 0.0) * n
     return cmd
 
 
@@ -514,9 +539,10 @@ def check_move(
     dv = cmd - prev_vel
     max_dv = cfg.max_accel_u_per_s2 * max(elapsed_s, 0.0)
     dv_norm = float(np.linalg.norm(dv))
-    if dv_norm > max_dv + 1e-9:
-        hit.append("accel")
-        cmd = prev_vel + dv * (max_dv / dv_norm)
+    slewed = prev_vel + dv * (max_dv / max(dv_norm, 1e-300))
+    if dv_norm > max_dv + 1e-9 and not np.any(_entered(pos, own, slewed, buildings, horizon_s, cfg)):
+        hit.append("accel")  # a slew that would bring the path closer to a building is not made
+        cmd = slewed
 
     if not np.all(np.isfinite(cmd)):  # overflow on absurd but finite inputs
         cmd, hit = np.zeros(3), [*hit, "nan"]

@@ -627,6 +627,31 @@ def test_an_arducopter_drifting_back_is_not_taken_as_slow_to_start_at_a_roof() -
     assert closest_to_building(ROOF, start, vel, (1.44, -0.35, -0.28), SafetyConfig(), 8) > 0.2
 
 
+def test_an_arducopter_carried_into_the_margin_over_a_roof_climbs_out_of_it() -> None:
+    """ardupilot-paper-maac episode 6, flown with the clearance rule (3 building contacts, kinematic 0):
+    vehicle 1 flew east at 1 u/s, 0.17 u above a roof's height, at the roof's west face; braking
+    could not keep it out of the margin, so flying on was no closer than braking, and once over
+    the roof flying level kept its clearance: it flew 1.4 u over the roof 0.17 u above it (the UAV's
+    radius is 0.2 u). Inside a margin the move now gets the speed away from the building that
+    leaves it within one period, as ArduPilot's simple avoidance backs away (AVOID_BACKUP_SPD)."""
+    roof = np.array([-4.5, 0.5, 0.0, -3.5, 1.5, 1.26])
+    copter = ArduCopterResponse((-5.5, 0.97, 1.43), (1.0, 0, 0))
+    cmd, in_contact_s, over_roof = np.array([1.0, 0, 0]), 0.0, []
+    for _ in range(8):
+        out = check_move(
+            copter.pos, np.array([1.0, 0, 0]), cmd, 0.5, 0.5, FENCE, roof[None], NO_PEERS, SafetyConfig(),
+            own_vel=copter.vel.copy(),
+        )  # fmt: skip
+        cmd = out.vel.astype(float)
+        for _ in range(50):
+            copter.step(cmd)
+            in_contact_s += ArduCopterResponse.DT * (clearance(copter.pos, roof) < 0.2)
+        if roof[0] < copter.pos[0] < roof[3]:
+            over_roof.append(copter.pos[2] - roof[5])
+    assert in_contact_s < 0.5  # flying on level: 1.6 s
+    assert over_roof[-1] > SafetyConfig().keepout_margin_u  # out of the margin before the far edge
+
+
 def path_clearance(pos, vel, cmd, horizon_s, cfg) -> float:
     return float(closest_on_path(pos, vel, cmd, ROOF[None], horizon_s, cfg)[0][0])
 
