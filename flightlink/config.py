@@ -108,9 +108,10 @@ class SafetyConfig:
     max_accel_u_per_s2: float = 4.0
     """Limit on the change of the commanded velocity (slew), per second."""
     keepout_margin_u: float = 0.25
-    """Buildings of the known map, grown by this margin, are no-fly boxes: a move whose stopping
-    point lies in one becomes hover. 0.25 u: a UAV (radius 0.2 u) still reaches a pad on the
-    cell next to a building (its centre 0.5 u from the wall)."""
+    """Keep-out clearance from the buildings of the known map: a move whose path to its stopping
+    point comes closer than this to a building, and closer than braking now, becomes hover (or is
+    shifted sideways). 0.25 u: a UAV (radius 0.2 u) still reaches a pad on the cell next to a
+    building (its centre 0.5 u from the wall)."""
     decision_deadline_wall_ms: float = 50.0
     """A decision that takes longer than this (telemetry arrival to setpoint) is replaced by hover."""
     peer_timeout_s: float = 1.5
