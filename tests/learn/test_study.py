@@ -110,6 +110,26 @@ def test_a_study_with_runs_of_other_code_is_refused(tmp_path, capsys):
     assert not (tmp_path / "out" / "study.json").exists()  # refused before anything was written
 
 
+def test_the_bar_says_which_runs_are_in_their_final_evaluation(tmp_path, capsys):
+    """Issue 25: the study looked stuck while a run, its budget trained, evaluated for minutes."""
+    from pathlib import Path
+
+    from uavlds.learn.study import StudyProgress
+
+    jobs = plan(args(tmp_path))
+    for job, last in zip(jobs, (400, 120), strict=False):  # ddpg_s0 at its budget, mappo_s0 mid-way
+        Path(job.run_dir).mkdir(parents=True)
+        (Path(job.run_dir) / "train.csv").write_text(f"env_step,score\n40,0\n{last},0\n")
+    progress = StudyProgress(jobs, set())
+    try:
+        assert progress.bar.n == 520 and "evaluating=1" in progress.bar.postfix
+        progress.done(jobs[0], ok=True)
+        assert progress.bar.n == 520 and "evaluating=0" in progress.bar.postfix
+        assert "runs=1/4" in progress.bar.postfix
+    finally:
+        progress.close()
+
+
 def test_lines_printed_while_the_study_runs_go_above_its_bar(tmp_path, capsys):
     """The bar is on stderr; a line printed meanwhile (a note, a message Ray prints) must end
     up there as a whole line, not spliced into the bar."""

@@ -224,14 +224,21 @@ class StudyProgress:
         self.tick()
 
     def tick(self) -> None:
-        steps = sum(
-            self.budget[j.run_dir]
-            if j.run_dir in self.finished
-            else min(_last_env_step(Path(j.run_dir)), self.budget[j.run_dir])
+        done = {j.run_dir: self.budget[j.run_dir] for j in self.jobs if j.run_dir in self.finished}
+        trained = {
+            j.run_dir: min(_last_env_step(Path(j.run_dir)), self.budget[j.run_dir])
             for j in self.jobs
+            if j.run_dir not in self.finished
+        }
+        # a run at its budget but not finished is in its final evaluation (minutes, no new rows)
+        evaluating = sum(trained[d] == self.budget[d] for d in trained)
+        self.bar.n = sum(done.values()) + sum(trained.values())
+        self.bar.set_postfix(
+            runs=f"{len(self.finished)}/{len(self.jobs)}",
+            evaluating=evaluating,
+            failed=self.failed,
+            refresh=False,
         )
-        self.bar.n = steps
-        self.bar.set_postfix(runs=f"{len(self.finished)}/{len(self.jobs)}", failed=self.failed, refresh=False)
         self.bar.refresh()
 
     def done(self, job, ok: bool) -> None:
@@ -367,6 +374,7 @@ def _compare(args: argparse.Namespace) -> int:
                     print(f"FAILED {job.name}: {error}")
     finally:
         progress.close()
+    print("writing the report (tables and figures from every run's results)...", flush=True)
     readme = write_report(out)
     print(f"wrote {readme}")
     for line in failures:
