@@ -45,6 +45,8 @@ def _overrides(args: argparse.Namespace) -> dict[str, Any]:
         out.setdefault("safety", {})["on_exit"] = args.on_exit
     if args.origin:
         out["origin_enu_u"] = args.origin
+    if args.world_origin:
+        out["world_origin_geo"] = args.world_origin
     if args.log_dir:
         out["log_dir"] = args.log_dir
     if args.bundle_key:
@@ -135,6 +137,13 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--on-exit", choices=("hold", "land"), help="what SIGINT/SIGTERM does")
     run.add_argument(
         "--origin", type=float, nargs=3, metavar=("X", "Y", "Z"), help="world ENU (u) of LOCAL_NED origin"
+    )
+    run.add_argument(
+        "--world-origin",
+        type=float,
+        nargs=3,
+        metavar=("LAT", "LON", "ALT"),
+        help="geodetic anchor of the world origin (deg, deg, m AMSL): place LOCAL_NED by GPS_GLOBAL_ORIGIN",
     )
     run.add_argument("--signing-key", help="MAVLink 2 signing key file (64 hex digits or a passphrase)")
     add_security_arguments(run)

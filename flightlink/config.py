@@ -41,6 +41,12 @@ class LinkConfig:
     ready_timeout_s: float = 90.0
     """Vehicle seconds to wait for the EKF (estimator) to report a usable position (ArduCopter
     SITL from a wiped eeprom: about 43 s)."""
+    origin_timeout_s: float = 10.0
+    """With ``world_origin_geo``: vehicle seconds to wait for GPS_GLOBAL_ORIGIN once the
+    estimator is ready (asked for with MAV_CMD_REQUEST_MESSAGE every 2 s)."""
+    origin_max_offset_m: float = 50.0
+    """With ``world_origin_geo``: an EKF origin farther than this from ``origin_enu_u`` is not
+    believed (a wrong anchor or a bad GPS fix at boot): flightlink refuses to fly on it."""
     command_timeout_wall_s: float = 1.5
     """Wall seconds to wait for one COMMAND_ACK before resending."""
     command_retries: int = 4
@@ -191,7 +197,13 @@ class FlightlinkConfig:
     fleet: str = "default"
     """Fleet name: the Zenoh key prefix ``uavlds/<fleet>/...``."""
     origin_enu_u: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    """World ENU position (u) of the vehicle's LOCAL_NED origin (its EKF origin / home)."""
+    """World ENU position (u) of the vehicle's LOCAL_NED origin (its EKF origin / home). With
+    ``world_origin_geo`` only the expected one: the autopilot's GPS_GLOBAL_ORIGIN places it."""
+    world_origin_geo: tuple[float, float, float] | None = None
+    """Geodetic anchor (lat deg, lon deg, alt m AMSL) of the world's ENU origin, shared by the
+    fleet. With it, the vehicle's LOCAL_NED origin is its EKF origin as the autopilot reports it
+    (GPS_GLOBAL_ORIGIN), which GPS sets at boot some decimetres to metres from ``origin_enu_u``;
+    None: ``origin_enu_u`` is taken as exact."""
     takeoff_alt_u: float = 3.0
     """Takeoff height above the local origin; the staging phase then flies to the spawn position."""
     log_dir: str = "runs/flightlink"
@@ -224,6 +236,8 @@ def _validate(cfg: FlightlinkConfig) -> None:
         "link.heartbeat_timeout_wall_s": cfg.link.heartbeat_timeout_wall_s,
         "link.ready_timeout_s": cfg.link.ready_timeout_s,
         "link.command_timeout_wall_s": cfg.link.command_timeout_wall_s,
+        "link.origin_timeout_s": cfg.link.origin_timeout_s,
+        "link.origin_max_offset_m": cfg.link.origin_max_offset_m,
         "link.takeoff_timeout_s": cfg.link.takeoff_timeout_s,
         "link.link_lost_wall_s": cfg.link.link_lost_wall_s,
         "link.command_retries": cfg.link.command_retries,
@@ -261,6 +275,9 @@ def _validate(cfg: FlightlinkConfig) -> None:
             f"setpoints.rate_wall_hz: must be within 10-50 Hz (autopilots time out below ~2 Hz), "
             f"got {cfg.setpoints.rate_wall_hz}"
         )
+    geo = cfg.world_origin_geo
+    if geo is not None and not (abs(geo[0]) <= 90.0 and abs(geo[1]) <= 180.0):
+        raise FlightlinkConfigError(f"world_origin_geo: latitude/longitude out of range, got {list(geo)}")
     if not 1 <= cfg.link.component_id <= 255 or not 0 <= cfg.link.system_id <= 255:
         raise FlightlinkConfigError("link.system_id/link.component_id: must fit MAVLink ids (0-255, 1-255)")
 

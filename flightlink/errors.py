@@ -44,3 +44,7 @@ class BundleRefused(FlightlinkError):
 
 class FlightlinkConfigError(FlightlinkError):
     """A flightlink config file or option is invalid; the message names the field."""
+
+
+class OriginRefused(FlightlinkError):
+    """The autopilot's EKF origin (GPS_GLOBAL_ORIGIN) is too far from where the fleet file puts it."""

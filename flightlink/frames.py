@@ -8,6 +8,9 @@ origin sits at ``origin_enu_u`` in the world, and 1 u is ``unit_m`` metres:
 
 Values that cross this boundary travel as the small frame-tagged dataclasses below, so a
 NED vector cannot be mistaken for an ENU one.
+
+With a geodetic anchor for the world origin, :func:`ekf_origin_enu_u` places the autopilot's
+EKF origin (GPS_GLOBAL_ORIGIN) in the world: that is ``origin_enu_u``, wherever GPS put it at boot.
 """
 
 from __future__ import annotations
@@ -68,6 +71,33 @@ class Frames:
 
     def vel_to_enu(self, v: NedM) -> EnuU:
         return EnuU(v.east_m / self.unit_m, v.north_m / self.unit_m, -v.down_m / self.unit_m)
+
+
+WGS84_A_M = 6378137.0
+WGS84_E2 = 6.69437999014e-3
+
+
+def geodetic_to_ned(anchor: tuple[float, float, float], lat_deg: float, lon_deg: float, alt_m: float) -> NedM:
+    """Flat-earth NED metres of (lat deg, lon deg, alt m AMSL) from ``anchor`` (lat, lon, alt alike).
+
+    WGS84 meridional and normal radii at the anchor's latitude: within millimetres over the
+    few hundred metres between a vehicle and its world origin.
+    """
+    lat0, lon0, alt0 = anchor
+    s = math.sin(math.radians(lat0))
+    w = math.sqrt(1.0 - WGS84_E2 * s * s)
+    m_lat = WGS84_A_M * (1.0 - WGS84_E2) / w**3
+    m_lon = WGS84_A_M / w * math.cos(math.radians(lat0))
+    return NedM(math.radians(lat_deg - lat0) * m_lat, math.radians(lon_deg - lon0) * m_lon, alt0 - alt_m)
+
+
+def ekf_origin_enu_u(world_origin_geo: tuple[float, float, float], gps_origin: object, unit_m: float) -> EnuU:
+    """World position (ENU, u) of the EKF origin that a GPS_GLOBAL_ORIGIN message reports
+    (lat/lon in 1e-7 degrees, altitude in mm AMSL), the world origin being ``world_origin_geo``."""
+    ned = geodetic_to_ned(
+        world_origin_geo, gps_origin.latitude * 1e-7, gps_origin.longitude * 1e-7, gps_origin.altitude * 1e-3
+    )
+    return EnuU(ned.east_m / unit_m, ned.north_m / unit_m, -ned.down_m / unit_m)
 
 
 # MAV_SENSOR_ORIENTATION: yaw offsets (degrees clockwise from the nose) of the horizontal

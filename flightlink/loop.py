@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import collections
 import logging
+import math
 import shutil
 import signal
 import threading
@@ -40,8 +41,8 @@ import numpy as np
 
 from flightlink import mavlink_session as ms
 from flightlink.config import FlightlinkConfig, config_to_dict
-from flightlink.errors import LinkLost, ModeTakenAway
-from flightlink.frames import EnuU, Frames, NedM
+from flightlink.errors import LinkLost, ModeTakenAway, OriginRefused
+from flightlink.frames import EnuU, Frames, NedM, ekf_origin_enu_u, geodetic_to_ned
 from flightlink.log import DECISIONS, TLOG, DecisionLog, run_dir
 from flightlink.observe import Observer, rays_from_distance_sensors
 from flightlink.peers import FleetLink, check_exposure, with_loopback_defaults
@@ -56,6 +57,24 @@ log = logging.getLogger(__name__)
 
 STAGING_ARRIVE_U = 0.2
 """Staging: closer than this to the spawn point, a position setpoint on it finishes the approach."""
+ORIGIN_MOVED_M = 0.1
+"""A GPS_GLOBAL_ORIGIN this far (m) from the one flown on: the autopilot moved its local frame."""
+
+
+def place_origin(cfg: FlightlinkConfig, gps_origin: Any, unit_m: float) -> tuple[float, float, float]:
+    """World ENU (u) of the LOCAL_NED origin that GPS_GLOBAL_ORIGIN reports, given the fleet's
+    ``world_origin_geo``; refused (:class:`OriginRefused`) beyond ``link.origin_max_offset_m``
+    of ``origin_enu_u``."""
+    at = ekf_origin_enu_u(cfg.world_origin_geo, gps_origin, unit_m).array().astype(float)
+    off_m = float(np.linalg.norm(at - np.array(cfg.origin_enu_u))) * unit_m
+    if off_m > cfg.link.origin_max_offset_m:
+        raise OriginRefused(
+            f"GPS_GLOBAL_ORIGIN ({gps_origin.latitude * 1e-7:.7f}, {gps_origin.longitude * 1e-7:.7f}, "
+            f"{gps_origin.altitude * 1e-3:.2f} m) lies {off_m:.1f} m from origin_enu_u {list(cfg.origin_enu_u)} "
+            f"(link.origin_max_offset_m {cfg.link.origin_max_offset_m:g}): wrong world_origin_geo or a bad GPS fix"
+        )
+    log.info("LOCAL_NED origin at %s u (EKF origin, %.2f m from origin_enu_u)", at.round(3).tolist(), off_m)
+    return (float(at[0]), float(at[1]), float(at[2]))
 
 
 class VehicleClock:
@@ -123,7 +142,9 @@ class DecisionLoop:
         fleet: FleetLink,
         streamer: SetpointStreamer,
         dlog: DecisionLog | None,
+        origin_enu_u: tuple[float, float, float] | None = None,
     ) -> None:
+        """``origin_enu_u``: where the LOCAL_NED origin is (:func:`place_origin`); default the config's."""
         self.cfg, self.policy, self.link, self.fleet, self.streamer, self.dlog = (
             cfg,
             policy,
@@ -135,7 +156,10 @@ class DecisionLoop:
         w = policy.world
         self.world = w
         self.me = cfg.vehicle_id
-        self.frames = Frames(w.unit_m, cfg.origin_enu_u)
+        self.frames = Frames(w.unit_m, origin_enu_u or cfg.origin_enu_u)
+        self._flown_origin = link.telemetry.gps_origin if cfg.world_origin_geo is not None else None
+        """The GPS_GLOBAL_ORIGIN the frames were placed by; None: not watched."""
+        self.origin_moved = False
         self.observer = Observer(
             w, policy.n_agents, self.me, cfg.safety.peer_timeout_s, cfg.safety.stale_wall_s
         )
@@ -189,8 +213,9 @@ class DecisionLoop:
                     )
                 )
             self._watch_position()
+            self._watch_origin()
             tick = self._tick(msgs)
-            if tick is not None:
+            if tick is not None and not self.origin_moved:
                 self.decide(tick)
                 if max_decisions is not None and self.counters["decisions"] >= max_decisions:
                     return "done"
@@ -292,6 +317,30 @@ class DecisionLoop:
             self._rerequested = now
             self.counters["telemetry_rerequest"] += 1
             self._request_position_streams()
+
+    def _watch_origin(self) -> None:
+        """An EKF origin that moves in flight shifts every position: hold for good, say so once."""
+        now = self.link.telemetry.gps_origin
+        if self._flown_origin is None or self.origin_moved or now is self._flown_origin:
+            return
+        geo = (
+            self._flown_origin.latitude * 1e-7,
+            self._flown_origin.longitude * 1e-7,
+            self._flown_origin.altitude * 1e-3,
+        )
+        moved = geodetic_to_ned(geo, now.latitude * 1e-7, now.longitude * 1e-7, now.altitude * 1e-3)
+        moved_m = math.hypot(moved.north_m, moved.east_m, moved.down_m)
+        if moved_m <= ORIGIN_MOVED_M:
+            return
+        self.origin_moved = True
+        self.counters["origin_moved"] += 1
+        log.error(
+            "the autopilot moved its EKF origin by %.2f m in flight (GPS_GLOBAL_ORIGIN): holding with "
+            "zero velocity, no more decisions",
+            moved_m,
+        )
+        self._event("origin_moved", moved_m=moved_m)
+        self.streamer.command(HOVER)
 
     def _request_position_streams(self) -> None:
         """SET_MESSAGE_INTERVAL for LOCAL_POSITION_NED and ATTITUDE, not waiting for the ACKs
@@ -623,8 +672,13 @@ def fly(
         if stop.is_set():  # a signal before arming: nothing to undo
             log.info("stopped before arming")
             return {"kind": "summary", "stopped": "before arming"}
+        origin = None
+        if cfg.world_origin_geo is not None:
+            gps_origin = ms.wait_ekf_origin(link, cfg.link.origin_timeout_s)
+            origin = place_origin(cfg, gps_origin, policy.world.unit_m)
+            dlog.write({"kind": "event", "what": "ekf_origin", "origin_enu_u": list(origin)})
         streamer = SetpointStreamer(link, cfg.setpoints.rate_wall_hz)
-        loop = DecisionLoop(cfg, policy, link, fleet, streamer, dlog)
+        loop = DecisionLoop(cfg, policy, link, fleet, streamer, dlog, origin)
         takeoff_alt_m = cfg.takeoff_alt_u * policy.world.unit_m
         if link.autopilot.takeoff_command:  # ArduPilot: GUIDED, arm, MAV_CMD_NAV_TAKEOFF, then stream
             ms.set_mode(link, link.autopilot.guided)

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import collections
 import logging
+import math
 import os
 import select
 import socket
@@ -237,6 +238,8 @@ class Telemetry:
     attitude: Any = None
     ekf_flags: int | None = None
     home: Any = None
+    gps_origin: Any = None
+    """GPS_GLOBAL_ORIGIN: the EKF origin (where LOCAL_POSITION_NED is zero), latest."""
     landed_state: int | None = None
     prearm_ok: bool | None = None
     """SYS_STATUS: MAV_SYS_STATUS_PREARM_CHECK healthy (PX4 sets it when its arming checks pass)."""
@@ -392,6 +395,10 @@ class Link:
             t.ekf_flags = msg.flags
         elif kind == "HOME_POSITION":
             t.home = msg
+        elif kind == "GPS_GLOBAL_ORIGIN":
+            if not _plausible(msg, ("latitude",), 90e7, ("longitude",), 180e7) or abs(msg.altitude) > 1e8:
+                return self._implausible("origin", msg)
+            t.gps_origin = msg
         elif kind == "EXTENDED_SYS_STATE":
             t.landed_state = msg.landed_state
         elif kind == "SYS_STATUS":
@@ -752,6 +759,32 @@ def wait_ready(link: Link, timeout_s: float) -> None:
             link, timeout_s, what, lambda: t.prearm_ok and t.local_position is not None and t.home is not None
         )
     log.info("estimator ready")
+
+
+def wait_ekf_origin(link: Link, timeout_s: float) -> Any:
+    """GPS_GLOBAL_ORIGIN, asked for with MAV_CMD_REQUEST_MESSAGE every 2 s (not waiting for the
+    ACK: an autopilot may send it unasked, ArduCopter once its EKF has an origin) within
+    ``timeout_s`` of vehicle time."""
+    t, asked = link.telemetry, [-math.inf]
+
+    def arrived() -> bool:
+        if t.gps_origin is not None:
+            return True
+        if time.monotonic() - asked[0] >= 2.0:
+            asked[0] = time.monotonic()
+            link.send(
+                link.mav.command_long_encode(
+                    link.target_system,
+                    link.target_component,
+                    mavlink.MAV_CMD_REQUEST_MESSAGE,
+                    0,
+                    *(mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN, 0, 0, 0, 0, 0, 0),
+                )
+            )
+        return False
+
+    _wait(link, timeout_s, "no GPS_GLOBAL_ORIGIN (the EKF origin) from the autopilot", arrived)
+    return t.gps_origin
 
 
 def set_mode(link: Link, custom_mode: int, timeout_s: float = 5.0) -> None:

@@ -57,9 +57,13 @@ class Script:
     -> a fault injected there: ``nan`` (that message's position is NaN), ``clock_max`` (that
     message's time_boot_ms is 2^32 - 1), ``clock_back`` (the clock steps back 60 s for good),
     ``position_off`` (LOCAL_POSITION_NED stops while HEARTBEAT goes on, as after a third party's
-    SET_MESSAGE_INTERVAL(32, -1), until it is asked for again), ``position_dead`` (stops for good)."""
+    SET_MESSAGE_INTERVAL(32, -1), until it is asked for again), ``position_dead`` (stops for good),
+    ``origin_moves`` (GPS_GLOBAL_ORIGIN, sent unasked, moves 1 m north for good: an EKF origin reset)."""
     start_ms: int = 0
     """The vehicle clock's first value (a clock that can step back 60 s starts later)."""
+    gps_origin_e7: tuple[int, int, int] | None = None
+    """GPS_GLOBAL_ORIGIN (latitude, longitude 1e-7 deg, altitude mm AMSL) answered to
+    MAV_CMD_REQUEST_MESSAGE after its ACK, as ArduCopter does; None: the request is ACKed, no origin sent."""
     drift_north_m_per_s: float = 0.0
     """LOCAL_POSITION_NED's north grows at this rate of vehicle time (a vehicle that drifts,
     whatever it is told)."""
@@ -142,6 +146,10 @@ def serve(port: int, script: Script, events: Any = None) -> None:
                 fault = script.faults.get(state["n_flying"])
             if fault == "clock_back":
                 state["t_ms"] -= 60_000
+            elif fault == "origin_moves" and script.gps_origin_e7 is not None:
+                lat, lon, alt = script.gps_origin_e7
+                script.gps_origin_e7 = (lat + 90, lon, alt)  # 90e-7 deg: 1.0 m north
+                mav.gps_global_origin_send(*script.gps_origin_e7, 0)
             elif fault in ("position_off", "position_dead"):
                 state["position_on"], state["position_dead"] = False, fault == "position_dead"
             t_ms = 2**32 - 1 if fault == "clock_max" else state["t_ms"]
@@ -212,3 +220,6 @@ def _answer(mav: Any, msg: Any, state: dict, tries: dict[int, int], script: Scri
             return
         state["z"] = -msg.param7
     mav.command_ack_send(cmd, mavlink.MAV_RESULT_ACCEPTED)
+    origin = mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN
+    if cmd == mavlink.MAV_CMD_REQUEST_MESSAGE and msg.param1 == origin and script.gps_origin_e7 is not None:
+        mav.gps_global_origin_send(*script.gps_origin_e7, 0)
