@@ -48,8 +48,9 @@ client written against the bridge works on the real autopilot:
 The MAVLink side is in two modules: :mod:`sim_bridge.mavlink_link` (clients, per-client
 streams, signing, who gets which reply) and :mod:`sim_bridge.mavlink_messages` (the messages
 built from this vehicle's state). All MAVLink timestamps are vehicle (simulated) time since
-the fleet started. The local NED origin is the world origin; HOME_POSITION is where the
-vehicle stood when it armed first.
+the fleet started. The local NED origin is the world origin (GPS_GLOBAL_ORIGIN, sent to every
+client once the EKF is ready, as ArduCopter announces its EKF origin, and on request);
+HOME_POSITION is where the vehicle stood when it armed first.
 """
 
 from __future__ import annotations
@@ -232,6 +233,9 @@ class MavlinkVehicle:
         self._rtl_d = 0.0
         self.home_ned_m = airframe.state.pos_ned_m
         self.home_set = False
+        self.origin_sent = False
+        """GPS_GLOBAL_ORIGIN announced to every client (once the EKF is ready, as ArduCopter does
+        when it sets its EKF origin)."""
         self.fence_breached = False
         self._landed_since: float | None = 0.0
         self._armed_landed_since: float | None = None
@@ -617,6 +621,9 @@ class MavlinkVehicle:
         self._check_fence(s)
         self._report_state(s, dt_s)
         self.missions.tick()
+        if self.ekf_ready and not self.origin_sent:
+            self.origin_sent = True
+            self.send(BUILDERS[M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN](self))
         self._telemetry()
         self.link.flush()
 

@@ -125,6 +125,8 @@ class HarnessRun:
         for i, url in enumerate(source.urls):
             argv = [script_path("flightlink"), "run", "--bundle", str(self.bundle), "--connect", url]
             argv += ["--origin", *(f"{c:g}" for c in source.origins_enu_u[i])]
+            if source.world_origin_geo is not None:  # the EKF origin GPS set at boot places LOCAL_NED
+                argv += ["--world-origin", *(repr(c) for c in source.world_origin_geo)]
             argv += ["--vehicle", str(i), "--fleet", self.fleet_name, "--autopilot", source.autopilot]
             argv += ["--log-dir", str(self.out / "logs"), "--zenoh-listen", f"tcp/127.0.0.1:{ports[i]}"]
             argv += ["--zenoh-connect", world_endpoint]

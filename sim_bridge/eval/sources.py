@@ -33,6 +33,9 @@ class Source:
     urls: list[str]
     origins_enu_u: list[tuple[float, float, float]]
     """World position (u) of each vehicle's local NED origin (flightlink ``--origin``)."""
+    world_origin_geo: tuple[float, float, float] | None = None
+    """(lat deg, lon deg, alt m AMSL) of the world origin (flightlink ``--world-origin``) where a
+    vehicle's EKF origin is set by its own GPS at boot (SITL); None: ``origins_enu_u`` are exact."""
     autopilot: str = "ardupilot"
     paced: bool = True
     """Whether the harness paces the clock (SITL keeps its own, set by its ``--speedup``)."""
@@ -157,6 +160,7 @@ class SitlSource(Source):
                 tol_u = PX4_STAGING_TOL_M / run.world.unit_m
                 server.staging_tol_u = max(server.staging_tol_u, tol_u)
             self.autopilot = autopilot
+            self.world_origin_geo = (origin.lat_deg, origin.lon_deg, origin.alt_m)
             self.urls = [inst.mavlink for inst in instances]
             self.launcher = Launcher(instances)
             self.launcher.start()

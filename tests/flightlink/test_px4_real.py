@@ -23,6 +23,7 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
 import psutil
 import pytest
 from flhelpers import StandInWorld, wait_for
@@ -239,6 +240,71 @@ def test_parameters_take_effect(px4) -> None:
     }
     got = {name: view.param(name) for name in expected}
     assert got == pytest.approx(expected)
+
+
+def test_the_ekf_origin_places_px4s_local_frame_in_the_world(px4) -> None:
+    """PX4 sets its EKF origin from SIH's noisy GPS at boot, decimetres to metres from the SIH home
+    (the world origin; 0.4-1.5 m in the boots measured, reports/fidelity/px4_origin.py): LOCAL_POSITION_NED taken
+    as relative to the world origin is off the truth (GLOBAL_POSITION_INT through the world
+    origin, as the world server judges) by that much; placed by GPS_GLOBAL_ORIGIN
+    (``world_origin_geo``) it agrees within 0.1 u."""
+    from flightlink import mavlink_session as ms
+    from flightlink.config import FlightlinkConfig, LinkConfig
+    from flightlink.frames import Frames, NedM
+    from flightlink.loop import place_origin
+
+    inst, _ = px4
+    world, unit_m = GeoOrigin(), 2.0
+    cfg = FlightlinkConfig(
+        link=LinkConfig(connect=inst.mavlink, autopilot="px4"),
+        world_origin_geo=(world.lat_deg, world.lon_deg, world.alt_m),
+    )
+    link = ms.connect(cfg.link)
+    pairs: list[tuple[object, object]] = []
+
+    def pair(msg, _wall) -> None:  # GLOBAL_POSITION_INT and the LOCAL_POSITION_NED of its moment (landed)
+        lp = link.telemetry.local_position
+        if (
+            msg.get_type() == "GLOBAL_POSITION_INT"
+            and lp is not None
+            and abs(lp.time_boot_ms - msg.time_boot_ms) < 300
+        ):
+            pairs.append((lp, msg))
+
+    link.listeners.append(pair)
+    heartbeat = None
+    try:
+        ms.wait_heartbeat(link, 60)
+        heartbeat = ms.HeartbeatSender(link).start()
+        ms.request_telemetry(link, 10.0)
+        ms.command(
+            link,
+            ms.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+            (ms.mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 1e5),
+        )
+        ms.wait_ready(link, 120)
+        placed = Frames(unit_m, place_origin(cfg, ms.wait_ekf_origin(link, 10), unit_m))
+        pairs.clear()
+        ms.wait_vehicle_s(link, 3.0)
+    finally:
+        if heartbeat is not None:
+            heartbeat.stop()
+        link.close()
+    assert len(pairs) >= 10, len(pairs)
+    assumed = Frames(unit_m)  # LOCAL_NED zero taken to be the world origin
+    errors = {"assumed": [], "placed": []}
+    for lp, gp in pairs:
+        n, e, d = world.to_ned(gp.lat * 1e-7, gp.lon * 1e-7, gp.alt * 1e-3)
+        truth = (e / unit_m, n / unit_m, -d / unit_m)
+        for name, frames in (("assumed", assumed), ("placed", placed)):
+            p = frames.pos_to_enu(NedM(lp.x, lp.y, lp.z))
+            errors[name].append(math.dist((p.x_u, p.y_u, p.z_u), truth))
+    worst = {name: max(v) for name, v in errors.items()}
+    print(f"LOCAL_POSITION_NED vs the world's truth, worst of {len(pairs)} (u): {worst}")
+    shift_u = math.dist(placed.origin_enu_u, (0.0, 0.0, 0.0))  # fixed at this boot: 0.19-0.76 u seen
+    assert worst["placed"] < 0.1, worst
+    assert min(errors["assumed"]) > worst["placed"], worst
+    assert abs(float(np.median(errors["assumed"])) - shift_u) < 0.03, (errors, shift_u)  # all of the gap
 
 
 class FlightlinkRun:

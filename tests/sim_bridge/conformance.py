@@ -257,6 +257,13 @@ def converse(url: str, autopilot: Autopilot = ARDUPILOT) -> dict[str, Any]:
                 None if ready is None else round(c.t_s - t0, 1)
             )  # after the stream began
 
+        unasked = "GPS_GLOBAL_ORIGIN" in c.last  # the EKF origin, sent by itself once set?
+        c.last.pop("GPS_GLOBAL_ORIGIN", None)
+        ack = c.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)
+        got = c.last.get("GPS_GLOBAL_ORIGIN") or c.until(lambda m: m.get_type() == "GPS_GLOBAL_ORIGIN", 3)
+        out["ekf_origin"] = (ack, got is not None)
+        out["ekf_origin_unasked"] = unasked
+
         c.counts.clear()
         t0 = c.t_s
         c.wait_s(4.0)

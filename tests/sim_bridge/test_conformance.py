@@ -29,6 +29,8 @@ SAME = (
     "param_set_unknown_echo",
     "mode_guided",
     "mode_unknown",
+    "ekf_origin",
+    "ekf_origin_unasked",
     "arm",
     "arm_again",
     "takeoff",
@@ -120,6 +122,7 @@ def test_the_emulation_answers_as_real_arducopter(tmp_path: Path) -> None:
         assert 3.0 <= t["guid_timeout_stop_s"] <= 5.0  # GUID_TIMEOUT 3 s, then braking
         assert t["velocity_speed_mps"] == pytest.approx(2.0, abs=0.15)
         assert t["position_s"] is not None
+    assert real["ekf_origin"] == (0, True) and real["ekf_origin_unasked"]  # flightlink's --world-origin
     # the differences that remain, as documented
     assert real["ekf_ready_s"] > 35 and emu["ekf_ready_s"] == pytest.approx(20, abs=1)
     assert real["param_count"] > 1000 and emu["param_count"] < 50
