@@ -38,7 +38,7 @@ def test_only_heartbeat_until_streams_requested(make_fleet, client_factory):
         msg = c.conn.recv_match(blocking=True, timeout=0.1)
         if msg is not None:
             seen.add(msg.get_type())
-    assert seen == {"HEARTBEAT"}
+    assert seen - {"GPS_GLOBAL_ORIGIN"} == {"HEARTBEAT"}  # and the EKF origin, announced as ArduCopter does
     c.stream(M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 10)
     lp = c.wait("LOCAL_POSITION_NED")
     # time_boot_ms is the vehicle's clock (never ahead of it), which at 20x runs ahead of the wall
