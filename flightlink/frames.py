@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -91,7 +92,7 @@ def geodetic_to_ned(anchor: tuple[float, float, float], lat_deg: float, lon_deg:
     return NedM(math.radians(lat_deg - lat0) * m_lat, math.radians(lon_deg - lon0) * m_lon, alt0 - alt_m)
 
 
-def ekf_origin_enu_u(world_origin_geo: tuple[float, float, float], gps_origin: object, unit_m: float) -> EnuU:
+def ekf_origin_enu_u(world_origin_geo: tuple[float, float, float], gps_origin: Any, unit_m: float) -> EnuU:
     """World position (ENU, u) of the EKF origin that a GPS_GLOBAL_ORIGIN message reports
     (lat/lon in 1e-7 degrees, altitude in mm AMSL), the world origin being ``world_origin_geo``."""
     ned = geodetic_to_ned(

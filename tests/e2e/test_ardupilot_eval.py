@@ -10,6 +10,7 @@ use the low ones).
 from __future__ import annotations
 
 import json
+import math
 import signal
 from pathlib import Path
 
@@ -51,7 +52,9 @@ def test_two_ardupilot_vehicles_fly_an_eval_episode_with_the_cargo_rules(
     assert end - start == pytest.approx(60.0, abs=1.0)  # on the vehicles' clock
     for run in sorted((out / "logs").glob("*-v*-*")):
         kinds = [json.loads(line) for line in (run / "decisions.jsonl").read_text().splitlines()]
-        assert {"airborne", "exit"} <= {r.get("what") for r in kinds if r["kind"] == "event"}
+        assert {"ekf_origin", "airborne", "exit"} <= {r.get("what") for r in kinds if r["kind"] == "event"}
+        (placed,) = [r["origin_enu_u"] for r in kinds if r.get("what") == "ekf_origin"]
+        assert math.dist(placed, kinds[0]["config"]["origin_enu_u"]) < 0.1  # SITL's GPS: 0.045 u seen
         assert any(r.get("phase") == "running" for r in kinds if r["kind"] == "decision")
     assert "ardupilot (1 ep)" in (out / "table.txt").read_text()
     assert w.left_alive() == []

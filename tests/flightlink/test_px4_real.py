@@ -140,6 +140,7 @@ def test_eval_flies_two_px4_vehicles_and_leaves_nothing_behind(tmp_path: Path, s
     for log in logs:
         recs = [json.loads(line) for line in log.read_text().splitlines()]
         assert any(r.get("what") == "airborne" for r in recs)
+        assert any(r.get("what") == "ekf_origin" for r in recs)  # the harness passed --world-origin
         assert sum(r.get("phase") == "running" for r in recs) >= 15  # 20 steps, both vehicles decided
     assert processes_under(out) == []
     assert px4_files() == before  # /tmp/px4-sock-i and /tmp/px4_lock-i removed
