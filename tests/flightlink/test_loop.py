@@ -167,7 +167,7 @@ def test_px4_sequence_streams_before_offboard(tmp_path: Path, bundle3: Path) -> 
         world.close()
     assert summary["decisions"]["decisions"] == 5
     events = [r["what"] for r in records(tmp_path) if r.get("kind") == "event"]
-    assert events == ["airborne", "exit"]
+    assert events == ["airborne", "world", "exit"]  # the world heard once per episode
 
 
 def test_px4_left_disarmed_in_offboard_is_switched_to_loiter_first(tmp_path: Path, bundle3: Path) -> None:
