@@ -47,7 +47,7 @@ from flightlink.observe import Observer, rays_from_distance_sensors
 from flightlink.peers import FleetLink, check_exposure, with_loopback_defaults
 from flightlink.plausibility import Bounds
 from flightlink.policy import Policy
-from flightlink.safety import Fence, big_box_partners, check_move
+from flightlink.safety import Fence, big_box_partners, check_move, clearance
 from flightlink.setpoints import HOVER, Setpoint, SetpointStreamer
 from uavlds.config import config_to_dict as world_to_dict
 from uavlds.wire import VehicleState
@@ -56,6 +56,37 @@ log = logging.getLogger(__name__)
 
 STAGING_ARRIVE_U = 0.2
 """Staging: closer than this to the spawn point, a position setpoint on it finishes the approach."""
+STAGING_CLEAR_U = 0.25
+"""Staging: a straight line to the spawn point that passes a building closer than its keep-out
+margin and this is flown over the building instead, this far above the margin."""
+STAGING_LINE_SAMPLES = 64
+"""Points on the straight line to the spawn point tested against the buildings (every 0.2 u of
+a 12.7 u diagonal of a 9 u map)."""
+
+
+def staging_waypoint(
+    pos: np.ndarray, target: np.ndarray, buildings: np.ndarray, margin_u: float
+) -> np.ndarray:
+    """Where staging flies next, (3,) ENU u: ``target`` (3,) itself, unless the straight line
+    from ``pos`` (3,) to it passes a building of ``buildings`` (M, 6) closer than the keep-out
+    margin ``margin_u`` and :data:`STAGING_CLEAR_U`, and closer than either end does (a spawn
+    point beside a wall is reached). Then up to the blocking buildings' highest roof plus both
+    (straight up first, so that keep-out never faces a move into a wall), then level to over
+    the target; past the building the straight line is clear again. A vehicle parked low beside
+    a building, its spawn point beyond it, otherwise hovers there for good (keep-out refuses the
+    straight line: ardupilot-default-backup, before episode 5)."""
+    if len(buildings) == 0:
+        return target
+    line = pos + np.linspace(0.0, 1.0, STAGING_LINE_SAMPLES)[:, None] * (target - pos)
+    gaps = clearance(line, buildings)  # (S, M)
+    ends = np.minimum(gaps[0], gaps[-1])
+    blocking = gaps.min(axis=0) < np.minimum(margin_u + STAGING_CLEAR_U, ends) - 1e-6
+    if not np.any(blocking):
+        return target
+    over = float(buildings[blocking, 5].max()) + margin_u + STAGING_CLEAR_U
+    if pos[2] < over - STAGING_ARRIVE_U:
+        return np.array((pos[0], pos[1], over + STAGING_ARRIVE_U))
+    return np.array((target[0], target[1], max(over, pos[2])))
 
 
 class VehicleClock:
@@ -448,7 +479,9 @@ class DecisionLoop:
         dist = float(np.linalg.norm(d))
         if dist < STAGING_ARRIVE_U:
             return target, None
-        want = d / dist * min(self.world.speed_u_per_s, dist)
+        buildings = np.array(snap.buildings, np.float64).reshape(-1, 6)
+        aim = staging_waypoint(tick.pos, target, buildings, self.cfg.safety.keepout_margin_u) - tick.pos
+        want = aim / max(float(np.linalg.norm(aim)), 1e-9) * min(self.world.speed_u_per_s, dist)
         fresh = self.observer.fresh_peers(self.fleet.peers(), time.monotonic(), self.clock.rate)
         mine = np.array(spawn[self.me], np.float64)
         gaps = np.array(
@@ -462,7 +495,7 @@ class DecisionLoop:
             elapsed_s,
             self.world.dt_s,
             self.fence,
-            np.array(snap.buildings, np.float64).reshape(-1, 6),
+            buildings,
             fresh.pos,
             self.cfg.safety,
             peer_vel=fresh.vel,

@@ -21,9 +21,10 @@ each named in the returned interventions when it changed the move:
 ``separation`` the move against braking now, for every fresh peer (the peer holding its
                velocity until its next decision, braking, or mirroring our move): a move
                whose track comes closer to a peer than the limit, and heads towards it or
-               comes closer than braking would, is refused. A refused move first loses its
-               component towards the offending peers (it slides past them); only if that
-               still fails does it become hover. Moving apart or sideways is never refused,
+               comes closer than braking would, is refused. A refused move first becomes the
+               nearest move that heads towards none of the offending peers (it slides past
+               them; a peer the slid move endangers in turn joins them); only if that still
+               fails does it become hover. Moving apart or sideways is never refused,
                so hovering next to a peer is never the only way out. The other holder of the
                same big box gets the smaller ``close_separation_u`` (a pair flies close);
 ``accel``      the change from the previous command is limited (slew rate), unless the slewed
@@ -458,6 +459,24 @@ def _back_out(
     return cmd
 
 
+def _slide(cmd: np.ndarray, normals: np.ndarray) -> np.ndarray:
+    """The move nearest ``cmd`` (3,) that heads towards none of the unit ``normals`` (K, 3) (the
+    directions to the offending peers): the projection onto the cone ``normals @ v <= 0``. Its
+    nearest point lies on at most two of the planes (three meet only at hover), so it is the
+    longest of the candidates that drop the component along one normal or keep only the part
+    along the line where two planes meet. Dropping the components one peer after another does
+    not do it: between two parked peers the second drop heads back towards the first
+    (staging between two spawn points, ardupilot-default-backup episode 2)."""
+    candidates = [cmd] + [cmd - (cmd @ n) * n for n in normals]
+    for i in range(len(normals)):
+        for j in range(i + 1, len(normals)):
+            line = np.cross(normals[i], normals[j])
+            if line @ line > 1e-12:
+                candidates.append((cmd @ line) / (line @ line) * line)
+    ok = [v for v in candidates if np.all(normals @ v <= NOT_CLOSER_TOL_U * 1e-3)]
+    return max(ok, key=lambda v: float(v @ v), default=np.zeros(3))
+
+
 def check_move(
     pos: np.ndarray,
     vel: np.ndarray,
@@ -526,14 +545,18 @@ def check_move(
         bad = separation_violations(pos, own, cmd, horizon_s, peers, pv, limit, cfg)
         if np.any(bad):
             hit.append("separation")
-            for q in peers[bad]:  # slide: drop the component towards each offending peer
-                n = (q - pos) / max(float(np.linalg.norm(q - pos)), 1e-9)
-                cmd = cmd - max(float(cmd @ n), 0.0) * n
-            slid: list[str] = []
-            cmd = _limit_to_fence_and_buildings(pos, own, cmd, horizon_s, fence, buildings, cfg, slid)
-            if "keepout" in slid or np.any(
-                separation_violations(pos, own, cmd, horizon_s, peers, pv, limit, cfg)
-            ):
+            towards = peers - pos
+            unit = towards / np.maximum(np.linalg.norm(towards, axis=1, keepdims=True), 1e-9)
+            wanted, refused = cmd, bad
+            for _ in range(len(peers)):  # slide past the refused peers, and any the slide endangers
+                slid: list[str] = []
+                cmd = _slide(wanted, unit[refused])
+                cmd = _limit_to_fence_and_buildings(pos, own, cmd, horizon_s, fence, buildings, cfg, slid)
+                bad = separation_violations(pos, own, cmd, horizon_s, peers, pv, limit, cfg)
+                if "keepout" in slid or not np.any(bad & ~refused):
+                    break
+                refused = refused | bad
+            if "keepout" in slid or np.any(bad):
                 cmd = np.zeros(3)
 
     dv = cmd - prev_vel

@@ -9,10 +9,14 @@ import subprocess
 import threading
 from pathlib import Path
 
+import numpy as np
 import pytest
 from flhelpers import BIN, StandInWorld, fly_here, free_port, records, start_pilot
 
+from flightlink.config import SafetyConfig
+from flightlink.loop import staging_waypoint
 from flightlink.policy import Policy
+from flightlink.safety import Fence, check_move
 from flightlink.scripted import PX4_OFFBOARD, Script
 from policy_export.bundle import write_manifest
 
@@ -261,3 +265,32 @@ def test_a_sampling_bundle_draws_its_moves_and_replays_them_exactly(
         timeout=60,
     )
     assert replay.returncode == 0 and "every decision is the same" in replay.stdout, replay.stdout
+
+
+def test_staging_flies_over_a_building_between_a_low_vehicle_and_its_spawn_point() -> None:
+    """A vehicle parked low 0.46 u west of a building, its spawn point beyond it (ardupilot-default-
+    backup, before episode 5): keep-out refuses the straight line, so staging climbs first
+    (straight up, which keep-out lets it), then on over the roof; a spawn point beside a
+    wall is flown to directly."""
+    cfg = SafetyConfig()
+    building = np.array(((-3.5, -3.5, 0.0, -2.5, -2.5, 1.591),))
+    pos, target = np.array((-3.96, -3.17, 0.5)), np.array((1.332, -1.605, 1.972))
+    fence = Fence.from_world(4.5, 10.0, 0.5)
+
+    def staged(aim: np.ndarray, at: np.ndarray) -> np.ndarray:
+        move = (aim - at) / np.linalg.norm(aim - at)
+        return check_move(at, move, np.zeros(3), 0.5, 0.5, fence, building, np.zeros((0, 3)), cfg).vel
+
+    assert not np.any(staged(target, pos))  # the straight line: hover
+    up = staging_waypoint(pos, target, building, cfg.keepout_margin_u)
+    assert up[:2] == pytest.approx(pos[:2]) and up[2] > 1.591 + cfg.keepout_margin_u
+    assert staged(up, pos)[2] > 0.5
+    above = np.array((-3.96, -3.17, up[2] - 0.1))
+    over = staging_waypoint(above, target, building, cfg.keepout_margin_u)
+    assert over == pytest.approx(target)  # from up there the straight line clears the roof
+    assert staged(over, above)[0] > 0.5
+    low = np.array((0.5, -3.0, 0.6))  # a low spawn point beyond: level over the roof, then down
+    level = staging_waypoint(np.array((-3.96, -3.0, 2.0)), low, building, cfg.keepout_margin_u)
+    assert level[:2] == pytest.approx(low[:2]) and level[2] > 1.591 + cfg.keepout_margin_u
+    beside = np.array((-3.7, -3.0, 1.0))  # 0.2 u west of the wall, in its margin
+    assert staging_waypoint(np.array((-4.0, 1.0, 1.0)), beside, building, 0.25) == pytest.approx(beside)

@@ -680,3 +680,20 @@ def test_no_allowed_move_brings_the_path_closer_to_a_building(pos, vel, want, em
         return  # hover: braking now
     braking = path_clearance(pos, vel, np.zeros(3), 0.0, cfg)
     assert path_clearance(pos, vel, out, 0.5, cfg) >= min(cfg.keepout_margin_u, braking) - 1e-6
+
+
+def test_a_vehicle_between_two_parked_peers_slides_past_both() -> None:
+    """Staging between two parked peers both inside the limit (ardupilot-default-backup, before
+    episode 2): dropping the component towards one peer, then towards the other, heads back
+    towards the first, and the move was hover for good. The slid move heads towards neither."""
+    pos, target = np.array((0.058, -0.632, 2.339)), np.array((1.14, 0.145, 2.031))
+    peers = np.array(((0.103, -1.128, 2.928), (0.188, -0.093, 2.094)))  # 0.77 u and 0.61 u away
+    want = (target - pos) / np.linalg.norm(target - pos)
+    out = check(
+        pos, want, peers=peers, cfg=SafetyConfig(), separation_u=np.array((1.0, 0.94)), own_vel=np.zeros(3)
+    )
+    assert out.interventions == ("separation",)
+    assert np.linalg.norm(out.vel) > 0.3
+    towards = (peers - pos) / np.linalg.norm(peers - pos, axis=1, keepdims=True)
+    assert np.all(towards @ out.vel <= 1e-6)
+    assert out.vel @ want > 0.0  # still on its way
