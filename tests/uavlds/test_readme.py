@@ -72,6 +72,9 @@ SKIP: dict[str, str] = {
     "--episodes 3 --speedup 10 --out out/ap": SITL,
     "sim-bridge eval --bundle bundles/default --airframe px4 --binary PX4-Autopilot/build/px4_sitl_default/bin/px4 "
     "--episodes 3 --speedup 2 --out out/px4": SITL,
+    "sim-bridge eval ... --episodes 10 --resume --stop-after 3": (
+        "an elided command: a study in parts (tests/e2e/test_harness.py flies one in two parts and resumes it)"
+    ),
     "sim-bridge bench --json": BENCH,
 }
 """README command -> why it does not run here."""

@@ -224,6 +224,9 @@ def attempt(
         while (message := messages.get()) is not None:
             yield message
         worker.join()
+        # the files are in ``outcome``: remove scratch before the last message, after which the
+        # driver may be gone (and this generator never resumed to its finally)
+        shutil.rmtree(run_dir, ignore_errors=True)
         if "error" in outcome:
             yield {"kind": "error", **where, "error": outcome["error"], "traceback": outcome["traceback"]}
         else:
