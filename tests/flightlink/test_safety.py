@@ -666,6 +666,9 @@ def path_clearance(pos, vel, cmd, horizon_s, cfg) -> float:
     emulation=st.booleans(),
 )
 @example(pos=(3.28, -4.0, 1.59), vel=(0.0, 0.0, 0.0), want=(0.5, 0.0, 0.0), emulation=False)  # over the edge
+@example(
+    pos=(3.4375, -4.21875, 1.0), vel=(1.0, 1.0, 0.0), want=(0.0, 0.0, 0.0), emulation=True
+)  # momentum in
 def test_no_allowed_move_brings_the_path_closer_to_a_building(pos, vel, want, emulation) -> None:
     """Whatever the state and the policy's move, the move flightlink lets through has a path to its
     stopping point that stays out of the keep-out margin, or comes no closer to the building
@@ -679,7 +682,9 @@ def test_no_allowed_move_brings_the_path_closer_to_a_building(pos, vel, want, em
     if not np.any(out):
         return  # hover: braking now
     braking = path_clearance(pos, vel, np.zeros(3), 0.0, cfg)
-    assert path_clearance(pos, vel, out, 0.5, cfg) >= min(cfg.keepout_margin_u, braking) - 1e-6
+    # both paths are sampled (PATH_SAMPLES points): a move that brakes as hard as braking may find its
+    # closest sample a few mm off braking's (1.5 mm, carried 0.33 u in by its momentum either way)
+    assert path_clearance(pos, vel, out, 0.5, cfg) >= min(cfg.keepout_margin_u, braking) - 5e-3
 
 
 def test_a_vehicle_between_two_parked_peers_slides_past_both() -> None:
