@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from uavlds.geodesy import GeoOrigin
 from uavlds.layout import N_RAYS, RAY_DIRECTIONS
 
 
@@ -74,22 +75,9 @@ class Frames:
         return EnuU(v.east_m / self.unit_m, v.north_m / self.unit_m, -v.down_m / self.unit_m)
 
 
-WGS84_A_M = 6378137.0
-WGS84_E2 = 6.69437999014e-3
-
-
 def geodetic_to_ned(anchor: tuple[float, float, float], lat_deg: float, lon_deg: float, alt_m: float) -> NedM:
-    """Flat-earth NED metres of (lat deg, lon deg, alt m AMSL) from ``anchor`` (lat, lon, alt alike).
-
-    WGS84 meridional and normal radii at the anchor's latitude: within millimetres over the
-    few hundred metres between a vehicle and its world origin.
-    """
-    lat0, lon0, alt0 = anchor
-    s = math.sin(math.radians(lat0))
-    w = math.sqrt(1.0 - WGS84_E2 * s * s)
-    m_lat = WGS84_A_M * (1.0 - WGS84_E2) / w**3
-    m_lon = WGS84_A_M / w * math.cos(math.radians(lat0))
-    return NedM(math.radians(lat_deg - lat0) * m_lat, math.radians(lon_deg - lon0) * m_lon, alt0 - alt_m)
+    """Flat-earth NED metres of (lat deg, lon deg, alt m AMSL) from ``anchor`` (lat, lon, alt alike)."""
+    return NedM(*GeoOrigin(*anchor).to_ned(lat_deg, lon_deg, alt_m))
 
 
 def ekf_origin_enu_u(world_origin_geo: tuple[float, float, float], gps_origin: Any, unit_m: float) -> EnuU:

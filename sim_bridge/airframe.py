@@ -33,6 +33,8 @@ from pathlib import Path
 os.environ.setdefault("JSBSIM_DEBUG", "0")  # no start-up banner on stdout
 import jsbsim  # noqa: E402
 
+from uavlds.geodesy import GeoOrigin
+
 log = logging.getLogger(__name__)
 
 MODELS_DIR = Path(__file__).parent / "models"
@@ -49,46 +51,6 @@ SKID_HEIGHT_M = 0.12
 """Height of the centre of gravity above the skids."""
 SKID_STATIC_COMPRESSION_M = MASS_KG * G / (4 * 1500.0)
 """How far the four skid springs (1500 N/m each, see the model) give under the vehicle's weight."""
-
-# WGS84, for the flat-earth mapping between geodetic coordinates and local NED.
-_WGS84_A = 6378137.0
-_WGS84_E2 = 6.69437999014e-3
-
-
-@dataclass(frozen=True)
-class GeoOrigin:
-    """Geodetic position of the local NED origin (the world origin). Default: ArduPilot's CMAC."""
-
-    lat_deg: float = -35.363261
-    lon_deg: float = 149.165230
-    alt_m: float = 584.0
-    """Ground elevation above mean sea level at the origin."""
-
-    def radii_m(self) -> tuple[float, float]:
-        """(metres per radian of latitude, metres per radian of longitude) at the origin."""
-        s = math.sin(math.radians(self.lat_deg))
-        w = math.sqrt(1.0 - _WGS84_E2 * s * s)
-        meridional = _WGS84_A * (1.0 - _WGS84_E2) / w**3
-        normal = _WGS84_A / w
-        return meridional, normal * math.cos(math.radians(self.lat_deg))
-
-    def to_ned(self, lat_deg: float, lon_deg: float, alt_m: float) -> tuple[float, float, float]:
-        """(lat deg, lon deg, alt m AMSL) -> local NED (m); the inverse of :meth:`to_geodetic`."""
-        m_lat, m_lon = self.radii_m()
-        return (
-            math.radians(lat_deg - self.lat_deg) * m_lat,
-            math.radians(lon_deg - self.lon_deg) * m_lon,
-            self.alt_m - alt_m,
-        )
-
-    def to_geodetic(self, north_m: float, east_m: float, down_m: float) -> tuple[float, float, float]:
-        """Local NED -> (lat deg, lon deg, alt m AMSL)."""
-        m_lat, m_lon = self.radii_m()
-        return (
-            self.lat_deg + math.degrees(north_m / m_lat),
-            self.lon_deg + math.degrees(east_m / m_lon),
-            self.alt_m - down_m,
-        )
 
 
 @dataclass(frozen=True)

@@ -31,10 +31,11 @@ from pathlib import Path
 
 import numpy as np
 
-from sim_bridge.airframe import Airframe, Controller, ControllerGains, GeoOrigin, Setpoint
+from sim_bridge.airframe import Airframe, Controller, ControllerGains, Setpoint
 from sim_bridge.mavlink_vehicle import GUIDED, M
 from sim_bridge.vehicles import Fleet, FleetConfig, enu_u_to_ned_m
 from uavlds.config import WorldConfig
+from uavlds.geodesy import GeoOrigin
 
 log = logging.getLogger(__name__)
 

@@ -326,7 +326,6 @@ def _sitl(args: argparse.Namespace) -> int:
 
     import numpy as np
 
-    from sim_bridge.airframe import GeoOrigin
     from sim_bridge.sitl import (
         PX4_GCS_BASE_PORT,
         JsonBackend,
@@ -339,6 +338,7 @@ def _sitl(args: argparse.Namespace) -> int:
     )
     from sim_bridge.vehicles import enu_u_to_ned_m, ground_positions
     from uavlds.config import WorldConfig, load_config
+    from uavlds.geodesy import GeoOrigin
 
     if args.n < 1:
         raise UserError(f"--n: need at least one instance, got {args.n}")

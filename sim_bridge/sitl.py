@@ -58,8 +58,9 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from sim_bridge.airframe import Airframe, GeoOrigin
+from sim_bridge.airframe import Airframe
 from sim_bridge.processes import log_tail, signal_group, spawn_child
+from uavlds.geodesy import GeoOrigin
 
 log = logging.getLogger(__name__)
 

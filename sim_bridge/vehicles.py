@@ -22,9 +22,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from sim_bridge.airframe import Airframe, GeoOrigin
+from sim_bridge.airframe import Airframe
 from sim_bridge.mavlink_vehicle import SYSID_BASE_PORT, MavlinkVehicle, SensorNoise
 from uavlds.config import WorldConfig
+from uavlds.geodesy import GeoOrigin
 from uavlds.geometry import cast_rays
 
 log = logging.getLogger(__name__)

@@ -46,10 +46,10 @@ from typing import Any
 
 import numpy as np
 
-from sim_bridge.airframe import GeoOrigin
 from uavlds import wire, zenoh_net
 from uavlds.config import WorldConfig
 from uavlds.evaluation import METRICS, EvalResult, episode_record, episode_seeds, format_table
+from uavlds.geodesy import GeoOrigin
 from uavlds.world import EVENTS, World
 
 log = logging.getLogger(__name__)

@@ -24,7 +24,7 @@ sys.path[:0] = [str(REPO), str(REPO / "tests" / "sim_bridge")]
 from conformance import EKF_READY, GUIDED, Conversation, M  # noqa: E402
 from sitl_helpers import ABSENT, ARDUPILOT, free_instance  # noqa: E402
 
-from sim_bridge.airframe import GeoOrigin  # noqa: E402
+from uavlds.geodesy import GeoOrigin  # noqa: E402
 from sim_bridge.sitl import Launcher, ardupilot_instances, find_binary  # noqa: E402
 
 

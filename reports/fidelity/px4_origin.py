@@ -16,7 +16,7 @@ import time
 import numpy as np
 from pymavlink import mavutil
 
-from sim_bridge.airframe import GeoOrigin
+from uavlds.geodesy import GeoOrigin
 
 MSG_LOCAL, MSG_GLOBAL, MSG_ORIGIN, MSG_HOME = 32, 33, 49, 242
 CMD_SET_MESSAGE_INTERVAL, CMD_REQUEST_MESSAGE = 511, 512

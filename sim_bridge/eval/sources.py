@@ -108,7 +108,6 @@ class SitlSource(Source):
         import selectors
         import tempfile
 
-        from sim_bridge.airframe import GeoOrigin
         from sim_bridge.sitl import (
             PX4_GCS_BASE_PORT,
             JsonBackend,
@@ -122,6 +121,7 @@ class SitlSource(Source):
         )
         from sim_bridge.vehicles import enu_u_to_ned_m, ground_positions
         from sim_bridge.world_server import TelemetryPositions
+        from uavlds.geodesy import GeoOrigin
 
         autopilot = "px4" if run.args.airframe == "px4" else "ardupilot"
         binary = find_binary(autopilot, run.args.binary)  # checked by run_eval already

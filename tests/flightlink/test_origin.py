@@ -18,7 +18,7 @@ from hypothesis import strategies as st
 from flightlink.errors import LinkTimeout, OriginRefused
 from flightlink.frames import ekf_origin_enu_u
 from flightlink.scripted import Script
-from sim_bridge.airframe import GeoOrigin
+from uavlds.geodesy import GeoOrigin
 
 WORLD = GeoOrigin()  # the world origin's anchor in every test here (CMAC)
 ANCHOR = [WORLD.lat_deg, WORLD.lon_deg, WORLD.alt_m]

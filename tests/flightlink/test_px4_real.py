@@ -29,7 +29,7 @@ import pytest
 from flhelpers import StandInWorld, wait_for
 from sitl_helpers import PX4_BIN, Watched, needs_px4
 
-from sim_bridge.airframe import GeoOrigin
+from uavlds.geodesy import GeoOrigin
 
 pytestmark = [pytest.mark.slow, needs_px4]
 SPEED = 4.0

@@ -102,8 +102,8 @@ def test_an_ardupilot_json_vehicle_flies_the_whole_checklist(tmp_path: Path) -> 
 
 
 def test_a_taken_port_is_refused_and_recognised_in_the_log(tmp_path: Path) -> None:
-    from sim_bridge.airframe import GeoOrigin
     from sim_bridge.sitl import Launcher, SitlError, ardupilot_instances, find_binary
+    from uavlds.geodesy import GeoOrigin
 
     i = free_instance(1)
     binary = find_binary("ardupilot", str(ARDUPILOT / "arducopter"))

@@ -78,8 +78,8 @@ SAME_GCS = (
 
 
 def real_transcript(tmp_path: Path, converse=converse) -> dict:
-    from sim_bridge.airframe import GeoOrigin
     from sim_bridge.sitl import Launcher, ardupilot_instances, find_binary
+    from uavlds.geodesy import GeoOrigin
 
     binary = find_binary("ardupilot", str(ARDUPILOT / "arducopter"))
     (inst,) = ardupilot_instances(binary, 1, tmp_path, GeoOrigin(), None, free_instance(1))

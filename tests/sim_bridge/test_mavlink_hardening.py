@@ -200,7 +200,8 @@ def test_absurd_acceleration_and_yaw_never_reach_the_controller(make_fleet, clie
 @pytest.fixture(scope="module")
 def vehicle():
     """One vehicle in this process, GUIDED, armed and in the air (its handlers called directly)."""
-    from sim_bridge.airframe import Airframe, GeoOrigin
+    from sim_bridge.airframe import Airframe
+    from uavlds.geodesy import GeoOrigin
 
     v = MavlinkVehicle(0, Airframe(GeoOrigin()), port=0, ekf_ready_s=0.0)
     v.set_mode(GUIDED)

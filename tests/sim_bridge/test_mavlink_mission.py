@@ -273,7 +273,8 @@ def test_ftp_is_refused_at_once(make_fleet):
 @pytest.fixture(scope="module")
 def flying():
     """One vehicle in this process, in the air in GUIDED (its handlers called directly)."""
-    from sim_bridge.airframe import Airframe, GeoOrigin
+    from sim_bridge.airframe import Airframe
+    from uavlds.geodesy import GeoOrigin
 
     v = MavlinkVehicle(0, Airframe(GeoOrigin()), port=0, ekf_ready_s=0.0)
     v.set_mode(GUIDED)

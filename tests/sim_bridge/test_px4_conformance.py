@@ -26,8 +26,8 @@ LOITER = (4 << 16) | (3 << 24)
 
 
 def px4_transcript(workroot: Path) -> dict:
-    from sim_bridge.airframe import GeoOrigin
     from sim_bridge.sitl import Launcher, free_px4_indices, px4_instances
+    from uavlds.geodesy import GeoOrigin
 
     (index,) = free_px4_indices(1, first=5)
     (inst,) = px4_instances(PX4_BIN.resolve(), 1, workroot, GeoOrigin(), SPEED, [index])

@@ -19,7 +19,6 @@ from pathlib import Path
 
 import pytest
 
-from sim_bridge.airframe import GeoOrigin
 from sim_bridge.sitl import (
     ARDUPILOT_HOWTO,
     ARDUPILOT_JSON_AIRFRAME,
@@ -39,6 +38,7 @@ from sim_bridge.sitl import (
     ports_in_use,
     px4_instances,
 )
+from uavlds.geodesy import GeoOrigin
 
 
 def documented_packet(frame_count: int, pwm: list[int], frame_rate: int = 1000) -> bytes:
