@@ -80,12 +80,15 @@ def geodetic_to_ned(anchor: tuple[float, float, float], lat_deg: float, lon_deg:
     return NedM(*GeoOrigin(*anchor).to_ned(lat_deg, lon_deg, alt_m))
 
 
+def gps_origin_geo(gps_origin: Any) -> tuple[float, float, float]:
+    """(lat deg, lon deg, alt m AMSL) of a GPS_GLOBAL_ORIGIN message (1e-7 degrees, mm)."""
+    return gps_origin.latitude * 1e-7, gps_origin.longitude * 1e-7, gps_origin.altitude * 1e-3
+
+
 def ekf_origin_enu_u(world_origin_geo: tuple[float, float, float], gps_origin: Any, unit_m: float) -> EnuU:
-    """World position (ENU, u) of the EKF origin that a GPS_GLOBAL_ORIGIN message reports
-    (lat/lon in 1e-7 degrees, altitude in mm AMSL), the world origin being ``world_origin_geo``."""
-    ned = geodetic_to_ned(
-        world_origin_geo, gps_origin.latitude * 1e-7, gps_origin.longitude * 1e-7, gps_origin.altitude * 1e-3
-    )
+    """World position (ENU, u) of the EKF origin that a GPS_GLOBAL_ORIGIN message reports,
+    the world origin being ``world_origin_geo``."""
+    ned = geodetic_to_ned(world_origin_geo, *gps_origin_geo(gps_origin))
     return EnuU(ned.east_m / unit_m, ned.north_m / unit_m, -ned.down_m / unit_m)
 
 

@@ -42,7 +42,7 @@ import numpy as np
 from flightlink import mavlink_session as ms
 from flightlink.config import FlightlinkConfig, config_to_dict
 from flightlink.errors import LinkLost, ModeTakenAway, OriginRefused
-from flightlink.frames import EnuU, Frames, NedM, ekf_origin_enu_u, geodetic_to_ned
+from flightlink.frames import EnuU, Frames, NedM, ekf_origin_enu_u, geodetic_to_ned, gps_origin_geo
 from flightlink.log import DECISIONS, TLOG, DecisionLog, run_dir
 from flightlink.observe import Observer, rays_from_distance_sensors
 from flightlink.peers import FleetLink, check_exposure, with_loopback_defaults
@@ -69,8 +69,8 @@ def place_origin(cfg: FlightlinkConfig, gps_origin: Any, unit_m: float) -> tuple
     off_m = float(np.linalg.norm(at - np.array(cfg.origin_enu_u))) * unit_m
     if off_m > cfg.link.origin_max_offset_m:
         raise OriginRefused(
-            f"GPS_GLOBAL_ORIGIN ({gps_origin.latitude * 1e-7:.7f}, {gps_origin.longitude * 1e-7:.7f}, "
-            f"{gps_origin.altitude * 1e-3:.2f} m) lies {off_m:.1f} m from origin_enu_u {list(cfg.origin_enu_u)} "
+            "GPS_GLOBAL_ORIGIN ({:.7f}, {:.7f}, {:.2f} m)".format(*gps_origin_geo(gps_origin))
+            + f" lies {off_m:.1f} m from origin_enu_u {list(cfg.origin_enu_u)} "
             f"(link.origin_max_offset_m {cfg.link.origin_max_offset_m:g}): wrong world_origin_geo or a bad GPS fix"
         )
     log.info("LOCAL_NED origin at %s u (EKF origin, %.2f m from origin_enu_u)", at.round(3).tolist(), off_m)
@@ -358,12 +358,7 @@ class DecisionLoop:
         now = self.link.telemetry.gps_origin
         if self._flown_origin is None or self.origin_moved or now is self._flown_origin:
             return
-        geo = (
-            self._flown_origin.latitude * 1e-7,
-            self._flown_origin.longitude * 1e-7,
-            self._flown_origin.altitude * 1e-3,
-        )
-        moved = geodetic_to_ned(geo, now.latitude * 1e-7, now.longitude * 1e-7, now.altitude * 1e-3)
+        moved = geodetic_to_ned(gps_origin_geo(self._flown_origin), *gps_origin_geo(now))
         moved_m = math.hypot(moved.north_m, moved.east_m, moved.down_m)
         if moved_m <= ORIGIN_MOVED_M:
             return
