@@ -223,8 +223,27 @@ class FlightlinkConfig:
         _validate(self)
 
 
+def parse_link_url(url: str) -> tuple[str, str, int]:
+    """(scheme, host, port) of a ``link.connect`` URL; raises naming the field for any other form
+    (checked with the config, before any socket or session opens)."""
+    scheme, _, rest = url.partition(":")
+    host, _, port = rest.rpartition(":")
+    if (
+        scheme not in ("tcp", "udpin", "udpout")
+        or not host
+        or not port.isdigit()
+        or not 0 < int(port) < 65536
+    ):
+        raise FlightlinkConfigError(
+            f"link.connect: {url!r} is not tcp:HOST:PORT, udpin:HOST:PORT or udpout:HOST:PORT, PORT 1-65535 "
+            "(for a serial port, run mavlink-router or mavproxy on it and connect over UDP)"
+        )
+    return scheme, host, int(port)
+
+
 def _validate(cfg: FlightlinkConfig) -> None:
     """Range checks that types alone do not catch; raise naming the field."""
+    parse_link_url(cfg.link.connect)
     if cfg.vehicle_id < 0:
         raise FlightlinkConfigError(f"vehicle_id: must be >= 0, got {cfg.vehicle_id}")
     if not cfg.fleet or "/" in cfg.fleet or "*" in cfg.fleet:

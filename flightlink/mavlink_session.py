@@ -39,7 +39,7 @@ from typing import Any
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402  (explicit dialect, MAVLink 2)
 
-from flightlink.config import LinkConfig  # noqa: E402
+from flightlink.config import LinkConfig, parse_link_url  # noqa: E402
 from flightlink.errors import (  # noqa: E402
     CommandDenied,
     FlightlinkConfigError,
@@ -136,20 +136,9 @@ class _Transport:
     """Bytes in and out of one socket; ``closed`` once the peer hung up (TCP)."""
 
     def __init__(self, url: str, deadline: float) -> None:
-        scheme, _, rest = url.partition(":")
-        host, _, port = rest.rpartition(":")
-        if (
-            scheme not in ("tcp", "udpin", "udpout")
-            or not host
-            or not port.isdigit()
-            or not 0 < int(port) < 65536
-        ):
-            raise FlightlinkConfigError(
-                f"link.connect: {url!r} is not tcp:HOST:PORT, udpin:HOST:PORT or udpout:HOST:PORT, PORT 1-65535 "
-                "(for a serial port, run mavlink-router or mavproxy on it and connect over UDP)"
-            )
+        scheme, host, port = parse_link_url(url)
         self.url, self.closed = url, False
-        addr = (host, int(port))
+        addr = (host, port)
         self.peer: tuple[str, int] | None = None
         if scheme == "tcp":
             self.sock = self._connect_tcp(addr, deadline)

@@ -434,7 +434,7 @@ def _limit_to_fence_and_buildings(
                 else out
             )
         backed = np.clip(_back_out(pos, cmd, buildings, horizon_s, cfg), lo, hi)
-        if np.any(backed != cmd):
+        if np.any(backed != cmd) and not np.any(_entered(pos, vel, backed, buildings, horizon_s, cfg)):
             hit += [] if "keepout" in hit else ["keepout"]
             cmd = backed
     return cmd
@@ -447,7 +447,9 @@ def _back_out(
     away from the building's nearest point that leaves the margin within one period: a move
     that only keeps its clearance would let a vehicle carried into the margin fly on in it (level
     over a roof 0.17 u above it, ardupilot-paper-maac episode 6). ArduPilot's simple avoidance
-    backs away from an obstacle inside its margin likewise (AVOID_BACKUP_SPD)."""
+    backs away from an obstacle inside its margin likewise (AVOID_BACKUP_SPD). Not applied where
+    it would bring the path closer than braking: carried towards a wall, the speed away takes
+    part of the braking of the velocity along it (9 mm closer, found by hypothesis)."""
     for box in buildings[clearance(pos[None], buildings)[0] < cfg.keepout_margin_u]:
         away = pos - np.clip(pos, box[:3], box[3:])
         gap = float(np.linalg.norm(away))

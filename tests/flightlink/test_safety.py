@@ -669,6 +669,9 @@ def path_clearance(pos, vel, cmd, horizon_s, cfg) -> float:
 @example(
     pos=(3.4375, -4.21875, 1.0), vel=(1.0, 1.0, 0.0), want=(0.0, 0.0, 0.0), emulation=True
 )  # momentum in
+@example(
+    pos=(3.375, -4.0, 1.0), vel=(0.5, 1.0, 0.0), want=(0.0, 0.0, 0.0), emulation=False
+)  # backing out takes part of the braking along the wall
 def test_no_allowed_move_brings_the_path_closer_to_a_building(pos, vel, want, emulation) -> None:
     """Whatever the state and the policy's move, the move flightlink lets through has a path to its
     stopping point that stays out of the keep-out margin, or comes no closer to the building
