@@ -109,6 +109,12 @@ class SafetyConfig:
     brake_accel_z_u_per_s2: float = 0.5
     """Braking model, vertical deceleration, u/s^2 (ArduCopter's WPNAV_ACCEL_Z, 1 m/s^2: a climb or
     descent at 0.5 and 0.75 u/s stopped within 0.33 and 0.65 u)."""
+    position_wander_u_per_s: float = 0.0
+    """How fast the autopilot's position may move beyond the velocity it reports, u/s (it holds
+    its estimated velocity, so that motion is not braked): a vehicle within the keep-out margin
+    grown by what it adds up to in ``reaction_s`` and one period backs away from the building,
+    at least this much faster.
+    ArduCopter: 0 (not seen); PX4: :data:`AUTOPILOT_BRAKING`."""
     max_speed_u_per_s: float = 1.5
     """Commanded speed limit."""
     max_accel_u_per_s2: float = 4.0
@@ -140,15 +146,25 @@ class SafetyConfig:
 
 AUTOPILOT_BRAKING: dict[str, dict[str, float]] = {
     "px4": {
-        "reaction_s": 0.25,
-        "brake_accel_u_per_s2": 2.0,
-        "reaction_z_s": 0.25,
+        "reaction_s": 0.55,
+        "brake_accel_u_per_s2": 0.9,
+        "reaction_z_s": 0.35,
         "brake_accel_z_u_per_s2": 2.0,
+        "position_wander_u_per_s": 0.15,
     },
 }
-"""The braking model of the autopilots whose response differs from :class:`SafetyConfig`'s
+"""The response model of the autopilots whose response differs from :class:`SafetyConfig`'s
 defaults (ArduCopter's): filled in by :func:`config_from_dict` where the fleet file sets none.
-PX4 keeps the model flightlink first had (0.25 s, then 2 u/s^2 on every axis)."""
+
+PX4 1.15.2 SIH, measured in the offboard velocity stops of a five-vehicle study
+(``reports/fidelity/px4_stops.py``; docs/flightlink.md, "Braking model"): level, the 90th
+percentile stops from 0.41, 0.59 and 0.80 u/s took 0.32, 0.46 and 0.80 u (fit 0.51 s, 0.93 u/s^2,
+rounded to the safe side); vertically 0.14, 0.20, 0.27 u from 0.42, 0.64, 0.83 u/s, in
+proportion to the speed (a lag of 0.32 s: 0.35 s, and 2 u/s^2 kept). The position moved 0.12 u
+in a second beyond the reported velocity's integral (median; 90th percentile 0.25 u): 0.15 u/s
+grows the margin a vehicle is backed out of to 0.41 u, short of the centre of a pad on the cell
+next to a building (0.5 u from the wall), and keeps one hovering beside a wall clear of it at a
+drift of 0.25 u/s (tests/flightlink/test_safety_px4.py)."""
 
 
 @dataclass(frozen=True)
@@ -267,6 +283,7 @@ def _validate(cfg: FlightlinkConfig) -> None:
         "keepout_margin_u",
         "reaction_s",
         "reaction_z_s",
+        "position_wander_u_per_s",
         "world_margin_u",
     ):
         if getattr(cfg.safety, name) < 0:

@@ -17,7 +17,8 @@ each named in the returned interventions when it changed the move:
                the distance to the building itself, so a corner is farther than the faces
                beside it), becomes hover; if it only clips the margin, the move is first
                shifted sideways out of it; a vehicle inside a margin is given the speed away
-               from the building that leaves it within one period;
+               from the building that leaves it within one period (with PX4, whose position
+               wanders beyond the velocity it reports, a wider margin and more speed);
 ``separation`` the move against braking now, for every fresh peer (the peer holding its
                velocity until its next decision, braking, or mirroring our move): a move
                whose track comes closer to a peer than the limit, and heads towards it or
@@ -447,14 +448,22 @@ def _back_out(
     away from the building's nearest point that leaves the margin within one period: a move
     that only keeps its clearance would let a vehicle carried into the margin fly on in it (level
     over a roof 0.17 u above it, ardupilot-paper-maac episode 6). ArduPilot's simple avoidance
-    backs away from an obstacle inside its margin likewise (AVOID_BACKUP_SPD)."""
-    for box in buildings[clearance(pos[None], buildings)[0] < cfg.keepout_margin_u]:
+    backs away from an obstacle inside its margin likewise (AVOID_BACKUP_SPD).
+
+    Where the autopilot's position moves beyond the velocity it reports
+    (``position_wander_u_per_s``, PX4), the margin is grown by what it adds up to before a new
+    command has acted (the reaction time and one period) and the speed away raised by it: PX4
+    holds its estimated velocity, so a vehicle hovering 0.4 u from a wall drifted into it
+    (px4-paper-maac episode 2)."""
+    wander = cfg.position_wander_u_per_s
+    reach = cfg.keepout_margin_u + wander * (cfg.reaction_s + horizon_s)
+    for box in buildings[clearance(pos[None], buildings)[0] < reach]:
         away = pos - np.clip(pos, box[:3], box[3:])
         gap = float(np.linalg.norm(away))
         if gap == 0.0:
             continue  # inside the building: no way out to prefer
         n = away / gap
-        need = (cfg.keepout_margin_u + KEEPOUT_CLEAR_U - gap) / horizon_s
+        need = (reach + KEEPOUT_CLEAR_U - gap) / horizon_s + wander
         cmd = cmd + max(need - float(cmd @ n), 0.0) * n
     return cmd
 

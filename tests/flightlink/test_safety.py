@@ -460,13 +460,13 @@ def test_the_braking_model_follows_the_autopilot() -> None:
     assert config_from_dict({}).safety == SafetyConfig()  # ArduCopter's response, the default
     px4 = config_from_dict({"link": {"autopilot": "px4"}}).safety
     assert (px4.reaction_s, px4.brake_accel_u_per_s2, px4.reaction_z_s, px4.brake_accel_z_u_per_s2) == (
-        0.25,
+        0.55,
+        0.9,
+        0.35,
         2.0,
-        0.25,
-        2.0,
-    )
+    )  # PX4's measured stops (tests/flightlink/test_safety_px4.py)
     own = config_from_dict({"link": {"autopilot": "px4"}, "safety": {"reaction_s": 0.4}}).safety
-    assert own.reaction_s == 0.4 and own.brake_accel_u_per_s2 == 2.0  # the fleet file wins, key by key
+    assert own.reaction_s == 0.4 and own.brake_accel_u_per_s2 == 0.9  # the fleet file wins, key by key
     with pytest.raises(FlightlinkConfigError, match="safety.brake_accel_z_u_per_s2: must be positive"):
         config_from_dict({"safety": {"brake_accel_z_u_per_s2": 0}})
 
