@@ -146,7 +146,7 @@ class SafetyConfig:
 
 AUTOPILOT_BRAKING: dict[str, dict[str, float]] = {
     "px4": {
-        "reaction_s": 0.55,
+        "reaction_s": 0.6,
         "brake_accel_u_per_s2": 0.9,
         "reaction_z_s": 0.35,
         "brake_accel_z_u_per_s2": 2.0,
@@ -158,11 +158,11 @@ defaults (ArduCopter's): filled in by :func:`config_from_dict` where the fleet f
 
 PX4 1.15.2 SIH, measured in the offboard velocity stops of a five-vehicle study
 (``reports/fidelity/px4_stops.py``; docs/flightlink.md, "Braking model"): level, the 90th
-percentile stops from 0.41, 0.59 and 0.80 u/s took 0.32, 0.46 and 0.80 u (fit 0.51 s, 0.93 u/s^2,
-rounded to the safe side); vertically 0.14, 0.20, 0.27 u from 0.42, 0.64, 0.83 u/s, in
-proportion to the speed (a lag of 0.32 s: 0.35 s, and 2 u/s^2 kept). The position moved 0.12 u
+percentile stops from 0.40, 0.59 and 0.79 u/s took 0.32, 0.46 and 0.81 u (fit 0.50 s, 0.88 u/s^2;
+0.6 s, 0.9 u/s^2 covers each: 0.33, 0.55, 0.82 u); vertically 0.14, 0.20, 0.27 u from 0.42, 0.64,
+0.83 u/s, in proportion to the speed (a lag of 0.32 s: 0.35 s, and 2 u/s^2 kept). The position moved 0.12 u
 in a second beyond the reported velocity's integral (median; 90th percentile 0.25 u): 0.15 u/s
-grows the margin a vehicle is backed out of to 0.41 u, short of the centre of a pad on the cell
+grows the margin a vehicle is backed out of to 0.415 u, short of the centre of a pad on the cell
 next to a building (0.5 u from the wall), and keeps one hovering beside a wall clear of it at a
 drift of 0.25 u/s (tests/flightlink/test_safety_px4.py)."""
 

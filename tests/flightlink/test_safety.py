@@ -460,7 +460,7 @@ def test_the_braking_model_follows_the_autopilot() -> None:
     assert config_from_dict({}).safety == SafetyConfig()  # ArduCopter's response, the default
     px4 = config_from_dict({"link": {"autopilot": "px4"}}).safety
     assert (px4.reaction_s, px4.brake_accel_u_per_s2, px4.reaction_z_s, px4.brake_accel_z_u_per_s2) == (
-        0.55,
+        0.6,
         0.9,
         0.35,
         2.0,

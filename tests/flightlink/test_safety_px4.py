@@ -74,7 +74,7 @@ def closest_to(building, start, want, cfg, drift, decisions=16) -> float:
 
 
 def test_px4_gets_its_measured_response_model() -> None:
-    assert PX4.reaction_s == 0.55 and PX4.brake_accel_u_per_s2 == 0.9
+    assert PX4.reaction_s == 0.6 and PX4.brake_accel_u_per_s2 == 0.9
     assert (PX4.reaction_z_s, PX4.brake_accel_z_u_per_s2, PX4.position_wander_u_per_s) == (0.35, 2.0, 0.15)
     assert SafetyConfig().position_wander_u_per_s == 0.0  # ArduCopter's model is unchanged
     assert set(AUTOPILOT_BRAKING) == {"px4"}
@@ -102,7 +102,7 @@ def test_a_px4_hovering_beside_a_wall_is_not_carried_into_it_by_its_position_wan
     told nothing but hover (its down moves limited to 0 by the geofence), its position moved
     north at 0.2 u/s while PX4 reported it at rest; the keep-out rule backed it out only once
     inside the 0.25 u margin, at 0.16 then 0.31 u/s, which the drift ate: contact (0.09 u).
-    The margin grown by the wander over the reaction time and one period (0.41 u), and the
+    The margin grown by the wander over the reaction time and one period (0.415 u), and the
     wander added to the speed away, keep it clear, even of a drift at the 90th percentile."""
     start = (4.32, -4.89, 0.6)
     assert closest_to(ROOF, start, (0, 0, 0), BEFORE, (0.0, 0.2, 0.0)) < 0.2  # the contact
@@ -141,7 +141,7 @@ def test_the_logged_px4_descent_beside_a_wall_now_backs_away() -> None:
 def test_a_px4_still_descends_to_a_pad_next_to_a_building(height) -> None:
     """A pad on the cell next to a building: its centre 0.5 u from the wall. The ferry's final
     descent 0.15 u off the centre towards the building (0.35 u from the wall), beside the roof, goes on down, moved
-    towards the centre, which lies outside the margin grown by PX4's wander (0.41 u)."""
+    towards the centre, which lies outside the margin grown by PX4's wander (0.415 u)."""
     building = np.array([-0.5, -0.5, 0.0, 0.5, 0.5, 2.0])
     down = np.array([0.0, 0.0, -1.0])
     for x in (0.85, 1.0):

@@ -486,7 +486,7 @@ def test_the_harness_gives_flightlink_the_airframes_braking_model(tmp_path):
         0.5,
     )
     px4 = braking("px4", overrides={"link": {"autopilot": "px4"}})  # as flightlink --autopilot px4
-    assert px4 == (0.55, 0.9, 0.35, 2.0)  # PX4's measured stops
+    assert px4 == (0.6, 0.9, 0.35, 2.0)  # PX4's measured stops
     user = tmp_path / "mine.yaml"
     user.write_text("safety: {reaction_s: 0.4}\n")
     assert braking("jsbsim", user)[:2] == (0.4, 2.0)
