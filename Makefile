@@ -4,6 +4,8 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 ARGS ?=
+# pytest workers of `make test` (pytest-xdist: a file's tests on one worker, every SITL file on one)
+JOBS ?= 2
 
 .PHONY: help install demo test lint format bench clean
 
@@ -25,7 +27,7 @@ demo: $(STAMP)  ## run the main job on built-in defaults (ARGS=... passes option
 test: $(STAMP)  ## the whole test suite (what CI runs)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
-	$(BIN)/python -m pytest -q $(ARGS)
+	$(BIN)/python -m pytest -q -n $(JOBS) --dist loadgroup $(ARGS)
 
 lint: $(STAMP)  ## ruff lint and format check
 	$(BIN)/ruff check .

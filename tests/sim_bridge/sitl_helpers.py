@@ -46,6 +46,12 @@ needs_px4 = pytest.mark.skipif(
 )
 
 
+one_worker = pytest.mark.xdist_group("sitl")
+"""Every test file that starts SITL instances (real or fake binaries) runs on the same worker of
+``pytest -n 2`` (``make test``): instance numbers are picked by checking their ports free, and
+the instance binds them only later, so two workers would pick the same ones."""
+
+
 def free_instance(n: int, json_backend: bool = False) -> int:
     """The first ArduPilot instance number from 20 whose ``n`` instances have every port free
     (other test runs on this machine use the low ones)."""

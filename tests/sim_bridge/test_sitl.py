@@ -18,6 +18,7 @@ import time
 from pathlib import Path
 
 import pytest
+from sitl_helpers import one_worker
 
 from sim_bridge.sitl import (
     ARDUPILOT_HOWTO,
@@ -39,6 +40,8 @@ from sim_bridge.sitl import (
     px4_instances,
 )
 from uavlds.geodesy import GeoOrigin
+
+pytestmark = one_worker
 
 
 def documented_packet(frame_count: int, pwm: list[int], frame_rate: int = 1000) -> bytes:

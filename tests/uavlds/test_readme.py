@@ -40,6 +40,7 @@ SERVES = "serves until Ctrl-C on fixed ports (tests/sim_bridge/test_cli.py runs 
 SKIP: dict[str, str] = {
     "make demo": "builds the virtual environment (tests/e2e/test_demo.py runs the demo itself)",
     "make test": "the whole suite, this test included",
+    "make test JOBS=1": "the whole suite, this test included",
     ".venv/bin/pytest tests/uavlds": "the uavlds tests, this file among them",
     "make bench": BENCH,
     "uavlds bench env --json": BENCH,
