@@ -460,13 +460,13 @@ def test_the_braking_model_follows_the_autopilot() -> None:
     assert config_from_dict({}).safety == SafetyConfig()  # ArduCopter's response, the default
     px4 = config_from_dict({"link": {"autopilot": "px4"}}).safety
     assert (px4.reaction_s, px4.brake_accel_u_per_s2, px4.reaction_z_s, px4.brake_accel_z_u_per_s2) == (
-        0.25,
+        0.6,
+        0.9,
+        0.35,
         2.0,
-        0.25,
-        2.0,
-    )
+    )  # PX4's measured stops (tests/flightlink/test_safety_px4.py)
     own = config_from_dict({"link": {"autopilot": "px4"}, "safety": {"reaction_s": 0.4}}).safety
-    assert own.reaction_s == 0.4 and own.brake_accel_u_per_s2 == 2.0  # the fleet file wins, key by key
+    assert own.reaction_s == 0.4 and own.brake_accel_u_per_s2 == 0.9  # the fleet file wins, key by key
     with pytest.raises(FlightlinkConfigError, match="safety.brake_accel_z_u_per_s2: must be positive"):
         config_from_dict({"safety": {"brake_accel_z_u_per_s2": 0}})
 
@@ -669,6 +669,9 @@ def path_clearance(pos, vel, cmd, horizon_s, cfg) -> float:
 @example(
     pos=(3.4375, -4.21875, 1.0), vel=(1.0, 1.0, 0.0), want=(0.0, 0.0, 0.0), emulation=True
 )  # momentum in
+@example(
+    pos=(3.375, -4.0, 1.0), vel=(0.5, 1.0, 0.0), want=(0.0, 0.0, 0.0), emulation=False
+)  # backing out takes part of the braking along the wall
 def test_no_allowed_move_brings_the_path_closer_to_a_building(pos, vel, want, emulation) -> None:
     """Whatever the state and the policy's move, the move flightlink lets through has a path to its
     stopping point that stays out of the keep-out margin, or comes no closer to the building
