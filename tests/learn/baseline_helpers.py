@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -31,14 +32,16 @@ TINY_ALGO = {
 }
 
 
+LEARNING_WORLD = Path(__file__).with_name("learning-world.yaml")
+"""The world and schedule the learning bars were measured on (2 UAVs, small boxes only,
+200-step episodes, uavlds-v1 rules: walls cost -10)."""
+
+
 def tiny_config(algo: str, steps: int) -> dict:
-    """configs/quick.yaml's world and schedule (2 UAVs, small boxes only, 200-step episodes) on
-    the uavlds-v1 rules, with ``steps`` env steps and the algorithm's small networks; no
+    """:data:`LEARNING_WORLD` with ``steps`` env steps and the algorithm's small networks; no
     evaluations in training."""
-    with open("configs/quick.yaml") as f:
-        data = yaml.safe_load(f)
+    data = yaml.safe_load(LEARNING_WORLD.read_text())
     data["algo"] = copy.deepcopy(TINY_ALGO[algo])
-    data["world"]["rules"] = "uavlds-v1"  # walls cost -10 there: the bar below is measured on them
     data["train"].update(total_steps=steps, eval_every=0, checkpoint_every=0, eval_episodes=0)
     return data
 
