@@ -29,8 +29,8 @@ def test_resume_uses_the_runs_own_settings_and_refuses_others(tiny_config, tmp_p
     """Issue 25 item 5: --resume took another --seed or --threads and rewrote the run's
     record, did not say which config field differed, and demanded --algo and --config."""
     out = tmp_path / "run"
-    start = ["--out", str(out), "--threads", "1"]
-    assert _train("--algo", "maac", "--config", str(tiny_config), "--seed", "3", *start) == 0
+    torch.set_num_threads(2)  # torch's default on a 2-core machine; a new run's default is 1
+    assert _train("--algo", "maac", "--config", str(tiny_config), "--seed", "3", "--out", str(out)) == 0
     record = (out / "config.yaml").read_bytes()
     assert yaml.safe_load(record)["seed"] == 3 and yaml.safe_load(record)["threads"] == 1
     capsys.readouterr()

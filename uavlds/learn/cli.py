@@ -40,7 +40,13 @@ def register(commands) -> None:
         help="continue the run in --out from its last checkpoint, with the algo, config, seed and "
         "threads it records (giving others is refused)",
     )
-    p.add_argument("--threads", type=int, default=None, help="torch threads (default or 0: torch's default)")
+    p.add_argument(
+        "--threads",
+        type=int,
+        default=None,
+        help="torch threads (default 1: more only slow these small networks down on a busy machine; "
+        "0: torch's default; --resume: the run's)",
+    )
     _device_argument(p)
     p.add_argument("--no-progress", action="store_true", help="no progress bar (for logs)")
 
@@ -151,7 +157,7 @@ def _train(args: argparse.Namespace) -> int:
             raise UserError(
                 "--algo and --config: needed to start a run (--resume of a run reads them from its directory)"
             )
-        setup_cpu(args.threads)
+        setup_cpu(1 if args.threads is None else args.threads)
         run, seed = load_run_config(args.config, args.algo), args.seed or 0
     else:
         run, seed = _resumed_run(args, recorded)
