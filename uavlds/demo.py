@@ -5,8 +5,10 @@ process per vehicle talking MAVLink to its vehicle and Zenoh to its peers and th
 server, for one episode faster than real time, next to the kinematic evaluation of the same
 bundle on the same seed; prints the side-by-side table and where the pictures are.
 
-``--train`` first trains a fresh IMAHAC policy on ``configs/quick.yaml`` (``uavlds train``;
-a small world: 2 UAVs, 3 small boxes), exports it (``uavlds export``) and flies that instead.
+``--train`` first trains a fresh MAAC policy on ``configs/quick.yaml`` (``uavlds train``;
+a small world: 2 UAVs, 3 small boxes), exports it (``uavlds export --sample``: the bundle
+draws its moves from the policy, whose greedy moves lag far behind after so short a training;
+docs/export.md) and flies that instead.
 
 Each stage is its own command, run as a subprocess (``uavlds`` never imports sim_bridge or
 flightlink); ``--dry-run`` prints them without running anything.
@@ -67,12 +69,13 @@ def plan(args: argparse.Namespace) -> list[list[str]]:
     bundle = args.bundle or DEFAULT_BUNDLE
     if args.train:
         run, bundle = out / "train", out / "bundle"
-        train = [_script("uavlds"), "train", "--algo", "imahac", "--config", str(QUICK_CONFIG)]
+        train = [_script("uavlds"), "train", "--algo", "maac", "--config", str(QUICK_CONFIG)]
         train += ["--seed", str(args.seed), "--out", str(run), "--threads", "1"]
         if args.train_steps:
             train += ["--steps", str(args.train_steps)]
         steps.append(train)
-        steps.append([_script("uavlds"), "export", "--checkpoint", str(run), "--out", str(bundle), "--force"])
+        export = [_script("uavlds"), "export", "--checkpoint", str(run), "--out", str(bundle), "--sample"]
+        steps.append([*export, "--force"])
     fly = [_script("sim-bridge"), "eval", "--bundle", str(bundle), "--airframe", "jsbsim"]
     fly += ["--episodes", str(args.episodes), "--speedup", str(args.speedup), "--seed", str(args.seed)]
     fly += ["--out", str(out / "flight")]

@@ -18,8 +18,8 @@ def test_dry_run_shows_fly_then_train_export_fly(capsys: pytest.CaptureFixture[s
 
     assert main(["demo", "--train", "--dry-run", "--out", str(tmp_path)]) == 0
     train, export, fly = capsys.readouterr().out.strip().splitlines()
-    assert "uavlds train --algo imahac --config" in train and "configs/quick.yaml" in train
-    assert f"uavlds export --checkpoint {tmp_path / 'train'} --out {tmp_path / 'bundle'}" in export
+    assert "uavlds train --algo maac --config" in train and "configs/quick.yaml" in train
+    assert f"uavlds export --checkpoint {tmp_path / 'train'} --out {tmp_path / 'bundle'} --sample" in export
     assert f"--bundle {tmp_path / 'bundle'}" in fly
 
 
