@@ -56,6 +56,11 @@ def _runs(exp: str, *names: str) -> list[str]:
     return [f"{exp}/{n}" for n in names]
 
 
+QUICK = _runs("quick-config", "base_s0", "v2_s0", "v2maac_s0", "v3imahac_s0", "v3maac_s0", "v4imahac_s0")
+QUICK += _runs("quick-config", "v4maac_s0", "quick_maac_s1")
+QUICK_SHOWN = _runs("quick-config", "base_s0", "v4imahac_s0", "v4maac_s0", "quick_maac_s1")
+
+
 # experiment -> runs it owns, runs in its tables, and figures (file, runs, plot_runs arguments)
 EXPERIMENTS: dict[str, dict] = {
     "paper-schedule": {
@@ -81,6 +86,21 @@ EXPERIMENTS: dict[str, dict] = {
         ],
     },
     "learner-sanity": {"owns": ["learner-sanity/imahac_s0"]},
+    "quick-config": {
+        "owns": QUICK,
+        "figures": [
+            (
+                "curves_sampled.png",
+                QUICK_SHOWN,
+                {"source": "eval_sampled", "metrics": ["score"], "per_run": True},
+            ),
+            (
+                "curves_train.png",
+                QUICK_SHOWN,
+                {"source": "train", "smooth": 20, "metrics": ["score"], "per_run": True},
+            ),
+        ],
+    },
     "entropy-and-update-ratio": {
         "owns": _runs(
             "entropy-and-update-ratio",
