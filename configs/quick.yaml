@@ -1,25 +1,34 @@
-# A few minutes on a 2-core laptop: a small world (2 UAVs, small boxes only, short episodes)
-# and a small network budget. For the demo and the tests; not for results.
+# About 10 minutes on one CPU core (MAAC, 100k env steps at ~200 steps/s): a small world
+# (2 UAVs on a 5 x 5 map, no building, 3 small boxes, 100-step episodes, UAVs spawning low)
+# where one world in four is flown by the scripted heuristic (train.demo_envs) and the
+# entropy weight is 0.1 (reward_scale 10). For the demo and first runs; not for results.
+# How it was chosen: results/quick-config/.
 train:
-  total_steps: 40000
+  total_steps: 100000
   n_envs: 4
+  demo_envs: 1
   steps_per_update: 50
   buffer_size: 100000
-  eval_every: 4000
+  eval_every: 5000
   eval_episodes: 8
   checkpoint_every: 10000
 algo:
   batch_size: 256
   num_updates: 4
   tau: 0.005
+  reward_scale: 10.0
+  critic_hidden: 64
+  pol_hidden: 64
+  sensor_hidden: 32
 world:
   n_uavs: 2
-  map_size: 7
-  n_buildings: 1
+  map_size: 5
+  n_buildings: 0
   max_small: 3
   max_big: 0
-  episode_steps: 200
+  episode_steps: 100
   spawn_xy_u: 2.0
-  box_spawn_height_u: 1.0      # boxes hang just above their hub: the travel reward leads to them
-  spawn_z_min_u: 1.5
-  spawn_z_max_u: 3.0
+  spawn_z_min_u: 1.0
+  spawn_z_max_u: 2.0
+  rewards:
+    travel_target: box   # the nearer waiting box: the big hub stays empty in this world

@@ -43,7 +43,7 @@ SKIP: dict[str, str] = {
     ".venv/bin/pytest tests/uavlds": "the uavlds tests, this file among them",
     "make bench": BENCH,
     "uavlds bench env --json": BENCH,
-    "uavlds train --algo imahac --config configs/quick.yaml --seed 0 --out runs/quick_s0": TRAINS,
+    "uavlds train --algo maac --config configs/quick.yaml --seed 0 --out runs/quick_s0": TRAINS,
     "uavlds train --algo maac --config configs/paper.yaml --seed 0 --out runs/maac_s0 --threads 1": TRAINS,
     "uavlds train --algo maac --config configs/paper-tuned.yaml --seed 0 --out runs/tuned_s0 --threads 1": TRAINS,
     "uavlds train --algo imahac --config configs/imahac-tuned.yaml --seed 0 --out runs/imahac_tuned_s0 --threads 1": TRAINS,
