@@ -74,8 +74,8 @@ def plan(args: argparse.Namespace) -> list[list[str]]:
         if args.train_steps:
             train += ["--steps", str(args.train_steps)]
         steps.append(train)
-        export = [_script("uavlds"), "export", "--checkpoint", str(run), "--out", str(bundle), "--sample"]
-        steps.append([*export, "--force"])
+        export = [_script("uavlds"), "export", "--checkpoint", str(run), "--out", str(bundle)]
+        steps.append([*export, "--sample", "--force"])
     fly = [_script("sim-bridge"), "eval", "--bundle", str(bundle), "--airframe", "jsbsim"]
     fly += ["--episodes", str(args.episodes), "--speedup", str(args.speedup), "--seed", str(args.seed)]
     fly += ["--out", str(out / "flight")]
