@@ -57,8 +57,8 @@ def _runs(exp: str, *names: str) -> list[str]:
 
 
 QUICK = _runs("quick-config", "base_s0", "v2_s0", "v2maac_s0", "v3imahac_s0", "v3maac_s0", "v4imahac_s0")
-QUICK += _runs("quick-config", "v4maac_s0", "quick_maac_s1")
-QUICK_SHOWN = _runs("quick-config", "base_s0", "v4imahac_s0", "v4maac_s0", "quick_maac_s1")
+QUICK += _runs("quick-config", "v4maac_s0", "quick_maac_s1", "quick_maac_s2")
+QUICK_SHOWN = _runs("quick-config", "base_s0", "v4imahac_s0", "v4maac_s0", "quick_maac_s1", "quick_maac_s2")
 
 
 # experiment -> runs it owns, runs in its tables, and figures (file, runs, plot_runs arguments)
