@@ -1,8 +1,9 @@
-# About 10 minutes on one CPU core (MAAC, 100k env steps at ~200 steps/s): a small world
-# (2 UAVs on a 5 x 5 map, no building, 3 small boxes, 100-step episodes, UAVs spawning low)
-# where one world in four is flown by the scripted heuristic (train.demo_envs) and the
-# entropy weight is 0.1 (reward_scale 10). For the demo and first runs; not for results.
-# How it was chosen: results/quick-config/.
+# 5-7 minutes of one CPU core with MAAC (`uavlds train --algo maac`, one torch thread): a
+# small world (2 UAVs on a 5 x 5 map, no building, 3 small boxes, 100-step episodes, UAVs
+# spawning low) where one world in four is flown by the scripted heuristic (train.demo_envs)
+# and the entropy weight is 0.1 (reward_scale 10). Its deliveries take off between 60k and
+# 100k steps. For the demo and first runs; not for results. How it was chosen, and what it
+# ships on 3 seeds: results/quick-config/.
 train:
   total_steps: 100000
   n_envs: 4
