@@ -301,15 +301,46 @@ def config_to_dict(cfg: WorldConfig) -> dict[str, Any]:
     return dataclasses.asdict(cfg)
 
 
-def load_config(path: str | Path) -> WorldConfig:
-    """Load a YAML world config; the file may hold the fields at top level or under ``world:``."""
+def _merged(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    """``over`` on top of ``base``: mappings merge key by key (recursively), anything else
+    in ``over`` replaces what ``base`` has."""
+    out = dict(base)
+    for key, value in over.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _merged(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
+def read_config_file(path: str | Path, seen: tuple[Path, ...] = ()) -> dict[str, Any]:
+    """A config file's mapping with its ``base:`` chain applied (``base`` is a path relative
+    to the file that names it; the file's own sections go on top)."""
     path = Path(path)
+    if path.resolve() in seen:
+        raise ConfigError(f"{path}: base: the chain comes back to this file")
     try:
         data = yaml.safe_load(path.read_text()) or {}
     except OSError as exc:
         raise ConfigError(f"{path}: cannot read config ({exc.strerror})") from None
     except yaml.YAMLError as exc:
         raise ConfigError(f"{path}: not valid YAML ({exc})") from None
+    if not isinstance(data, dict) or "base" not in data:
+        return data
+    base = data.pop("base")
+    if not isinstance(base, str):
+        raise ConfigError(f"{path}: base: expected a file name, got {base!r}")
+    base_data = read_config_file(path.parent / base, (*seen, path.resolve()))
+    if not isinstance(base_data, dict):
+        raise ConfigError(f"{path.parent / base}: a base: file must be a mapping of sections")
+    return _merged(base_data, data)
+
+
+def load_config(path: str | Path) -> WorldConfig:
+    """Load a YAML world config; the file may hold the fields at top level or under ``world:``,
+    and start from another file with ``base:`` (:func:`read_config_file`), as training configs do."""
+    path = Path(path)
+    data = read_config_file(path)
     if isinstance(data, dict) and "world" in data:
         data = data["world"] or {}
     try:

@@ -59,3 +59,15 @@ def test_shipped_example_configs_load() -> None:
     assert configs
     for path in configs:
         assert isinstance(load_config(path), WorldConfig)
+
+
+def test_a_world_config_starts_from_its_base(tmp_path: Path) -> None:
+    """``uavlds eval --config`` and the world server read a training config's ``base:`` chain as
+    ``uavlds train`` does (they took the default world for one that only named a base)."""
+    (tmp_path / "base.yaml").write_text("world: {map_size: 7, n_uavs: 2}\ntrain: {n_envs: 4}\n")
+    (tmp_path / "run.yaml").write_text("base: base.yaml\nworld: {n_uavs: 3}\n")
+    cfg = load_config(tmp_path / "run.yaml")
+    assert (cfg.map_size, cfg.n_uavs) == (7, 3)
+    (tmp_path / "loop.yaml").write_text("base: loop.yaml\n")
+    with pytest.raises(ConfigError, match="base: the chain comes back"):
+        load_config(tmp_path / "loop.yaml")

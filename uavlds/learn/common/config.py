@@ -19,9 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import yaml
-
-from uavlds.config import ConfigError, WorldConfig, config_from_dict
+from uavlds.config import ConfigError, WorldConfig, config_from_dict, read_config_file
 
 
 @dataclass(frozen=True)
@@ -151,41 +149,6 @@ def normalised_run_config(run_config: dict[str, Any]) -> dict[str, Any] | None:
         return run_config_from_dict(run_config["algo_name"], sections).to_dict()
     except (KeyError, TypeError, ConfigError):
         return None
-
-
-def _merged(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
-    """``over`` on top of ``base``: mappings merge key by key (recursively), anything else
-    in ``over`` replaces what ``base`` has."""
-    out = dict(base)
-    for key, value in over.items():
-        if isinstance(value, dict) and isinstance(out.get(key), dict):
-            out[key] = _merged(out[key], value)
-        else:
-            out[key] = value
-    return out
-
-
-def read_config_file(path: str | Path, seen: tuple[Path, ...] = ()) -> dict[str, Any]:
-    """A config file's mapping with its ``base:`` chain applied (``base`` is a path relative
-    to the file that names it; the file's own sections go on top)."""
-    path = Path(path)
-    if path.resolve() in seen:
-        raise ConfigError(f"{path}: base: the chain comes back to this file")
-    try:
-        data = yaml.safe_load(path.read_text()) or {}
-    except OSError as exc:
-        raise ConfigError(f"{path}: cannot read config ({exc.strerror})") from None
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"{path}: not valid YAML ({exc})") from None
-    if not isinstance(data, dict) or "base" not in data:
-        return data
-    base = data.pop("base")
-    if not isinstance(base, str):
-        raise ConfigError(f"{path}: base: expected a file name, got {base!r}")
-    base_data = read_config_file(path.parent / base, (*seen, path.resolve()))
-    if not isinstance(base_data, dict):
-        raise ConfigError(f"{path.parent / base}: a base: file must be a mapping of sections")
-    return _merged(base_data, data)
 
 
 def load_run_config(path: str | Path, algo: str) -> RunConfig:
