@@ -11,9 +11,12 @@ from uavlds.learn.common.config import load_run_config
 
 ROOT = Path(__file__).resolve().parents[2]
 RESULTS = ROOT / "results"
-COMPARE_STUDIES = {"imahac-contributions-small-world": "compare"}
-"""`uavlds compare` studies (results folder -> its --out): compare keeps their finished runs in
-OUT/kept/ itself, not collect.py."""
+COMPARE_STUDIES = {
+    "imahac-contributions-small-world": ("compare",),
+    "world-rules-effect-on-learning": ("reference", "uavlds-v1"),
+}
+"""`uavlds compare` studies (results folder -> its --out folders): compare keeps their finished
+runs in OUT/kept/ itself, not collect.py."""
 
 
 def _script(name: str):
@@ -49,11 +52,12 @@ def test_every_experiment_has_its_readme_and_its_runs():
 
 
 def test_every_compare_study_keeps_what_its_report_is_built_from():
-    for name, out in COMPARE_STUDIES.items():
-        study = RESULTS / name / out
-        assert (study / "study.json").is_file() and (study / "README.md").is_file(), name
-        for run in (study / "kept").glob("*"):
-            assert all((run / f).is_file() for f in ("result.json", "config.yaml", "train.csv")), run
+    for name, outs in COMPARE_STUDIES.items():
+        for out in outs:
+            study = RESULTS / name / out
+            assert (study / "study.json").is_file() and (study / "README.md").is_file(), study
+            for run in (study / "kept").glob("*"):
+                assert all((run / f).is_file() for f in ("result.json", "config.yaml", "train.csv")), run
 
 
 @pytest.mark.parametrize(
