@@ -25,6 +25,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import torch
 
 from uavlds.config import config_from_dict, load_config
 from uavlds.evaluation import episode_seeds
@@ -34,6 +35,7 @@ from uavlds.world import EVENTS, REWARD_TERMS, World
 
 SEED, EPISODES, SLICE = 20250521, 20, 50
 WORLDS = Path(__file__).resolve().parents[1] / "world-rules-reference-vs-v1"
+torch.set_num_threads(1)
 
 
 def fly(arg: str) -> dict[str, np.ndarray]:
@@ -78,7 +80,10 @@ def fly(arg: str) -> dict[str, np.ndarray]:
 
 def main(args: list[str]) -> None:
     tables = {arg: fly(arg) for arg in args}
-    names = [("heuristic " + a if a in ("reference", "uavlds-v1") else a) for a in args]
+    names = [
+        f"heuristic, {a}" if a in ("reference", "uavlds-v1") else f"{Path(a).parts[-3]} {Path(a).name}"
+        for a in args
+    ]
     print("| | " + " | ".join(names) + " |\n" + "|---" * (len(names) + 1) + "|")
     for key in tables[args[0]]:
         if not any(tables[a][key].any() for a in args):
