@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 ARGS ?=
-# pytest workers of `make test` (pytest-xdist: a file's tests on one worker, every SITL file on one)
+# pytest workers of `make test` (pytest-xdist: a file's tests on one worker; the SITL files after, on one)
 JOBS ?= 2
 
 .PHONY: help install demo test lint format bench clean
@@ -27,7 +27,8 @@ demo: $(STAMP)  ## run the main job on built-in defaults (ARGS=... passes option
 test: $(STAMP)  ## the whole test suite (what CI runs)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
-	$(BIN)/python -m pytest -q -n $(JOBS) --dist loadgroup $(ARGS)
+	$(BIN)/python -m pytest -q -n $(JOBS) --dist loadfile -m 'not sitl' $(ARGS)
+	$(BIN)/python -m pytest -q -m sitl $(ARGS); rc=$$?; test $$rc -eq 0 -o $$rc -eq 5  # 5: none selected
 
 lint: $(STAMP)  ## ruff lint and format check
 	$(BIN)/ruff check .

@@ -28,13 +28,3 @@ def default_cpu_numerics():
         torch.set_flush_denormal(False)
         if threads is not None:
             torch.set_num_threads(threads)
-
-
-@pytest.hookimpl(tryfirst=True)
-def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
-    """Keep each test file on one worker of ``pytest -n 2 --dist loadgroup`` (``make test``):
-    module fixtures and fixed ports are per file. A file that marks its own group (the SITL
-    files: ``sitl_helpers.one_worker``) keeps it."""
-    for item in items:
-        if item.get_closest_marker("xdist_group") is None:
-            item.add_marker(pytest.mark.xdist_group(str(item.path)))

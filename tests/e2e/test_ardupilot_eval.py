@@ -15,9 +15,9 @@ import signal
 from pathlib import Path
 
 import pytest
-from sitl_helpers import ARDUPILOT, Watched, bin_path, free_instance, needs_ardupilot, one_worker
+from sitl_helpers import ARDUPILOT, Watched, bin_path, free_instance, needs_ardupilot, sitl
 
-pytestmark = [needs_ardupilot, pytest.mark.slow, one_worker]
+pytestmark = [needs_ardupilot, pytest.mark.slow, sitl]
 
 
 def test_two_ardupilot_vehicles_fly_an_eval_episode_with_the_cargo_rules(

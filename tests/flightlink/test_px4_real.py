@@ -27,11 +27,11 @@ import numpy as np
 import psutil
 import pytest
 from flhelpers import StandInWorld, wait_for
-from sitl_helpers import PX4_BIN, Watched, needs_px4, one_worker
+from sitl_helpers import PX4_BIN, Watched, needs_px4, sitl
 
 from uavlds.geodesy import GeoOrigin
 
-pytestmark = [pytest.mark.slow, needs_px4, one_worker]
+pytestmark = [pytest.mark.slow, needs_px4, sitl]
 SPEED = 4.0
 """PX4_SIM_SPEED_FACTOR: vehicle seconds per wall second (lock-step)."""
 OFFBOARD = 6 << 16

@@ -46,10 +46,11 @@ needs_px4 = pytest.mark.skipif(
 )
 
 
-one_worker = pytest.mark.xdist_group("sitl")
-"""Every test file that starts SITL instances (real or fake binaries) runs on the same worker of
-``pytest -n 2`` (``make test``): instance numbers are picked by checking their ports free, and
-the instance binds them only later, so two workers would pick the same ones."""
+sitl = pytest.mark.sitl
+"""Every test file that starts SITL instances (real or fake binaries): ``make test`` runs these
+on their own, one at a time, after the others have run on two workers. Instance numbers are
+picked by checking their ports free, and the instance binds them only later, so two workers
+would pick the same ones (and a check that no PX4 lock file is left would see the other's)."""
 
 
 def free_instance(n: int, json_backend: bool = False) -> int:

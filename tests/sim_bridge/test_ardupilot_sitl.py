@@ -22,11 +22,11 @@ import time
 from pathlib import Path
 
 import pytest
-from sitl_helpers import ARDUPILOT, REPO, Watched, bin_path, free_instance, needs_ardupilot, one_worker
+from sitl_helpers import ARDUPILOT, REPO, Watched, bin_path, free_instance, needs_ardupilot, sitl
 
 from sim_bridge.eval import free_port
 
-pytestmark = [needs_ardupilot, pytest.mark.slow, one_worker]
+pytestmark = [needs_ardupilot, pytest.mark.slow, sitl]
 
 os.environ["MAVLINK20"] = "1"
 

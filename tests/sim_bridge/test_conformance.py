@@ -14,9 +14,9 @@ from pathlib import Path
 
 import pytest
 from conformance import STREAMS, converse, converse_gcs
-from sitl_helpers import ARDUPILOT, free_instance, needs_ardupilot, one_worker
+from sitl_helpers import ARDUPILOT, free_instance, needs_ardupilot, sitl
 
-pytestmark = [needs_ardupilot, pytest.mark.slow, one_worker]
+pytestmark = [needs_ardupilot, pytest.mark.slow, sitl]
 
 SAME = (
     "heartbeat",

@@ -17,9 +17,9 @@ from pathlib import Path
 
 import pytest
 from conformance import ARDUPILOT, PX4, STREAMS, converse
-from sitl_helpers import PX4_BIN, needs_px4, one_worker
+from sitl_helpers import PX4_BIN, needs_px4, sitl
 
-pytestmark = [pytest.mark.slow, needs_px4, one_worker]
+pytestmark = [pytest.mark.slow, needs_px4, sitl]
 SPEED = 4.0
 """PX4_SIM_SPEED_FACTOR; COM_OF_LOSS_T is SPEED s of vehicle time (1 s of wall time)."""
 LOITER = (4 << 16) | (3 << 24)

@@ -18,7 +18,7 @@ import time
 from pathlib import Path
 
 import pytest
-from sitl_helpers import one_worker
+from sitl_helpers import sitl
 
 from sim_bridge.sitl import (
     ARDUPILOT_HOWTO,
@@ -41,7 +41,7 @@ from sim_bridge.sitl import (
 )
 from uavlds.geodesy import GeoOrigin
 
-pytestmark = one_worker
+pytestmark = sitl
 
 
 def documented_packet(frame_count: int, pwm: list[int], frame_rate: int = 1000) -> bytes:
