@@ -270,3 +270,25 @@ def records(tmp_path: Path) -> list[dict]:
     """Every record of the one decision log under ``tmp_path / "logs"``."""
     (run,) = (tmp_path / "logs").iterdir()
     return [json.loads(line) for line in (run / "decisions.jsonl").read_text().splitlines()]
+
+
+def closest_approach(vehicle, building, want, cfg, decisions: int = 16) -> float:
+    """Fly ``vehicle`` (a response model: ``pos``, ``vel``, ``step(cmd)`` at 100 Hz) through the
+    safety layer, the policy asking for ``want`` every 0.5 s period from its present velocity:
+    its closest approach to ``building`` (6,), u (a UAV's contact: below 0.2 u)."""
+    import numpy as np
+
+    from flightlink.safety import Fence, check_move, clearance
+
+    fence = Fence.from_world(half_extent_u=6.5, ceiling_u=10.0, margin_u=0.5)
+    cmd, closest = np.array(vehicle.vel, float), np.inf
+    for _ in range(decisions):
+        out = check_move(
+            vehicle.pos, np.array(want, float), cmd, 0.5, 0.5, fence, building[None], np.zeros((0, 3)), cfg,
+            own_vel=vehicle.vel.copy(),
+        )  # fmt: skip
+        cmd = out.vel.astype(float)
+        for _ in range(50):
+            vehicle.step(cmd)
+            closest = min(closest, float(clearance(vehicle.pos[None], building[None])[0, 0]))
+    return closest

@@ -12,6 +12,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from flhelpers import closest_approach
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
@@ -508,23 +509,6 @@ def clearance(pos: np.ndarray, building: np.ndarray) -> float:
     return float(np.linalg.norm(np.maximum(np.maximum(building[:3] - pos, pos - building[3:]), 0.0)))
 
 
-def closest_to_building(building, start, vel, want, cfg, decisions=16) -> float:
-    """Fly an ArduCopter-like vehicle through the safety layer, the policy asking for ``want``
-    every 0.5 s period: its closest approach to ``building`` (UAV contact below 0.2 u)."""
-    copter = ArduCopterResponse(start, vel)
-    cmd, closest = np.array(vel, float), np.inf
-    for _ in range(decisions):
-        out = check_move(
-            copter.pos, np.array(want, float), cmd, 0.5, 0.5, FENCE, building[None], NO_PEERS, cfg,
-            own_vel=copter.vel.copy(),
-        )  # fmt: skip
-        cmd = out.vel.astype(float)
-        for _ in range(50):
-            copter.step(cmd)
-            closest = min(closest, clearance(copter.pos, building))
-    return closest
-
-
 def test_the_arducopter_response_reproduces_the_measured_stops() -> None:
     for v, measured in ((0.5, 0.39), (1.0, 0.93), (1.5, 1.63)):
         copter = ArduCopterResponse((0, 0, 4), (v, 0, 0))
@@ -550,12 +534,19 @@ def test_an_arducopter_flown_at_a_building_stops_clear_of_it() -> None:
     at 1.5 u/s its stopping point lies past the building, so the keep-out rule tests the path."""
     side = np.array([2.0, -0.5, 0.0, 3.0, 0.5, 2.0])
     old = SafetyConfig(**EMULATION)
-    assert closest_to_building(side, (0, 0, 1), (1.0, 0, 0), (1.0, 0, 0), old) < 0.2  # the contact
-    assert closest_to_building(side, (0, 0, 1), (1.0, 0, 0), (1.0, 0, 0), SafetyConfig()) > 0.2
-    fast = closest_to_building(side, (-2, 0, 1), (1.5, 0, 0), (1.5, 0, 0), SafetyConfig())
+    assert (
+        closest_approach(ArduCopterResponse((0, 0, 1), (1.0, 0, 0)), side, (1.0, 0, 0), old) < 0.2
+    )  # the contact
+    assert (
+        closest_approach(ArduCopterResponse((0, 0, 1), (1.0, 0, 0)), side, (1.0, 0, 0), SafetyConfig()) > 0.2
+    )
+    fast = closest_approach(ArduCopterResponse((-2, 0, 1), (1.5, 0, 0)), side, (1.5, 0, 0), SafetyConfig())
     assert fast > 0.2  # its stopping point lies beyond the building: the path through it is refused
     roof = np.array([-0.5, -0.5, 0.0, 0.5, 0.5, 1.2])
-    assert closest_to_building(roof, (0, 0, 3.5), (0, 0, -0.75), (0, 0, -1), SafetyConfig()) > 0.2
+    assert (
+        closest_approach(ArduCopterResponse((0, 0, 3.5), (0, 0, -0.75)), roof, (0, 0, -1), SafetyConfig())
+        > 0.2
+    )
 
 
 def test_an_arducopter_descending_while_told_to_fly_level_does_not_sink_into_a_building() -> None:
@@ -566,7 +557,12 @@ def test_an_arducopter_descending_while_told_to_fly_level_does_not_sink_into_a_b
     east, and touched the building. The model brakes a vehicle faster than its command from its
     own velocity, so the move is refused until the descent has stopped."""
     building = np.array([3.5, -4.5, 0.0, 4.5, -3.5, 1.37])
-    assert closest_to_building(building, (3.15, -3.55, 1.8), (0, 0, -0.5), (1, 0, 0), SafetyConfig(), 8) > 0.2
+    assert (
+        closest_approach(
+            ArduCopterResponse((3.15, -3.55, 1.8), (0, 0, -0.5)), building, (1, 0, 0), SafetyConfig(), 8
+        )
+        > 0.2
+    )
     braking = stop_point(np.zeros(3), np.array([0, 0, -0.5]), np.zeros(3), 0.5, SafetyConfig())
     assert braking[2] == pytest.approx(-0.1 - 0.25)  # 0.2 s at 0.5 u/s, then 0.5^2 / (2 x 0.5)
 
@@ -611,8 +607,12 @@ def test_an_arducopter_sinking_beside_a_roof_edge_is_not_let_onto_the_roof() -> 
     (by depth into the grown box, over the roof was no deeper than over the edge) and touched it.
     Replayed with ArduCopter's measured response; compared by clearance it stays off the roof."""
     start, vel = (2.816, -4.0, 2.021), (0.63, -0.29, -0.53)
-    assert closest_to_building(ROOF, start, vel, (0, 0, 0), SafetyConfig(), 8) > 0.2  # braking is clear
-    assert closest_to_building(ROOF, start, vel, (1.41, 0.06, -0.35), SafetyConfig(), 8) > 0.2
+    assert (
+        closest_approach(ArduCopterResponse(start, vel), ROOF, (0, 0, 0), SafetyConfig(), 8) > 0.2
+    )  # braking is clear
+    assert (
+        closest_approach(ArduCopterResponse(start, vel), ROOF, (1.41, 0.06, -0.35), SafetyConfig(), 8) > 0.2
+    )
 
 
 def test_an_arducopter_drifting_back_is_not_taken_as_slow_to_start_at_a_roof() -> None:
@@ -624,7 +624,9 @@ def test_an_arducopter_drifting_back_is_not_taken_as_slow_to_start_at_a_roof() -
     at_rest = stop_point(np.zeros(3), np.zeros(3), np.array([1.4, 0, 0]), 0.5, SafetyConfig())
     assert drifting[0] == pytest.approx(at_rest[0], abs=0.05)
     start, vel = (2.79, -4.0, 1.596), (-0.02, 0.08, -0.07)
-    assert closest_to_building(ROOF, start, vel, (1.44, -0.35, -0.28), SafetyConfig(), 8) > 0.2
+    assert (
+        closest_approach(ArduCopterResponse(start, vel), ROOF, (1.44, -0.35, -0.28), SafetyConfig(), 8) > 0.2
+    )
 
 
 def test_an_arducopter_carried_into_the_margin_over_a_roof_climbs_out_of_it() -> None:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from flhelpers import closest_approach
 
 from flightlink.config import AUTOPILOT_BRAKING, SafetyConfig, config_from_dict
 from flightlink.safety import Fence, check_move, stop_point
@@ -51,28 +52,6 @@ class PX4Response:
         self.t += self.DT
 
 
-def gap(pos: np.ndarray, building: np.ndarray) -> float:
-    """Distance from a point to a box, u (0 inside)."""
-    return float(np.linalg.norm(np.maximum(np.maximum(building[:3] - pos, pos - building[3:]), 0.0)))
-
-
-def closest_to(building, start, want, cfg, drift, decisions=16) -> float:
-    """Fly a PX4-like vehicle through the safety layer, the policy asking for ``want`` every
-    0.5 s period: its closest approach to ``building`` (UAV contact below 0.2 u)."""
-    px4 = PX4Response(start, (0, 0, 0), drift)
-    cmd, closest = np.zeros(3), np.inf
-    for _ in range(decisions):
-        out = check_move(
-            px4.pos, np.array(want, float), cmd, 0.5, 0.5, FENCE, building[None], NO_PEERS, cfg,
-            own_vel=px4.vel.copy(),
-        )  # fmt: skip
-        cmd = out.vel.astype(float)
-        for _ in range(50):
-            px4.step(cmd)
-            closest = min(closest, gap(px4.pos, building))
-    return closest
-
-
 def test_px4_gets_its_measured_response_model() -> None:
     assert PX4.reaction_s == 0.6 and PX4.brake_accel_u_per_s2 == 0.9
     assert (PX4.reaction_z_s, PX4.brake_accel_z_u_per_s2, PX4.position_wander_u_per_s) == (0.35, 2.0, 0.15)
@@ -105,9 +84,11 @@ def test_a_px4_hovering_beside_a_wall_is_not_carried_into_it_by_its_position_wan
     The margin grown by the wander over the reaction time and one period (0.415 u), and the
     wander added to the speed away, keep it clear, even of a drift at the 90th percentile."""
     start = (4.32, -4.89, 0.6)
-    assert closest_to(ROOF, start, (0, 0, 0), BEFORE, (0.0, 0.2, 0.0)) < 0.2  # the contact
-    assert closest_to(ROOF, start, (0, 0, 0), PX4, (0.0, 0.2, 0.0)) > 0.25
-    assert closest_to(ROOF, start, (0, 0, 0), PX4, (0.0, 0.25, 0.0)) > 0.2
+    assert (
+        closest_approach(PX4Response(start, (0, 0, 0), (0.0, 0.2, 0.0)), ROOF, (0, 0, 0), BEFORE) < 0.2
+    )  # the contact
+    assert closest_approach(PX4Response(start, (0, 0, 0), (0.0, 0.2, 0.0)), ROOF, (0, 0, 0), PX4) > 0.25
+    assert closest_approach(PX4Response(start, (0, 0, 0), (0.0, 0.25, 0.0)), ROOF, (0, 0, 0), PX4) > 0.2
 
 
 def test_the_logged_px4_decision_before_the_contact_now_backs_away() -> None:
