@@ -244,7 +244,9 @@ def converse(url: str, autopilot: Autopilot = ARDUPILOT) -> dict[str, Any]:
 
         n = len(c.texts)
         result = c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-        c.wait_s(0.5)
+        # the denial's STATUSTEXT can trail the ACK by more than a vehicle second under load
+        c.until(lambda m: m.get_type() == "STATUSTEXT" and "Arm" in m.text, 3.0)
+        c.wait_s(0.5)  # and the rest of a text PX4 sends in chunks
         out["arm_before_ready"] = (result, [t for t in c.texts_after(n) if "Arm" in t][:1])
         ready = c.until(a.ready, 120)
         out["ekf_ready_s"] = None if ready is None else round(c.t_s, 1)
