@@ -1,9 +1,16 @@
 """What every test of the suite shares."""
 
+import importlib.util
 import os
 import sys
 
 import pytest
+
+HAS_TORCH = importlib.util.find_spec("torch") is not None
+"""False on the torch-free legs (``make test-torch-free``, Python 3.12 and 3.13: the pinned torch
+wheel is cp311 only): the tests that train or export networks are not collected there, and those
+that need an exported bundle of their own skip (``needs_torch``)."""
+collect_ignore = [] if HAS_TORCH else ["learn", "policy_export", "flightlink/test_bundle_integrity.py"]
 
 # torch on one thread unless a test asks for more (``--threads``): the suite's networks are tiny,
 # and on two threads their ops spend more time in parallel regions than in arithmetic (4x the

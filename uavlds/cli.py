@@ -24,6 +24,18 @@ _MODULES = (
 """Modules that add subcommands; a module that is not there yet is skipped."""
 
 
+_EXTRAS = {
+    "torch": "learn",
+    "tensorboard": "learn",
+    "scipy": "learn",
+    "onnx": "export",
+    "onnxscript": "export",
+    "onnxruntime": "flight",
+    "ray": "cluster",
+}
+"""The optional extra (pyproject.toml) that brings each top-level package a command may need."""
+
+
 class UserError(Exception):
     """A mistake of the user's (bad path, bad option): printed as one line, exit code 2."""
 
@@ -85,6 +97,16 @@ def run(argv: list[str] | None, parser: argparse.ArgumentParser) -> int:
     except KeyboardInterrupt:
         print(f"{parser.prog}: interrupted", file=sys.stderr)
         return 130
+    except ModuleNotFoundError as exc:
+        extra = _EXTRAS.get((exc.name or "").split(".")[0])
+        if extra is None:
+            raise
+        print(
+            f"{parser.prog}: error: {args.command} needs {exc.name}, which is not installed: "
+            f"pip install 'uavlds[{extra}]' (torch 2.13.0 is pinned, for Python 3.11)",
+            file=sys.stderr,
+        )
+        return 2
     except Exception as exc:  # user-facing errors of every package end here as one line
         if _is_user_error(exc):
             print(f"{parser.prog}: error: {exc}", file=sys.stderr)

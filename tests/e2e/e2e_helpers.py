@@ -11,6 +11,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from uavlds.config import WorldConfig, config_to_dict, save_config
 from uavlds.layout import ObservationLayout
@@ -110,6 +111,7 @@ def greedy_actor(n_agents: int, cruise_z_u: float = CRUISE_Z_U):
 
 def export_greedy(out: Path, world: WorldConfig = EASY_WORLD, cruise_z_u: float = CRUISE_Z_U) -> Path:
     """Export :func:`greedy_actor` for ``world`` as a bundle at ``out``."""
+    pytest.importorskip("torch", reason="exporting a bundle needs torch (uavlds[export], Python 3.11)")
     from policy_export.export import export_bundle
 
     layout = ObservationLayout(world.n_uavs)

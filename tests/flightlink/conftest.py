@@ -17,6 +17,8 @@ import pytest
 from uavlds.config import WorldConfig, config_to_dict
 from uavlds.layout import ObservationLayout
 
+NEEDS_TORCH = "exporting a bundle needs torch (uavlds[export], Python 3.11)"
+"""Why the bundle fixtures skip on the torch-free legs (``make test-torch-free``)."""
 WORLD3 = WorldConfig(n_uavs=3)
 """The world of the fleet tests: three vehicles."""
 WORLD2 = WorldConfig(n_uavs=2)
@@ -26,8 +28,7 @@ WORLD2 = WorldConfig(n_uavs=2)
 def export_untrained(out: Path, world: WorldConfig, seed: int = 0, **export: Any) -> Path:
     """Export an untrained fusion actor for ``world`` as a bundle at ``out`` (``export``: more
     arguments of ``export_bundle``)."""
-    import torch
-
+    torch = pytest.importorskip("torch", reason=NEEDS_TORCH)
     from policy_export.export import export_bundle
     from uavlds.learn.actors import FusionActor
 
@@ -108,6 +109,7 @@ def steering_actor(n_agents: int):
 @pytest.fixture(scope="session")
 def steer2(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A two-agent steering bundle (see :func:`steering_actor`)."""
+    pytest.importorskip("torch", reason=NEEDS_TORCH)
     from policy_export.export import export_bundle
 
     layout = ObservationLayout(WORLD2.n_uavs)

@@ -4,6 +4,10 @@ from __future__ import annotations
 
 import subprocess
 import sys
+from pathlib import Path
+
+SHIPPED = Path(__file__).resolve().parents[2] / "bundles" / "default"
+"""The shipped bundle: on the torch-free legs too, which cannot export one."""
 
 
 def test_import_pulls_no_torch() -> None:
@@ -15,11 +19,11 @@ def test_import_pulls_no_torch() -> None:
     assert out.stdout.strip() == "[]", out.stdout + out.stderr
 
 
-def test_policy_runs_without_torch(bundle3) -> None:
+def test_policy_runs_without_torch() -> None:
     code = (
         "import sys, numpy as np\n"
         "from flightlink.policy import Policy\n"
-        f"p = Policy({str(bundle3)!r}, 2)\n"
+        f"p = Policy({str(SHIPPED)!r}, 2)\n"
         "d = p.decide(np.zeros(p.bundle.layout.size, np.float32))\n"
         "assert 0 <= d.action < 7 and d.logits.shape == (7,)\n"
         "print('torch' in sys.modules, 'numba' in sys.modules)\n"

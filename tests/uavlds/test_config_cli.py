@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import subprocess
+import sys
 
 import pytest
 import yaml
@@ -28,6 +30,7 @@ def test_the_world_section_is_every_default_with_its_doc_line(capsys: pytest.Cap
 
 
 def test_default_shows_world_and_train_and_algo_shows_its_preset(capsys: pytest.CaptureFixture[str]) -> None:
+    pytest.importorskip("torch", reason="an algorithm's preset is read from its module (uavlds[learn])")
     from uavlds.learn.common.config import TrainConfig
     from uavlds.learn.registry import algo_config
 
@@ -36,3 +39,20 @@ def test_default_shows_world_and_train_and_algo_shows_its_preset(capsys: pytest.
     assert both["train"] == dataclasses.asdict(TrainConfig())
     algo = yaml.safe_load(shown(capsys, algo="imahac"))["algo"]
     assert algo == dataclasses.asdict(algo_config("imahac"))
+
+
+def test_a_command_whose_extra_is_not_installed_says_which_to_install() -> None:
+    """On a torch-free install (``uavlds[flight,sim]``, or Python 3.12/3.13) ``config show --algo``
+    and ``train`` need torch: one line naming the extra, exit 2, no traceback. Here torch is
+    hidden from the child process as if not installed."""
+    code = (
+        "import sys; sys.modules['torch'] = None\n"
+        "from uavlds.cli import main\n"
+        "sys.exit(main(['config', 'show', '--algo', 'maac']))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2, out.stderr
+    assert out.stderr.strip().splitlines() == [
+        "uavlds: error: config needs torch, which is not installed: "
+        "pip install 'uavlds[learn]' (torch 2.13.0 is pinned, for Python 3.11)"
+    ]

@@ -41,6 +41,7 @@ SKIP: dict[str, str] = {
     "make demo": "builds the virtual environment (tests/e2e/test_demo.py runs the demo itself)",
     "make test": "the whole suite, this test included",
     "make test JOBS=1": "the whole suite, this test included",
+    "make test-torch-free": "the torch-free suite on Python 3.13, this test included (CI runs it)",
     ".venv/bin/pytest tests/uavlds": "the uavlds tests, this file among them",
     "make bench": BENCH,
     "uavlds bench env --json": BENCH,
