@@ -304,6 +304,16 @@ def big_box_partners(me: int, payloads: Mapping[int, Any], peer_ids: np.ndarray)
     return np.array([int(v) in mine for v in peer_ids], bool)
 
 
+def keepout_reach(cfg: SafetyConfig, horizon_s: float) -> float:
+    """The keep-out margin (u) a move's path must stay out of: ``keepout_margin_u``, grown where
+    the autopilot's position moves beyond the velocity it reports (``position_wander_u_per_s``,
+    PX4) by what that adds up to before a new command has acted (the reaction time and one
+    period of ``horizon_s``): the braking model does not see that motion, so a path that kept
+    only the margin was carried into a roof's corner (px4-paper-maac-braking episode 2). The same
+    as the margin where the wander is 0 (ArduCopter)."""
+    return cfg.keepout_margin_u + cfg.position_wander_u_per_s * (cfg.reaction_s + horizon_s)
+
+
 def closest_on_path(
     pos: np.ndarray,
     vel: np.ndarray,
@@ -338,7 +348,7 @@ def _entered(
     obstacle's nearest point, AC_Avoid)."""
     near, _ = closest_on_path(pos, vel, cmd, buildings, horizon_s, cfg)
     braking, _ = closest_on_path(pos, vel, np.zeros(3), buildings, 0.0, cfg)
-    return near < np.minimum(braking, cfg.keepout_margin_u) - NOT_CLOSER_TOL_U
+    return near < np.minimum(braking, keepout_reach(cfg, horizon_s)) - NOT_CLOSER_TOL_U
 
 
 def _out_of_margin(
@@ -350,7 +360,7 @@ def _out_of_margin(
     cfg: SafetyConfig,
 ) -> np.ndarray | None:
     """``cmd`` with one horizontal axis changed so the stopping point leaves ``building`` (6,) grown
-    by the keep-out margin by the side face nearest to it (to the path's point closest to the
+    by the keep-out margin (:func:`keepout_reach`) by the side face nearest to it (to the path's point closest to the
     building where the stopping point lies beyond the grown box), or None if that face is
     farther than the margin (the move ends over or passes through the building itself, not the
     margin around it).
@@ -362,13 +372,14 @@ def _out_of_margin(
     corner and side (reports/fidelity, default-v3 episodes 5 and 10; default-maac episode 23,
     carried into the margin by its own momentum). The move goes on from a later decision,
     once clear."""
-    box = building + np.array([-1, -1, -1, 1, 1, 1]) * cfg.keepout_margin_u
+    margin = keepout_reach(cfg, horizon_s)
+    box = building + np.array([-1, -1, -1, 1, 1, 1]) * margin
     deep = stop_point(pos, vel, cmd, horizon_s, cfg)
     if penetration(deep, box[None])[0] <= 0.0:  # the stopping point is beyond it: the path crosses it
         _, (deep,) = closest_on_path(pos, vel, cmd, building[None], horizon_s, cfg)
     depths = np.array([deep[0] - box[0], box[3] - deep[0], deep[1] - box[1], box[4] - deep[1]])
     face = int(np.argmin(depths))
-    if depths[face] > cfg.keepout_margin_u:
+    if depths[face] > margin:
         return None
     axis, sign = face // 2, (-1.0, 1.0)[face % 2]
     target = (box[axis] - KEEPOUT_CLEAR_U) if sign < 0 else (box[axis + 3] + KEEPOUT_CLEAR_U)
@@ -458,7 +469,7 @@ def _back_out(
     holds its estimated velocity, so a vehicle hovering 0.4 u from a wall drifted into it
     (px4-paper-maac episode 2)."""
     wander = cfg.position_wander_u_per_s
-    reach = cfg.keepout_margin_u + wander * (cfg.reaction_s + horizon_s)
+    reach = keepout_reach(cfg, horizon_s)
     for box in buildings[clearance(pos[None], buildings)[0] < reach]:
         away = pos - np.clip(pos, box[:3], box[3:])
         gap = float(np.linalg.norm(away))

@@ -185,14 +185,20 @@ def run_eval(args: argparse.Namespace) -> int:
 
 def _interventions(logs: Path, records: list[dict]) -> dict[str, np.ndarray]:
     """Safety interventions per finished episode, each counted in the logs of the part that flew it
-    (every part's vehicle clock starts anew)."""
-    counts: dict[str, np.ndarray] = {"total": np.zeros(len(records))}
-    fleets = list(dict.fromkeys(r["fleet"] for r in records))
-    for fleet in fleets:
+    (every part's vehicle clock starts anew); NaN for the episodes of a part whose logs are not
+    here (a study resumed from committed episodes), so that they count as unknown, not as none."""
+    n = len(records)
+    counts: dict[str, np.ndarray] = {"total": np.full(n, np.nan)}
+    for fleet in dict.fromkeys(r["fleet"] for r in records):
+        if not any(logs.glob(f"{fleet}-v*/decisions.jsonl")):
+            continue
         ks = [k for k, r in enumerate(records) if r["fleet"] == fleet]
         part = interventions(logs, [tuple(records[k]["window_s"]) for k in ks], fleet)
         for name, v in part.items():
-            counts.setdefault(name, np.zeros(len(records)))[ks] = v
+            counts.setdefault(name, np.full(n, np.nan))[ks] = v
+    logged = np.isfinite(counts["total"])
+    for v in counts.values():  # a rule that never fired in a logged part: 0 there
+        v[logged & ~np.isfinite(v)] = 0.0
     return counts
 
 

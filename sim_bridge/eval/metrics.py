@@ -153,13 +153,18 @@ def timing_line(timing: dict[str, float]) -> str:
 
 
 def interventions_table(counts: dict[str, np.ndarray]) -> str:
-    """Lines under the metric table: mean overrides per episode, by rule."""
+    """Lines under the metric table: mean overrides per episode, by rule, over the episodes whose
+    decision logs are here (NaN: not here)."""
     k = len(counts["total"])
     if not k:
         return "safety interventions (flightlink): no finished episode"
-    parts = [f"{name} {v.mean():.1f}" for name, v in sorted(counts.items()) if name != "total"]
+    logged = np.isfinite(counts["total"])
+    if not logged.any():
+        return "safety interventions (flightlink): no decision log of the finished episodes here"
+    parts = [f"{name} {v[logged].mean():.1f}" for name, v in sorted(counts.items()) if name != "total"]
     return (
-        f"safety interventions (flightlink, per episode, all vehicles): {counts['total'].mean():.1f}"
+        f"safety interventions (flightlink, per episode, all vehicles): {counts['total'][logged].mean():.1f}"
         + (f"  ({', '.join(parts)})" if parts else "")
+        + (f", over the {logged.sum()} of {k} episodes whose logs are here" if logged.sum() < k else "")
         + "; kinematic: none (no safety layer)"
     )

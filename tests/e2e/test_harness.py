@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import shutil
 import signal
 import subprocess
 import sys
@@ -207,6 +208,16 @@ def test_a_study_flown_in_parts_resumes_and_sums_up_as_one_run(tmp_path: Path, f
     assert "jsbsim (2 ep)" in (out / "table.txt").read_text()
     assert len({p["fleet"] for p in doc["parts"]}) == 2  # both parts' logs are kept
     assert all(any((out / "logs").glob(f"{p['fleet']}-v*")) for p in doc["parts"])
+
+    # resumed from episodes copied without their logs (as from reports/fidelity): part 1's
+    # interventions are unknown, not zero, and the table says over which episodes it counted
+    for folder in (out / "logs").glob(f"{doc['parts'][0]['fleet']}-v*"):
+        shutil.rmtree(folder)
+    again = watched([*args, "--resume"])
+    assert again.wait(120) == 0, again.output
+    kept = json.loads((out / "metrics.json").read_text())["safety_interventions"]
+    assert kept["total"][0] is None and kept["total"][1] == doc["safety_interventions"]["total"][1]
+    assert "over the 1 of 2 episodes whose logs are here" in (out / "table.txt").read_text()
 
     from sim_bridge.eval import EvalError
     from sim_bridge.eval.study import STUDY, Study

@@ -13,7 +13,7 @@ import pytest
 from flhelpers import closest_approach
 
 from flightlink.config import AUTOPILOT_BRAKING, SafetyConfig, config_from_dict
-from flightlink.safety import Fence, check_move, stop_point
+from flightlink.safety import Fence, check_move, keepout_reach, stop_point
 
 FENCE = Fence.from_world(half_extent_u=6.5, ceiling_u=10.0, margin_u=0.5)
 NO_PEERS = np.zeros((0, 3))
@@ -132,3 +132,29 @@ def test_a_px4_still_descends_to_a_pad_next_to_a_building(height) -> None:
         )  # fmt: skip
         assert out.vel[2] == pytest.approx(-1.0) and out.vel[0] >= 0.0
         assert out.interventions == (() if x == 1.0 else ("keepout",))
+
+
+def test_a_px4_descending_past_a_roof_corner_is_not_carried_into_it() -> None:
+    """px4-paper-maac-braking (the measured braking model flown) episode 2, vehicle 0, the same
+    building: at vehicle time 1515.54 s, 0.46 u from the roof's north-east corner and 0.27 u
+    above it, the policy asked down (action 6). The path kept the 0.25 u margin, so the move
+    went through; the position then moved west at 0.16 u/s while PX4 reported 0.01, and the
+    vehicle touched the corner 0.8 s later (0.19 u, logged). The path must now keep the margin
+    grown by the wander (:func:`keepout_reach`, 0.415 u), as the back-out does."""
+    pos = np.array([4.79321813583374, -3.27878999710083, 1.6399173736572266])
+    own = np.array([-0.005006877705454826, -0.2597492039203644, -0.030963581055402756])
+    args = (
+        pos,
+        np.array([0.0, 0.0, -1.0]),
+        np.array([0.0, -0.984000027179718, 0.0]),
+        0.504,
+        0.5,
+        FENCE,
+        ROOF[None],
+    )
+    out = check_move(*args, NO_PEERS, PX4, own_vel=own)
+    assert "keepout" in out.interventions and out.vel[2] > -0.5  # no longer the descent past the corner
+    assert keepout_reach(PX4, 0.5) == pytest.approx(0.415) and keepout_reach(SafetyConfig(), 0.5) == 0.25
+    for drift in (0.16, 0.25):  # the measured wander there, and its 90th percentile in the tlogs
+        px4 = PX4Response(pos, own, (-drift, 0.0, 0.0))
+        assert closest_approach(px4, ROOF, (0, 0, -1), PX4) > 0.25
