@@ -280,7 +280,7 @@ def test_separation_mode_taken_away_and_link_loss(tmp_path: Path, steer2: Path) 
     ends one flightlink, a frozen autopilot (no heartbeat) the other; both stop commanding."""
     world = StandInWorld("fc", 2)
     world.spawn = {0: (-1.5, 0.0, 4.0), 1: (1.5, 0.0, 4.0)}
-    vehicles = Vehicles(2, 4)  # slower: at 10x a 50 ms stall of a loaded machine is a whole decision
+    vehicles = Vehicles(2, 2)  # slower: at 4x a loaded CI machine (CPU stolen by its host) let them meet
     fls = [Flightlink(steer2, vehicles.url(i), i, "fc", tmp_path, world.zenoh_args(i)) for i in range(2)]
     obs: list[Observer] = []
     try:

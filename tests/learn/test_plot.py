@@ -121,3 +121,10 @@ def test_a_resumed_runs_purged_overlap_reads_quietly(tmp_path, caplog):
     assert list(losses["env_step"]) == [1, 2, 3, 4, 5, 6]
     assert list(losses["q_loss"]) == [1.0, 1.0, 2.0, 2.0, 2.0, 2.0]
     assert not [r for r in caplog.records if "out of order" in r.getMessage()]
+
+    # the same files named as a process's 9th and 10th writers in one second (as in CI): read
+    # in the order written, not as the names sort as text
+    first, second = sorted((run / "tb").iterdir(), key=lambda p: p.stat().st_mtime_ns)
+    first.rename(run / "tb" / "events.out.tfevents.1797812287.vm.16320.9")
+    second.rename(run / "tb" / "events.out.tfevents.1797812287.vm.16320.10")
+    assert list(read_losses(run)["q_loss"]) == [1.0, 1.0, 2.0, 2.0, 2.0, 2.0]

@@ -9,7 +9,6 @@ from __future__ import annotations
 import csv
 import dataclasses
 import json
-import logging
 from pathlib import Path
 
 import numpy as np
@@ -46,27 +45,42 @@ LABELS = {
 def read_losses(run: Path) -> dict[str, np.ndarray]:
     """A run's TensorBoard ``losses/<name>`` scalars as columns ``env_step``, ``<name>``...
 
-    Every tag is written at the same steps (one row per update round); a step written twice
-    (a resumed run's overlap) keeps its last value."""
+    Every tag is written at the same steps (one row per update round). A resumed run writes a
+    new event file from its checkpoint's step on (SummaryWriter ``purge_step``): each file, in
+    the order written, replaces every step from its first one on."""
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
-    ea = EventAccumulator(str(run / "tb"), size_guidance={"scalars": 0})
-    tb_log = logging.getLogger("tensorboard")
-    level = tb_log.level
-    tb_log.setLevel(logging.ERROR)  # a resumed run's purge of its overlap is expected, not news
-    try:
+    series: dict[str, dict[int, float]] = {}
+    for path in _event_files(run / "tb"):
+        ea = EventAccumulator(str(path), size_guidance={"scalars": 0})
         ea.Reload()
-    finally:
-        tb_log.setLevel(level)
-    tags = [t for t in ea.Tags()["scalars"] if t.startswith("losses/")]
-    if not tags:
+        tags = [t for t in ea.Tags()["scalars"] if t.startswith("losses/")]
+        for tag in tags:
+            events = ea.Scalars(tag)
+            first = min(e.step for e in events)
+            kept = {k: v for k, v in series.get(tag, {}).items() if k < first}
+            series[tag] = kept | {e.step: e.value for e in events}
+    if not series:
         raise UserError(f"{run / 'tb'}: no losses/ scalars (has the run done an update round yet?)")
-    series = {t.removeprefix("losses/"): {e.step: e.value for e in ea.Scalars(t)} for t in tags}
     steps = sorted(next(iter(series.values())))
     cols = {"env_step": np.array(steps, dtype=float)}
-    for name, values in series.items():
-        cols[name] = np.array([values.get(step, np.nan) for step in steps])
+    for tag, values in series.items():
+        cols[tag.removeprefix("losses/")] = np.array([values.get(step, np.nan) for step in steps])
     return cols
+
+
+def _event_files(tb: Path) -> list[Path]:
+    """The event files of a TensorBoard folder in the order they were written. Their names
+    (``events.out.tfevents.TIME.HOST.PID.N``) sort wrongly as text, which TensorBoard's own
+    directory reader does: a process's 10th writer (N = 10) comes before its 9th."""
+
+    def written(path: Path) -> tuple[int, int]:
+        parts = path.name.split(".")
+        return int(parts[3]), int(parts[-1]) if parts[-1].isdigit() else 0
+
+    return sorted(
+        (p for p in tb.glob("events.out.tfevents.*") if p.name.split(".")[3].isdigit()), key=written
+    )
 
 
 def _read_run(run: Path, source: str) -> tuple[dict, dict[str, np.ndarray]]:
