@@ -360,10 +360,10 @@ def _out_of_margin(
     cfg: SafetyConfig,
 ) -> np.ndarray | None:
     """``cmd`` with one horizontal axis changed so the stopping point leaves ``building`` (6,) grown
-    by the keep-out margin (:func:`keepout_reach`) by the side face nearest to it (to the path's point closest to the
-    building where the stopping point lies beyond the grown box), or None if that face is
-    farther than the margin (the move ends over or passes through the building itself, not the
-    margin around it).
+    by the keep-out margin (:func:`keepout_reach`) by the side face nearest to it (to the path's
+    point closest to the building where the stopping point lies beyond the grown box), or None
+    if that face is farther than the margin (the move ends over or passes through the building
+    itself, not the margin around it).
 
     Until the vehicle is clear of the box along the shift's axis, where it is and where its
     present velocity would carry it before it stops, the rest of the move does not head into
