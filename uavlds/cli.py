@@ -101,9 +101,10 @@ def run(argv: list[str] | None, parser: argparse.ArgumentParser) -> int:
         extra = _EXTRAS.get((exc.name or "").split(".")[0])
         if extra is None:
             raise
+        pinned = " (torch 2.13.0 is pinned, for Python 3.11)" if exc.name == "torch" else ""
         print(
             f"{parser.prog}: error: {args.command} needs {exc.name}, which is not installed: "
-            f"pip install 'uavlds[{extra}]' (torch 2.13.0 is pinned, for Python 3.11)",
+            f"pip install 'uavlds[{extra}]'{pinned}",
             file=sys.stderr,
         )
         return 2
