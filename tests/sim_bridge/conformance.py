@@ -271,11 +271,21 @@ def converse(url: str, autopilot: Autopilot = ARDUPILOT) -> dict[str, Any]:
         c.wait_s(4.0)
         out["rates_hz"] = {name: round(c.counts[name] / (c.t_s - t0), 1) for name in a.streams}
 
-        out["arm"] = c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-        c.heartbeat(lambda h: h.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
-        armed_at = c.t_s
-        disarmed = c.heartbeat(lambda h: not h.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED, 20)
-        out["disarm_delay_s"] = None if disarmed is None else round(c.t_s - armed_at, 1)
+        # the auto-disarm of an armed vehicle left on the ground, measured up to twice: once in
+        # CI, PX4 (SIH at 4x on a starved host) stayed armed for 20 s; its texts say why
+        out["disarm_tries"] = []
+        for _ in range(2):
+            n = len(c.texts)
+            out["arm"] = c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+            c.heartbeat(lambda h: h.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
+            armed_at = c.t_s
+            disarmed = c.heartbeat(lambda h: not h.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED, 20)
+            out["disarm_delay_s"] = None if disarmed is None else round(c.t_s - armed_at, 1)
+            out["disarm_tries"].append((out["disarm_delay_s"], c.texts_after(n)))
+            if disarmed is not None:
+                break
+            c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196)  # forced: PX4 may think it flies
+            c.heartbeat(lambda h: not h.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
 
         out["arm_again"] = c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
         c.heartbeat(lambda h: h.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)

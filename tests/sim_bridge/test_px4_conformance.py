@@ -58,7 +58,8 @@ def test_real_px4_answers_the_conversation_as_documented(tmp_path: Path) -> None
     assert px4["param_set_unknown_echo"] is False
     assert px4["mode_guided"] == (0, True)  # OFFBOARD, disarmed and with no stream yet
     assert px4["arm"] == 0 and px4["arm_again"] == 0
-    assert 9.0 <= px4["disarm_delay_s"] <= 11.0  # COM_DISARM_PRFLT 10 s, as DISARM_DELAY
+    delay = px4["disarm_delay_s"]  # COM_DISARM_PRFLT 10 s, as DISARM_DELAY
+    assert delay is not None and 9.0 <= delay <= 11.0, px4["disarm_tries"]
     assert px4["takeoff_s"] is not None and px4["velocity_speed_mps"] > 1.2
     assert px4["position_s"] is not None
     assert px4["land"] == (0, True, True)  # AUTO.LAND shown, disarmed by landing
