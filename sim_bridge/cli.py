@@ -258,6 +258,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar="X",
         help="simulation speed-up: ArduPilot --speedup, PX4 lock-step PX4_SIM_SPEED_FACTOR (default 1)",
     )
+    p.add_argument(
+        "--stock-tuning",
+        action="store_true",
+        help="keep the autopilot's stock velocity response (default: tuned to follow the policy's moves "
+        "as the kinematic world does; docs/sim_bridge.md, 'Velocity response')",
+    )
     p.set_defaults(func=_sitl)
 
     p = sub.add_parser(
@@ -360,6 +366,7 @@ def _sitl(args: argparse.Namespace) -> int:
             json_host,
             args.instance,
             [enu_u_to_ned_m(s, world.unit_m) for s in starts],
+            tuned=not args.stock_tuning,
         )
         for inst in instances:
             inst.argv += ["--speedup", f"{args.speedup:g}"]
@@ -373,7 +380,9 @@ def _sitl(args: argparse.Namespace) -> int:
             raise UserError(f"JSON backend: cannot bind its UDP port ({exc.strerror})") from None
     else:
         indices = free_px4_indices(args.n)  # another user's instance keeps its number
-        instances = px4_instances(binary, args.n, workroot, origin, args.speedup, indices)
+        instances = px4_instances(
+            binary, args.n, workroot, origin, args.speedup, indices, tuned=not args.stock_tuning
+        )
     launcher = Launcher(instances)
     stop = install_stop_handlers()
     try:

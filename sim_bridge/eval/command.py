@@ -155,6 +155,7 @@ def run_eval(args: argparse.Namespace) -> int:
     doc = {
         "bundle": str(bundle),
         "airframe": args.airframe,
+        "autopilot_tuning": "stock" if args.stock_tuning else "tracking",
         "seed": args.seed,
         "episodes_asked": args.episodes,
         "speedup": args.speedup,
@@ -280,6 +281,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar="I",
         help="ArduPilot: first SITL instance number (vehicle k is -I I+k: TCP 5760+10(I+k)...); "
         "default: the first from 0 whose ports are free",
+    )
+    p.add_argument(
+        "--stock-tuning",
+        action="store_true",
+        help="ardupilot/px4: fly the autopilot's stock velocity response, not the launcher's tuning "
+        "to the policy's moves (sitl.ARDUPILOT_TRACKING / PX4_TRACKING)",
     )
     p.add_argument(
         "--timeout-s", type=float, default=None, metavar="S", help="end the run after this many wall seconds"

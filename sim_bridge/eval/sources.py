@@ -144,6 +144,7 @@ class SitlSource(Source):
                     "127.0.0.1" if json_backend else None,
                     first,
                     [enu_u_to_ned_m(s, run.world.unit_m) for s in starts],
+                    tuned=not run.args.stock_tuning,
                 )
                 for inst in instances:
                     inst.argv += ["--speedup", f"{speedup:g}"]
@@ -154,7 +155,16 @@ class SitlSource(Source):
             else:
                 speed = run.args.speedup if run.args.speedup > 0 else 1.0  # lock-step SIH has no 'max'
                 indices = free_px4_indices(run.n)
-                instances = px4_instances(binary, run.n, workroot, origin, speed, indices, PX4_EVAL_PARAMS)
+                instances = px4_instances(
+                    binary,
+                    run.n,
+                    workroot,
+                    origin,
+                    speed,
+                    indices,
+                    PX4_EVAL_PARAMS,
+                    not run.args.stock_tuning,
+                )
                 self.origins_enu_u = [(0.0, 0.0, 0.0)] * run.n
                 truth = [f"udpout:127.0.0.1:{PX4_GCS_BASE_PORT + inst.index}" for inst in instances]
                 tol_u = PX4_STAGING_TOL_M / run.world.unit_m

@@ -3,7 +3,7 @@
 Under ``--out``:
 
 - ``study.json``: what the study asks (the bundle's manifest hash, airframe, seed,
-  episodes, world, the ``--flightlink-config`` text), and one entry per part flown (its first
+  episodes, world, the ``--flightlink-config`` text, the autopilot's tuning), and one entry per part flown (its first
   episode, fleet name, speed asked, wall time, load average, problems). A resumed run must
   ask the same study, else it is refused.
 - ``episodes/NNN.json`` and ``episodes/NNN.npz`` per finished flown episode: its metrics
@@ -111,6 +111,7 @@ def identity(args: Any, bundle: Path, world: dict[str, Any]) -> dict[str, Any]:
         "episodes": args.episodes,
         "world": world,
         "flightlink_config": config,
+        "autopilot_tuning": "stock" if args.stock_tuning else "tracking",
     }
 
 

@@ -23,7 +23,9 @@ from sitl_helpers import sitl
 from sim_bridge.sitl import (
     ARDUPILOT_HOWTO,
     ARDUPILOT_JSON_AIRFRAME,
+    ARDUPILOT_TRACKING,
     ARDUPILOT_UNATTENDED,
+    PX4_TRACKING,
     SERVO_PACKET_16_SIZE,
     SERVO_PACKET_32_SIZE,
     JsonBackend,
@@ -217,6 +219,10 @@ def test_ardupilots_own_model_keeps_its_own_tuning(tmp_path):
     params = dict(line.split() for line in (inst.workdir / "uavlds.parm").read_text().splitlines())
     assert not set(params) & set(ARDUPILOT_JSON_AIRFRAME)  # copter.parm's MOT_THST_HOVER etc. stay
     assert set(ARDUPILOT_UNATTENDED) <= set(params)
+    assert {k: float(params[k]) for k in ARDUPILOT_TRACKING} == ARDUPILOT_TRACKING  # the policy's response
+    (stock,) = ardupilot_instances(exe, 1, tmp_path / "s", GeoOrigin(), json_host=None, tuned=False)
+    params = dict(line.split() for line in (stock.workdir / "uavlds.parm").read_text().splitlines())
+    assert not set(params) & set(ARDUPILOT_TRACKING) and set(ARDUPILOT_UNATTENDED) <= set(params)
 
 
 def test_px4_instances(tmp_path):
@@ -238,7 +244,10 @@ def test_px4_instances(tmp_path):
     params = (bin_dir / "px4-rc.params").read_text().splitlines()
     assert "param set COM_RCL_EXCEPT 4" in params and "param set COM_OBL_RC_ACT 5" in params
     assert "param set COM_OF_LOSS_T 4.0" in params  # 1 s of wall time at 4x
-    assert params[-1] == "param set COM_DISARM_LAND -1"
+    assert params[-1] == "param set COM_DISARM_LAND -1"  # extra parameters last: they win
+    assert {f"param set {k} {v}" for k, v in PX4_TRACKING.items()} <= set(params)
+    (stock,) = px4_instances(build / "px4", 1, tmp_path / "s", GeoOrigin(), tuned=False)
+    assert "MPC_XY_VEL_I_ACC" not in (stock.workdir / "bin" / "px4-rc.params").read_text()
     assert "param set SIH_LOC_LAT0 470000000" in params and "param set SIH_LOC_H0 400.0" in params
     assert inst.env == {"PX4_SYS_AUTOSTART": "10040", "PX4_SIMULATOR": "sihsim", "PX4_SIM_SPEED_FACTOR": "4"}
     assert inst.leftovers == [Path("/tmp/px4-sock-7"), Path("/tmp/px4_lock-7")]
