@@ -259,10 +259,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="simulation speed-up: ArduPilot --speedup, PX4 lock-step PX4_SIM_SPEED_FACTOR (default 1)",
     )
     p.add_argument(
-        "--stock-tuning",
-        action="store_true",
-        help="keep the autopilot's stock velocity response (default: tuned to follow the policy's moves "
-        "as the kinematic world does; docs/sim_bridge.md, 'Velocity response')",
+        "--tuning",
+        choices=("tracking", "stock"),
+        help="velocity response: tracking = tuned to follow the policy's moves as the kinematic world "
+        "does, stock = the autopilot's own (default: tracking on ArduPilot, stock on PX4; "
+        "docs/sim_bridge.md, 'Velocity response')",
     )
     p.set_defaults(func=_sitl)
 
@@ -333,6 +334,7 @@ def _sitl(args: argparse.Namespace) -> int:
     import numpy as np
 
     from sim_bridge.sitl import (
+        DEFAULT_TUNING,
         PX4_GCS_BASE_PORT,
         JsonBackend,
         Launcher,
@@ -366,7 +368,7 @@ def _sitl(args: argparse.Namespace) -> int:
             json_host,
             args.instance,
             [enu_u_to_ned_m(s, world.unit_m) for s in starts],
-            tuned=not args.stock_tuning,
+            tuning=args.tuning or DEFAULT_TUNING["ardupilot"],
         )
         for inst in instances:
             inst.argv += ["--speedup", f"{args.speedup:g}"]
@@ -381,7 +383,13 @@ def _sitl(args: argparse.Namespace) -> int:
     else:
         indices = free_px4_indices(args.n)  # another user's instance keeps its number
         instances = px4_instances(
-            binary, args.n, workroot, origin, args.speedup, indices, tuned=not args.stock_tuning
+            binary,
+            args.n,
+            workroot,
+            origin,
+            args.speedup,
+            indices,
+            tuning=args.tuning or DEFAULT_TUNING["px4"],
         )
     launcher = Launcher(instances)
     stop = install_stop_handlers()

@@ -295,7 +295,8 @@ ARDUPILOT_TRACKING = {
     "PSC_JERK_Z": 30,  # m/s^3 (5)
     "WPNAV_SPEED_DN": 250,  # cm/s (150): a move down is 1 u/s = 2 m/s
 }
-"""Velocity-response tuning for the policy's moves (unless ``tuned=False``): the kinematic world
+"""Velocity-response tuning for the policy's moves (ArduPilot's default tuning here, see
+:data:`DEFAULT_TUNING`): the kinematic world
 follows a commanded velocity with a first-order lag of 0.5 s (63 % after 0.5 s); ArduCopter's
 stock shaping took 0.85 s level, 1.3 s reversed and 2.6 s from a climb into a descent, and
 descends at 1.5 m/s. Measured with ``reports/fidelity/step_response.py`` (docs/sim_bridge.md,
@@ -335,9 +336,15 @@ PX4_TRACKING = {
     "MPC_XY_VEL_I_ACC": 1.5,  # 1/s^2 (0.4): SIH's drag held a 2 m/s command at 1.6 m/s for seconds
     "MPC_Z_VEL_MAX_DN": 2.5,  # m/s (1.5): a move down is 1 u/s = 2 m/s
 }
-"""Velocity-response tuning for the policy's moves, as :data:`ARDUPILOT_TRACKING` (unless
-``tuned=False``): PX4's stock gains reached 63 % of a level step after 0.75-0.9 s and flew a
-1 u/s command at 0.7-0.8 u/s three seconds on; tuned, 0.4-0.5 s and 0.92-0.94 u/s."""
+"""Velocity-response tuning for the policy's moves, as :data:`ARDUPILOT_TRACKING`, only when
+asked (``tuning="tracking"``): PX4's stock gains reached 63 % of a level step after 0.75-0.9 s
+and flew a 1 u/s command at 0.7-0.8 u/s three seconds on; tuned, 0.4-0.5 s and 0.92-0.94 u/s.
+Flown with the paper-world bundle it kept no more of the Score, and SIH's vehicles, descending
+faster, were left stuck on the ground more often (reports/fidelity, "px4-paper-maac-tuned")."""
+
+TUNINGS = ("tracking", "stock")
+DEFAULT_TUNING = {"ardupilot": "tracking", "px4": "stock"}
+"""The velocity-response tuning each launcher applies unless asked otherwise (``--tuning``)."""
 
 
 PX4_RC_MAVLINK = """#!/bin/sh
@@ -454,19 +461,21 @@ def ardupilot_instances(
     json_host: str | None = "127.0.0.1",
     first_index: int = 0,
     starts_ned_m: list[tuple[float, float, float]] | None = None,
-    tuned: bool = True,
+    tuning: str = DEFAULT_TUNING["ardupilot"],
 ) -> list[SitlInstance]:
     """ArduCopter SITL for vehicles 0..n-1 as instances ``first_index + k``; ``json_host`` None
     uses ArduPilot's own quad model. Vehicle k starts (home) at ``starts_ned_m[k]`` from
-    ``origin`` (default: all at the origin) and is sysid k + 1. ``tuned``: with
-    :data:`ARDUPILOT_TRACKING` (False: ArduCopter's stock velocity response)."""
+    ``origin`` (default: all at the origin) and is sysid k + 1. ``tuning``: ``tracking`` adds
+    :data:`ARDUPILOT_TRACKING`, ``stock`` keeps ArduCopter's velocity response."""
     copter_parm = find_copter_parm(binary)
     out = []
     for k in range(n):
         i = first_index + k
         wd = workroot.resolve() / f"ardupilot_{i}"  # absolute: SITL runs inside it
         wd.mkdir(parents=True, exist_ok=True)
-        params = dict(ARDUPILOT_UNATTENDED, **(ARDUPILOT_TRACKING if tuned else {}), SYSID_THISMAV=k + 1)
+        params = dict(
+            ARDUPILOT_UNATTENDED, **(ARDUPILOT_TRACKING if tuning == "tracking" else {}), SYSID_THISMAV=k + 1
+        )
         if json_host:
             params |= ARDUPILOT_JSON_AIRFRAME
         (wd / "uavlds.parm").write_text("".join(f"{name} {v}\n" for name, v in params.items()))
@@ -510,7 +519,7 @@ def px4_instances(
     speed_factor: float = 1.0,
     indices: list[int] | None = None,
     extra_params: dict[str, float] | None = None,
-    tuned: bool = True,
+    tuning: str = DEFAULT_TUNING["px4"],
 ) -> list[SitlInstance]:
     """PX4 SITL instances (``indices``, default 0..n-1) with PX4's SIH quadrotor, airframe 10040.
 
@@ -522,7 +531,7 @@ def px4_instances(
     (:data:`PX4_PARAMS`, the SIH home at ``origin``). PX4 v1.15 does not read ``PX4_PARAM_*``
     environment variables. ``speed_factor`` (``PX4_SIM_SPEED_FACTOR``) runs SIH in lock-step that
     many times faster than real time; COM_OF_LOSS_T is scaled with it (it counts vehicle time).
-    ``tuned`` adds :data:`PX4_TRACKING`; ``extra_params`` are written after both.
+    ``tuning`` ``tracking`` adds :data:`PX4_TRACKING`; ``extra_params`` are written after both.
     """
     indices = list(range(n)) if indices is None else indices
     if len(indices) != n or not all(0 <= i < PX4_MAX_INSTANCES for i in indices):
@@ -535,7 +544,7 @@ def px4_instances(
         SIH_LOC_LAT0=round(origin.lat_deg * 1e7),  # integer, 1e-7 degrees
         SIH_LOC_LON0=round(origin.lon_deg * 1e7),
         SIH_LOC_H0=origin.alt_m,
-        **(PX4_TRACKING if tuned else {}),
+        **(PX4_TRACKING if tuning == "tracking" else {}),
         **(extra_params or {}),
     )
     clients = sorted(p.name for p in binary.parent.glob("px4-*") if p.name != "px4-alias.sh")

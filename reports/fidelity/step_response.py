@@ -137,13 +137,13 @@ def main() -> None:
                 GeoOrigin(),
                 args.speed,
                 free_px4_indices(1, first=7),
-                tuned=not args.stock,
+                tuning="stock" if args.stock else "tracking",
             )
             autopilot = PX4
         else:
             binary = (args.binary or sitl / "ardupilot" / "arducopter").resolve()
             (inst,) = ardupilot_instances(
-                binary, 1, Path(tmp), GeoOrigin(), json_host=None, first_index=7, tuned=not args.stock
+                binary, 1, Path(tmp), GeoOrigin(), json_host=None, first_index=7, tuning="stock" if args.stock else "tracking"
             )
             autopilot = ARDUPILOT
         launcher = Launcher([inst])

@@ -22,7 +22,7 @@ from sim_bridge.eval.metrics import (
     kinematic_tracking,
     timing_line,
 )
-from sim_bridge.eval.study import Study
+from sim_bridge.eval.study import Study, sitl_tuning
 from sim_bridge.eval.study import identity as study_identity
 from uavlds.config import WorldConfig, config_from_dict, config_to_dict, load_config
 from uavlds.evaluation import format_table
@@ -155,7 +155,7 @@ def run_eval(args: argparse.Namespace) -> int:
     doc = {
         "bundle": str(bundle),
         "airframe": args.airframe,
-        "autopilot_tuning": "stock" if args.stock_tuning else "tracking",
+        "autopilot_tuning": sitl_tuning(args),
         "seed": args.seed,
         "episodes_asked": args.episodes,
         "speedup": args.speedup,
@@ -283,10 +283,10 @@ def register(sub: argparse._SubParsersAction) -> None:
         "default: the first from 0 whose ports are free",
     )
     p.add_argument(
-        "--stock-tuning",
-        action="store_true",
-        help="ardupilot/px4: fly the autopilot's stock velocity response, not the launcher's tuning "
-        "to the policy's moves (sitl.ARDUPILOT_TRACKING / PX4_TRACKING)",
+        "--tuning",
+        choices=("tracking", "stock"),
+        help="SITL velocity response: tracking = tuned to the policy's moves (sitl.ARDUPILOT_TRACKING / "
+        "PX4_TRACKING), stock = the autopilot's own (default: tracking on ArduPilot, stock on PX4)",
     )
     p.add_argument(
         "--timeout-s", type=float, default=None, metavar="S", help="end the run after this many wall seconds"

@@ -104,15 +104,28 @@ class Study:
 def identity(args: Any, bundle: Path, world: dict[str, Any]) -> dict[str, Any]:
     """What a study asks: a run resumed with any of these changed would not continue it."""
     config = Path(args.flightlink_config).read_text() if args.flightlink_config else None
-    return {
+    ident = {
         "manifest_sha256": hashlib.sha256((bundle / "manifest.json").read_bytes()).hexdigest(),
         "airframe": args.airframe,
         "seed": args.seed,
         "episodes": args.episodes,
         "world": world,
         "flightlink_config": config,
-        "autopilot_tuning": "stock" if args.stock_tuning else "tracking",
     }
+    tuning = sitl_tuning(args)
+    if tuning not in (None, "stock"):  # studies flown before the tuning existed flew stock
+        ident["autopilot_tuning"] = tuning
+    return ident
+
+
+def sitl_tuning(args: Any) -> str | None:
+    """The SITL autopilot's velocity-response tuning a run flies (None: no SITL autopilot)."""
+    from sim_bridge.sitl import DEFAULT_TUNING
+
+    if args.airframe == "jsbsim":
+        return None
+    autopilot = "px4" if args.airframe == "px4" else "ardupilot"
+    return getattr(args, "tuning", None) or DEFAULT_TUNING[autopilot]
 
 
 def _write_atomic(path: Path, text: str) -> None:

@@ -11,6 +11,7 @@ the speed-up is a modest 10.
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import json
 import shutil
@@ -225,3 +226,24 @@ def test_a_study_flown_in_parts_resumes_and_sums_up_as_one_run(tmp_path: Path, f
     asked = json.loads((out / STUDY).read_text())["identity"]
     with pytest.raises(EvalError, match="another seed"):  # a resumed run must ask the same study
         Study(out, {**asked, "seed": 7}).open(resume=True)
+
+
+def test_a_study_names_its_autopilot_tuning_unless_stock(tmp_path: Path) -> None:
+    """Studies flown before the velocity-response tuning existed flew stock autopilots and
+    have no ``autopilot_tuning``: a stock run still resumes them, a tuned one is another study."""
+    from sim_bridge.eval.study import identity, sitl_tuning
+
+    (tmp_path / "manifest.json").write_text("{}")
+
+    def ident(airframe: str, tuning: str | None = None) -> dict:
+        args = argparse.Namespace(
+            airframe=airframe, tuning=tuning, seed=0, episodes=1, flightlink_config=None
+        )
+        return identity(args, tmp_path, {})
+
+    assert sitl_tuning(argparse.Namespace(airframe="jsbsim", tuning=None)) is None
+    assert ident("ardupilot-json")["autopilot_tuning"] == "tracking"  # ArduPilot's default
+    assert "autopilot_tuning" not in ident("ardupilot", "stock")
+    assert "autopilot_tuning" not in ident("px4")  # PX4's default: stock
+    assert ident("px4", "tracking")["autopilot_tuning"] == "tracking"
+    assert "autopilot_tuning" not in ident("jsbsim")

@@ -220,7 +220,7 @@ def test_ardupilots_own_model_keeps_its_own_tuning(tmp_path):
     assert not set(params) & set(ARDUPILOT_JSON_AIRFRAME)  # copter.parm's MOT_THST_HOVER etc. stay
     assert set(ARDUPILOT_UNATTENDED) <= set(params)
     assert {k: float(params[k]) for k in ARDUPILOT_TRACKING} == ARDUPILOT_TRACKING  # the policy's response
-    (stock,) = ardupilot_instances(exe, 1, tmp_path / "s", GeoOrigin(), json_host=None, tuned=False)
+    (stock,) = ardupilot_instances(exe, 1, tmp_path / "s", GeoOrigin(), json_host=None, tuning="stock")
     params = dict(line.split() for line in (stock.workdir / "uavlds.parm").read_text().splitlines())
     assert not set(params) & set(ARDUPILOT_TRACKING) and set(ARDUPILOT_UNATTENDED) <= set(params)
 
@@ -231,7 +231,14 @@ def test_px4_instances(tmp_path):
     for name in ("px4", "px4-param", "px4-commander", "px4-alias.sh"):
         (build / name).write_text("px4")
     insts = px4_instances(
-        build / "px4", 2, tmp_path, GeoOrigin(47.0, 8.0, 400.0), 4.0, [5, 7], {"COM_DISARM_LAND": -1}
+        build / "px4",
+        2,
+        tmp_path,
+        GeoOrigin(47.0, 8.0, 400.0),
+        4.0,
+        [5, 7],
+        {"COM_DISARM_LAND": -1},
+        "tracking",
     )
     assert [i.mavlink for i in insts] == ["udpin:127.0.0.1:14545", "udpin:127.0.0.1:14547"]
     inst = insts[1]
@@ -246,7 +253,7 @@ def test_px4_instances(tmp_path):
     assert "param set COM_OF_LOSS_T 4.0" in params  # 1 s of wall time at 4x
     assert params[-1] == "param set COM_DISARM_LAND -1"  # extra parameters last: they win
     assert {f"param set {k} {v}" for k, v in PX4_TRACKING.items()} <= set(params)
-    (stock,) = px4_instances(build / "px4", 1, tmp_path / "s", GeoOrigin(), tuned=False)
+    (stock,) = px4_instances(build / "px4", 1, tmp_path / "s", GeoOrigin())  # PX4's default: stock
     assert "MPC_XY_VEL_I_ACC" not in (stock.workdir / "bin" / "px4-rc.params").read_text()
     assert "param set SIH_LOC_LAT0 470000000" in params and "param set SIH_LOC_H0 400.0" in params
     assert inst.env == {"PX4_SYS_AUTOSTART": "10040", "PX4_SIMULATOR": "sihsim", "PX4_SIM_SPEED_FACTOR": "4"}
