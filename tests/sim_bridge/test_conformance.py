@@ -82,7 +82,8 @@ def real_transcript(tmp_path: Path, converse=converse) -> dict:
     from uavlds.geodesy import GeoOrigin
 
     binary = find_binary("ardupilot", str(ARDUPILOT / "arducopter"))
-    (inst,) = ardupilot_instances(binary, 1, tmp_path, GeoOrigin(), None, free_instance(1))
+    # stock: the emulation answers as ArduCopter does with its own tuning (sitl.ARDUPILOT_TRACKING off)
+    (inst,) = ardupilot_instances(binary, 1, tmp_path, GeoOrigin(), None, free_instance(1), tuning="stock")
     inst.argv += ["--speedup", "10"]
     launcher = Launcher([inst])
     launcher.start()
