@@ -6,13 +6,16 @@ time, then zero velocity, and records how far it went on (m) and when it was bel
 speed (s), level (+/- north) and vertically (down, up). Prints one JSON line per stop.
 
     python reports/fidelity/ardupilot_stops.py        # needs ../shared/sitl/ardupilot (about 2 min)
+    python reports/fidelity/ardupilot_stops.py --tuning tracking   # with sitl.ARDUPILOT_TRACKING
 
 The fit d = v r + v^2 / 2a of these stops gives ``reaction_s``, ``brake_accel_u_per_s2`` and the
-vertical pair of flightlink's defaults (docs/sim_bridge.md, "Braking, measured").
+vertical pair of flightlink's defaults (docs/sim_bridge.md, "Braking, measured"), measured
+on ArduCopter's stock tuning (``--tuning stock``, the default here).
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import sys
 import tempfile
@@ -58,11 +61,16 @@ def stop_from(c: Conversation, vel: tuple[float, float, float], axis: int) -> di
 
 
 def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--tuning", choices=("stock", "tracking"), default="stock", help="velocity response")
+    args = p.parse_args()
     if ARDUPILOT is None:
         sys.exit(ABSENT)
     with tempfile.TemporaryDirectory() as tmp:
         binary = find_binary("ardupilot", str(ARDUPILOT / "arducopter"))
-        (inst,) = ardupilot_instances(binary, 1, Path(tmp), GeoOrigin(), None, free_instance(1))
+        (inst,) = ardupilot_instances(
+            binary, 1, Path(tmp), GeoOrigin(), None, free_instance(1), tuning=args.tuning
+        )
         inst.argv += ["--speedup", "5"]
         launcher = Launcher([inst])
         launcher.start()
