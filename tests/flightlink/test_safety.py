@@ -486,6 +486,7 @@ class ArduCopterResponse:
     from 0.5, 0.75 u/s vertically (the model here: 0.38, 0.94, 1.64; 0.32, 0.66)."""
 
     ACCEL, JERK, LAG_S = np.array([1.67, 1.67, 0.5]), np.array([2.5, 2.5, 2.5]), np.array([0.33, 0.33, 0.05])
+    DESCENT = 0.75
     DT = 0.01
 
     def __init__(self, pos, vel) -> None:
@@ -494,7 +495,7 @@ class ArduCopterResponse:
 
     def step(self, cmd: np.ndarray) -> None:
         cmd = np.array(cmd, float)
-        cmd[2] = max(cmd[2], -0.75)
+        cmd[2] = max(cmd[2], -self.DESCENT)
         err = cmd - self.target
         # the acceleration that jerk can still bring to 0 exactly as the error closes
         want = np.sign(err) * np.minimum(self.ACCEL, np.sqrt(2.0 * self.JERK * np.abs(err)))
@@ -502,6 +503,15 @@ class ArduCopterResponse:
         self.target += self.accel * self.DT
         self.vel += (self.target - self.vel) * self.DT / self.LAG_S
         self.pos += self.vel * self.DT
+
+
+class TunedArduCopterResponse(ArduCopterResponse):
+    """ArduCopter with the launcher's velocity-response tuning (sitl.ARDUPILOT_TRACKING: WPNAV_ACCEL
+    and WPNAV_ACCEL_Z 5 m/s^2, PSC_JERK_XY and PSC_JERK_Z 30 m/s^3, WPNAV_SPEED_DN 2.5 m/s), with
+    a shorter lag: it stops a level motion well within the braking model's reaction time."""
+
+    ACCEL, JERK, LAG_S = np.array([2.5, 2.5, 2.5]), np.array([15.0, 15.0, 15.0]), np.array([0.15, 0.15, 0.05])
+    DESCENT = 1.25
 
 
 def clearance(pos: np.ndarray, building: np.ndarray) -> float:
@@ -707,3 +717,25 @@ def test_a_vehicle_between_two_parked_peers_slides_past_both() -> None:
     towards = (peers - pos) / np.linalg.norm(peers - pos, axis=1, keepdims=True)
     assert np.all(towards @ out.vel <= 1e-6)
     assert out.vel @ want > 0.0  # still on its way
+
+
+WALL = np.array([0.5, -2.5, 0.0, 1.5, -1.5, 1.60236886])
+"""ardupilot-json-paper-maac-tuned episode 2's building at (1, -2), u, as the world server sent it."""
+
+
+def test_a_descent_beside_a_wall_may_not_rely_on_momentum_carrying_the_vehicle_away() -> None:
+    """ardupilot-json-paper-maac-tuned episode 2 (1 building contact, kinematic 0): vehicle 0,
+    0.08 u west of the wall's line and 0.32 u short of its south end, 0.55 u above its roof,
+    moving west at 0.69 u/s and north at 0.41 u/s, was told to descend. By the braking model its
+    westward momentum would carry it 0.6 u clear before it got down, so the move was let through;
+    the tuned vehicle stopped moving west within 0.5 s, went on north, and came down 0.15 u from
+    the wall. The move is now judged also with each level axis answering the command at once."""
+    pos, vel = np.array([0.42312, -2.81908, 2.15294]), np.array([-0.68977, 0.40874, 0.09960])
+    out = check(pos, (0, 0, -1), prev=(0, 1, 0), buildings=WALL, cfg=SafetyConfig(), own_vel=vel)
+    assert "keepout" in out.interventions and out.vel[2] >= 0.0  # not down beside the wall
+    away = check(pos, (-1, 0, 0), prev=(0, 1, 0), buildings=WALL, cfg=SafetyConfig(), own_vel=vel)
+    assert away.interventions == ()  # on west, away from it: free
+    for response in (TunedArduCopterResponse, ArduCopterResponse):
+        copter = response(pos, vel)
+        copter.target = np.array([0.0, 1.0, 0.0])  # its last command, north
+        assert closest_approach(copter, WALL, (0, 0, -1), SafetyConfig(), 4) > SafetyConfig().keepout_margin_u
