@@ -62,10 +62,11 @@ PATH_SAMPLES = 33
 1.6 u stop; a grown building is at least 1.5 u wide)."""
 MOMENTUM_KEPT = np.array([[1.0, 1.0, 1.0], [0.0, 1.0, 1.0], [1.0, 0.0, 1.0], [0.0, 0.0, 1.0]])
 """(4, 3): per level axis, whether the vehicle keeps its measured velocity for the reaction time
-(1, the braking model) or answers the command at once (0); :func:`_move_entered` tests a move
-under each. Vertically the braking model alone: a descent answered at once would refuse every
-move that leaves a roof's edge while it starts down, and the move out of the margin that
-replaced it turned back over the roof (``test_an_arducopter_sinking_beside_a_roof_edge_...``)."""
+(1, the braking model) or answers the command at once (0); the keep-out rule tests the policy's
+move under each (:func:`_entered`). Vertically the braking model alone: a descent answered at
+once would refuse every move that leaves a roof's edge while it starts down, and the move out
+of the margin that replaced it turned back over the roof
+(``test_an_arducopter_sinking_beside_a_roof_edge_is_not_let_onto_the_roof``)."""
 STOP_TRIALS = 61
 """Commands tried per axis (every 0.05 u/s over +- 1.5 u/s) for the fastest that stops at a point."""
 MAX_COORD_U = 1e6
@@ -346,41 +347,30 @@ def _entered(
     buildings: np.ndarray,
     horizon_s: float,
     cfg: SafetyConfig,
+    momentum: np.ndarray = MOMENTUM_KEPT[:1],
 ) -> np.ndarray:
     """Which buildings (M,) the move's path to its stopping point comes within the keep-out margin
     of, and closer to than braking now does (its momentum is not the move's doing). Inside the
     margin a move may keep its clearance (fly along the wall or the roof) or widen it, never
     narrow it (ArduPilot's simple avoidance likewise limits only the velocity towards the
-    obstacle's nearest point, AC_Avoid)."""
-    near, _ = closest_on_path(pos, vel, cmd, buildings, horizon_s, cfg)
-    braking, _ = closest_on_path(pos, vel, np.zeros(3), buildings, 0.0, cfg)
-    return near < np.minimum(braking, keepout_reach(cfg, horizon_s)) - NOT_CLOSER_TOL_U
+    obstacle's nearest point, AC_Avoid).
 
-
-def _move_entered(
-    pos: np.ndarray,
-    vel: np.ndarray,
-    cmd: np.ndarray,
-    buildings: np.ndarray,
-    horizon_s: float,
-    cfg: SafetyConfig,
-) -> np.ndarray:
-    """:func:`_entered` for the policy's move, and also at its worst against braking's worst when
-    each level axis of the vehicle either keeps its velocity for the reaction time or answers at
-    once (:data:`MOMENTUM_KEPT`): the reaction time is the longest a vehicle keeps its momentum, not
-    the shortest, so a move may not rely on momentum carrying the vehicle away from a building
-    (ardupilot-json-paper-maac-tuned episode 2: moving west at 0.69 u/s beside a wall, told to
-    descend, the vehicle stopped its westward motion within 0.5 s, kept its northward one and
-    went down beside the wall into it). Only the policy's move: the keep-out rule's own
-    corrections (out of a margin, backing out) are judged by the braking model alone, which is
-    where they lead away from the building."""
-    entered = _entered(pos, vel, cmd, buildings, horizon_s, cfg)
-    near = braking = np.full(len(buildings), np.inf)
-    for kept in MOMENTUM_KEPT:
-        answered = vel * kept + cmd * (1.0 - kept)
-        near = np.minimum(near, closest_on_path(pos, answered, cmd, buildings, horizon_s, cfg)[0])
-        braking = np.minimum(braking, closest_on_path(pos, vel * kept, np.zeros(3), buildings, 0.0, cfg)[0])
-    return entered | (near < np.minimum(braking, keepout_reach(cfg, horizon_s)) - NOT_CLOSER_TOL_U)
+    ``momentum`` (K, 3): the cases of :data:`MOMENTUM_KEPT` judged, the braking model's first; with
+    more than that one, a move is also refused at its worst over them against braking's worst.
+    The policy's move is judged with all: the reaction time is the longest a vehicle keeps its
+    momentum, not the shortest, so a move may not rely on momentum carrying the vehicle away from
+    a building (ardupilot-json-paper-maac-tuned episode 2: moving west at 0.69 u/s beside a wall,
+    told to descend, the vehicle stopped its westward motion within 0.5 s, kept its northward one
+    and went down beside the wall into it). The rule's own corrections (out of a margin, backing
+    out) are judged by the braking model alone: a correction that left a roof's edge while it
+    started down was refused, and the vehicle turned back over the roof."""
+    paths = [
+        closest_on_path(pos, vel * k + cmd * (1.0 - k), cmd, buildings, horizon_s, cfg)[0] for k in momentum
+    ]
+    stops = [closest_on_path(pos, vel * k, np.zeros(3), buildings, 0.0, cfg)[0] for k in momentum]
+    reach = keepout_reach(cfg, horizon_s)
+    worst = np.min(paths, axis=0) < np.minimum(np.min(stops, axis=0), reach) - NOT_CLOSER_TOL_U
+    return worst | (paths[0] < np.minimum(stops[0], reach) - NOT_CLOSER_TOL_U)
 
 
 def _out_of_margin(
@@ -466,7 +456,7 @@ def _limit_to_fence_and_buildings(
         hit.append("geofence")
         cmd = limited
     if len(buildings):
-        entered = _move_entered(pos, vel, cmd, buildings, horizon_s, cfg)
+        entered = _entered(pos, vel, cmd, buildings, horizon_s, cfg, MOMENTUM_KEPT)
         if np.any(entered):
             hit.append("keepout")
             out = _out_of_margin(pos, vel, cmd, buildings[np.argmax(entered)], horizon_s, cfg)
