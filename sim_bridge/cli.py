@@ -200,6 +200,8 @@ def _vehicles(args: argparse.Namespace) -> int:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
+    from sim_bridge.sitl import TUNINGS
+
     p = sub.add_parser(
         "vehicles",
         help="JSBSim quadrotors behind ArduPilot-Copter-like MAVLink endpoints",
@@ -260,7 +262,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--tuning",
-        choices=("tracking", "stock"),
+        choices=TUNINGS,
         help="velocity response: tracking = tuned to follow the policy's moves as the kinematic world "
         "does, stock = the autopilot's own (default: tracking on ArduPilot, stock on PX4; "
         "docs/sim_bridge.md, 'Velocity response')",

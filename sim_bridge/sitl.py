@@ -295,11 +295,10 @@ ARDUPILOT_TRACKING = {
     "PSC_JERK_Z": 30,  # m/s^3 (5)
     "WPNAV_SPEED_DN": 250,  # cm/s (150): a move down is 1 u/s = 2 m/s
 }
-"""Velocity-response tuning for the policy's moves (ArduPilot's default tuning here, see
-:data:`DEFAULT_TUNING`): the kinematic world
-follows a commanded velocity with a first-order lag of 0.5 s (63 % after 0.5 s); ArduCopter's
-stock shaping took 0.85 s level, 1.3 s reversed and 2.6 s from a climb into a descent, and
-descends at 1.5 m/s. Measured with ``reports/fidelity/step_response.py`` (docs/sim_bridge.md,
+"""Velocity-response tuning for the policy's moves (ArduPilot's default, :data:`DEFAULT_TUNING`):
+the kinematic world follows a commanded velocity with a first-order lag of 0.5 s (63 % after
+0.5 s); ArduCopter's stock shaping took 0.85 s level, 1.3 s reversed and 2.6 s from a climb
+into a descent, and descends at 1.5 m/s. Measured with ``reports/fidelity/step_response.py`` (docs/sim_bridge.md,
 "Velocity response")."""
 
 ARDUPILOT_JSON_AIRFRAME = {
@@ -343,6 +342,7 @@ Flown with the paper-world bundle it kept no more of the Score, and SIH's vehicl
 faster, were left stuck on the ground more often (reports/fidelity, "px4-paper-maac-tuned")."""
 
 TUNINGS = ("tracking", "stock")
+"""``--tuning``: tracking (:data:`ARDUPILOT_TRACKING` / :data:`PX4_TRACKING`) or the autopilot's own."""
 DEFAULT_TUNING = {"ardupilot": "tracking", "px4": "stock"}
 """The velocity-response tuning each launcher applies unless asked otherwise (``--tuning``)."""
 

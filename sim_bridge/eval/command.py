@@ -225,6 +225,7 @@ def _nulls(x: np.ndarray) -> list[float | None]:
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``sim-bridge eval`` (called by :mod:`sim_bridge.cli`)."""
     from sim_bridge.cli import parse_speedup
+    from sim_bridge.sitl import TUNINGS
 
     p = sub.add_parser(
         "eval",
@@ -284,7 +285,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--tuning",
-        choices=("tracking", "stock"),
+        choices=TUNINGS,
         help="SITL velocity response: tracking = tuned to the policy's moves (sitl.ARDUPILOT_TRACKING / "
         "PX4_TRACKING), stock = the autopilot's own (default: tracking on ArduPilot, stock on PX4)",
     )
