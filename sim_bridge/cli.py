@@ -336,7 +336,6 @@ def _sitl(args: argparse.Namespace) -> int:
     import numpy as np
 
     from sim_bridge.sitl import (
-        DEFAULT_TUNING,
         PX4_GCS_BASE_PORT,
         JsonBackend,
         Launcher,
@@ -370,7 +369,7 @@ def _sitl(args: argparse.Namespace) -> int:
             json_host,
             args.instance,
             [enu_u_to_ned_m(s, world.unit_m) for s in starts],
-            tuning=args.tuning or DEFAULT_TUNING["ardupilot"],
+            tuning=args.tuning,
         )
         for inst in instances:
             inst.argv += ["--speedup", f"{args.speedup:g}"]
@@ -391,7 +390,7 @@ def _sitl(args: argparse.Namespace) -> int:
             origin,
             args.speedup,
             indices,
-            tuning=args.tuning or DEFAULT_TUNING["px4"],
+            tuning=args.tuning,
         )
     launcher = Launcher(instances)
     stop = install_stop_handlers()

@@ -347,6 +347,11 @@ DEFAULT_TUNING = {"ardupilot": "tracking", "px4": "stock"}
 """The velocity-response tuning each launcher applies unless asked otherwise (``--tuning``)."""
 
 
+def resolved_tuning(autopilot: str, tuning: str | None) -> str:
+    """``tuning``, or (None) the autopilot's default in :data:`DEFAULT_TUNING`."""
+    return tuning or DEFAULT_TUNING[autopilot]
+
+
 PX4_RC_MAVLINK = """#!/bin/sh
 # uavlds: PX4's SITL MAVLink links, lean (PX4's own: etc/init.d-posix/px4-rc.mavlink)
 offboard_local=$((14580+px4_instance))
@@ -461,12 +466,13 @@ def ardupilot_instances(
     json_host: str | None = "127.0.0.1",
     first_index: int = 0,
     starts_ned_m: list[tuple[float, float, float]] | None = None,
-    tuning: str = DEFAULT_TUNING["ardupilot"],
+    tuning: str | None = None,
 ) -> list[SitlInstance]:
     """ArduCopter SITL for vehicles 0..n-1 as instances ``first_index + k``; ``json_host`` None
     uses ArduPilot's own quad model. Vehicle k starts (home) at ``starts_ned_m[k]`` from
     ``origin`` (default: all at the origin) and is sysid k + 1. ``tuning``: ``tracking`` adds
-    :data:`ARDUPILOT_TRACKING`, ``stock`` keeps ArduCopter's velocity response."""
+    :data:`ARDUPILOT_TRACKING`, ``stock`` keeps ArduCopter's velocity response (None: the default,
+    :func:`resolved_tuning`)."""
     copter_parm = find_copter_parm(binary)
     out = []
     for k in range(n):
@@ -474,7 +480,9 @@ def ardupilot_instances(
         wd = workroot.resolve() / f"ardupilot_{i}"  # absolute: SITL runs inside it
         wd.mkdir(parents=True, exist_ok=True)
         params = dict(
-            ARDUPILOT_UNATTENDED, **(ARDUPILOT_TRACKING if tuning == "tracking" else {}), SYSID_THISMAV=k + 1
+            ARDUPILOT_UNATTENDED,
+            **(ARDUPILOT_TRACKING if resolved_tuning("ardupilot", tuning) == "tracking" else {}),
+            SYSID_THISMAV=k + 1,
         )
         if json_host:
             params |= ARDUPILOT_JSON_AIRFRAME
@@ -519,7 +527,7 @@ def px4_instances(
     speed_factor: float = 1.0,
     indices: list[int] | None = None,
     extra_params: dict[str, float] | None = None,
-    tuning: str = DEFAULT_TUNING["px4"],
+    tuning: str | None = None,
 ) -> list[SitlInstance]:
     """PX4 SITL instances (``indices``, default 0..n-1) with PX4's SIH quadrotor, airframe 10040.
 
@@ -531,7 +539,8 @@ def px4_instances(
     (:data:`PX4_PARAMS`, the SIH home at ``origin``). PX4 v1.15 does not read ``PX4_PARAM_*``
     environment variables. ``speed_factor`` (``PX4_SIM_SPEED_FACTOR``) runs SIH in lock-step that
     many times faster than real time; COM_OF_LOSS_T is scaled with it (it counts vehicle time).
-    ``tuning`` ``tracking`` adds :data:`PX4_TRACKING`; ``extra_params`` are written after both.
+    ``tuning`` ``tracking`` adds :data:`PX4_TRACKING` (None: the default, :func:`resolved_tuning`);
+    ``extra_params`` are written after both.
     """
     indices = list(range(n)) if indices is None else indices
     if len(indices) != n or not all(0 <= i < PX4_MAX_INSTANCES for i in indices):
@@ -544,7 +553,7 @@ def px4_instances(
         SIH_LOC_LAT0=round(origin.lat_deg * 1e7),  # integer, 1e-7 degrees
         SIH_LOC_LON0=round(origin.lon_deg * 1e7),
         SIH_LOC_H0=origin.alt_m,
-        **(PX4_TRACKING if tuning == "tracking" else {}),
+        **(PX4_TRACKING if resolved_tuning("px4", tuning) == "tracking" else {}),
         **(extra_params or {}),
     )
     clients = sorted(p.name for p in binary.parent.glob("px4-*") if p.name != "px4-alias.sh")

@@ -31,11 +31,12 @@ sys.path.insert(0, str(REPO / "tests" / "sim_bridge"))
 from conformance import ARDUPILOT, PX4, Conversation, M  # noqa: E402
 
 from sim_bridge.sitl import Launcher, ardupilot_instances, free_px4_indices, px4_instances  # noqa: E402
+from flightlink.mavlink_session import TYPE_MASK_POSITION, TYPE_MASK_VELOCITY  # noqa: E402
 from uavlds.config import WorldConfig  # noqa: E402
 from uavlds.geodesy import GeoOrigin  # noqa: E402
 
-UNIT_M = 2.0
-VELOCITY_ONLY = 3527
+WORLD = WorldConfig()
+UNIT_M = WORLD.unit_m
 STEPS_U_PER_S = [(1, 0, 0), (-1, 0, 0), (0, 0, 0), (0, 1, 0), (0, 0, 0), (0, 0, -1), (0, 0, 1), (0, 0, 0)]
 """NED velocity commands, u/s: north, back south, stop, east, stop, up, down, stop."""
 STEP_S = 3.0
@@ -62,7 +63,7 @@ def fly(url: str, autopilot, params: dict[str, float], tau_s: float) -> dict:
             c.enter_guided((x, y, max(z, 0.0) + 1.0))
             assert c.until(autopilot.ready, 120) is not None, "PX4 never ready"
             assert c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
-            c.keepalive = (3576, (x, y, -5.0), (0.0, 0.0, 0.0))
+            c.keepalive = (TYPE_MASK_POSITION, (x, y, -5.0), (0.0, 0.0, 0.0))
         else:
             c.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, *autopilot.guided)
             assert c.until(autopilot.ready, 180) is not None, "ArduCopter's EKF never ready"
@@ -81,7 +82,7 @@ def fly(url: str, autopilot, params: dict[str, float], tau_s: float) -> dict:
             start, next_send = c.t_s, c.t_s
             while c.t_s < start + STEP_S:
                 if c.t_s >= next_send:
-                    c.setpoint(VELOCITY_ONLY, vel=sp)
+                    c.setpoint(TYPE_MASK_VELOCITY, vel=sp)
                     next_send += 0.05
                 msg = c.read()
                 if msg is not None and msg.get_type() == "LOCAL_POSITION_NED":
@@ -116,16 +117,25 @@ def score(rows: np.ndarray, tau_s: float) -> list[dict]:
     return out
 
 
+def name_value(text: str) -> tuple[str, float]:
+    """'NAME=VALUE' -> (NAME, float), an argparse type."""
+    name, _, value = text.partition("=")
+    try:
+        return name, float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected NAME=VALUE with a number, got {text!r}") from None
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--autopilot", choices=("px4", "ardupilot"), required=True)
     p.add_argument("--binary", type=Path, help="default: ../shared/sitl's")
     p.add_argument("--speed", type=float, default=4.0, help="PX4's speed factor (ArduCopter: 1, lock-step)")
     p.add_argument("--stock", action="store_true", help="the autopilot's stock tuning, not the launcher's")
-    p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE")
+    p.add_argument("--param", action="append", default=[], type=name_value, metavar="NAME=VALUE")
     p.add_argument("--json", action="store_true")
     args = p.parse_args()
-    params = {k: float(v) for k, v in (s.split("=", 1) for s in args.param)}
+    params = dict(args.param)
     sitl = REPO.parent / "shared" / "sitl"
     with tempfile.TemporaryDirectory(prefix="step-response-") as tmp:
         if args.autopilot == "px4":
@@ -153,7 +163,7 @@ def main() -> None:
                 log = inst.workdir / "sitl.log"
                 while "Startup script returned successfully" not in log.read_text(errors="replace"):
                     time.sleep(0.2)
-            result = fly(inst.mavlink, autopilot, params, WorldConfig().lag_tau_s)
+            result = fly(inst.mavlink, autopilot, params, WORLD.lag_tau_s)
         finally:
             launcher.stop()
     steps = result["steps"]
@@ -166,7 +176,7 @@ def main() -> None:
     for s in steps:
         print(f"| {s['command_u_per_s']} | {s['err_u_per_s']:.3f} | {s['t63_s']} | {s['end_u_per_s']} |")
     mean_err = round(float(np.mean([s["err_u_per_s"] for s in steps])), 3)
-    print(f"mean error {mean_err} u/s (kinematic t63: {WorldConfig().lag_tau_s} s)")
+    print(f"mean error {mean_err} u/s (kinematic t63: {WORLD.lag_tau_s} s)")
     if args.json:
         print(
             json.dumps(

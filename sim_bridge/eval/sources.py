@@ -11,7 +11,6 @@ import numpy as np
 
 from sim_bridge.eval.children import EvalError, free_port_block
 from sim_bridge.eval.harness import STARTUP_TIMEOUT_WALL_S
-from sim_bridge.eval.study import sitl_tuning
 
 if TYPE_CHECKING:
     from sim_bridge.eval.harness import HarnessRun
@@ -145,7 +144,7 @@ class SitlSource(Source):
                     "127.0.0.1" if json_backend else None,
                     first,
                     [enu_u_to_ned_m(s, run.world.unit_m) for s in starts],
-                    tuning=sitl_tuning(run.args),
+                    tuning=run.args.tuning,
                 )
                 for inst in instances:
                     inst.argv += ["--speedup", f"{speedup:g}"]
@@ -164,7 +163,7 @@ class SitlSource(Source):
                     speed,
                     indices,
                     PX4_EVAL_PARAMS,
-                    sitl_tuning(run.args),
+                    run.args.tuning,
                 )
                 self.origins_enu_u = [(0.0, 0.0, 0.0)] * run.n
                 truth = [f"udpout:127.0.0.1:{PX4_GCS_BASE_PORT + inst.index}" for inst in instances]

@@ -120,12 +120,11 @@ def identity(args: Any, bundle: Path, world: dict[str, Any]) -> dict[str, Any]:
 
 def sitl_tuning(args: Any) -> str | None:
     """The SITL autopilot's velocity-response tuning a run flies (None: no SITL autopilot)."""
-    from sim_bridge.sitl import DEFAULT_TUNING
+    from sim_bridge.sitl import resolved_tuning
 
     if args.airframe == "jsbsim":
         return None
-    autopilot = "px4" if args.airframe == "px4" else "ardupilot"
-    return getattr(args, "tuning", None) or DEFAULT_TUNING[autopilot]
+    return resolved_tuning("px4" if args.airframe == "px4" else "ardupilot", args.tuning)
 
 
 def _write_atomic(path: Path, text: str) -> None:
