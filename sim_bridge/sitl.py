@@ -57,10 +57,13 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from sim_bridge.airframe import Airframe
 from sim_bridge.processes import log_tail, signal_group, spawn_child
 from uavlds.geodesy import GeoOrigin
+
+if TYPE_CHECKING:  # jsbsim loads only when a JSON airframe flies: sim-bridge's parser imports this module
+    from sim_bridge.airframe import Airframe
 
 log = logging.getLogger(__name__)
 
@@ -181,6 +184,8 @@ class JsonBackend:
         self._last_reply = b""
 
     def _reset(self) -> None:
+        from sim_bridge.airframe import Airframe
+
         self.airframe = Airframe(self.origin, self.start_ned_m, 0.0, physics_hz=self.physics_hz)
         self.airframe.command_escs((0.0,) * 4)
         self.time_s = 0.0

@@ -87,7 +87,7 @@ def test_time_to_score_stops_at_the_first_evaluation_that_reaches_the_goal(tiny_
     # Score >= 0 always: a target of 0 is reached at the first evaluation.
     got = time_to_score(run, 0, tmp_path / "a", target=0.0, budget_s=3600, eval_every=200, device=cpu)
     assert got["reached"] and got["env_steps"] == 200 and len(got["evaluations"]) == 1
-    assert got["train_minutes"] > 0
+    assert got["train_minutes"] > 0 and got["train_cpu_minutes"] > 0
     # An unreachable target stops at the budget (0 s: after the first evaluation) unreached.
     got = time_to_score(run, 0, tmp_path / "b", target=1e9, budget_s=0, eval_every=200, device=cpu)
     assert not got["reached"] and got["env_steps"] is None and len(got["evaluations"]) == 1

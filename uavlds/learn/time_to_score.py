@@ -9,8 +9,10 @@ scripted heuristic's Score on the same worlds, or when the training time passes
 
 The times are of training only (collection and updates, the trainer's ``collect_s`` and
 ``update_s``): the evaluations are the benchmark's, not the learner's, and are reported
-apart. Next to them: env steps, the machine (CPU model, vector units, threads, device) and
-the load average, which on a shared machine says how much of a core the run had.
+apart. Next to each wall time: the process's CPU time over the same training (all its
+threads), so a run on a shared machine says what it would take with the cores to itself
+(at one thread, wall = CPU time on an idle machine). Then env steps, the machine (CPU
+model, vector units, threads, device) and the load average.
 """
 
 from __future__ import annotations
@@ -73,15 +75,22 @@ def time_to_score(
     # The trainer's own evaluations and checkpoints off: the benchmark evaluates.
     quiet = dataclasses.replace(t, eval_every=0, checkpoint_every=0, eval_episodes=0, keep_best=False)
     trainer = Trainer(dataclasses.replace(run, train=quiet), seed, out, progress=False, device=device)
-    rows, reached, eval_s = [], None, 0.0
+    rows, reached, eval_s, cpu_s = [], None, 0.0, 0.0
     try:
         while trainer.env_step < t.total_steps:
+            c0 = time.process_time()
             trainer.train(min(trainer.env_step + eval_every, t.total_steps))
+            cpu_s += time.process_time() - c0
             e0 = time.perf_counter()
             score = sampled_score(trainer, t.eval_episodes, t.eval_seed)
             eval_s += time.perf_counter() - e0
             train_s = trainer.collect_s + trainer.update_s
-            row = {"env_steps": trainer.env_step, "train_minutes": train_s / 60, "score": score}
+            row = {
+                "env_steps": trainer.env_step,
+                "train_minutes": train_s / 60,
+                "train_cpu_minutes": cpu_s / 60,
+                "score": score,
+            }
             rows.append(row)
             report(row)
             if score >= goal:
@@ -97,6 +106,7 @@ def time_to_score(
         "reached": reached is not None,
         "env_steps": reached["env_steps"] if reached else None,
         "train_minutes": reached["train_minutes"] if reached else None,
+        "train_cpu_minutes": reached["train_cpu_minutes"] if reached else None,
         "evaluations": rows,
         "eval_minutes": eval_s / 60,
         "collect_minutes": trainer.collect_s / 60,
@@ -117,7 +127,8 @@ def run_time_to_score(args: argparse.Namespace) -> int:
     def report(row: dict) -> None:
         if not args.json:
             print(
-                f"  {row['env_steps']:>9d} steps  {row['train_minutes']:7.2f} min  score {row['score']:6.2f}"
+                f"  {row['env_steps']:>9d} steps  {row['train_minutes']:7.2f} min "
+                f"({row['train_cpu_minutes']:7.2f} CPU-min)  score {row['score']:6.2f}"
             )
 
     with tempfile.TemporaryDirectory(prefix="uavlds-tts-") as tmp:
@@ -135,7 +146,8 @@ def run_time_to_score(args: argparse.Namespace) -> int:
     print(f"  heuristic Score {result['heuristic_score']:.2f}, goal {result['goal_score']:.2f}")
     if result["reached"]:
         print(
-            f"  reached at {result['env_steps']} env steps after {result['train_minutes']:.2f} min of training"
+            f"  reached at {result['env_steps']} env steps after {result['train_minutes']:.2f} min of training "
+            f"({result['train_cpu_minutes']:.2f} CPU-min)"
         )
     else:
         last = result["evaluations"][-1] if result["evaluations"] else {"env_steps": 0, "score": float("nan")}
