@@ -406,7 +406,8 @@ def _out_of_margin(
     axis, sign = face // 2, (-1.0, 1.0)[face % 2]
     target = (box[axis] - KEEPOUT_CLEAR_U) if sign < 0 else (box[axis + 3] + KEEPOUT_CLEAR_U)
     out = cmd.copy()
-    out[axis] = _fastest_to_stop_at(pos, vel, out, axis, target, horizon_s, cfg)
+    approaching = pos[axis] >= box[axis + 3] if sign > 0 else pos[axis] <= box[axis]
+    out[axis] = _fastest_to_stop_at(pos, vel, out, axis, target, horizon_s, cfg, approaching)
     coast = stop_point(pos, vel, vel, 0.0, cfg)[axis]  # braking now from the present velocity
     if box[axis] < pos[axis] < box[axis + 3] or box[axis] < coast < box[axis + 3]:
         for j in {0, 1, 2} - {axis}:
@@ -423,13 +424,25 @@ def _fastest_to_stop_at(
     target: float,
     horizon_s: float,
     cfg: SafetyConfig,
+    at_once: bool = False,
 ) -> float:
     """The command on ``axis`` (towards ``target``, u/s) whose :func:`stop_point` comes closest to
-    ``target`` without passing it; away from it at full speed where even braking now passes it."""
+    ``target`` without passing it; away from it at full speed where even braking now passes it.
+
+    ``at_once``: the stop may not pass ``target`` either if the vehicle answers the command on
+    ``axis`` at once (as :data:`MOMENTUM_KEPT`'s second cases). For a vehicle approaching a
+    building's margin from outside: the braking model alone counts the reaction time at the
+    present velocity, so from near rest it allowed a faster approach than the policy's move
+    (1.45 u/s against 1), and the vehicle reached the wall (ardupilot-json-paper-maac-keepout
+    episode 2)."""
     towards = 1.0 if target >= pos[axis] else -1.0
     trial = np.repeat(cmd[None], STOP_TRIALS, axis=0)
     trial[:, axis] = towards * np.linspace(cfg.max_speed_u_per_s, -cfg.max_speed_u_per_s, STOP_TRIALS)
     ok = towards * (target - stop_point(pos, vel, trial, horizon_s, cfg)[:, axis]) >= 0.0
+    if at_once:
+        answered = np.repeat(vel[None], STOP_TRIALS, axis=0)
+        answered[:, axis] = trial[:, axis]
+        ok &= towards * (target - stop_point(pos, answered, trial, horizon_s, cfg)[:, axis]) >= 0.0
     return float(trial[np.argmax(ok), axis]) if ok.any() else -towards * cfg.max_speed_u_per_s
 
 

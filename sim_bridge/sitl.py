@@ -46,8 +46,9 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import math
 import os
-import selectors
+import select
 import shutil
 import signal
 import socket
@@ -226,13 +227,16 @@ class JsonBackend:
         )
         return self._last_reply
 
-    def poll(self, max_datagrams: int = 16) -> int:
-        """Answer the datagrams waiting on the socket, at most ``max_datagrams``; returns how many
-        were served. Bounded because SITL answers each reply with its next packet at once: on a
-        loaded host that packet is often there before this loop looks again, and an unbounded
-        loop then serves one instance for ever (a harness once never got back to its checks)."""
+    def poll(self, max_datagrams: int = 16, until_s: float = math.inf) -> int:
+        """Answer the datagrams waiting on the socket, at most ``max_datagrams`` and none once the
+        clock has passed ``until_s`` (simulated s); returns how many were served. Bounded because
+        SITL answers each reply with its next packet at once: on a loaded host that packet is
+        often there before this loop looks again, and an unbounded loop then serves one instance
+        for ever (a harness once never got back to its checks)."""
         served = 0
         for _ in range(max_datagrams):
+            if self.time_s > until_s:
+                return served
             try:
                 data, addr = self.sock.recvfrom(4096)
             except (BlockingIOError, InterruptedError):
@@ -252,19 +256,39 @@ class JsonBackend:
         self.sock.close()
 
 
+LOCKSTEP_SLACK_S = 0.01
+"""How far (simulated s) one JSON instance's clock may run ahead of the slowest's: 8 frames at 800 Hz."""
+
+
+def serve_in_step(backends: list[JsonBackend], timeout_s: float) -> int:
+    """Answer the backends' SITL instances for ``timeout_s`` wall seconds, holding back any whose
+    clock is more than :data:`LOCKSTEP_SLACK_S` ahead of the slowest's; returns the frames served.
+
+    Each instance waits for our answer to each frame (lock-step), but nothing ties one
+    instance's clock to another's: answered as they asked, five instances sharing two loaded
+    cores drifted up to 300 simulated seconds apart in 25 minutes, so the fastest vehicles flew
+    a fifth more of their own seconds per second of the world's rules than the slowest did
+    (ardupilot-json-paper-maac-keepout). Held back, an instance resends its frame and is answered
+    once the others have caught up; all of them then share one simulated clock, as vehicles in
+    one physics engine do. An instance that restarts goes back to 0 s and the others wait for it."""
+    end = time.monotonic() + timeout_s
+    served = 0
+    while (left := end - time.monotonic()) > 0:
+        floor = min(b.time_s for b in backends) + LOCKSTEP_SLACK_S
+        behind = [b for b in backends if b.time_s <= floor]
+        ready, _, _ = select.select([b.sock for b in behind], [], [], left)
+        for b in behind:
+            if b.sock in ready:
+                served += b.poll(until_s=floor)
+    return served
+
+
 def serve_backends(
     backends: list[JsonBackend], should_stop: Callable[[], bool], timeout_s: float = 0.2
 ) -> None:
-    """Serve every backend until ``should_stop()``: SITL runs lock-step, so this just answers."""
-    sel = selectors.DefaultSelector()
-    for b in backends:
-        sel.register(b.sock, selectors.EVENT_READ, b)
-    try:
-        while not should_stop():
-            for key, _ in sel.select(timeout_s):
-                key.data.poll()
-    finally:
-        sel.close()
+    """Serve every backend until ``should_stop()``, on one simulated clock (:func:`serve_in_step`)."""
+    while not should_stop():
+        serve_in_step(backends, timeout_s)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -11,6 +11,7 @@ import numpy as np
 
 from sim_bridge.eval.children import EvalError, free_port_block
 from sim_bridge.eval.harness import STARTUP_TIMEOUT_WALL_S
+from sim_bridge.sitl import serve_in_step
 
 if TYPE_CHECKING:
     from sim_bridge.eval.harness import HarnessRun
@@ -105,7 +106,6 @@ class SitlSource(Source):
     as fast as the CPU, and lock-step JSON physics as fast as the backends answer)."""
 
     def __init__(self, run: HarnessRun, server: Any) -> None:
-        import selectors
         import tempfile
 
         from sim_bridge.sitl import (
@@ -181,9 +181,6 @@ class SitlSource(Source):
         self.truth = TelemetryPositions(
             truth, run.world.unit_m, origin, connect_timeout_wall_s=STARTUP_TIMEOUT_WALL_S
         )
-        self._selector = selectors.DefaultSelector()
-        for b in self.backends:
-            self._selector.register(b.sock, selectors.EVENT_READ, b)
         self._last = -1.0
         self._next_hello = 0.0 if autopilot == "px4" else math.inf
         if autopilot == "px4":
@@ -213,10 +210,7 @@ class SitlSource(Source):
         """Serve the JSON backends for a few milliseconds (lock-step: SITL waits for each
         answer), say hello on PX4's GCS links, then read the truth links."""
         if self.backends:
-            end = time.monotonic() + 0.005
-            while (left := end - time.monotonic()) > 0:
-                for key, _ in self._selector.select(left):
-                    key.data.poll()
+            serve_in_step(self.backends, 0.005)
         else:
             time.sleep(0.002)
         if time.monotonic() >= self._next_hello:  # PX4's GCS link streams to whoever wrote last
@@ -238,6 +232,5 @@ class SitlSource(Source):
     def __exit__(self, *exc: object) -> None:
         self.truth.close()
         self.launcher.stop()
-        self._selector.close()
         for b in self.backends:
             b.close()

@@ -739,3 +739,23 @@ def test_a_descent_beside_a_wall_may_not_rely_on_momentum_carrying_the_vehicle_a
         copter = response(pos, vel)
         copter.target = np.array([0.0, 1.0, 0.0])  # its last command, north
         assert closest_approach(copter, WALL, (0, 0, -1), SafetyConfig(), 4) > SafetyConfig().keepout_margin_u
+
+
+def test_a_move_out_of_a_margin_never_approaches_a_wall_faster_than_the_policy_asked() -> None:
+    """ardupilot-json-paper-maac-keepout episode 2 (1 building contact, kinematic 0): vehicle 3,
+    1.6 u east of the wall, below its roof, drifting north at 0.52 u/s, was told west at 1 u/s.
+    Refused (stopping its northward drift at once, it would stop 0.17 u from the wall), the move
+    was replaced by the fastest one whose stop the braking model puts at the margin: 1.45 u/s
+    west, since the model keeps the present velocity, about 0, for the reaction time. Two
+    periods later the vehicle was too fast to stop and reached the wall 0.07 u away. The
+    approach is now also bounded as if the vehicle answered it at once."""
+    pos, vel = np.array([3.12802, -1.57675, 0.90683]), np.array([0.04, 0.52, 0.07])
+    out = check(pos, (-1, 0, 0), buildings=WALL, cfg=SafetyConfig(), own_vel=vel)
+    assert "keepout" in out.interventions and -1.0 <= out.vel[0] < 0.0  # slower than asked, not faster
+    for response in (TunedArduCopterResponse, ArduCopterResponse):
+        copter = response(pos, vel)
+        copter.target = vel.copy()
+        assert (
+            closest_approach(copter, WALL, (-1, 0, 0), SafetyConfig(), 8)
+            > SafetyConfig().keepout_margin_u - 0.02
+        )

@@ -25,6 +25,7 @@ from sim_bridge.sitl import (
     ARDUPILOT_JSON_AIRFRAME,
     ARDUPILOT_TRACKING,
     ARDUPILOT_UNATTENDED,
+    LOCKSTEP_SLACK_S,
     PX4_TRACKING,
     SERVO_PACKET_16_SIZE,
     SERVO_PACKET_32_SIZE,
@@ -40,6 +41,7 @@ from sim_bridge.sitl import (
     first_free_ardupilot_index,
     ports_in_use,
     px4_instances,
+    serve_in_step,
 )
 from uavlds.geodesy import GeoOrigin
 
@@ -147,6 +149,39 @@ def test_json_backend_over_udp_with_a_scripted_sitl():
     finally:
         sitl.close()
         backend.close()
+
+
+def test_json_instances_share_one_clock_however_fast_each_asks():
+    """Two scripted SITL instances, one sending its next frame as soon as it is answered and one
+    at a fifth of that rate: served in step, the fast one waits, and their clocks stay within
+    the slack of each other (answered as they asked, the fast one ran five times ahead)."""
+    backends = [JsonBackend(GeoOrigin(), (0.0, 0.0, 0.0), port=0, physics_hz=1000) for _ in range(2)]
+    sitls = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2)]
+    frames, waiting, widest = [0, 0], [False, False], 0.0
+    try:
+        for s in sitls:
+            s.setblocking(False)
+        for tick in range(1500):
+            for i, (s, b) in enumerate(zip(sitls, backends)):
+                try:
+                    s.recv(65536)
+                    waiting[i] = False
+                except BlockingIOError:
+                    pass
+                if not waiting[i] and (i == 0 or tick % 5 == 0):  # SITL sends once answered
+                    frames[i] += 1
+                    s.sendto(documented_packet(frames[i], [1000] * 16), ("127.0.0.1", b.port))
+                    waiting[i] = True
+            serve_in_step(backends, 0.001)
+            widest = max(widest, abs(backends[0].time_s - backends[1].time_s))
+        assert backends[1].time_s > 0.2  # both went on
+        assert widest <= LOCKSTEP_SLACK_S + 0.0011  # one frame may pass the slack
+        assert backends[0].time_s < 1.5 * backends[1].time_s
+    finally:
+        for s in sitls:
+            s.close()
+        for b in backends:
+            b.close()
 
 
 def fake_binary(folder: Path, body: str, parm: bool = True) -> Path:
