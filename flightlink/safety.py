@@ -433,8 +433,8 @@ def _fastest_to_stop_at(
     ``axis`` at once (as :data:`MOMENTUM_KEPT`'s second cases). For a vehicle approaching a
     building's margin from outside: the braking model alone counts the reaction time at the
     present velocity, so from near rest it allowed a faster approach than the policy's move
-    (1.45 u/s against 1), and the vehicle reached the wall (ardupilot-json-paper-maac-keepout
-    episode 2)."""
+    (1.45 u/s against 1), and the vehicle reached the wall (a paper-world flight over the JSON
+    backend on d1d8eed, episode 2)."""
     towards = 1.0 if target >= pos[axis] else -1.0
     trial = np.repeat(cmd[None], STOP_TRIALS, axis=0)
     trial[:, axis] = towards * np.linspace(cfg.max_speed_u_per_s, -cfg.max_speed_u_per_s, STOP_TRIALS)

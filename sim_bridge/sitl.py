@@ -268,9 +268,10 @@ def serve_in_step(backends: list[JsonBackend], timeout_s: float) -> int:
     instance's clock to another's: answered as they asked, five instances sharing two loaded
     cores drifted up to 300 simulated seconds apart in 25 minutes, so the fastest vehicles flew
     a fifth more of their own seconds per second of the world's rules than the slowest did
-    (ardupilot-json-paper-maac-keepout). Held back, an instance resends its frame and is answered
-    once the others have caught up; all of them then share one simulated clock, as vehicles in
-    one physics engine do. An instance that restarts goes back to 0 s and the others wait for it."""
+    (a paper-world flight on d1d8eed, read from the vehicles' telemetry logs). Held back, an
+    instance waits (re-sending its frame after 1 s) and is answered once the others have caught
+    up: all of them share one simulated clock, as vehicles in one physics engine do. An
+    instance that restarts goes back to 0 s, and the others wait for it."""
     end = time.monotonic() + timeout_s
     served = 0
     while (left := end - time.monotonic()) > 0:

@@ -742,7 +742,8 @@ def test_a_descent_beside_a_wall_may_not_rely_on_momentum_carrying_the_vehicle_a
 
 
 def test_a_move_out_of_a_margin_never_approaches_a_wall_faster_than_the_policy_asked() -> None:
-    """ardupilot-json-paper-maac-keepout episode 2 (1 building contact, kinematic 0): vehicle 3,
+    """A paper-world flight over the JSON backend on d1d8eed, episode 2 (1 building contact,
+    kinematic 0): vehicle 3,
     1.6 u east of the wall, below its roof, drifting north at 0.52 u/s, was told west at 1 u/s.
     Refused (stopping its northward drift at once, it would stop 0.17 u from the wall), the move
     was replaced by the fastest one whose stop the braking model puts at the margin: 1.45 u/s
