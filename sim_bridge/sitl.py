@@ -272,6 +272,9 @@ def serve_in_step(backends: list[JsonBackend], timeout_s: float) -> int:
     instance waits (re-sending its frame after 1 s) and is answered once the others have caught
     up: all of them share one simulated clock, as vehicles in one physics engine do. An
     instance that restarts goes back to 0 s, and the others wait for it."""
+    if not backends:  # PX4, or ArduPilot's own model: nothing to serve
+        time.sleep(timeout_s)
+        return 0
     end = time.monotonic() + timeout_s
     served = 0
     while (left := end - time.monotonic()) > 0:

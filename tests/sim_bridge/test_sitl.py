@@ -177,6 +177,7 @@ def test_json_instances_share_one_clock_however_fast_each_asks():
         assert backends[1].time_s > 0.2  # both went on
         assert widest <= LOCKSTEP_SLACK_S + 0.0011  # one frame may pass the slack
         assert backends[0].time_s < 1.5 * backends[1].time_s
+        assert serve_in_step([], 0.01) == 0  # no JSON vehicle (PX4, ArduPilot's own model): it only waits
     finally:
         for s in sitls:
             s.close()
