@@ -46,7 +46,8 @@ def test_every_experiment_has_its_readme_and_its_runs():
         for run in runs:
             assert (RESULTS / run / "train.csv").is_file() and (RESULTS / run / "config.yaml").is_file(), run
     assert sorted(p.parent.name for p in RESULTS.glob("*/README.md")) == sorted(
-        [*collect.EXPERIMENTS, "learner-speed", "world-rules-reference-vs-v1"]  # benchmarks, no training runs
+        [*collect.EXPERIMENTS, "learner-speed", "world-rules-reference-vs-v1", "time-to-score-small-world"]
+        # ^ benchmarks, no training runs
         + list(COMPARE_STUDIES)
     )
 
