@@ -743,13 +743,15 @@ def test_a_descent_beside_a_wall_may_not_rely_on_momentum_carrying_the_vehicle_a
 
 def test_a_move_out_of_a_margin_never_approaches_a_wall_faster_than_the_policy_asked() -> None:
     """A paper-world flight over the JSON backend on d1d8eed, episode 2 (1 building contact,
-    kinematic 0): vehicle 3,
-    1.6 u east of the wall, below its roof, drifting north at 0.52 u/s, was told west at 1 u/s.
-    Refused (stopping its northward drift at once, it would stop 0.17 u from the wall), the move
-    was replaced by the fastest one whose stop the braking model puts at the margin: 1.45 u/s
-    west, since the model keeps the present velocity, about 0, for the reaction time. Two
-    periods later the vehicle was too fast to stop and reached the wall 0.07 u away. The
-    approach is now also bounded as if the vehicle answered it at once."""
+    kinematic 0): vehicle 3, 1.6 u east of the wall, below its roof, drifting north at 0.52 u/s,
+    was told west at 1 u/s. Refused (stopping its northward drift at once, it would stop 0.17 u
+    from the wall), the move was replaced by the fastest one whose stop the braking model puts
+    at the margin: 1.45 u/s west, since the model keeps the present velocity, about 0, for the
+    reaction time. Two periods later the vehicle was too fast to stop and reached the wall
+    0.07 u away. The approach is now also bounded as if the vehicle answered it at once.
+
+    The first assertion is the one the old rule fails. The response models drift north out of
+    the wall's reach before they get there, so the flown check only guards the new rule."""
     pos, vel = np.array([3.12802, -1.57675, 0.90683]), np.array([0.04, 0.52, 0.07])
     out = check(pos, (-1, 0, 0), buildings=WALL, cfg=SafetyConfig(), own_vel=vel)
     assert "keepout" in out.interventions and -1.0 <= out.vel[0] < 0.0  # slower than asked, not faster
