@@ -19,10 +19,12 @@ each named in the returned interventions when it changed the move:
                shifted sideways out of it; a vehicle inside a margin is given the speed away
                from the building that leaves it within one period (with PX4, whose position
                wanders beyond the velocity it reports, a wider margin and more speed);
-``separation`` the move against braking now, for every fresh peer (the peer holding its
-               velocity until its next decision, braking, or mirroring our move): a move
-               whose track comes closer to a peer than the limit, and heads towards it or
-               comes closer than braking would, is refused. A refused move first becomes the
+``separation`` a vehicle nearer a peer than ``close_separation_u`` first backs off from it (at
+               least the speed away that leaves that floor within one period); then the move
+               against braking now, for every fresh peer (the peer holding its velocity until
+               its next decision, braking, or mirroring our move; we with the braking model's
+               reaction time and without it): a move whose track comes closer to a peer than
+               the limit, and heads towards it or comes closer than braking would, is refused. A refused move first becomes the
                nearest move that heads towards none of the offending peers (it slides past
                them; a peer the slid move endangers in turn joins them); only if that still
                fails does it become hover. Moving apart or sideways is never refused,
@@ -201,7 +203,13 @@ def fence_speed_limits(
 
 
 def predict_tracks(
-    pos: np.ndarray, vel: np.ndarray, cmd: np.ndarray, hold_s: np.ndarray, cfg: SafetyConfig, n_steps: int
+    pos: np.ndarray,
+    vel: np.ndarray,
+    cmd: np.ndarray,
+    hold_s: np.ndarray,
+    cfg: SafetyConfig,
+    n_steps: int,
+    at_once: np.ndarray | None = None,
 ) -> np.ndarray:
     """Positions of K vehicles on a :data:`TRACK_STEP_S` grid: (K, 3) each, ``hold_s`` (K,) -> (n_steps + 1, K, 3) u.
 
@@ -209,19 +217,24 @@ def predict_tracks(
     that a move's track runs straight along it: a move sideways of a peer never closes on it),
     then steers its velocity towards ``cmd`` for ``hold_s`` (the move), then brakes to rest; the
     velocity change takes ``|dv / a|`` seconds (each axis at its deceleration ``a``, all ending
-    at once). ``hold_s = 0`` is braking now.
+    at once). ``hold_s = 0`` is braking now. Rows where ``at_once`` (K,) is True have no reaction
+    time: they steer from the start (start them at ``vel = cmd`` for a vehicle that answers its
+    command at once).
     """
     p, v = np.array(pos, np.float64), np.array(vel, np.float64)
     r_axes, a = response(cfg)
-    r = float(r_axes.max())
+    r = np.full((len(p), 1), float(r_axes.max()))
+    if at_once is not None:
+        r[np.asarray(at_once, bool)] = 0.0
     stop_at = r + np.asarray(hold_s, np.float64)[:, None]  # (K, 1)
     out = [p.copy()]
     for k in range(n_steps):
         t = k * TRACK_STEP_S
-        if t >= r:
+        steering = t >= r  # (K, 1)
+        if steering.any():
             dv = np.where(t < stop_at, cmd, 0.0) - v
             need_s = np.linalg.norm(dv / a, axis=1, keepdims=True)
-            v = v + dv * np.minimum(1.0, TRACK_STEP_S / np.maximum(need_s, 1e-12))
+            v = np.where(steering, v + dv * np.minimum(1.0, TRACK_STEP_S / np.maximum(need_s, 1e-12)), v)
         p = p + v * TRACK_STEP_S
         out.append(p.copy())
     return np.stack(out)
@@ -239,14 +252,19 @@ def separation_violations(
 ) -> np.ndarray:
     """Which peers the move ``cmd`` endangers: (K,) bool.
 
-    Own track with the move and own track braking now, against each peer's track under three
-    assumptions: it holds its velocity for the reaction time and one decision period (it has
-    not reacted to us yet); it brakes now (its safety layer refuses its move, as ours would);
-    it mirrors us, closing in at least as fast as our move closes on it (it decides at the
-    same moment, with the same rule, and has not seen our move yet). A peer is endangered
-    when the move's closest approach is below ``limit_u`` (K,) (for a mirroring peer: below
-    ``cfg.close_separation_u``, the floor that holds even then) and the move either heads
-    towards the peer or comes closer than braking would: moving apart or sideways is never refused.
+    Own track with the move against own track braking now, under two assumptions about us: the
+    braking model (we keep ``vel`` for the reaction time), and answering at once (the same
+    velocity changes without the reaction time): a tuned vehicle answers faster than the
+    braking model, and a move towards a peer judged by the model alone let it turn towards the
+    peer sooner than the rule saw (ardupilot-json-paper-maac-keepout episode 4, one contact added). Each against
+    each peer's track under three assumptions: it holds its velocity for the reaction time and one
+    decision period (it has not reacted to us yet); it brakes now (its safety layer refuses its
+    move, as ours would); it mirrors us, closing in at least as fast as our move closes on it (it
+    decides at the same moment, with the same rule, and has not seen our move yet). A peer is
+    endangered when, under either assumption about us, the move's closest approach is below
+    ``limit_u`` (K,) (for a mirroring peer: below ``cfg.close_separation_u``, the floor that holds
+    even then) and the move either heads towards the peer or comes closer than braking would:
+    moving apart or sideways is never refused.
     """
     k = len(peers)
     towards = (peers - pos) / np.maximum(np.linalg.norm(peers - pos, axis=1, keepdims=True), 1e-9)  # (K, 3)
@@ -258,31 +276,39 @@ def separation_violations(
     steps = np.ceil((r.max() + horizon_s + brake_s) / TRACK_STEP_S) + 1
     n_steps = int(min(np.nan_to_num(steps, nan=MAX_TRACK_STEPS), MAX_TRACK_STEPS))
     zeros, hold = np.zeros((k, 3)), np.full(k, horizon_s)
-    # rows: own move, own braking, then the peers holding their velocity, braking, mirroring us
+    # rows: own move and braking, with the reaction time and without (answered at once),
+    # then the peers holding their velocity, braking, mirroring us
     tracks = predict_tracks(
-        np.vstack([pos, pos, peers, peers, peers]),
-        np.vstack([vel, vel, peer_vel, peer_vel, peer_vel]),
-        np.vstack([cmd, np.zeros(3), peer_vel, zeros, mirror]),
-        np.concatenate([[horizon_s, 0.0], hold, np.zeros(k), hold]),
+        np.vstack([pos, pos, pos, pos, peers, peers, peers]),
+        np.vstack([vel, vel, vel, vel, peer_vel, peer_vel, peer_vel]),
+        np.vstack([cmd, np.zeros(3), cmd, np.zeros(3), peer_vel, zeros, mirror]),
+        np.concatenate([[horizon_s, 0.0, horizon_s, 0.0], hold, np.zeros(k), hold]),
         cfg,
         n_steps,
+        at_once=np.arange(4 + 3 * k) // 2 == 1,
     )
-    moving, braking = tracks[:, :1], tracks[:, 1:2]
-    holding, stopping, mirroring = tracks[:, 2 : 2 + k], tracks[:, 2 + k : 2 + 2 * k], tracks[:, 2 + 2 * k :]
+    holding, stopping, mirroring = tracks[:, 4 : 4 + k], tracks[:, 4 + k : 4 + 2 * k], tracks[:, 4 + 2 * k :]
 
     def closest(own: np.ndarray, theirs: np.ndarray) -> np.ndarray:
         return np.linalg.norm(own - theirs, axis=2).min(axis=0)
 
-    d_hold, d_stop, d_mirror = closest(moving, holding), closest(moving, stopping), closest(moving, mirroring)
-    worse = (
-        (d_hold < closest(braking, holding) - NOT_CLOSER_TOL_U)
-        | (d_stop < closest(braking, stopping) - NOT_CLOSER_TOL_U)
-        | (d_mirror < closest(braking, holding) - NOT_CLOSER_TOL_U)  # a mirror of braking holds on
-    )
-    too_close = (np.minimum(d_hold, d_stop) < limit_u) | (
-        d_mirror < np.minimum(limit_u, cfg.close_separation_u)
-    )
-    return too_close & (worse | (closing > NOT_CLOSER_TOL_U))
+    bad = np.zeros(k, bool)
+    for moving, braking in ((tracks[:, 0:1], tracks[:, 1:2]), (tracks[:, 2:3], tracks[:, 3:4])):
+        d_hold, d_stop, d_mirror = (
+            closest(moving, holding),
+            closest(moving, stopping),
+            closest(moving, mirroring),
+        )
+        worse = (
+            (d_hold < closest(braking, holding) - NOT_CLOSER_TOL_U)
+            | (d_stop < closest(braking, stopping) - NOT_CLOSER_TOL_U)
+            | (d_mirror < closest(braking, holding) - NOT_CLOSER_TOL_U)  # a mirror of braking holds on
+        )
+        too_close = (np.minimum(d_hold, d_stop) < limit_u) | (
+            d_mirror < np.minimum(limit_u, cfg.close_separation_u)
+        )
+        bad |= too_close & (worse | (closing > NOT_CLOSER_TOL_U))
+    return bad
 
 
 def big_box_partners(me: int, payloads: Mapping[int, Any], peer_ids: np.ndarray) -> np.ndarray:
@@ -516,6 +542,27 @@ def _back_out(
     return cmd
 
 
+def _back_off(
+    pos: np.ndarray, cmd: np.ndarray, peers: np.ndarray, floor_u: np.ndarray, horizon_s: float
+) -> np.ndarray:
+    """``cmd`` with, for each of ``peers`` (K, 3) nearer than its ``floor_u`` (K,), at least the
+    speed straight away from it that leaves the floor within one period. The separation rule
+    alone only refuses moves: two vehicles already inside the floor (carried there by their
+    momentum, or by a peer that answered faster than the braking model) were let hover there and
+    drifted into contact (two vehicles without cargo 0.36 u apart, one still rising;
+    ardupilot-json-paper-maac-keepout episode 4). Each of the two backs off, so together they
+    separate at twice the speed; a peer at the same point gives no direction and is skipped."""
+    for peer, floor in zip(peers, floor_u):
+        away = pos - peer
+        gap = float(np.linalg.norm(away))
+        if gap >= floor or gap == 0.0:
+            continue
+        n = away / gap
+        need = (floor + KEEPOUT_CLEAR_U - gap) / horizon_s
+        cmd = cmd + max(need - float(cmd @ n), 0.0) * n
+    return cmd
+
+
 def _slide(cmd: np.ndarray, normals: np.ndarray) -> np.ndarray:
     """The move nearest ``cmd`` (3,) that heads towards none of the unit ``normals`` (K, 3) (the
     directions to the offending peers): the projection onto the cone ``normals @ v <= 0``. Its
@@ -598,6 +645,13 @@ def check_move(
         limit = np.minimum(limit, np.nan_to_num(np.asarray(separation_u, np.float64), nan=0.0))
     known = np.all(np.isfinite(peers), axis=1) & np.all(np.isfinite(pv), axis=1)
     peers, pv, limit = peers[known], _capped(pv[known], cfg.max_peer_speed_u_per_s), limit[known]
+    pushed = _back_off(pos, cmd, peers, np.minimum(limit, cfg.close_separation_u), horizon_s)
+    if np.any(pushed != cmd):
+        fenced: list[str] = []
+        pushed = _limit_to_fence_and_buildings(pos, own, pushed, horizon_s, fence, buildings, cfg, fenced)
+        if "keepout" not in fenced:
+            hit.append("separation")
+            cmd = pushed
     if len(peers) and np.any(cmd != 0.0):
         bad = separation_violations(pos, own, cmd, horizon_s, peers, pv, limit, cfg)
         if np.any(bad):

@@ -159,9 +159,9 @@ def test_safety_layer_takes_any_input(monkeypatch, pos, cmd, prev, own, elapsed,
     fence = safety.Fence.from_world(10.0, 10.0, cfg.fence_margin_u)
     steps: list[int] = []
 
-    def counted(*args):
-        steps.append(args[-1])
-        return PREDICT_TRACKS(*args)
+    def counted(*args, **kwargs):
+        steps.append(args[5])  # n_steps
+        return PREDICT_TRACKS(*args, **kwargs)
 
     monkeypatch.setattr(safety, "predict_tracks", counted)
     p = np.array([q for q, _ in peers], np.float64).reshape(-1, 3)

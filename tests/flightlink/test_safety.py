@@ -344,6 +344,38 @@ def test_a_vehicle_chasing_a_hovering_peer_stops_short_of_it() -> None:
     assert d_min > CONTACT_U + 0.3 and end[0, 0] < end[1, 0]
 
 
+def test_a_move_towards_a_peer_is_judged_as_if_the_vehicle_answered_at_once() -> None:
+    """Drifting away from a hovering peer 1.2 u off at 0.2 u/s, told to fly at it at 1 u/s, with
+    ArduCopter's braking model: kept 0.65 s at -0.2 u/s first, the move stops 1.12 u from the
+    peer (allowed by the model alone); answered at once, as a tuned vehicle does, 0.99 u: refused.
+    From 1.3 u it stops 1.09 u off either way: allowed."""
+    drifting = np.array([-0.2, 0.0, 0.0])
+    near = check(
+        (0, 0, 4), (1, 0, 0), prev=drifting, peers=[(1.2, 0, 4)], own_vel=drifting, cfg=SafetyConfig()
+    )
+    assert near.interventions == ("separation",)
+    np.testing.assert_allclose(near.vel, 0)
+    far = check(
+        (0, 0, 4), (1, 0, 0), prev=drifting, peers=[(1.3, 0, 4)], own_vel=drifting, cfg=SafetyConfig()
+    )
+    assert far.interventions == ()
+
+
+def test_two_vehicles_inside_the_floor_back_off_from_each_other() -> None:
+    """0.36 u apart (ardupilot-json-paper-maac-keepout episode 4), both told to hover: the rule
+    that only refuses moves left them there; now each backs off until they are
+    ``close_separation_u`` apart, and no farther than the limit. A pair in staging, allowed the
+    0.3 u between its spawn points, is left alone."""
+    end, d_min, hits = fly([(0, 0, 4), (0.36, 0, 4)], [const((0, 0, 0))] * 2, 6)
+    gap = float(np.linalg.norm(end[0] - end[1]))
+    assert CFG.close_separation_u <= gap < CFG.min_separation_u, gap
+    assert "separation" in hits[0] and "separation" in hits[1]
+    assert d_min > CONTACT_U - 0.05
+    staging = check((0, 0, 4), (0, 0, 0), peers=[(0.36, 0, 4)], separation_u=np.array([0.3]))
+    assert staging.interventions == ()
+    np.testing.assert_allclose(staging.vel, 0)
+
+
 def test_a_move_towards_a_peer_at_an_angle_slides_past_it() -> None:
     """Hovering 0.9 u from a hovering peer, told to fly at it at 45 degrees: the component towards
     the peer is dropped, the sideways rest flown."""
@@ -367,7 +399,8 @@ def test_separating_vehicles_are_never_blocked(
     gap, direction, away_speed, own_speed, peer_speed, peer_side
 ) -> None:
     """Moving straight away from a peer (already moving away or at rest) is never refused, whatever
-    the peer does as long as it does not come at us: holding still, moving away or sideways."""
+    the peer does as long as it does not come at us: holding still, moving away or sideways.
+    Inside ``close_separation_u`` the move is sped up, never slowed (the back-off)."""
     n = np.array(direction) / np.linalg.norm(direction)
     side = np.cross(n, (0.0, 0.0, 1.0) if abs(n[2]) < 0.9 else (1.0, 0.0, 0.0))
     side /= np.linalg.norm(side)
@@ -377,7 +410,9 @@ def test_separating_vehicles_are_never_blocked(
         pos, -away_speed * n, prev=-own_speed * n, peers=[peer], own_vel=-own_speed * n,
         peer_vel=(peer_speed * n + peer_side * side)[None], cfg=SafetyConfig(max_accel_u_per_s2=100.0, **EMULATION),
     )  # fmt: skip
-    assert "separation" not in out.interventions
+    assert float(out.vel @ -n) >= away_speed * (1 - 1e-5) - 1e-6
+    if gap >= CFG.close_separation_u:
+        assert "separation" not in out.interventions
 
 
 def test_the_reported_deadlock_gets_unstuck() -> None:
