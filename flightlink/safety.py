@@ -419,7 +419,14 @@ def _out_of_margin(
     sideways shift, and flying on at the same time took JSBSim quadrotors into a building's
     corner and side (reports/fidelity, default-v3 episodes 5 and 10; default-maac episode 23,
     carried into the margin by its own momentum). The move goes on from a later decision,
-    once clear."""
+    once clear.
+
+    From inside the grown box the shift never heads back towards the building: where the
+    vehicle's momentum carries its stopping point out past the face whatever it is told, the
+    command that stops closest to the face was full speed towards the building, which the
+    braking model allowed (the momentum outlasts the reaction time) and a vehicle that answered
+    at once flew into the wall (ardupilot-json-paper-maac-backoff episode 2: at a roof's corner,
+    moving away south at 0.82 u/s, told to descend, sent north at 1.3 u/s)."""
     margin = keepout_reach(cfg, horizon_s)
     box = building + np.array([-1, -1, -1, 1, 1, 1]) * margin
     deep = stop_point(pos, vel, cmd, horizon_s, cfg)
@@ -434,6 +441,8 @@ def _out_of_margin(
     out = cmd.copy()
     approaching = pos[axis] >= box[axis + 3] if sign > 0 else pos[axis] <= box[axis]
     out[axis] = _fastest_to_stop_at(pos, vel, out, axis, target, horizon_s, cfg, approaching)
+    if box[axis] < pos[axis] < box[axis + 3]:  # inside: the way out is along `sign`, never back
+        out[axis] = sign * max(sign * out[axis], 0.0)
     coast = stop_point(pos, vel, vel, 0.0, cfg)[axis]  # braking now from the present velocity
     if box[axis] < pos[axis] < box[axis + 3] or box[axis] < coast < box[axis + 3]:
         for j in {0, 1, 2} - {axis}:

@@ -797,3 +797,28 @@ def test_a_move_out_of_a_margin_never_approaches_a_wall_faster_than_the_policy_a
             closest_approach(copter, WALL, (-1, 0, 0), SafetyConfig(), 8)
             > SafetyConfig().keepout_margin_u - 0.02
         )
+
+
+ROOF_CORNER = np.array([3.5, -4.5, 0.0, 4.5, -3.5, 1.37031859])
+"""ardupilot-json-paper-maac-backoff episode 2's building at (4, -4), u, as the world server sent it."""
+
+
+def test_a_move_out_of_a_margin_from_inside_never_turns_back_towards_the_building() -> None:
+    """ardupilot-json-paper-maac-backoff episode 2 (1 building contact, kinematic 0): vehicle 3,
+    at the grown corner of a roof (0.06 u west and 0.22 u south of its edges, level with the
+    margin's top), moving away south at 0.82 u/s, was told to descend. The correction out of the
+    margin by its south face found that even full speed north stops south of the face (the
+    braking model keeps the momentum for the reaction time) and sent it north at 1.31 u/s; the
+    tuned vehicle turned at once and flew into the wall below the roof. From inside the grown
+    box the shift now never heads back towards the building.
+
+    The first assertion is the one the old rule fails: the response models here keep more of
+    the southward momentum than the flown vehicle did and stay 0.34 u clear under either rule,
+    so the flown check only guards the new one."""
+    pos, vel = np.array([3.43898, -4.72219, 1.61859]), np.array([0.12, -0.82, -0.02])
+    out = check(pos, (0, 0, -1), prev=(1, 0, 0), buildings=ROOF_CORNER, cfg=SafetyConfig(), own_vel=vel)
+    assert "keepout" in out.interventions and out.vel[1] <= 0.0  # not back north, towards the wall
+    for response in (TunedArduCopterResponse, ArduCopterResponse):
+        copter = response(pos, vel)
+        copter.target = vel.copy()
+        assert closest_approach(copter, ROOF_CORNER, (0, 0, -1), SafetyConfig(), 6) > CONTACT_U / 2
