@@ -196,6 +196,10 @@ class ZenohConfig:
     fleet_key: str | None = None
     """Payload signing: key file (64 hex digits or a passphrase, its SHA-256). With it, every
     VehicleState and WorldSnapshot sent is signed (HMAC-SHA256) and unsigned ones are dropped."""
+    state_period_s: float = 0.1
+    """Besides at each decision, the vehicle publishes its state (from its latest position
+    sample) every this many vehicle seconds, so that its peers decide on a state this old at
+    most rather than a whole decision period."""
     replay_window_wall_s: float = 5.0
     """A payload stamped (sender's wall clock, UTC) further than this from ours is dropped, as
     is one not newer than the last from the same sender (replay), wall seconds."""
@@ -291,6 +295,7 @@ def _validate(cfg: FlightlinkConfig) -> None:
         "link.telemetry_rerequest_wall_s": cfg.link.telemetry_rerequest_wall_s,
         "link.clock_jump_s": cfg.link.clock_jump_s,
         "zenoh.replay_window_wall_s": cfg.zenoh.replay_window_wall_s,
+        "zenoh.state_period_s": cfg.zenoh.state_period_s,
     }
     for name, value in positive.items():
         if not value > 0:

@@ -215,6 +215,10 @@ class DecisionLoop:
         self._last_ms = -1
         self._prev_vel = np.zeros(3, np.float32)
         self._prev_t_ms: int | None = None
+        self._cargo = 0
+        """Own cargo at the last decision, for the states published between decisions."""
+        self._state_due_ms = -1
+        """Vehicle time (ms) from which a position sample is published as our state again."""
         self.latencies_ms: collections.deque[float] = collections.deque(maxlen=10000)
 
     # -- the loop ------------------------------------------------------------------------------
@@ -254,7 +258,33 @@ class DecisionLoop:
                 self.decide(tick)
                 if max_decisions is not None and self.counters["decisions"] >= max_decisions:
                     return "done"
+            elif not self.origin_moved:
+                self._publish_between()
         return "signal"
+
+    def _publish_between(self) -> None:
+        """Publish the latest position sample as our state when ``zenoh.state_period_s`` of
+        vehicle time has passed since the last one. Published at the decisions alone, a state
+        reached the peers just after their own decision at the same instant, so each decided on
+        states one whole period old (0.5 s), extrapolated with a velocity from before the peer's
+        last move (two vehicles without cargo came within 0.19 u under a 1 u separation limit,
+        ardupilot-json-paper-maac-backoff episode 3)."""
+        lp = self.link.telemetry.local_position
+        if lp is None or lp.time_boot_ms < self._state_due_ms:
+            return
+        pos = self.frames.pos_to_enu(NedM(lp.x, lp.y, lp.z)).array()
+        vel = self.frames.vel_to_enu(NedM(lp.vx, lp.vy, lp.vz)).array()
+        if np.all(np.isfinite(pos)) and np.all(np.isfinite(vel)):
+            self._publish_state(lp.time_boot_ms, pos, vel)
+
+    def _publish_state(self, t_ms: int, pos: np.ndarray, vel: np.ndarray) -> None:
+        """Our state to the peers; the next between decisions is due ``zenoh.state_period_s`` later."""
+        self.fleet.publish(
+            VehicleState(
+                self.me, self.seq, t_ms / 1000.0, tuple(pos.tolist()), tuple(vel.tolist()), self._cargo
+            )
+        )
+        self._state_due_ms = t_ms + round(1000.0 * self.cfg.zenoh.state_period_s)
 
     def _says(self) -> str:
         """The autopilot's latest STATUSTEXT of the last 5 wall seconds (PX4: "Failsafe activated")."""
@@ -484,16 +514,8 @@ class DecisionLoop:
         self.latencies_ms.append(latency_ms)
         self._prev_vel = vel
 
-        self.fleet.publish(
-            VehicleState(
-                self.me,
-                self.seq,
-                tick.t_ms / 1000.0,
-                tuple(tick.pos.tolist()),
-                tuple(tick.vel.tolist()),
-                cargo,
-            )
-        )
+        self._cargo = cargo
+        self._publish_state(tick.t_ms, tick.pos, tick.vel)
         self.counters["decisions"] += 1
         self.counters[f"phase_{phase}"] += 1
         for name in overrides:

@@ -414,19 +414,22 @@ def _out_of_margin(
     itself, not the margin around it).
 
     Until the vehicle is clear of the box along the shift's axis, where it is and where its
-    present velocity would carry it before it stops, the rest of the move does not head into
-    the box (a component towards it from outside it is held at 0): a real vehicle lags the
+    present velocity would carry it before it stops, the rest of the move does not head
+    towards the building (a component towards it, from outside the building along that axis,
+    is held at 0; within the margin too: flying on over a roof's edge inside it grazed the
+    roof, ardupilot-json-paper-maac-corner episode 2): a real vehicle lags the
     sideways shift, and flying on at the same time took JSBSim quadrotors into a building's
     corner and side (reports/fidelity, default-v3 episodes 5 and 10; default-maac episode 23,
     carried into the margin by its own momentum). The move goes on from a later decision,
     once clear.
 
-    From inside the grown box the shift never heads back towards the building: where the
-    vehicle's momentum carries its stopping point out past the face whatever it is told, the
-    command that stops closest to the face was full speed towards the building, which the
-    braking model allowed (the momentum outlasts the reaction time) and a vehicle that answered
-    at once flew into the wall (ardupilot-json-paper-maac-backoff episode 2: at a roof's corner,
-    moving away south at 0.82 u/s, told to descend, sent north at 1.3 u/s)."""
+    From inside the grown box the shift is :func:`_slowest_out_past` the face, never back
+    towards the building: where the vehicle's momentum carried its stopping point out past the
+    face whatever it was told, the command that stopped closest to the face was full speed
+    towards the building, which the braking model allowed (the momentum outlasts the reaction
+    time), and a vehicle that answered at once flew into the wall
+    (ardupilot-json-paper-maac-backoff episode 2: at a roof's corner, moving away south at
+    0.82 u/s, told to descend, sent north at 1.3 u/s)."""
     margin = keepout_reach(cfg, horizon_s)
     box = building + np.array([-1, -1, -1, 1, 1, 1]) * margin
     deep = stop_point(pos, vel, cmd, horizon_s, cfg)
@@ -439,16 +442,44 @@ def _out_of_margin(
     axis, sign = face // 2, (-1.0, 1.0)[face % 2]
     target = (box[axis] - KEEPOUT_CLEAR_U) if sign < 0 else (box[axis + 3] + KEEPOUT_CLEAR_U)
     out = cmd.copy()
-    approaching = pos[axis] >= box[axis + 3] if sign > 0 else pos[axis] <= box[axis]
-    out[axis] = _fastest_to_stop_at(pos, vel, out, axis, target, horizon_s, cfg, approaching)
-    if box[axis] < pos[axis] < box[axis + 3]:  # inside: the way out is along `sign`, never back
-        out[axis] = sign * max(sign * out[axis], 0.0)
+    if box[axis] < pos[axis] < box[axis + 3]:
+        out[axis] = _slowest_out_past(pos, vel, out, axis, target, sign, horizon_s, cfg)
+    else:
+        approaching = pos[axis] >= box[axis + 3] if sign > 0 else pos[axis] <= box[axis]
+        out[axis] = _fastest_to_stop_at(pos, vel, out, axis, target, horizon_s, cfg, approaching)
     coast = stop_point(pos, vel, vel, 0.0, cfg)[axis]  # braking now from the present velocity
     if box[axis] < pos[axis] < box[axis + 3] or box[axis] < coast < box[axis + 3]:
         for j in {0, 1, 2} - {axis}:
-            if (pos[j] <= box[j] and out[j] > 0) or (pos[j] >= box[j + 3] and out[j] < 0):
+            if (pos[j] <= building[j] and out[j] > 0) or (pos[j] >= building[j + 3] and out[j] < 0):
                 out[j] = 0.0
     return out
+
+
+def _slowest_out_past(
+    pos: np.ndarray,
+    vel: np.ndarray,
+    cmd: np.ndarray,
+    axis: int,
+    target: float,
+    sign: float,
+    horizon_s: float,
+    cfg: SafetyConfig,
+) -> float:
+    """For a vehicle inside a building's grown box: the slowest command on ``axis`` out along
+    ``sign`` (u/s, never back towards the building) whose :func:`stop_point` reaches ``target``
+    both by the braking model and if the vehicle answers it at once; full speed out where none
+    does. Judged by the braking model alone, the momentum out carried the stop past the face,
+    so the correction asked for almost nothing out (0.05 u/s) and flew the rest of the move; a
+    vehicle that answered at once stayed in the margin, flew along a roof's edge 0.15 u above
+    it and grazed it (ardupilot-json-paper-maac-corner episode 2)."""
+    trial = np.repeat(cmd[None], STOP_TRIALS, axis=0)
+    trial[:, axis] = sign * np.linspace(0.0, cfg.max_speed_u_per_s, STOP_TRIALS)
+    answered = np.repeat(vel[None], STOP_TRIALS, axis=0)
+    answered[:, axis] = trial[:, axis]
+    ok = (sign * (stop_point(pos, vel, trial, horizon_s, cfg)[:, axis] - target) >= 0.0) & (
+        sign * (stop_point(pos, answered, trial, horizon_s, cfg)[:, axis] - target) >= 0.0
+    )
+    return float(trial[np.argmax(ok), axis]) if ok.any() else sign * cfg.max_speed_u_per_s
 
 
 def _fastest_to_stop_at(

@@ -145,6 +145,8 @@ class StandInWorld:
         self.hubs = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
         self.buildings: tuple = ()
         self.states: dict[int, object] = {}
+        self.history: list = []
+        """Every state heard, in order of arrival."""
         self._sub = self.session.declare_subscriber(wire.vehicle_state_wildcard(fleet), self._on_state)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
@@ -163,6 +165,7 @@ class StandInWorld:
             body = self.wire.unseal(sample.payload.to_bytes(), self.key, str(sample.key_expr))
             s = self.wire.VehicleState.decode(body)
             self.states[s.vehicle_id] = s
+            self.history.append(s)
         except Exception:
             pass
 

@@ -3,6 +3,7 @@ failures -> hover, MAVLink garbage, the CLI's one-line errors, a wrong bundle re
 
 from __future__ import annotations
 
+import collections
 import json
 import math
 import subprocess
@@ -11,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from flhelpers import BIN, StandInWorld, fly_here, free_port, records, start_pilot
+from flhelpers import BIN, StandInWorld, fly_here, free_port, records, start_pilot, wait_for
 
 from flightlink.config import SafetyConfig
 from flightlink.loop import staging_waypoint
@@ -35,6 +36,32 @@ def fly_and_log(tmp_path: Path, bundle: Path, fleet: str, n: int = 10) -> Path:
         world.close()
     (run,) = (tmp_path / "logs").iterdir()
     return run
+
+
+def test_the_state_is_published_between_decisions(tmp_path: Path, bundle3: Path) -> None:
+    """Peers hear our state every ``zenoh.state_period_s`` of vehicle time (0.1 s), not only at
+    the decisions (0.5 s apart), so the state they decide on is never a whole period old; with
+    a period longer than a decision's, only the decisions publish. The scripted clock runs at
+    2.5x real time here, one position sample (20 Hz) per 20 ms pump of the loop."""
+    for period, at_least in ((0.1, 3), (10.0, 1)):
+        port, pilot = start_pilot(Script(step_ms=50, period_wall_s=0.02))
+        world = StandInWorld(f"between{at_least}", 1)
+        world.phase = "running"
+        try:
+            zenoh = {"connect": [world.endpoint], "state_period_s": period}
+            fly_here(tmp_path / str(period), bundle3, port, world, 8, zenoh=zenoh)
+            assert wait_for(lambda w=world: len({s.seq for s in w.history}) >= 7, 10)
+        finally:
+            pilot.terminate()
+            world.close()
+        times = [s.time_s for s in world.history]
+        assert times == sorted(times) and len(set(times)) == len(times)
+        per_seq = collections.Counter(s.seq for s in world.history)
+        full = [per_seq[q] for q in range(1, 7)]  # decisions 1..6: whole periods before each
+        if at_least == 1:
+            assert full == [1] * 6, per_seq
+        else:
+            assert min(full) >= at_least, per_seq
 
 
 def test_decisions_follow_the_vehicle_clock(tmp_path: Path, bundle3: Path) -> None:

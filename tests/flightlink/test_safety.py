@@ -822,3 +822,22 @@ def test_a_move_out_of_a_margin_from_inside_never_turns_back_towards_the_buildin
         copter = response(pos, vel)
         copter.target = vel.copy()
         assert closest_approach(copter, ROOF_CORNER, (0, 0, -1), SafetyConfig(), 6) > CONTACT_U / 2
+
+
+def test_a_move_out_of_a_margin_from_inside_gets_out_even_if_the_vehicle_answers_at_once() -> None:
+    """ardupilot-json-paper-maac-corner episode 2 (1 building contact, kinematic 0): vehicle 3,
+    inside the grown box of a roof 0.15 u above it and 0.24 u east of its edge, drifting south
+    (out) at 0.37 u/s, was told west, over the roof. The correction shifted it out by the south
+    face, but by the braking model the drift alone carried the stop out, so it asked 0.05 u/s
+    south and flew the west move on; the tuned vehicle stopped drifting at once and flew west
+    along the roof's edge 0.15 u above it, grazing it. Now the shift reaches the face also if
+    the vehicle answers it at once, and the move does not head over the roof until it is out.
+
+    The first assertion is the one the old rule fails; the flown check guards the new rule."""
+    pos, vel = np.array([1.736, -2.451, 1.747]), np.array([0.04, -0.37, 0.0])
+    out = check(pos, (-1, 0, 0), buildings=WALL, cfg=SafetyConfig(), own_vel=vel)
+    assert "keepout" in out.interventions and out.vel[0] == 0.0 and out.vel[1] < -0.2  # out south first
+    for response in (TunedArduCopterResponse, ArduCopterResponse):
+        copter = response(pos, vel)
+        copter.target = vel.copy()
+        assert closest_approach(copter, WALL, (-1, 0, 0), SafetyConfig(), 6) > CONTACT_U / 2
