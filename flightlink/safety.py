@@ -474,11 +474,8 @@ def _slowest_out_past(
     it and grazed it (ardupilot-json-paper-maac-corner episode 2)."""
     trial = np.repeat(cmd[None], STOP_TRIALS, axis=0)
     trial[:, axis] = sign * np.linspace(0.0, cfg.max_speed_u_per_s, STOP_TRIALS)
-    answered = np.repeat(vel[None], STOP_TRIALS, axis=0)
-    answered[:, axis] = trial[:, axis]
-    ok = (sign * (stop_point(pos, vel, trial, horizon_s, cfg)[:, axis] - target) >= 0.0) & (
-        sign * (stop_point(pos, answered, trial, horizon_s, cfg)[:, axis] - target) >= 0.0
-    )
+    braked, answered = _axis_stops(pos, vel, trial, axis, horizon_s, cfg)
+    ok = (sign * (braked - target) >= 0.0) & (sign * (answered - target) >= 0.0)
     return float(trial[np.argmax(ok), axis]) if ok.any() else sign * cfg.max_speed_u_per_s
 
 
@@ -504,12 +501,24 @@ def _fastest_to_stop_at(
     towards = 1.0 if target >= pos[axis] else -1.0
     trial = np.repeat(cmd[None], STOP_TRIALS, axis=0)
     trial[:, axis] = towards * np.linspace(cfg.max_speed_u_per_s, -cfg.max_speed_u_per_s, STOP_TRIALS)
-    ok = towards * (target - stop_point(pos, vel, trial, horizon_s, cfg)[:, axis]) >= 0.0
+    braked, answered = _axis_stops(pos, vel, trial, axis, horizon_s, cfg)
+    ok = towards * (target - braked) >= 0.0
     if at_once:
-        answered = np.repeat(vel[None], STOP_TRIALS, axis=0)
-        answered[:, axis] = trial[:, axis]
-        ok &= towards * (target - stop_point(pos, answered, trial, horizon_s, cfg)[:, axis]) >= 0.0
+        ok &= towards * (target - answered) >= 0.0
     return float(trial[np.argmax(ok), axis]) if ok.any() else -towards * cfg.max_speed_u_per_s
+
+
+def _axis_stops(
+    pos: np.ndarray, vel: np.ndarray, trial: np.ndarray, axis: int, horizon_s: float, cfg: SafetyConfig
+) -> tuple[np.ndarray, np.ndarray]:
+    """Where each of the ``trial`` commands (T, 3) stops on ``axis`` (T,) u: by the braking model
+    (``vel`` kept for the reaction time), and if the vehicle answers the command on ``axis`` at once."""
+    answered = np.repeat(vel[None], len(trial), axis=0)
+    answered[:, axis] = trial[:, axis]
+    return (
+        stop_point(pos, vel, trial, horizon_s, cfg)[:, axis],
+        stop_point(pos, answered, trial, horizon_s, cfg)[:, axis],
+    )
 
 
 def _limit_to_fence_and_buildings(
