@@ -7,7 +7,9 @@ import json
 import math
 import os
 import shutil
+import warnings
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -68,11 +70,13 @@ def bundle_world(
 def run_eval(args: argparse.Namespace) -> int:
     """``sim-bridge eval``: kinematic evaluation, the simulated flight, the table and the figures."""
     from policy_export.bundle import load_bundle
-    from uavlds.evaluation import EvalResult, evaluate
+    from uavlds.evaluation import EvalResult
     from uavlds.render import record_episode
 
     if args.episodes < 1:
         raise EvalError(f"--episodes: must be at least 1, got {args.episodes}")
+    if args.kinematic_draws < 1:
+        raise EvalError(f"--kinematic-draws: must be at least 1, got {args.kinematic_draws}")
     if args.stop_after is not None and args.stop_after < 1:
         raise EvalError(f"--stop-after: must be at least 1, got {args.stop_after}")
     bundle = Path(args.bundle)
@@ -95,8 +99,8 @@ def run_eval(args: argparse.Namespace) -> int:
         + (f" ({first} finished before, kept)" if first else ""),
         flush=True,
     )
+    kinematic, draws = kinematic_reference(bundle, world, args.episodes, args.seed, args.kinematic_draws)
     policy = load_bundle(bundle)
-    kinematic = evaluate(policy, world, args.episodes, args.seed, name="kinematic")
     recorder = ActionRecorder(policy)
     recording = record_episode(recorder, world, seed=args.seed)
 
@@ -125,8 +129,9 @@ def run_eval(args: argparse.Namespace) -> int:
     lines = [
         f"{bundle}: seed {args.seed}, mean ± 95 % CI over episodes ({len(records)} of {args.episodes} flown"
         + (f", in {len(study.parts)} parts" if len(study.parts) > 1 else "")
-        + ")",
+        + f"; kinematic: each world's mean over {len(draws)} draws of the moves)",
         format_table(results),
+        *([retained_line(result, kinematic, draws)] if records else []),
         interventions_table(counts),
         timing_line(timing),
     ]
@@ -165,6 +170,7 @@ def run_eval(args: argparse.Namespace) -> int:
         "max_tick_gap_wall_s": max_gap_s,
         "results": {n: r.to_dict() for n, r in results.items()},
         "per_episode": {n: {k: _nulls(v) for k, v in r.episodes.items()} for n, r in results.items()},
+        "kinematic_draws": [_nulls(d.episodes["score"]) for d in draws],
         "safety_interventions": {k: _nulls(v) for k, v in counts.items()},
         "decision_stats": {k: (v if math.isfinite(v) else None) for k, v in timing.items()},
         "windows_s": windows,
@@ -182,6 +188,44 @@ def run_eval(args: argparse.Namespace) -> int:
     if flight.interrupted:
         return 130
     return 1 if flight.events else 0
+
+
+def kinematic_reference(
+    bundle: Path, world: WorldConfig, episodes: int, seed: int, draws: int
+) -> tuple[Any, list[Any]]:
+    """The kinematic side: each world's metrics averaged over ``draws`` runs of the bundle, its
+    moves drawn with sample seeds 0 .. draws - 1 (a greedy bundle gives the same run each time).
+
+    A sampled policy's Score on one world varies by several points from draw to draw (the
+    paper-world bundle: SD 1.2-5.0 over 8 draws), and the flight is one more draw, not the same
+    one, so the flown Score is compared with the policy's mean on each world.
+    Returns (the averaged :class:`uavlds.evaluation.EvalResult`, every draw's result).
+    """
+    from policy_export.bundle import load_bundle
+    from uavlds.evaluation import EvalResult, evaluate
+
+    runs = [
+        evaluate(load_bundle(bundle, sample_seed=k), world, episodes, seed, name=f"kinematic draw {k}")
+        for k in range(draws)
+    ]
+    with warnings.catch_warnings():  # ship time: NaN in the draws that did not ship everything
+        warnings.simplefilter("ignore", RuntimeWarning)
+        mean = {key: np.nanmean([r.episodes[key] for r in runs], axis=0) for key in runs[0].episodes}
+    return EvalResult(name="kinematic", episodes=mean, seed=seed, config=world), runs
+
+
+def retained_line(flown: Any, kinematic: Any, draws: list[Any]) -> str:
+    """The flown Score as a share of the kinematic one, over the episodes flown; beside it, the
+    share against the first draw alone (what studies before ``--kinematic-draws`` compared with)."""
+    n = flown.n_episodes
+    score = float(np.mean(flown.episodes["score"]))
+    kin, first = (float(np.mean(r.episodes["score"][:n])) for r in (kinematic, draws[0]))
+    share = f"{score / kin:.0%}" if kin else "-"
+    return (
+        f"Score retained: {share} ({score:.2f} flown against the kinematic {kin:.2f}, the mean of "
+        f"{len(draws)} draws on the same {n} worlds; against the first draw alone ({first:.2f}): "
+        + (f"{score / first:.0%})" if first else "-)")
+    )
 
 
 def _interventions(logs: Path, records: list[dict]) -> dict[str, np.ndarray]:
@@ -266,6 +310,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--seed", type=int, default=0, metavar="S", help="seed of the episodes (as uavlds eval --seed)"
+    )
+    p.add_argument(
+        "--kinematic-draws",
+        type=int,
+        default=16,
+        metavar="K",
+        help="kinematic runs per world, the moves drawn with sample seeds 0..K-1; the kinematic side "
+        "is their mean, since one draw of a sampled policy's Score varies by several points (default 16)",
     )
     p.add_argument(
         "--flightlink-config",

@@ -54,6 +54,8 @@ def test_boxes_are_delivered_through_the_whole_chain(tmp_path: Path, ferry_bundl
     assert doc["problems"] == []
     table = (out / "table.txt").read_text()
     assert "kinematic (1 ep)" in table and "jsbsim (1 ep)" in table and "safety interventions" in table
+    assert "Score retained: " in table and "mean over 16 draws" in table
+    assert len(doc["kinematic_draws"]) == 16
     for name in ("top_view.png", "trajectory_3d.png", "tracks.npz"):
         assert (out / name).stat().st_size > 1000, name
     runs = sorted((out / "logs").glob("*-v*-*"))

@@ -103,7 +103,8 @@ def test_time_to_score_cli_prints_the_machine_in_its_json_and_refuses_a_missing_
     main = "import sys; from uavlds.cli import main; sys.exit(main())"
     base = [sys.executable, "-c", main, "bench", "time-to-score", "--algo", "maac", "--config"]
     res = subprocess.run(
-        [*base, str(tiny_config), "--eval-every", "200", "--budget-minutes", "0", "--threads", "1", "--json"],
+        [*base, str(tiny_config), "--eval-every", "200", "--budget-minutes", "0", "--budget-clock", "cpu"]
+        + ["--threads", "1", "--json"],
         capture_output=True,
         text=True,
         timeout=600,
@@ -111,7 +112,8 @@ def test_time_to_score_cli_prints_the_machine_in_its_json_and_refuses_a_missing_
     assert res.returncode == 0, res.stderr
     out = json.loads(res.stdout.strip().splitlines()[-1])
     assert out["machine"]["cpu"] and out["machine"]["threads"] == 1 and out["machine"]["device"] == "cpu"
-    assert out["evaluations"][0]["env_steps"] == 200
+    assert out["evaluations"][0]["env_steps"] == 200 and len(out["evaluations"]) == 1
+    assert out["budget_clock"] == "cpu" and out["budget_minutes"] == 0
     if torch.cuda.is_available():
         return
     res = subprocess.run(

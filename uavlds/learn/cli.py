@@ -116,6 +116,13 @@ def register(commands) -> None:
         help="give up after this much training time (default 60)",
     )
     p.add_argument(
+        "--budget-clock",
+        choices=("wall", "cpu"),
+        default="wall",
+        help="what --budget-minutes counts: wall minutes (default) or the process's CPU minutes "
+        "(on a shared machine: what the run would get with its cores to itself)",
+    )
+    p.add_argument(
         "--eval-every",
         type=int,
         default=None,

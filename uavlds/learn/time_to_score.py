@@ -5,7 +5,8 @@ policy with sampled moves every ``--eval-every`` env steps, on the config's eval
 worlds (``train.eval_episodes`` episodes from ``train.eval_seed``: what eval_sampled.csv of
 a training run holds). The run stops when that Score first reaches ``--target`` times the
 scripted heuristic's Score on the same worlds, or when the training time passes
-``--budget-minutes``.
+``--budget-minutes`` (wall minutes, or with ``--budget-clock cpu`` the process's CPU minutes:
+on a shared machine a wall budget cuts a run off before it had that much of a core).
 
 The times are of training only (collection and updates, the trainer's ``collect_s`` and
 ``update_s``): the evaluations are the benchmark's, not the learner's, and are reported
@@ -61,9 +62,11 @@ def time_to_score(
     eval_every: int,
     device,
     report=lambda row: None,
+    budget_clock: str = "wall",
 ) -> dict:
     """Train ``run`` into ``out`` until the sampled Score reaches ``target`` x the heuristic's
-    or the training time passes ``budget_s``; ``report`` gets each evaluation's row."""
+    or the training time passes ``budget_s`` (seconds of ``budget_clock``: ``wall`` or ``cpu``,
+    the process's CPU time over the training); ``report`` gets each evaluation's row."""
     from uavlds.learn.common.trainer import Trainer
 
     t = run.train
@@ -96,7 +99,7 @@ def time_to_score(
             if score >= goal:
                 reached = row
                 break
-            if train_s >= budget_s:
+            if (cpu_s if budget_clock == "cpu" else train_s) >= budget_s:
                 break
     finally:
         trainer.close()
@@ -121,7 +124,8 @@ def run_time_to_score(args: argparse.Namespace) -> int:
     eval_every = args.eval_every or run.train.eval_every or 20_000
     print(
         f"uavlds bench time-to-score: {run.algo}, {args.config}, target {args.target:g} x the heuristic's "
-        f"sampled Score, budget {args.budget_minutes:g} min of training, evaluations every {eval_every} steps"
+        f"sampled Score, budget {args.budget_minutes:g} {args.budget_clock} min of training, "
+        f"evaluations every {eval_every} steps"
     )
 
     def report(row: dict) -> None:
@@ -134,10 +138,26 @@ def run_time_to_score(args: argparse.Namespace) -> int:
     with tempfile.TemporaryDirectory(prefix="uavlds-tts-") as tmp:
         out = Path(args.out) if args.out else Path(tmp) / "run"
         result = time_to_score(
-            run, args.seed, out, args.target, args.budget_minutes * 60, eval_every, device, report
+            run,
+            args.seed,
+            out,
+            args.target,
+            args.budget_minutes * 60,
+            eval_every,
+            device,
+            report,
+            budget_clock=args.budget_clock,
         )
     m = {**machine(), "device": str(device)}
-    result = {"algo": run.algo, "config": args.config, "target": args.target, "seed": args.seed, **result}
+    result = {
+        "algo": run.algo,
+        "config": args.config,
+        "target": args.target,
+        "seed": args.seed,
+        "budget_minutes": args.budget_minutes,
+        "budget_clock": args.budget_clock,
+        **result,
+    }
     result["machine"] = m
     print(
         f"  machine: {m['cpu']} ({' '.join(m['vector_units'])}), {m['threads']} threads, {m['device']}, "
