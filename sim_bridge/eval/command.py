@@ -9,7 +9,7 @@ import os
 import shutil
 import warnings
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -28,6 +28,9 @@ from sim_bridge.eval.study import Study, sitl_tuning
 from sim_bridge.eval.study import identity as study_identity
 from uavlds.config import WorldConfig, config_from_dict, config_to_dict, load_config
 from uavlds.evaluation import format_table
+
+if TYPE_CHECKING:
+    from uavlds.evaluation import EvalResult
 
 AIRFRAMES = ("jsbsim", "ardupilot", "ardupilot-json", "px4")
 
@@ -192,7 +195,7 @@ def run_eval(args: argparse.Namespace) -> int:
 
 def kinematic_reference(
     bundle: Path, world: WorldConfig, episodes: int, seed: int, draws: int
-) -> tuple[Any, list[Any]]:
+) -> tuple[EvalResult, list[EvalResult]]:
     """The kinematic side: each world's metrics averaged over ``draws`` runs of the bundle, its
     moves drawn with sample seeds 0 .. draws - 1 (a greedy bundle gives the same run each time).
 
@@ -214,7 +217,7 @@ def kinematic_reference(
     return EvalResult(name="kinematic", episodes=mean, seed=seed, config=world), runs
 
 
-def retained_line(flown: Any, kinematic: Any, draws: list[Any]) -> str:
+def retained_line(flown: EvalResult, kinematic: EvalResult, draws: list[EvalResult]) -> str:
     """The flown Score as a share of the kinematic one, over the episodes flown; beside it, the
     share against the first draw alone (what studies before ``--kinematic-draws`` compared with)."""
     n = flown.n_episodes
