@@ -89,6 +89,10 @@ class SafetyConfig:
 
     fence_margin_u: float = 0.5
     """Geofence = the world box (walls, ground, ceiling) shrunk by this margin; the stopping point stays in it."""
+    rangefinder_floor_max_u: float = 2.0
+    """With a downward rangefinder, the fence's floor rises by how much closer its latest reading
+    puts the surface below than the position estimate does, by at most this much
+    (flightlink/ground.py). 0: off."""
     min_separation_u: float = 1.0
     """A move whose predicted track comes closer than this to a fresh peer, and closer than
     braking now would, slides past the peer or becomes hover."""
@@ -302,6 +306,7 @@ def _validate(cfg: FlightlinkConfig) -> None:
             raise FlightlinkConfigError(f"{name}: must be positive, got {value!r}")
     for name in (
         "fence_margin_u",
+        "rangefinder_floor_max_u",
         "min_separation_u",
         "close_separation_u",
         "keepout_margin_u",

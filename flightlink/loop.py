@@ -43,6 +43,7 @@ from flightlink import mavlink_session as ms
 from flightlink.config import FlightlinkConfig, config_to_dict
 from flightlink.errors import LinkLost, ModeTakenAway, OriginRefused
 from flightlink.frames import EnuU, Frames, NedM, ekf_origin_enu_u, geodetic_to_ned, gps_origin_geo
+from flightlink.ground import RangefinderFloor
 from flightlink.log import DECISIONS, TLOG, DecisionLog, run_dir
 from flightlink.observe import Observer, rays_from_distance_sensors
 from flightlink.peers import FleetLink, check_exposure, with_loopback_defaults
@@ -197,6 +198,8 @@ class DecisionLoop:
             w, policy.n_agents, self.me, cfg.safety.peer_timeout_s, cfg.safety.stale_wall_s
         )
         self.fence = Fence.from_world(w.half_extent_u, w.ceiling_u, cfg.safety.fence_margin_u)
+        self.ground = RangefinderFloor(w.unit_m, cfg.safety.rangefinder_floor_max_u)
+        """The floor's lift from the downward rangefinder (:mod:`flightlink.ground`)."""
         self.dt_ms = round(w.dt_s * 1000)
         self.clock = VehicleClock(jump_s=cfg.link.clock_jump_s)
         self._blind_since: float | None = None
@@ -492,15 +495,18 @@ class DecisionLoop:
         self._prev_t_ms = tick.t_ms
         rec: dict[str, Any] = {"kind": "decision", "seq": self.seq, "t_s": tick.t_ms / 1000.0, "phase": phase}
         overrides: list[str] = []
+        fence = self._fence_now(tick, snap)
+        if fence is not self.fence:
+            rec["floor_lift_u"] = round(self.ground.value, 3)
         cargo = 0
         vel = np.zeros(3, np.float32)
         if phase == "running":
             self._hold_at = None
-            vel, cargo = self._policy_move(tick, snap, elapsed_s, rec, overrides)
+            vel, cargo = self._policy_move(tick, snap, fence, elapsed_s, rec, overrides)
             sp = self._move_setpoint(tick.pos, vel)
         elif phase == "staging" and self.me in snap.spawn:
             self._hold_at = None
-            target, move = self._staging_move(tick, snap, elapsed_s, overrides)
+            target, move = self._staging_move(tick, snap, fence, elapsed_s, overrides)
             if move is None:
                 sp = Setpoint.position(self.frames.pos_to_ned(EnuU.of(target)))
             else:
@@ -538,8 +544,15 @@ class DecisionLoop:
             return None
         return min(self.cfg.setpoints.velocity_valid_s / self.clock.rate, self.cfg.safety.stale_wall_s)
 
+    def _fence_now(self, tick: Tick, snap: Any) -> Fence:
+        """The geofence for this decision: its floor raised by :attr:`ground`'s lift, if any."""
+        t = self.link.telemetry
+        buildings = np.array(getattr(snap, "buildings", ()) or (), np.float64).reshape(-1, 6)
+        lift = self.ground.update(tick.pos, t.distance, t.attitude, buildings, tick.t_ms, 2 * self.dt_ms)
+        return self.fence.with_floor_raised(lift) if lift > 0 else self.fence
+
     def _staging_move(
-        self, tick: Tick, snap: Any, elapsed_s: float, overrides: list[str]
+        self, tick: Tick, snap: Any, fence: Fence, elapsed_s: float, overrides: list[str]
     ) -> tuple[np.ndarray, np.ndarray | None]:
         """Towards this vehicle's spawn point: (target, velocity through the safety layer), or
         (target, None) once within :data:`STAGING_ARRIVE_U` (then a position setpoint on it).
@@ -549,7 +562,7 @@ class DecisionLoop:
         how far apart the two spawn points are (less 0.05 u, at least UAV contact), so that
         every vehicle can reach its own."""
         spawn = snap.spawn
-        target = np.clip(np.array(spawn[self.me], np.float64), self.fence.lo, self.fence.hi)
+        target = np.clip(np.array(spawn[self.me], np.float64), fence.lo, fence.hi)
         d = target - tick.pos
         dist = float(np.linalg.norm(d))
         if dist < STAGING_ARRIVE_U:
@@ -569,7 +582,7 @@ class DecisionLoop:
             self._prev_vel,
             elapsed_s,
             self.world.dt_s,
-            self.fence,
+            fence,
             buildings,
             fresh.pos,
             self.cfg.safety,
@@ -581,7 +594,7 @@ class DecisionLoop:
         return target, checked.vel
 
     def _policy_move(
-        self, tick: Tick, snap: Any, elapsed_s: float, rec: dict[str, Any], overrides: list[str]
+        self, tick: Tick, snap: Any, fence: Fence, elapsed_s: float, rec: dict[str, Any], overrides: list[str]
     ) -> tuple[np.ndarray, int]:
         """Observation -> policy -> safety layer: the velocity to command (ENU u/s) and own cargo."""
         wall = time.monotonic()
@@ -627,7 +640,7 @@ class DecisionLoop:
             self._prev_vel,
             elapsed_s,
             self.world.dt_s,
-            self.fence,
+            fence,
             np.array(snap.buildings, np.float64).reshape(-1, 6),
             fresh,
             self.cfg.safety,
@@ -664,6 +677,7 @@ class DecisionLoop:
         return {
             "kind": "summary",
             "decisions": dict(self.counters),
+            "rangefinder_floor": dict(self.ground.counters),
             "link": dict(self.link.counters),
             "setpoints": dict(self.streamer.counters),
             "zenoh": dict(self.fleet.counters),

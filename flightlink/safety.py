@@ -94,6 +94,12 @@ class Fence:
             raise ValueError(f"safety margin {margin_u} u leaves no room inside the world box")
         return cls(lo, hi)
 
+    def with_floor_raised(self, lift_u: float) -> Fence:
+        """The same box with its floor ``lift_u`` higher (at most half way up to the ceiling)."""
+        lo = self.lo.copy()
+        lo[2] = min(lo[2] + lift_u, (lo[2] + self.hi[2]) / 2.0)
+        return Fence(lo, self.hi)
+
 
 @dataclass(frozen=True)
 class Checked:

@@ -67,6 +67,9 @@ class Script:
     drift_north_m_per_s: float = 0.0
     """LOCAL_POSITION_NED's north grows at this rate of vehicle time (a vehicle that drifts,
     whatever it is told)."""
+    rangefinder_m: float | None = None
+    """With every LOCAL_POSITION_NED, a downward DISTANCE_SENSOR (range 0.1-40 m) reading this
+    many metres, whatever the altitude: the ground nearer than the position estimate says."""
 
 
 PX4_OFFBOARD = 6 << 16
@@ -156,6 +159,9 @@ def serve(port: int, script: Script, events: Any = None) -> None:
             x = float("nan") if fault == "nan" else script.drift_north_m_per_s * state["t_ms"] / 1000.0
             if state["position_on"]:
                 mav.local_position_ned_send(t_ms, x, 0.0, state["z"], 0.0, 0.0, 0.0)
+            if script.rangefinder_m is not None:
+                cm = round(script.rangefinder_m * 100)
+                mav.distance_sensor_send(t_ms, 10, 4000, cm, 0, 0, mavlink.MAV_SENSOR_ROTATION_PITCH_270, 0)
             n_sent += 1
         try:
             data = conn.recv(65536)

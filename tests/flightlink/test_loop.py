@@ -240,6 +240,37 @@ def test_world_server_gone_means_hold(tmp_path: Path, bundle3: Path) -> None:
     assert all(r["setpoint"]["ned"] == lost[0]["setpoint"]["ned"] for r in lost)
 
 
+def test_a_rangefinder_nearer_than_the_estimate_raises_the_floor_in_the_loop(
+    tmp_path: Path, bundle3: Path
+) -> None:
+    """The scripted vehicle's rangefinder reads 0.3 m whatever its altitude: every running
+    decision raises the fence's floor by the gap, and the vehicle is held up, never sent down.
+    Without a rangefinder the fence stays plain."""
+    logs = {}
+    for name, reading in (("near", 0.3), ("none", None)):
+        port, pilot = start_pilot(Script(step_ms=50, period_wall_s=0.01, rangefinder_m=reading))
+        world = StandInWorld(f"floor{name}", 1)
+        world.phase = "running"
+        try:
+            summary = fly_here(tmp_path / name, bundle3, port, world, 10)
+        finally:
+            pilot.terminate()
+            world.close()
+        running = [
+            r for r in records(tmp_path / name) if r.get("kind") == "decision" and r["phase"] == "running"
+        ]
+        logs[name] = (summary, running)
+    summary, running = logs["near"]
+    assert len(running) == 10 and summary["rangefinder_floor"]["used"] >= 5
+    lifted = [r for r in running if r.get("floor_lift_u", 0) > 0]
+    assert len(lifted) >= 8
+    for r in lifted:  # the gap: the estimated height over the ground less 0.3 m, capped at 2 u
+        assert r["floor_lift_u"] == pytest.approx(min(r["pos_enu"][2] - 0.15, 2.0), abs=0.01)
+        assert r["vel_enu"][2] >= 0.0
+    summary, running = logs["none"]
+    assert summary["rangefinder_floor"] == {} and not any("floor_lift_u" in r for r in running)
+
+
 def test_speed_and_acceleration_limits_in_the_loop(tmp_path: Path, steer2: Path) -> None:
     """Moves at 1 u/s against a 0.4 u/s limit and a 0.2 u/s^2 slew: both rules fire, the
     commanded velocity ramps up by at most 0.1 u/s per 0.5 s decision and never exceeds 0.4."""
