@@ -3,7 +3,7 @@
 Per vehicle, binned by vehicle time (300 s): the median and the 10th/90th percentiles of
 (EKF2 height above its origin - the rangefinder's reading) over the readings taken within
 0.1 rad of level, and the readings of 0 (the vehicle on SIH's ground) with what the estimate
-said then. A vehicle whose difference is positive flies lower than it believes. SIH's ground
+said then, from the vehicle's first take-off on (above 1 m). A vehicle whose difference is positive flies lower than it believes. SIH's ground
 is flat (the world's buildings are not in it), so over a building the rangefinder still
 measures to the ground. Used for docs/flightlink.md, "The floor where the rangefinder sees the
 ground".
@@ -24,9 +24,10 @@ from pymavlink import mavutil  # noqa: E402
 
 
 def height_pairs(tlog: Path) -> tuple[np.ndarray, np.ndarray]:
-    """((K, 3) vehicle s, EKF height m, range m) for level readings; (G, 2) vehicle s, EKF height at range 0."""
+    """((K, 3) vehicle s, EKF height m, range m) for level readings; (G, 2) vehicle s, EKF height
+    at range 0; both from the first reading above 1 m on."""
     m = mavutil.mavlink_connection(str(tlog), dialect="common")
-    z, att, level, grounded = None, (0.0, 0.0), [], []
+    z, att, level, grounded, airborne = None, (0.0, 0.0), [], [], False
     while (
         msg := m.recv_match(blocking=False, type=["LOCAL_POSITION_NED", "DISTANCE_SENSOR", "ATTITUDE"])
     ) is not None:
@@ -37,6 +38,9 @@ def height_pairs(tlog: Path) -> tuple[np.ndarray, np.ndarray]:
             att = (msg.roll, msg.pitch)
         elif z is not None and msg.orientation == mavutil.mavlink.MAV_SENSOR_ROTATION_PITCH_270:
             d = msg.current_distance / 100.0
+            airborne = airborne or d > 1.0  # from the first take-off on (not the wait on the pad)
+            if not airborne:
+                continue
             if d == 0.0:
                 grounded.append(z)
             elif d < msg.max_distance / 100.0 and abs(att[0]) < 0.1 and abs(att[1]) < 0.1:
