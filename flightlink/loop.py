@@ -495,18 +495,19 @@ class DecisionLoop:
         self._prev_t_ms = tick.t_ms
         rec: dict[str, Any] = {"kind": "decision", "seq": self.seq, "t_s": tick.t_ms / 1000.0, "phase": phase}
         overrides: list[str] = []
-        fence = self._fence_now(tick, snap)
+        buildings = np.array(getattr(snap, "buildings", ()) or (), np.float64).reshape(-1, 6)
+        fence = self._fence_now(tick, buildings)
         if fence is not self.fence:
             rec["floor_lift_u"] = round(self.ground.value, 3)
         cargo = 0
         vel = np.zeros(3, np.float32)
         if phase == "running":
             self._hold_at = None
-            vel, cargo = self._policy_move(tick, snap, fence, elapsed_s, rec, overrides)
+            vel, cargo = self._policy_move(tick, snap, fence, buildings, elapsed_s, rec, overrides)
             sp = self._move_setpoint(tick.pos, vel)
         elif phase == "staging" and self.me in snap.spawn:
             self._hold_at = None
-            target, move = self._staging_move(tick, snap, fence, elapsed_s, overrides)
+            target, move = self._staging_move(tick, snap, fence, buildings, elapsed_s, overrides)
             if move is None:
                 sp = Setpoint.position(self.frames.pos_to_ned(EnuU.of(target)))
             else:
@@ -544,15 +545,20 @@ class DecisionLoop:
             return None
         return min(self.cfg.setpoints.velocity_valid_s / self.clock.rate, self.cfg.safety.stale_wall_s)
 
-    def _fence_now(self, tick: Tick, snap: Any) -> Fence:
+    def _fence_now(self, tick: Tick, buildings: np.ndarray) -> Fence:
         """The geofence for this decision: its floor raised by :attr:`ground`'s lift, if any."""
         t = self.link.telemetry
-        buildings = np.array(getattr(snap, "buildings", ()) or (), np.float64).reshape(-1, 6)
         lift = self.ground.update(tick.pos, t.distance, t.attitude, buildings, tick.t_ms, 2 * self.dt_ms)
         return self.fence.with_floor_raised(lift) if lift > 0 else self.fence
 
     def _staging_move(
-        self, tick: Tick, snap: Any, fence: Fence, elapsed_s: float, overrides: list[str]
+        self,
+        tick: Tick,
+        snap: Any,
+        fence: Fence,
+        buildings: np.ndarray,
+        elapsed_s: float,
+        overrides: list[str],
     ) -> tuple[np.ndarray, np.ndarray | None]:
         """Towards this vehicle's spawn point: (target, velocity through the safety layer), or
         (target, None) once within :data:`STAGING_ARRIVE_U` (then a position setpoint on it).
@@ -567,7 +573,6 @@ class DecisionLoop:
         dist = float(np.linalg.norm(d))
         if dist < STAGING_ARRIVE_U:
             return target, None
-        buildings = np.array(snap.buildings, np.float64).reshape(-1, 6)
         aim = staging_waypoint(tick.pos, target, buildings, self.cfg.safety.keepout_margin_u) - tick.pos
         want = aim / max(float(np.linalg.norm(aim)), 1e-9) * min(self.world.speed_u_per_s, dist)
         fresh = self.observer.fresh_peers(self.fleet.peers(), time.monotonic(), self.clock.rate)
@@ -594,7 +599,14 @@ class DecisionLoop:
         return target, checked.vel
 
     def _policy_move(
-        self, tick: Tick, snap: Any, fence: Fence, elapsed_s: float, rec: dict[str, Any], overrides: list[str]
+        self,
+        tick: Tick,
+        snap: Any,
+        fence: Fence,
+        buildings: np.ndarray,
+        elapsed_s: float,
+        rec: dict[str, Any],
+        overrides: list[str],
     ) -> tuple[np.ndarray, int]:
         """Observation -> policy -> safety layer: the velocity to command (ENU u/s) and own cargo."""
         wall = time.monotonic()
@@ -641,7 +653,7 @@ class DecisionLoop:
             elapsed_s,
             self.world.dt_s,
             fence,
-            np.array(snap.buildings, np.float64).reshape(-1, 6),
+            buildings,
             fresh,
             self.cfg.safety,
             peer_vel=fresh_vel,
