@@ -57,6 +57,24 @@ def test_a_switch_can_be_turned_off_for_an_ablation(tmp_path):
     assert not run.algo_cfg.tt_per and run.algo_cfg.dissimilarity
 
 
+def test_an_algorithm_section_can_change_the_schedule_for_that_algorithm_only(tmp_path):
+    data = {
+        "train": {"n_envs": 4, "demo_envs": 1, "buffer_size": 5000},
+        "maac": {"batch_size": 64},
+        "mappo": {"rollout_steps": 400, "train": {"demo_envs": 0}},
+    }
+    path = _write(tmp_path, data)
+    maac, mappo = load_run_config(path, "maac"), load_run_config(path, "mappo")
+    assert (maac.train.demo_envs, mappo.train.demo_envs) == (1, 0)
+    assert maac.train.buffer_size == mappo.train.buffer_size == 5000
+    assert (maac.algo_cfg.batch_size, mappo.algo_cfg.rollout_steps) == (64, 400)
+    assert load_run_config(_write(tmp_path, {**data, "mappo": {}}), "mappo").train.demo_envs == 1
+    with pytest.raises(ConfigError, match="mappo.train: expected a mapping"):
+        load_run_config(_write(tmp_path, {**data, "mappo": {"train": 3}}), "mappo")
+    with pytest.raises(ConfigError, match="maac: expected a mapping"):
+        load_run_config(_write(tmp_path, {**data, "maac": [1]}), "maac")
+
+
 @pytest.mark.parametrize(
     ("data", "message"),
     [

@@ -9,7 +9,9 @@ world: {n_uavs: 5, ...}                       # uavlds.config.WorldConfig
 Every section is optional (defaults apply); an unknown key anywhere raises
 :class:`uavlds.config.ConfigError` naming it. A section named after an algorithm (``ddpg:``,
 ``imahac:``, ...) overrides ``algo:`` for that algorithm only and is ignored by the others,
-so one file can configure every run of a comparison (``uavlds compare``).
+so one file can configure every run of a comparison (``uavlds compare``). Its ``train:`` key,
+if any, overrides ``train:`` for that algorithm the same way (``mappo: {train: {demo_envs:
+0}}``: an on-policy learner cannot learn from demonstrations).
 """
 
 from __future__ import annotations
@@ -124,7 +126,14 @@ def run_config_from_dict(algo: str, data: dict[str, Any]) -> RunConfig:
         raise ConfigError(
             f"{unknown[0]}: unknown section (known: algo, train, world, or an algorithm's name)"
         )
-    train_data = data.get("train") or {}
+    section = data.get(algo) or {}
+    if not isinstance(section, dict):
+        raise ConfigError(f"{algo}: expected a mapping of {algo}'s fields, got {type(section).__name__}")
+    section = dict(section)
+    own_train = section.pop("train", None) or {}
+    if not isinstance(own_train, dict):
+        raise ConfigError(f"{algo}.train: expected a mapping of train fields, got {type(own_train).__name__}")
+    train_data = {**(data.get("train") or {}), **own_train}
     fields = {f.name for f in dataclasses.fields(TrainConfig)}
     bad = sorted(set(train_data) - fields)
     if bad:
@@ -133,7 +142,7 @@ def run_config_from_dict(algo: str, data: dict[str, Any]) -> RunConfig:
     train.validate()
     world = config_from_dict(data.get("world") or {})
     try:
-        algo_cfg = algo_config(algo, {**(data.get("algo") or {}), **(data.get(algo) or {})})
+        algo_cfg = algo_config(algo, {**(data.get("algo") or {}), **section})
     except TypeError as exc:  # pragma: no cover - dataclass signature mismatch
         raise ConfigError(f"algo: {exc}") from None
     return RunConfig(algo, train, algo_cfg, world)

@@ -182,7 +182,8 @@ class Trainer:
         if t.demo_envs and getattr(self.algo, "on_policy", False):
             raise ConfigError(
                 f"train.demo_envs: {run.algo} learns on-policy and cannot use demonstrations; "
-                "set it to 0 or pick an off-policy algorithm"
+                f"set it to 0 (for {run.algo} alone: `{run.algo}: {{train: {{demo_envs: 0}}}}` in the "
+                "config) or pick an off-policy algorithm"
             )
         self.buffer = self.algo.make_buffer(t.buffer_size, n, d, t.buffer_obs_dtype)
         self.tracker = EpisodeTracker(t.n_envs, n)
