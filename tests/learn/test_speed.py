@@ -171,3 +171,14 @@ def test_attention_products_have_einsums_values_and_gradients(dtype):
     for name, mine, theirs in zip(("logits", "out", "dq", "dk", "dv", "dw"), ours, plain):
         assert mine.dtype == theirs.dtype == dtype, name
         torch.testing.assert_close(mine.float(), theirs.float(), **tol, msg=name)
+
+
+def test_the_matmul_peak_is_measured_on_a_product_that_fits_its_time():
+    """bf16 without hardware support is emulated (minutes for one 2048 product on an AVX2-only
+    CPU): the size grows only while a product takes under 0.1 s, and the FLOP count is the
+    size's own."""
+    from uavlds.learn.bench import matmul_peak_flops
+
+    for dtype in (torch.float32, torch.bfloat16):
+        wall, cpu = matmul_peak_flops(dtype, n=512, reps=2)
+        assert 1e6 < wall < 1e14 and 1e6 < cpu < 1e15, dtype

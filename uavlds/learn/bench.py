@@ -45,16 +45,26 @@ DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "configs" / "paper.yaml"
 
 def matmul_peak_flops(dtype: torch.dtype, n: int = 2048, reps: int = 5) -> tuple[float, float]:
     """Best FLOP/s of an n x n x n matmul over ``reps`` runs (after a warm-up), per wall-clock
-    second and per CPU second of this process."""
-    a, b = torch.randn(n, n, dtype=dtype), torch.randn(n, n, dtype=dtype)
-    a @ b
+    second and per CPU second of this process.
+
+    The size starts at 256 and doubles up to ``n`` while one product takes under 0.1 s, so
+    that a dtype the CPU only emulates (bf16 without AVX512-BF16 or AMX: one 2048 product
+    took half a minute on an AVX2-only AMD EPYC) is measured in seconds, not minutes."""
+    size = min(256, n)
+    while True:
+        a, b = torch.randn(size, size, dtype=dtype), torch.randn(size, size, dtype=dtype)
+        w0 = time.perf_counter()
+        a @ b  # also the warm-up
+        if size >= n or time.perf_counter() - w0 > 0.1:
+            break
+        size *= 2
     best_wall = best_cpu = float("inf")
     for _ in range(reps):
         w0, c0 = time.perf_counter(), time.process_time()
         a @ b
         best_wall = min(best_wall, time.perf_counter() - w0)
         best_cpu = min(best_cpu, time.process_time() - c0)
-    return 2 * n**3 / best_wall, 2 * n**3 / max(best_cpu, 1e-9)
+    return 2 * size**3 / best_wall, 2 * size**3 / max(best_cpu, 1e-9)
 
 
 def _fill(buffer, n: int, rng: np.random.Generator) -> None:
