@@ -13,6 +13,7 @@ ROOT = Path(__file__).resolve().parents[2]
 RESULTS = ROOT / "results"
 COMPARE_STUDIES = {
     "imahac-contributions-small-world": ("compare",),
+    "six-algorithms-small-world": ("compare",),
     "world-rules-effect-on-learning": ("reference", "uavlds-v1"),
 }
 """`uavlds compare` studies (results folder -> its --out folders): compare keeps their finished
@@ -78,3 +79,21 @@ def test_the_experiments_configs_load_and_differ_from_the_shipped_one_as_documen
     assert not run.algo_cfg.importance_sampling and run.algo_cfg.is_beta == 0.4
     assert run.algo_cfg.critic_loss == ("huber" if "huber" in config else "mse")
     assert run.train.demo_envs == (2 if "demo2" in config else 1)
+
+
+def test_the_six_algorithm_study_reuses_the_contributions_study_s_maac_and_imahac():
+    """Its maac and imahac rows are the runs of imahac-contributions-small-world (same config,
+    kept, not retrained); MAPPO alone has no demonstration world."""
+    six = RESULTS / "six-algorithms-small-world" / "small-world.yaml"
+    old = RESULTS / "imahac-contributions-small-world" / "imahac-paper-small.yaml"
+    for algo in ("maac", "imahac"):
+        new_run, old_run = load_run_config(six, algo).to_dict(), load_run_config(old, algo).to_dict()
+        new_run["train"].pop("total_steps"), old_run["train"].pop("total_steps")  # the budget sets it
+        old_run["algo"]["precision"] = "bf16"  # as those runs trained (auto on an AVX512-BF16 CPU)
+        assert new_run == old_run, algo
+    assert {a: load_run_config(six, a).train.demo_envs for a in ("masac", "maddpg", "ddpg", "mappo")} == {
+        "masac": 1,
+        "maddpg": 1,
+        "ddpg": 1,
+        "mappo": 0,
+    }
