@@ -264,7 +264,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--tuning",
         choices=TUNINGS,
         help="velocity response: tracking = tuned to follow the policy's moves as the kinematic world "
-        "does, stock = the autopilot's own (default: tracking on ArduPilot, stock on PX4; "
+        "does, stock = the autopilot's own (default: tracking; "
         "docs/sim_bridge.md, 'Velocity response')",
     )
     p.set_defaults(func=_sitl)

@@ -368,15 +368,18 @@ PX4_TRACKING = {
     "MPC_XY_VEL_I_ACC": 1.5,  # 1/s^2 (0.4): SIH's drag held a 2 m/s command at 1.6 m/s for seconds
     "MPC_Z_VEL_MAX_DN": 2.5,  # m/s (1.5): a move down is 1 u/s = 2 m/s
 }
-"""Velocity-response tuning for the policy's moves, as :data:`ARDUPILOT_TRACKING`, only when
-asked (``tuning="tracking"``): PX4's stock gains reached 63 % of a level step after 0.75-0.9 s
-and flew a 1 u/s command at 0.7-0.8 u/s three seconds on; tuned, 0.4-0.5 s and 0.92-0.94 u/s.
-Flown with the paper-world bundle it kept no more of the Score, and SIH's vehicles, descending
-faster, were left stuck on the ground more often (reports/fidelity, "px4-paper-maac-tuned")."""
+"""Velocity-response tuning for the policy's moves, as :data:`ARDUPILOT_TRACKING` (the default,
+:data:`DEFAULT_TUNING`): PX4's stock gains reached 63 % of a level step after 0.75-0.9 s and
+flew a 1 u/s command at 0.7-0.8 u/s three seconds on; tuned, 0.4-0.5 s and 0.92-0.94 u/s.
+With flightlink's geofence floor from the rangefinder, tuned PX4 kept 105 % (paper-world
+bundle) and 103 % (shipped bundle) of the kinematic Score against 82 % and 92 % stock, no
+collision added (reports/fidelity, "px4-paper-maac-tuned-rangefinder",
+"px4-default-tuned-rangefinder"); before that floor SIH's vehicles, descending faster, were
+left on the ground more often ("px4-paper-maac-tuned")."""
 
 TUNINGS = ("tracking", "stock")
 """``--tuning``: tracking (:data:`ARDUPILOT_TRACKING` / :data:`PX4_TRACKING`) or the autopilot's own."""
-DEFAULT_TUNING = {"ardupilot": "tracking", "px4": "stock"}
+DEFAULT_TUNING = {"ardupilot": "tracking", "px4": "tracking"}
 """The velocity-response tuning each launcher applies unless asked otherwise (``--tuning``)."""
 
 

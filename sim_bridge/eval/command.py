@@ -342,7 +342,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--tuning",
         choices=TUNINGS,
         help="SITL velocity response: tracking = tuned to the policy's moves (sitl.ARDUPILOT_TRACKING / "
-        "PX4_TRACKING), stock = the autopilot's own (default: tracking on ArduPilot, stock on PX4)",
+        "PX4_TRACKING), stock = the autopilot's own (default: tracking)",
     )
     p.add_argument(
         "--timeout-s", type=float, default=None, metavar="S", help="end the run after this many wall seconds"

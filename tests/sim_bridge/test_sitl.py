@@ -289,7 +289,9 @@ def test_px4_instances(tmp_path):
     assert "param set COM_OF_LOSS_T 4.0" in params  # 1 s of wall time at 4x
     assert params[-1] == "param set COM_DISARM_LAND -1"  # extra parameters last: they win
     assert {f"param set {k} {v}" for k, v in PX4_TRACKING.items()} <= set(params)
-    (stock,) = px4_instances(build / "px4", 1, tmp_path / "s", GeoOrigin())  # PX4's default: stock
+    (default,) = px4_instances(build / "px4", 1, tmp_path / "d", GeoOrigin())  # PX4's default: tracking
+    assert "param set MPC_XY_VEL_I_ACC 1.5" in (default.workdir / "bin" / "px4-rc.params").read_text()
+    (stock,) = px4_instances(build / "px4", 1, tmp_path / "s", GeoOrigin(), tuning="stock")
     assert "MPC_XY_VEL_I_ACC" not in (stock.workdir / "bin" / "px4-rc.params").read_text()
     assert "param set SIH_LOC_LAT0 470000000" in params and "param set SIH_LOC_H0 400.0" in params
     assert inst.env == {"PX4_SYS_AUTOSTART": "10040", "PX4_SIMULATOR": "sihsim", "PX4_SIM_SPEED_FACTOR": "4"}
