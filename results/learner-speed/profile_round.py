@@ -1,7 +1,8 @@
 """torch.profiler's per-op table of update rounds in fp32 (configs/paper.yaml's sizes unless
 CONFIG is given): CPU seconds of 5 rounds, then the tables of 3 profiled rounds by op, by
-op and input shapes, and by op and the Python lines that called it (where a copy comes from). The profiler times ops by wall clock: on a loaded machine read the
-shares, not the times.
+op and input shapes, and by op and the Python lines that called it (where a copy comes
+from). The profiler times ops by wall clock: on a loaded machine read the shares, not the
+times.
 
 Usage: python results/learner-speed/profile_round.py {maac,imahac} THREADS [CONFIG]
 """
@@ -38,7 +39,10 @@ if __name__ == "__main__":
         algo.update_step(batch)
         times.append(time.process_time() - t)
     print("cpu ms", [round(x * 1e3, 1) for x in times])
-    with profile(activities=[ProfilerActivity.CPU], record_shapes=True, with_stack=True) as p:
+    verbose = torch._C._profiler._ExperimentalConfig(verbose=True)  # keeps the Python stacks
+    with profile(
+        activities=[ProfilerActivity.CPU], record_shapes=True, with_stack=True, experimental_config=verbose
+    ) as p:
         for _ in range(3):
             algo.update_step(buf.sample(cfg.batch_size, algo.rng))
     print(p.key_averages().table(sort_by="self_cpu_time_total", row_limit=40))

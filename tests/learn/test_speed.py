@@ -173,12 +173,28 @@ def test_attention_products_have_einsums_values_and_gradients(dtype):
         torch.testing.assert_close(mine.float(), theirs.float(), **tol, msg=name)
 
 
-def test_the_matmul_peak_is_measured_on_a_product_that_fits_its_time():
-    """bf16 without hardware support is emulated (minutes for one 2048 product on an AVX2-only
-    CPU): the size grows only while a product takes under 0.1 s, and the FLOP count is the
-    size's own."""
-    from uavlds.learn.bench import matmul_peak_flops
+def test_the_matmul_peak_grows_its_product_only_while_one_takes_under_a_tenth_of_a_second(monkeypatch):
+    """bf16 without hardware support is emulated (half a minute for one 2048 product on an
+    AVX2-only CPU): the size doubles from 256 up to ``n`` only while a product takes under
+    0.1 s, and the FLOP rate is the measured size's. A clock that advances ``step`` seconds
+    between two readings makes every product take ``step``."""
+    import types
 
-    for dtype in (torch.float32, torch.bfloat16):
-        wall, cpu = matmul_peak_flops(dtype, n=512, reps=2)
-        assert 1e6 < wall < 1e14 and 1e6 < cpu < 1e15, dtype
+    from uavlds.learn import bench
+
+    def clock(step: float) -> types.SimpleNamespace:
+        def ticker():
+            now = [0.0]
+
+            def tick() -> float:
+                now[0] += step
+                return now[0]
+
+            return tick
+
+        return types.SimpleNamespace(perf_counter=ticker(), process_time=ticker())
+
+    monkeypatch.setattr(bench, "time", clock(0.05))  # fast: grows to n
+    assert bench.matmul_peak_flops(torch.float32, n=1024, reps=2) == pytest.approx((2 * 1024**3 / 0.05,) * 2)
+    monkeypatch.setattr(bench, "time", clock(0.2))  # slow: stays at 256
+    assert bench.matmul_peak_flops(torch.float32, n=1024, reps=2) == pytest.approx((2 * 256**3 / 0.2,) * 2)
