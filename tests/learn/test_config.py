@@ -16,7 +16,7 @@ def _write(tmp_path, data):
 
 def test_shipped_configs_load(tmp_path):
     for algo in ("imahac", "maac"):
-        for name in ("paper", "paper-tuned", "imahac-tuned", "imahac-tuned-fp32", "quick"):
+        for name in ("paper", "paper-tuned", "imahac-tuned", "imahac-tuned-fp32", "quick", "small-fast"):
             run = load_run_config(f"configs/{name}.yaml", algo)
             assert run.algo_cfg.fusion_actor == (algo == "imahac")
             assert run.algo_cfg.tt_per == (algo == "imahac")
@@ -50,6 +50,27 @@ def test_shipped_configs_load(tmp_path):
     fp32 = load_run_config("configs/imahac-tuned-fp32.yaml", "imahac")
     assert fp32.algo_cfg.precision == "fp32" and fp32.world == tuned.world and fp32.train == tuned.train
     assert vars(fp32.algo_cfg) == {**vars(tuned.algo_cfg), "precision": "fp32"}
+
+
+def test_small_fast_is_the_config_whose_time_to_score_was_measured():
+    """configs/small-fast.yaml promises the figures of the time-to-score runs: it must be
+    exactly their configs (MAAC's w64u2, IMAHAC's w64u2 with imahac-tuned's readings)."""
+    measured = "results/time-to-score-small-world/"
+    for algo, path in (
+        ("maac", measured + "2026-12-21/w64u2.yaml"),
+        ("imahac", measured + "2026-12-21-zen3-avx2/w64u2-imahac-tuned.yaml"),
+    ):
+        shipped, run = load_run_config("configs/small-fast.yaml", algo), load_run_config(path, algo)
+        assert (shipped.algo_cfg, shipped.world, shipped.train) == (run.algo_cfg, run.world, run.train)
+    imahac = load_run_config("configs/small-fast.yaml", "imahac").algo_cfg
+    maac = load_run_config("configs/small-fast.yaml", "maac").algo_cfg
+    assert (imahac.critic_hidden, imahac.num_updates, imahac.pre_ln_at, imahac.importance_sampling) == (
+        64,
+        2,
+        "attention",
+        True,
+    )
+    assert not maac.tt_per and not maac.importance_sampling and maac.pre_ln_at == "head"
 
 
 def test_a_switch_can_be_turned_off_for_an_ablation(tmp_path):
