@@ -112,6 +112,8 @@ def test_time_to_score_cli_prints_the_machine_in_its_json_and_refuses_a_missing_
     assert res.returncode == 0, res.stderr
     out = json.loads(res.stdout.strip().splitlines()[-1])
     assert out["machine"]["cpu"] and out["machine"]["threads"] == 1 and out["machine"]["device"] == "cpu"
+    peak = out["machine"]["fp32_matmul_peak_gflops"]
+    assert peak["before"] > 0 and peak["after"] > 0 and "fp32 matmul peak" in res.stdout
     assert out["evaluations"][0]["env_steps"] == 200 and len(out["evaluations"]) == 1
     assert out["budget_clock"] == "cpu" and out["budget_minutes"] == 0
     if torch.cuda.is_available():

@@ -13,7 +13,10 @@ The times are of training only (collection and updates, the trainer's ``collect_
 apart. Next to each wall time: the process's CPU time over the same training (all its
 threads), so a run on a shared machine says what it would take with the cores to itself
 (at one thread, wall = CPU time on an idle machine). Then env steps, the machine (CPU
-model, vector units, threads, device) and the load average.
+model, vector units, threads, device), the load average, and this CPU's fp32 matmul peak
+measured before and after the training: a cloud host's speed moves (the same AMD EPYC's
+peak measured 46-93 GFLOP/s within one day), so compare two runs' minutes only at similar
+peaks.
 """
 
 from __future__ import annotations
@@ -117,6 +120,16 @@ def time_to_score(
     }
 
 
+def cpu_matmul_peak_gflops() -> float:
+    """This CPU's fp32 matmul peak at the process's torch threads, GFLOP/s of wall clock
+    (``bench learn``'s measurement; a second or two)."""
+    import torch
+
+    from uavlds.learn.bench import matmul_peak_flops
+
+    return matmul_peak_flops(torch.float32)[0] / 1e9
+
+
 def run_time_to_score(args: argparse.Namespace) -> int:
     device = resolve_device(args.device)
     setup_cpu(args.threads)
@@ -135,6 +148,7 @@ def run_time_to_score(args: argparse.Namespace) -> int:
                 f"({row['train_cpu_minutes']:7.2f} CPU-min)  score {row['score']:6.2f}"
             )
 
+    peak = {"before": cpu_matmul_peak_gflops()}
     with tempfile.TemporaryDirectory(prefix="uavlds-tts-") as tmp:
         out = Path(args.out) if args.out else Path(tmp) / "run"
         result = time_to_score(
@@ -148,7 +162,8 @@ def run_time_to_score(args: argparse.Namespace) -> int:
             report,
             budget_clock=args.budget_clock,
         )
-    m = {**machine(), "device": str(device)}
+    peak["after"] = cpu_matmul_peak_gflops()
+    m = {**machine(), "device": str(device), "fp32_matmul_peak_gflops": peak}
     result = {
         "algo": run.algo,
         "config": args.config,
@@ -161,7 +176,8 @@ def run_time_to_score(args: argparse.Namespace) -> int:
     result["machine"] = m
     print(
         f"  machine: {m['cpu']} ({' '.join(m['vector_units'])}), {m['threads']} threads, {m['device']}, "
-        f"load {m['load_1min']:.2f} on {m['cpus']} CPUs"
+        f"load {m['load_1min']:.2f} on {m['cpus']} CPUs, fp32 matmul peak {peak['before']:.0f} GFLOP/s "
+        f"before and {peak['after']:.0f} after (the host's speed: compare runs at similar peaks)"
     )
     print(f"  heuristic Score {result['heuristic_score']:.2f}, goal {result['goal_score']:.2f}")
     if result["reached"]:
