@@ -1,8 +1,9 @@
 """The contributions' instrumentation and the evaluations during training, per run, from the
 committed CSVs.
 
-Usage (from the repository root): ``.venv/bin/python results/imahac-contributions-small-world/instrumentation.py``
-writes ``instrumentation.md`` beside this file. Runs: the finished ones (``compare/kept/``,
+Usage (from the repository root): ``.venv/bin/python results/imahac-contributions-small-world/instrumentation.py
+[STUDY]`` writes ``instrumentation.md`` into STUDY (a results folder holding a ``compare/``;
+default: this one). Runs: the finished ones (``compare/kept/``,
 which ``uavlds compare`` fills) and the snapshots of unfinished ones (``progress/``, copied
 from ``compare/runs/`` while they train; a run in both is read from ``kept/``).
 
@@ -19,10 +20,10 @@ from ``compare/runs/`` while they train; a run in both is read from ``kept/``).
 
 import csv
 import math
+import sys
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-SOURCES = ((HERE / "compare" / "kept", "finished"), (HERE / "progress", "unfinished"))
 COLUMNS = (
     ("dissim_active_fraction", "dissim. pairs active"),
     ("tt_per_factor_min", "TT-PER factor min"),
@@ -49,19 +50,20 @@ def _markdown(head: list[str], rows: list[list[str]]) -> str:
     return "\n".join(lines + ["| " + " | ".join(r) + " |" for r in rows]) + "\n"
 
 
-def run_dirs() -> list[tuple[Path, str]]:
-    """(run folder, "finished" / "unfinished") of every run; a finished one from ``kept/``."""
+def run_dirs(study: Path) -> list[tuple[Path, str]]:
+    """(run folder, "finished" / "unfinished") of every run of ``study``; a finished one from
+    ``compare/kept/``, an unfinished one from ``progress/``."""
     found: dict[str, tuple[Path, str]] = {}
-    for folder, status in SOURCES:
+    for folder, status in ((study / "compare" / "kept", "finished"), (study / "progress", "unfinished")):
         for run in sorted(p for p in folder.glob("*") if p.is_dir()):
             found.setdefault(run.name, (run, status))
     return sorted(found.values())
 
 
-def instrumentation() -> str:
+def instrumentation(study: Path) -> str:
     """One row per run and window."""
     rows = []
-    for run, status in run_dirs():
+    for run, status in run_dirs(study):
         losses = _read(run / "losses.csv")
         if not losses:
             continue
@@ -73,14 +75,14 @@ def instrumentation() -> str:
     return _markdown(["run", "status", "env steps logged", "window", *(n for _, n in COLUMNS)], rows)
 
 
-def training_scores(bucket: int = 10_000) -> str:
+def training_scores(study: Path, bucket: int = 10_000) -> str:
     """One row per run: the mean Score of its training episodes in each ``bucket`` of env steps,
     ± the 95 % Student-t half-width over those episodes (within one run: it says how well the
     run's mean is known, not how much seeds differ)."""
     from uavlds.learn.report import mean_ci
 
     cells: dict[str, dict[int, str]] = {}
-    for run, _ in run_dirs():
+    for run, _ in run_dirs(study):
         by_bucket: dict[int, list[float]] = {}
         for r in _read(run / "train.csv"):
             by_bucket.setdefault(int(r["env_step"]) // bucket, []).append(float(r["score"]))
@@ -90,10 +92,10 @@ def training_scores(bucket: int = 10_000) -> str:
     return _markdown(["run", *(f"{b * bucket // 1000}-{(b + 1) * bucket // 1000}k" for b in buckets)], rows)
 
 
-def curves() -> str:
+def curves(study: Path) -> str:
     """One row per run: "sampled / greedy" Score at every evaluation step."""
     scores: dict[str, dict[int, list[str]]] = {}
-    for run, _ in run_dirs():
+    for run, _ in run_dirs(study):
         for name in ("eval_sampled.csv", "eval.csv"):
             for r in _read(run / name):
                 scores.setdefault(run.name, {}).setdefault(int(r["env_step"]), []).append(
@@ -105,10 +107,11 @@ def curves() -> str:
 
 
 if __name__ == "__main__":
+    study = Path(sys.argv[1]).resolve() if len(sys.argv) > 1 else HERE
     text = (
-        f"Instrumentation:\n\n{instrumentation()}\n"
-        f"Mean Score of the training episodes per 10k env steps:\n\n{training_scores()}\n"
-        f"Score of the evaluations during training (sampled / greedy, 4 episodes each):\n\n{curves()}"
+        f"Instrumentation:\n\n{instrumentation(study)}\n"
+        f"Mean Score of the training episodes per 10k env steps:\n\n{training_scores(study)}\n"
+        f"Score of the evaluations during training (sampled / greedy, 4 episodes each):\n\n{curves(study)}"
     )
-    (HERE / "instrumentation.md").write_text(text)
+    (study / "instrumentation.md").write_text(text)
     print(text, end="")

@@ -13,6 +13,7 @@ ROOT = Path(__file__).resolve().parents[2]
 RESULTS = ROOT / "results"
 COMPARE_STUDIES = {
     "imahac-contributions-small-world": ("compare",),
+    "imahac-tuned-small-world": ("compare",),
     "six-algorithms-small-world": ("compare",),
     "world-rules-effect-on-learning": ("reference", "uavlds-v1"),
 }
