@@ -46,6 +46,7 @@ SKIP: dict[str, str] = {
     "make bench": BENCH,
     "uavlds bench env --json": BENCH,
     "uavlds train --algo maac --config configs/quick.yaml --seed 0 --out runs/quick_s0": TRAINS,
+    "uavlds train --algo maac --config configs/small-fast.yaml --seed 0 --steps 300000 --out runs/small_s0 --threads 2": TRAINS,
     "uavlds train --algo maac --config configs/paper.yaml --seed 0 --out runs/maac_s0 --threads 1": TRAINS,
     "uavlds train --algo maac --config configs/paper-tuned.yaml --seed 0 --out runs/tuned_s0 --threads 1": TRAINS,
     "uavlds train --algo imahac --config configs/imahac-tuned.yaml --seed 0 --out runs/imahac_tuned_s0 --threads 1": TRAINS,
