@@ -246,9 +246,8 @@ def test_a_study_names_its_autopilot_tuning_unless_stock(tmp_path: Path) -> None
     assert sitl_tuning(argparse.Namespace(airframe="jsbsim", tuning=None)) is None
     assert ident("ardupilot-json")["autopilot_tuning"] == "tracking"  # ArduPilot's default
     assert "autopilot_tuning" not in ident("ardupilot", "stock")
-    assert (
-        ident("px4")["autopilot_tuning"] == "tracking"
-    )  # PX4's default too (since the floor from the rangefinder)
+    # PX4's default is tracking too (since flightlink's floor follows the rangefinder)
+    assert ident("px4")["autopilot_tuning"] == "tracking"
     assert "autopilot_tuning" not in ident("px4", "stock")
     assert ident("px4", "tracking")["autopilot_tuning"] == "tracking"
     assert "autopilot_tuning" not in ident("jsbsim")

@@ -5,10 +5,10 @@ and the 5-minute target: time_to_score.png.
 Usage: python plot.py
 """
 
-import json
 from pathlib import Path
 
 import matplotlib
+from summarize import result  # this folder's, beside this script
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
@@ -17,16 +17,11 @@ HERE = Path(__file__).parent
 COLOURS = {"maac": "tab:blue", "imahac": "tab:red"}
 
 
-def load(path: Path) -> dict:
-    lines = [line for line in path.read_text().splitlines() if line.startswith("{")]
-    return json.loads(lines[-1])
-
-
 if __name__ == "__main__":
     fig, ax = plt.subplots(figsize=(8, 4.5))
     goal = None
     for path in sorted(HERE.glob("*seed*.txt")):
-        r = load(path)
+        r = result(path)
         goal = r["goal_score"]
         minutes = [0.0] + [e["train_minutes"] for e in r["evaluations"]]
         scores = [0.0] + [e["score"] for e in r["evaluations"]]

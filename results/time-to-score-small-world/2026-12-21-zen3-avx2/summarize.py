@@ -10,12 +10,17 @@ import sys
 from pathlib import Path
 
 
+def result(path: Path) -> dict:
+    """The run's ``--json`` object (its output's last JSON line)."""
+    return json.loads([line for line in path.read_text().splitlines() if line.startswith("{")][-1])
+
+
 def summary(path: Path) -> str:
     lines = path.read_text().splitlines()
     stat = [[int(x) for x in line.split()[1:]] for line in lines if line.startswith("cpu  ")]
     delta = [b - a for a, b in zip(stat[0], stat[-1])]
     steal = 100.0 * delta[7] / sum(delta)
-    r = json.loads([line for line in lines if line.startswith("{")][-1])
+    r = result(path)
     return (
         f"| {path.name} | {'yes' if r['reached'] else 'no'} | {r['env_steps'] // 1000}k | "
         f"{r['train_minutes']:.2f} | {r['train_cpu_minutes']:.2f} | {r['collect_minutes']:.2f} | "
