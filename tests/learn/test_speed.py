@@ -200,3 +200,46 @@ def test_the_matmul_peak_grows_its_product_only_while_one_takes_under_a_tenth_of
     assert bench.matmul_peak_flops(torch.float32, n=1024, reps=2) == pytest.approx((2 * 1024**3 / 0.05,) * 2)
     monkeypatch.setattr(bench, "time", clock(0.2))  # slow: stays at 256
     assert bench.matmul_peak_flops(torch.float32, n=1024, reps=2) == pytest.approx((2 * 256**3 / 0.2,) * 2)
+
+
+@pytest.mark.parametrize("algo", ["masac", "maddpg", "ddpg", "mappo"])
+def test_bench_learn_times_every_off_policy_learner_and_refuses_an_on_policy_one(algo, tmp_path, capsys):
+    import json
+
+    import yaml
+
+    from uavlds.cli import main
+    from uavlds.learn.common.nets import setup_cpu
+
+    from .conftest import TINY
+
+    sizes = {"critic_hidden": 32, "pol_hidden": 32}
+    if algo != "mappo":
+        sizes.update(batch_size=32, num_updates=2)
+    config = tmp_path / "c.yaml"
+    config.write_text(yaml.safe_dump({"train": TINY["train"], "world": TINY["world"], "algo": sizes}))
+    code = main(
+        [
+            "bench",
+            "learn",
+            "--algo",
+            algo,
+            "--config",
+            str(config),
+            "--threads",
+            "1",
+            "--rounds",
+            "2",
+            "--json",
+        ]
+    )
+    out, err = capsys.readouterr()
+    setup_cpu(1)
+    if algo == "mappo":  # one clear line, no traceback: its update is a rollout's epochs, not a step
+        assert code == 2 and "learns from whole rollouts" in err and "Traceback" not in err
+        return
+    assert code == 0, err
+    result = json.loads(out.strip().splitlines()[-1])
+    assert result["algo"] == algo and result["batch_size"] == 32 and result["round_ms"] > 0
+    assert result["flops_per_update"] > 0 and result["dissim_active_fraction"] is None
+    assert f"{TINY['world']['episode_steps']}-step episode" in out

@@ -4,7 +4,7 @@
   on a batch of ``batch_size`` (1024 in configs/paper.yaml) joint transitions;
 * rollout env steps/s: the trainer's collection loop (batched ``act`` with sampling,
   ``VectorEnv.step``, replay push) without updates;
-* seconds per 1000-step episode of the config's schedule, collection and updates apart;
+* seconds per episode (``world.episode_steps``) of the config's schedule, collection and updates apart;
 * FLOPs of one round (torch's FlopCounterMode: matmuls forward and backward), this machine's
   measured matmul peak in fp32 and in bf16, and the fraction of the one the config computes in;
 * the machine: CPU model, its vector units (AVX2, AVX-512, AVX512-BF16, AMX), threads, device,
@@ -101,7 +101,9 @@ def bench_updates(algo, buffer, rounds: int, reference=None) -> dict:
     for _ in range(rounds):
         w0, c0 = time.perf_counter(), time.process_time()
         batch = buffer.sample(batch_size, algo.rng)
-        logs, td_sq = algo.update_step(batch)
+        logs = algo.update_step(batch)
+        if isinstance(logs, tuple):  # MAAC and IMAHAC: (logs, squared TD errors for the priorities)
+            logs, td_sq = logs
         if buffer.priority is not None:
             factors.append(buffer.time_factors(batch.index))  # as sampled, before the refresh
             buffer.update_priorities(batch.index, td_sq)
@@ -174,6 +176,11 @@ def run_bench(args: argparse.Namespace) -> int:
     world, cfg = run.world, run.algo_cfg
     d = ObservationLayout(world.n_uavs).size
     algo = build(run.algo, cfg, world.n_uavs, d, 7, seed=0, device=device)
+    if algo.on_policy:
+        raise UserError(
+            f"bench learn times off-policy gradient steps on replayed batches; {run.algo} learns from "
+            "whole rollouts: time it with `uavlds train`, whose train.csv has update_s"
+        )
     buffer = algo.make_buffer(20_000, world.n_uavs, d, run.train.buffer_obs_dtype)
     _fill(buffer, 20_000, np.random.default_rng(0))
     reference = None
@@ -245,7 +252,8 @@ def run_bench(args: argparse.Namespace) -> int:
     )
     cpu_episode = world.episode_steps / rollout_cpu + per_episode_rounds * round_cpu_s
     print(
-        f"  1000-step episode     {episode['collect'] + episode['update']:8.3f} s          {cpu_episode:8.3f} CPU-s"
+        f"  {world.episode_steps:>4}-step episode     {episode['collect'] + episode['update']:8.3f} s"
+        f"          {cpu_episode:8.3f} CPU-s"
     )
     print(
         f"    = collect {episode['collect']:.3f} s + update {episode['update']:.3f} s "
