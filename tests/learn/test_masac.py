@@ -1,4 +1,4 @@
-"""MASAC: soft value, twin critic, actor and temperature losses on hand-made numbers."""
+"""MASAC: soft value, critic, actor and temperature losses on hand-made numbers."""
 
 import math
 
@@ -7,7 +7,7 @@ import pytest
 import torch
 from baseline_helpers import assert_beats_random, learn
 
-from uavlds.learn.masac import MASAC, MASACConfig, actor_loss, alpha_loss, soft_value, twin_critic_loss
+from uavlds.learn.masac import MASAC, MASACConfig, actor_loss, alpha_loss, critic_loss, soft_value
 
 
 def test_soft_value_is_the_expectation_of_q_minus_alpha_log_pi():
@@ -19,11 +19,28 @@ def test_soft_value_is_the_expectation_of_q_minus_alpha_log_pi():
     assert soft_value(probs, log_probs, q, alpha).item() == pytest.approx(expected)
 
 
-def test_twin_critic_loss_sums_both_critics_per_agent():
+def test_critic_loss_sums_both_critics_per_agent():
     y = torch.tensor([[1.0, 1.0]])
     q1 = torch.tensor([[2.0, 1.0]])  # MSE 0.5
     q2 = torch.tensor([[1.0, -1.0]])  # MSE 2
-    assert twin_critic_loss(q1, q2, y).item() == pytest.approx(2.5)
+    assert critic_loss(torch.stack([q1, q2]), y).item() == pytest.approx(2.5)
+    assert critic_loss(q1[None], y).item() == pytest.approx(0.5)
+
+
+@pytest.mark.parametrize("critics", [1, 2])
+def test_critic_k_of_agent_i_is_row_k_n_plus_i_of_the_stacked_critic(critics):
+    """The layout checkpoints of twin-critic runs hold; a change to one row moves one value."""
+    n, b = 3, 5
+    algo = MASAC(MASACConfig(critic_hidden=16, pol_hidden=16, critics=critics), n, 10, 7, seed=0)
+    obs = torch.randn(n, b, 10)
+    others = torch.nn.functional.one_hot(torch.randint(0, 7, (n, b)), 7).float()
+    with torch.no_grad():
+        before = algo.critic_values(algo.critic, obs, others)
+        k, i = critics - 1, 1
+        algo.critic.fc3.bias[k * n + i] += 1.0
+        changed = (algo.critic_values(algo.critic, obs, others) - before).abs().amax((-2, -1))
+    assert before.shape == (critics, n, b, 7)
+    assert torch.allclose(changed[k, i], torch.tensor(1.0)) and changed.sum() == pytest.approx(1.0)
 
 
 def test_actor_loss_moves_probability_to_the_better_action():
@@ -49,10 +66,11 @@ def test_alpha_falls_when_entropy_is_above_target_and_rises_below(entropy_above_
     assert (log_alpha.grad.item() > 0) == entropy_above_target
 
 
-def test_update_moves_critics_actor_and_alpha_and_round_trips():
+@pytest.mark.parametrize("critics", [1, 2])
+def test_update_moves_critics_actor_and_alpha_and_round_trips(critics):
     from test_ddpg import make_batch
 
-    cfg = MASACConfig(batch_size=64, critic_hidden=16, pol_hidden=16)
+    cfg = MASACConfig(batch_size=64, critic_hidden=16, pol_hidden=16, critics=critics)
     algo = MASAC(cfg, 3, 10, 7, seed=0)
     before = [p.detach().clone() for p in (*algo.actor.parameters(), *algo.critic.parameters())]
     alpha0 = algo.log_alpha.detach().clone()

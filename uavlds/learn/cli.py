@@ -20,7 +20,8 @@ from uavlds.learn.registry import ALGORITHMS
 def register(commands) -> None:
     p = commands.add(
         "train",
-        "train IMAHAC or MAAC on UAV-LDS (metrics CSV + TensorBoard + checkpoints in --out)",
+        "train IMAHAC, MAAC or a baseline (MASAC, MAPPO, MADDPG, DDPG) on UAV-LDS (metrics CSV + "
+        "TensorBoard + checkpoints in --out)",
         _train,
     )
     p.add_argument("--algo", choices=ALGORITHMS, help="algorithm to train (--resume: the run's)")

@@ -2,7 +2,8 @@
 
 Discrete SAC (Christodoulou 2019; CleanRL sac_atari.py) made multi-agent the MADDPG way:
 agent i has an actor π_i(o_i) and twin critics Q_{i,k}(s, a_-i) -> one value per own action
-(k = 1, 2), where s is every agent's observation and a_-i the other agents' one-hot actions.
+(k = 1, 2; ``critics: 1`` keeps one, without the clipped double-Q minimum), where s is every
+agent's observation and a_-i the other agents' one-hot actions.
 Because the critic outputs every own action at once, the soft expectations over a_i are
 exact sums, not samples:
 
@@ -67,6 +68,9 @@ class MASACConfig:
     """Discount factor (Table 2)."""
     tau: float = 0.005
     """Soft target update rate (SAC)."""
+    critics: int = 2
+    """Critics per agent: 2 (twin critics, the minimum of the two in targets and actor steps:
+    SAC's clipped double-Q), or 1 (one critic, no minimum, as MAAC's single critic)."""
     grad_clip: float = 10.0
     """Gradient-norm clip of each agent's actor and critics."""
     norm_rewards: bool = True
@@ -78,6 +82,8 @@ class MASACConfig:
         for name in ("batch_size", "num_updates", "pol_hidden", "critic_hidden", "init_alpha"):
             if getattr(self, name) <= 0:
                 raise ConfigError(f"{name}: must be positive, got {getattr(self, name)}")
+        if self.critics not in (1, 2):
+            raise ConfigError(f"critics: 1 or 2 critics per agent, got {self.critics}")
         if not 0 < self.tau <= 1 or not 0 <= self.gamma <= 1 or not 0 < self.target_entropy_scale < 1:
             raise ConfigError(
                 "tau/gamma/target_entropy_scale: need 0 < tau <= 1, 0 <= gamma <= 1, 0 < scale < 1"
@@ -94,10 +100,9 @@ def soft_value(
     return (probs * (q - alpha.view(-1, 1, 1) * log_probs)).sum(-1)
 
 
-def twin_critic_loss(q1: torch.Tensor, q2: torch.Tensor, q_target: torch.Tensor) -> torch.Tensor:
-    """Σ_i [mean (Q_{i,1} - y_i)² + mean (Q_{i,2} - y_i)²]; all (N, B)."""
-    y = q_target.detach()
-    return ((q1 - y).square().mean(1) + (q2 - y).square().mean(1)).sum()
+def critic_loss(q: torch.Tensor, q_target: torch.Tensor) -> torch.Tensor:
+    """Σ_i Σ_k mean_B (Q_{i,k} - y_i)²: q (K, N, B) of the K critics per agent, q_target (N, B)."""
+    return (q - q_target.detach()).square().mean(-1).sum()
 
 
 def actor_loss(
@@ -134,9 +139,9 @@ class MASAC:
         self.rng = np.random.default_rng(seed + 2)
         self.actor = MLPActor(n_agents, obs_dim, n_actions, cfg.pol_hidden)
         critic_in = n_agents * (obs_dim + n_actions)  # joint obs + joint action with own slot zeroed
-        # Twin critics stacked into one module: rows 0..N-1 are Q_{i,1}, rows N..2N-1 are Q_{i,2}.
-        self.critic = StackedMLP(2 * n_agents, critic_in, cfg.critic_hidden, n_actions)
-        self.target_critic = StackedMLP(2 * n_agents, critic_in, cfg.critic_hidden, n_actions)
+        # The K critics of every agent stacked into one module: rows kN..kN+N-1 are Q_{i,k+1}.
+        self.critic = StackedMLP(cfg.critics * n_agents, critic_in, cfg.critic_hidden, n_actions)
+        self.target_critic = StackedMLP(cfg.critics * n_agents, critic_in, cfg.critic_hidden, n_actions)
         self.target_critic.load_state_dict(self.critic.state_dict())
         for net in (self.actor, self.critic, self.target_critic):
             net.to(self.device)
@@ -149,14 +154,12 @@ class MASAC:
         self.alpha_opt = torch.optim.Adam([self.log_alpha], lr=cfg.alpha_lr)
         self.updates = 0
 
-    def twin_q(
-        self, critic: StackedMLP, obs: torch.Tensor, others: torch.Tensor
-    ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Both critics' values of every own action: obs (N, B, D), others (N, B, A) one-hot
-        actions of each agent -> (N, B, A) twice. Agent i's own slot of the joint action is zero."""
+    def critic_values(self, critic: StackedMLP, obs: torch.Tensor, others: torch.Tensor) -> torch.Tensor:
+        """Every critic's values of every own action: obs (N, B, D), others (N, B, A) one-hot
+        actions of each agent -> (K, N, B, A). Agent i's own slot of the joint action is zero."""
         x = torch.cat([joint_obs(obs), joint_actions(torch.zeros_like(others), others)], dim=-1)
-        q = critic(torch.cat([x, x], dim=0))
-        return q[: self.n], q[self.n :]
+        q = critic(x.repeat(self.cfg.critics, 1, 1))
+        return q.view(self.cfg.critics, *x.shape[:2], -1)
 
     def policy(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(probs, log_probs) of every agent's policy, (N, B, A) each."""
@@ -209,13 +212,12 @@ class MASAC:
         with torch.no_grad():
             next_probs, next_log_probs = self.policy(next_obs)
             next_a = F.one_hot(sample_actions(next_log_probs, self.gen), self.n_actions).float()
-            tq1, tq2 = self.twin_q(self.target_critic, next_obs, next_a)
-            next_v = soft_value(next_probs, next_log_probs, torch.minimum(tq1, tq2), alpha)
+            next_q = self.critic_values(self.target_critic, next_obs, next_a).amin(0)
+            next_v = soft_value(next_probs, next_log_probs, next_q, alpha)
             q_target = rew + c.gamma * (1.0 - done) * next_v
-        q1_all, q2_all = self.twin_q(self.critic, obs, act_1h)
-        q1 = q1_all.gather(-1, act.unsqueeze(-1)).squeeze(-1)
-        q2 = q2_all.gather(-1, act.unsqueeze(-1)).squeeze(-1)
-        q_loss = twin_critic_loss(q1, q2, q_target)
+        q_all = self.critic_values(self.critic, obs, act_1h)  # (K, N, B, A)
+        q = q_all.gather(-1, act.expand_as(q_all[..., 0]).unsqueeze(-1)).squeeze(-1)  # (K, N, B)
+        q_loss = critic_loss(q, q_target)
         self.critic_opt.zero_grad(set_to_none=True)
         q_loss.backward()
         q_grad = per_agent_clip_grad_norm_(list(self.critic.parameters()), c.grad_clip)
@@ -223,7 +225,7 @@ class MASAC:
 
         # ALGO LOGIC: actor and temperature on the same batch (replayed a_-i)
         probs, log_probs = self.policy(obs)
-        min_q = torch.minimum(q1_all, q2_all).detach()
+        min_q = q_all.detach().amin(0)
         pi_loss = actor_loss(probs, log_probs, min_q, alpha)
         self.actor_opt.zero_grad(set_to_none=True)
         pi_loss.backward()
@@ -246,7 +248,7 @@ class MASAC:
                 "q_grad_norm": q_grad.mean(),
                 "pi_grad_norm": pi_grad.mean(),
                 "entropy": entropy,
-                "q_mean": q1.mean(),
+                "q_mean": q[0].mean(),
             }
         )
         return {**logs, **{k: logs[k] / self.n for k in ("q_loss", "pol_loss", "alpha_loss")}}
