@@ -43,6 +43,12 @@ HUBER = [f"huber-critic-loss/imahac-tuned-no_is-huber_s{s}" for s in (1, 3)]
 DEMO2 = [f"demonstration-worlds/imahac-tuned-no_is-demo2_s{s}" for s in (1, 2, 3, 4)]
 IS = [f"is-correction/imahac-tuned_s{s}" for s in (1, 3)]
 IS_FP32 = [f"is-correction/imahac-tuned-fp32_s{s}" for s in (0, 2)]
+MASAC_RUNS = [
+    f"masac-small-world/{v}_s{s}"
+    for v, seeds in [("h0.3", (0, 1)), ("h0.5", (0,)), ("alpha0.1", (0, 1))]
+    + [("h0.5-one-critic", (0,)), ("alpha0.1-one-critic", (0,))]
+    for s in seeds
+]
 SWITCH = "imahac-switch-costs"
 READINGS = "imahac-tuned-readings"
 
@@ -278,6 +284,22 @@ EXPERIMENTS: dict[str, dict] = {
                 "critic_loss_demo2_huber.png",
                 DEMO2 + HUBER + MAAC,
                 {"source": "losses", "smooth": 50, "per_run": True, "metrics": ["q_loss", "q_mean"]},
+            ),
+        ],
+    },
+    "masac-small-world": {
+        "owns": MASAC_RUNS,
+        "tables": MASAC_RUNS,
+        "figures": [
+            (
+                "masac_sampled_eval.png",
+                MASAC_RUNS,
+                {"source": "eval_sampled", "per_run": True, "metrics": ["score", "return_sum"]},
+            ),
+            (
+                "masac_losses.png",
+                MASAC_RUNS,
+                {"source": "losses", "smooth": 50, "per_run": True, "metrics": ["entropy", "q_mean"]},
             ),
         ],
     },
