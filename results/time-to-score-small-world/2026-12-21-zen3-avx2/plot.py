@@ -18,7 +18,7 @@ COLOURS = {"maac": "tab:blue", "imahac": "tab:red"}
 
 
 if __name__ == "__main__":
-    fig, ax = plt.subplots(figsize=(8, 4.5))
+    fig, ax = plt.subplots(figsize=(11, 4.5))
     goal = None
     for path in sorted(HERE.glob("*seed*.txt")):
         r = result(path)
@@ -36,7 +36,7 @@ if __name__ == "__main__":
     ax.set_xlabel("minutes of training (collection and updates)")
     ax.set_ylabel("sampled Score, 4 evaluation worlds")
     ax.set_title("Time to score on the small world, AMD EPYC Zen 3 (AVX2, fp32), 2026-12-21", fontsize=10)
-    ax.legend(fontsize=7, ncol=2)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))  # beside the axes
     fig.tight_layout()
     fig.savefig(HERE / "time_to_score.png", dpi=110)
     print(f"wrote {HERE / 'time_to_score.png'}")
