@@ -89,3 +89,16 @@ def test_update_moves_critics_actor_and_alpha_and_round_trips(critics):
 @pytest.mark.slow
 def test_masac_beats_random_on_the_tiny_world(tmp_path):
     assert_beats_random(*learn("masac", tmp_path))
+
+
+def test_alpha_lr_zero_keeps_alpha_and_bad_settings_are_refused():
+    from test_ddpg import make_batch
+
+    from uavlds.config import ConfigError
+
+    algo = MASAC(MASACConfig(batch_size=64, critic_hidden=16, pol_hidden=16, alpha_lr=0.0), 3, 10, 7, seed=0)
+    algo.update_step(make_batch())
+    assert torch.allclose(algo.log_alpha.exp(), torch.full((3,), 0.1))
+    for bad in ({"critics": 3}, {"critics": 0}, {"alpha_lr": -1e-3}):
+        with pytest.raises(ConfigError, match=next(iter(bad))):
+            MASACConfig(**bad).validate()

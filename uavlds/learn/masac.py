@@ -56,7 +56,8 @@ class MASACConfig:
     q_lr: float = 1e-3
     """Critic learning rate (Table 2)."""
     alpha_lr: float = 1e-3
-    """Learning rate of log α (as the other learning rates)."""
+    """Learning rate of log α (as the other learning rates); 0 keeps α at ``init_alpha``
+    (on the small world a fixed 0.1 learned where the tuned α did not: results/masac-small-world)."""
     init_alpha: float = 0.1
     """Initial entropy temperature α of every agent (rewards are normalised to unit std)."""
     target_entropy_scale: float = 0.3
@@ -82,6 +83,8 @@ class MASACConfig:
         for name in ("batch_size", "num_updates", "pol_hidden", "critic_hidden", "init_alpha"):
             if getattr(self, name) <= 0:
                 raise ConfigError(f"{name}: must be positive, got {getattr(self, name)}")
+        if self.alpha_lr < 0:
+            raise ConfigError(f"alpha_lr: must be 0 (a fixed α) or positive, got {self.alpha_lr}")
         if self.critics not in (1, 2):
             raise ConfigError(f"critics: 1 or 2 critics per agent, got {self.critics}")
         if not 0 < self.tau <= 1 or not 0 <= self.gamma <= 1 or not 0 < self.target_entropy_scale < 1:
