@@ -45,8 +45,8 @@ IS = [f"is-correction/imahac-tuned_s{s}" for s in (1, 3)]
 IS_FP32 = [f"is-correction/imahac-tuned-fp32_s{s}" for s in (0, 2)]
 MASAC_RUNS = [
     f"masac-small-world/{v}_s{s}"
-    for v, seeds in [("h0.3", (0, 1)), ("h0.5", (0,)), ("alpha0.1", (0, 1))]
-    + [("h0.5-one-critic", (0,)), ("alpha0.1-one-critic", (0,))]
+    for v, seeds in [("h0.3", (0, 1)), ("h0.5", (0,)), ("alpha0.1", (0, 1, 2))]
+    + [("h0.5-one-critic", (0,)), ("alpha0.1-one-critic", (0, 1))]
     for s in seeds
 ]
 SWITCH = "imahac-switch-costs"
