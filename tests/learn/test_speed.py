@@ -209,7 +209,6 @@ def test_bench_learn_times_every_off_policy_learner_and_refuses_an_on_policy_one
     import yaml
 
     from uavlds.cli import main
-    from uavlds.learn.common.nets import setup_cpu
 
     from .conftest import TINY
 
@@ -234,7 +233,6 @@ def test_bench_learn_times_every_off_policy_learner_and_refuses_an_on_policy_one
         ]
     )
     out, err = capsys.readouterr()
-    setup_cpu(1)
     if algo == "mappo":  # one clear line, no traceback: its update is a rollout's epochs, not a step
         assert code == 2 and "learns from whole rollouts" in err and "Traceback" not in err
         return
