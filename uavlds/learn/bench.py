@@ -37,10 +37,21 @@ import numpy as np
 import torch
 
 from uavlds.cli import UserError
-from uavlds.learn.common.config import load_run_config
+from uavlds.config import read_config_file
+from uavlds.learn.common.config import load_run_config, run_config_from_dict
 from uavlds.learn.common.nets import setup_cpu
 
 DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "configs" / "paper.yaml"
+
+
+def default_run_config(algo: str):
+    """configs/paper.yaml's world and schedule for ``algo``. Its ``algo:`` section holds MAAC's
+    settings (attention heads, reward scale), which a baseline does not have: a baseline keeps
+    its own defaults, Table 2's batch, widths and learning rates (docs/baselines.md)."""
+    data = read_config_file(DEFAULT_CONFIG)
+    if algo not in ("maac", "imahac"):
+        data.pop("algo", None)
+    return run_config_from_dict(algo, data)
 
 
 def matmul_peak_flops(dtype: torch.dtype, n: int = 2048, reps: int = 5) -> tuple[float, float]:
@@ -170,7 +181,7 @@ def run_bench(args: argparse.Namespace) -> int:
 
     device = resolve_device(args.device)
     setup_cpu(args.threads)
-    run = load_run_config(args.config or DEFAULT_CONFIG, args.algo)
+    run = load_run_config(args.config, args.algo) if args.config else default_run_config(args.algo)
     if args.precision and hasattr(run.algo_cfg, "precision"):
         run = dataclasses.replace(run, algo_cfg=dataclasses.replace(run.algo_cfg, precision=args.precision))
     world, cfg = run.world, run.algo_cfg

@@ -79,7 +79,12 @@ def register(commands) -> None:
         "learn", "update rounds/s, rollout steps/s and seconds per 1000-step episode of a learner", _bench
     )
     p.add_argument("--algo", choices=ALGORITHMS, default="imahac")
-    p.add_argument("--config", default=None, help="training config (default: configs/paper.yaml's values)")
+    p.add_argument(
+        "--config",
+        default=None,
+        help="training config (default: configs/paper.yaml's world and schedule; its algo: section "
+        "for MAAC and IMAHAC, a baseline's own defaults)",
+    )
     p.add_argument("--threads", type=int, default=2, help="torch threads")
     p.add_argument("--rounds", type=int, default=30, help="update rounds to time")
     _device_argument(p)
