@@ -115,6 +115,12 @@ def test_bad_keys_and_values_name_the_field(tmp_path, data, message):
         load_run_config(_write(tmp_path, data), "imahac")
 
 
+def test_a_field_of_maac_in_algo_tells_a_baseline_where_it_goes(tmp_path):
+    """configs/paper.yaml's algo: section is MAAC's; under --algo masac the error says why."""
+    with pytest.raises(ConfigError, match=r"algo.attend_heads: unknown field for masac .*own sections"):
+        load_run_config(_write(tmp_path, {"algo": {"attend_heads": 4}}), "masac")
+
+
 def test_a_config_can_start_from_a_base_file(tmp_path):
     (tmp_path / "sub").mkdir()
     (tmp_path / "base.yaml").write_text(

@@ -89,7 +89,11 @@ def algo_config(name: str, overrides: dict[str, Any] | None = None) -> Any:
     types = get_type_hints(spec.config_cls)
     for key, value in values.items():
         if key not in fields:
-            raise ConfigError(f"algo.{key}: unknown field for {name} (known: {', '.join(sorted(fields))})")
+            raise ConfigError(
+                f"algo.{key}: unknown field for {name} (known: {', '.join(sorted(fields))}); an algo: "
+                "section applies to every algorithm, so a field only some have goes in their own "
+                "sections (maac:, masac:, ...)"
+            )
         if get_origin(types[key]) is Literal and value not in get_args(types[key]):
             choices = ", ".join(map(str, get_args(types[key])))
             raise ConfigError(f"algo.{key}: must be one of {choices}, got {value!r}")
