@@ -38,13 +38,13 @@ import torch
 
 from uavlds.cli import UserError
 from uavlds.config import read_config_file
-from uavlds.learn.common.config import load_run_config, run_config_from_dict
+from uavlds.learn.common.config import RunConfig, load_run_config, run_config_from_dict
 from uavlds.learn.common.nets import setup_cpu
 
 DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "configs" / "paper.yaml"
 
 
-def default_run_config(algo: str):
+def default_run_config(algo: str) -> RunConfig:
     """configs/paper.yaml's world and schedule for ``algo``. Its ``algo:`` section holds MAAC's
     settings (attention heads, reward scale), which a baseline does not have: a baseline keeps
     its own defaults, Table 2's batch, widths and learning rates (docs/baselines.md)."""

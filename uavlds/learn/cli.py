@@ -76,7 +76,7 @@ def register(commands) -> None:
     )
 
     p = commands.add_bench(
-        "learn", "update rounds/s, rollout steps/s and seconds per 1000-step episode of a learner", _bench
+        "learn", "update rounds/s, rollout steps/s and seconds per episode of a learner", _bench
     )
     p.add_argument("--algo", choices=ALGORITHMS, default="imahac")
     p.add_argument(
