@@ -49,6 +49,7 @@ MASAC_RUNS = [
     + [("h0.5-one-critic", (0,)), ("alpha0.1-one-critic", (0, 1))]
     for s in seeds
 ]
+GUMBEL_RUNS = [f"maddpg-ddpg-small-world/{a}-lr1e-3_s0" for a in ("maddpg", "ddpg")]
 SWITCH = "imahac-switch-costs"
 READINGS = "imahac-tuned-readings"
 
@@ -300,6 +301,17 @@ EXPERIMENTS: dict[str, dict] = {
                 "masac_losses.png",
                 MASAC_RUNS,
                 {"source": "losses", "smooth": 50, "per_run": True, "metrics": ["entropy", "q_mean"]},
+            ),
+        ],
+    },
+    "maddpg-ddpg-small-world": {
+        "owns": GUMBEL_RUNS,
+        "tables": GUMBEL_RUNS,
+        "figures": [
+            (
+                "sampled_eval.png",
+                GUMBEL_RUNS,
+                {"source": "eval_sampled", "per_run": True, "metrics": ["score", "return_sum"]},
             ),
         ],
     },
