@@ -217,21 +217,8 @@ def test_bench_learn_times_every_off_policy_learner_and_refuses_an_on_policy_one
         sizes.update(batch_size=32, num_updates=2)
     config = tmp_path / "c.yaml"
     config.write_text(yaml.safe_dump({"train": TINY["train"], "world": TINY["world"], "algo": sizes}))
-    code = main(
-        [
-            "bench",
-            "learn",
-            "--algo",
-            algo,
-            "--config",
-            str(config),
-            "--threads",
-            "1",
-            "--rounds",
-            "2",
-            "--json",
-        ]
-    )
+    args = ["--algo", algo, "--config", str(config), "--threads", "1", "--rounds", "2", "--json"]
+    code = main(["bench", "learn", *args])
     out, err = capsys.readouterr()
     if algo == "mappo":  # one clear line, no traceback: its update is a rollout's epochs, not a step
         assert code == 2 and "learns from whole rollouts" in err and "Traceback" not in err
