@@ -87,7 +87,7 @@ def test_update_moves_every_network_and_the_state_round_trips():
         k: [p.detach().clone() for p in getattr(algo, k).parameters()]
         for k in ("actor", "critic", "target_actor", "target_critic")
     }
-    logs = algo.update_step(make_batch())
+    logs, _ = algo.update_step(make_batch())
     for k, params in before.items():
         assert any(not torch.equal(p, q) for p, q in zip(params, getattr(algo, k).parameters())), k
     assert all(np.isfinite(v) for v in logs.values())

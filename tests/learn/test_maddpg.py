@@ -48,7 +48,7 @@ def test_update_runs_with_finite_losses():
     from test_ddpg import make_batch
 
     algo = MADDPG(MADDPGConfig(batch_size=64, critic_hidden=16, pol_hidden=16), 3, 10, 7, seed=0)
-    logs = algo.update_step(make_batch())
+    logs, _ = algo.update_step(make_batch())
     assert all(np.isfinite(v) for v in logs.values()) and algo.updates == 1
 
 

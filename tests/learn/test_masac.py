@@ -74,7 +74,7 @@ def test_update_moves_critics_actor_and_alpha_and_round_trips(critics):
     algo = MASAC(cfg, 3, 10, 7, seed=0)
     before = [p.detach().clone() for p in (*algo.actor.parameters(), *algo.critic.parameters())]
     alpha0 = algo.log_alpha.detach().clone()
-    logs = algo.update_step(make_batch())
+    logs, _ = algo.update_step(make_batch())
     after = [*algo.actor.parameters(), *algo.critic.parameters()]
     assert all(not torch.equal(b, a) for b, a in zip(before, after))
     assert not torch.equal(alpha0, algo.log_alpha.detach())

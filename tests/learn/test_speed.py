@@ -230,16 +230,17 @@ def test_bench_learn_times_every_off_policy_learner_and_refuses_an_on_policy_one
     assert f"{TINY['world']['episode_steps']}-step episode" in out
 
 
-@pytest.mark.parametrize("algo", ["maac", "masac", "ddpg"])
+@pytest.mark.parametrize("algo", ["maac", "imahac", "masac", "ddpg"])
 def test_bench_learn_defaults_to_the_paper_world_with_each_learners_own_settings(algo):
     """configs/paper.yaml's algo: section is MAAC's (attention heads, reward scale), which a
-    baseline would refuse: without --config a baseline gets that world and its own defaults."""
+    baseline would refuse: without --config a baseline gets that world and its own defaults,
+    MAAC's config class (MAAC, IMAHAC) the section."""
     from uavlds.learn.bench import default_run_config
 
     run = default_run_config(algo)
     assert run.algo == algo and run.world.n_buildings == 3 and run.world.episode_steps == 1000
     assert run.train.steps_per_update == 250 and run.algo_cfg.batch_size == 1024
-    if algo == "maac":
+    if algo in ("maac", "imahac"):
         assert run.algo_cfg.reward_scale == 100.0 and run.algo_cfg.num_updates == 1
     else:
         assert not hasattr(run.algo_cfg, "reward_scale") and run.algo_cfg.num_updates == 4

@@ -40,17 +40,20 @@ from uavlds.cli import UserError
 from uavlds.config import read_config_file
 from uavlds.learn.common.config import RunConfig, load_run_config, run_config_from_dict
 from uavlds.learn.common.nets import setup_cpu
+from uavlds.learn.registry import get_spec
 
 DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "configs" / "paper.yaml"
 
 
 def default_run_config(algo: str) -> RunConfig:
-    """configs/paper.yaml's world and schedule for ``algo``. Its ``algo:`` section holds MAAC's
-    settings (attention heads, reward scale), which a baseline does not have: a baseline keeps
-    its own defaults, Table 2's batch, widths and learning rates (docs/baselines.md)."""
+    """configs/paper.yaml's world and schedule for ``algo``, and its ``algo:`` section where
+    ``algo``'s config has every field of it. That section holds MAAC's settings (attention
+    heads, reward scale): a baseline keeps its own defaults instead, Table 2's batch, widths and
+    learning rates (docs/baselines.md)."""
     data = read_config_file(DEFAULT_CONFIG)
-    if algo not in ("maac", "imahac"):
-        data.pop("algo", None)
+    fields = {f.name for f in dataclasses.fields(get_spec(algo).config_cls)}
+    if not set(data.get("algo") or {}) <= fields:
+        data.pop("algo")
     return run_config_from_dict(algo, data)
 
 
@@ -112,9 +115,7 @@ def bench_updates(algo, buffer, rounds: int, reference=None) -> dict:
     for _ in range(rounds):
         w0, c0 = time.perf_counter(), time.process_time()
         batch = buffer.sample(batch_size, algo.rng)
-        logs = algo.update_step(batch)
-        if isinstance(logs, tuple):  # MAAC and IMAHAC: (logs, squared TD errors for the priorities)
-            logs, td_sq = logs
+        logs, td_sq = algo.update_step(batch)
         if buffer.priority is not None:
             factors.append(buffer.time_factors(batch.index))  # as sampled, before the refresh
             buffer.update_priorities(batch.index, td_sq)

@@ -23,7 +23,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from uavlds.learn.actors import MLPActor
-from uavlds.learn.common.critics import StackedMLP, batch_tensors, update_rounds
+from uavlds.learn.common.critics import StackedMLP, StepResult, batch_tensors, update_rounds
 from uavlds.learn.common.gumbel import gumbel_softmax
 from uavlds.learn.common.nets import (
     generator,
@@ -175,7 +175,7 @@ class DDPG:
 
     # --- one gradient step
 
-    def update_step(self, batch: Batch) -> dict[str, float]:
+    def update_step(self, batch: Batch) -> StepResult:
         """Critic step, actor step, soft target updates on one batch."""
         c = self.cfg
         obs, next_obs, act, rew, done = batch_tensors(batch, self.device)
@@ -213,4 +213,4 @@ class DDPG:
             entropy = -(log_p.exp() * log_p).sum(-1).mean()
         logs = {"q_loss": q_loss, "pol_loss": pi_loss, "q_grad_norm": q_grad.mean()}
         logs = to_host({**logs, "pi_grad_norm": pi_grad.mean(), "entropy": entropy, "q_mean": q.mean()})
-        return {**logs, "q_loss": logs["q_loss"] / self.n, "pol_loss": logs["pol_loss"] / self.n}
+        return {**logs, "q_loss": logs["q_loss"] / self.n, "pol_loss": logs["pol_loss"] / self.n}, None

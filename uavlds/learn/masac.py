@@ -27,7 +27,14 @@ import torch
 import torch.nn.functional as F
 
 from uavlds.learn.actors import MLPActor
-from uavlds.learn.common.critics import StackedMLP, batch_tensors, joint_actions, joint_obs, update_rounds
+from uavlds.learn.common.critics import (
+    StackedMLP,
+    StepResult,
+    batch_tensors,
+    joint_actions,
+    joint_obs,
+    update_rounds,
+)
 from uavlds.learn.common.nets import (
     generator,
     per_agent_clip_grad_norm_,
@@ -205,7 +212,7 @@ class MASAC:
 
     # --- one gradient step
 
-    def update_step(self, batch: Batch) -> dict[str, float]:
+    def update_step(self, batch: Batch) -> StepResult:
         c = self.cfg
         obs, next_obs, act, rew, done = batch_tensors(batch, self.device)
         act_1h = F.one_hot(act, self.n_actions).float()
@@ -254,4 +261,4 @@ class MASAC:
                 "q_mean": q[0].mean(),
             }
         )
-        return {**logs, **{k: logs[k] / self.n for k in ("q_loss", "pol_loss", "alpha_loss")}}
+        return {**logs, **{k: logs[k] / self.n for k in ("q_loss", "pol_loss", "alpha_loss")}}, None

@@ -16,6 +16,11 @@ from torch import nn
 from uavlds.learn.common.nets import StackedBatchNorm, StackedLinear, fp32_linear, leaky_relu, to_device
 from uavlds.learn.common.replay import Batch, ReplayBuffer
 
+StepResult = tuple[dict[str, float], np.ndarray | None]
+"""What every off-policy learner's ``update_step(batch)`` returns: the step's logs, and each
+transition's squared TD error averaged over agents (B,) where the learner feeds a prioritised
+replay (MAAC, IMAHAC), else ``None``."""
+
 
 class StackedMLP(nn.Module):
     """``n`` independent nets BN(in) -> FC -> LeakyReLU -> FC -> LeakyReLU -> FC(out):
@@ -74,7 +79,7 @@ def batch_tensors(batch: Batch, device: torch.device | None = None) -> tuple[tor
 
 
 def update_rounds(
-    step: Callable[[Batch], dict[str, float]],
+    step: Callable[[Batch], StepResult],
     buffer: ReplayBuffer,
     batch_size: int,
     num_updates: int,
@@ -89,5 +94,5 @@ def update_rounds(
         return {}
     logs: dict[str, float] = {}
     for _ in range(num_updates):
-        logs = step(buffer.sample(batch_size, rng, norm_rewards))
+        logs, _ = step(buffer.sample(batch_size, rng, norm_rewards))
     return logs
