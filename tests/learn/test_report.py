@@ -67,11 +67,12 @@ def study(tmp_path):
                 "eval": _episodes(score),
             }
             (d / "result.json").write_text(json.dumps(result))
-            with open(d / "eval.csv", "w", newline="") as f:
-                w = csv.writer(f)
-                w.writerow(["env_step", "episode", "return_sum", "score"])
-                for step in (500, 1000):
-                    w.writerow([step, 1, score * step / 100, score * step / 1000])
+            for name, factor in (("eval.csv", 1.0), ("eval_sampled.csv", 2.0)):
+                with open(d / name, "w", newline="") as f:
+                    w = csv.writer(f)
+                    w.writerow(["env_step", "episode", "return_sum", "score"])
+                    for step in (500, 1000):
+                        w.writerow([step, 1, factor * score * step / 100, factor * score * step / 1000])
     world = {"n_uavs": 2, "map_size": 7, "n_buildings": 1, "max_small": 3, "max_big": 0, "episode_steps": 200}
     plan = {
         "title": "hand-made",
@@ -85,6 +86,7 @@ def study(tmp_path):
         "configs": {lab: {"world": world, "train": {"n_envs": 2, "steps_per_update": 10}} for lab in LABELS},
         "runs": [*runs, "maac_s0"],
         "command": "uavlds compare --out x",
+        "heuristic": _episodes(4.0),
     }
     (tmp_path / "study.json").write_text(json.dumps(plan))
     (tmp_path / "notes.md").write_text("## What it shows\n\nHand-made numbers.")
@@ -116,6 +118,10 @@ def test_report_tables_and_figures(study):
     with open(study / "per_run.csv") as f:
         assert len(list(csv.DictReader(f))) == 6
     assert "identical in every metric" not in readme
+    # the heuristic's row: its mean over its 2 episodes (scores 3.5, 4.5: half-width 12.706 * 0.5)
+    assert f"| *scripted heuristic* | – | 40.00 ± {12.7062 * 1:.2f} | 4.00 ± {12.7062 * 0.5:.2f} |" in readme
+    assert "Score as a share of the scripted heuristic's (4.00): imahac 50%, ddpg 12%" in readme
+    assert "greedy evaluations during training" in readme  # the study's final evaluation is greedy
     for name in ("summary.csv", "significance.csv", "per_run.csv"):
         assert b"\r" not in (study / name).read_bytes()  # one line ending, as the training CSVs
 
@@ -128,3 +134,17 @@ def test_rows_identical_in_every_metric_are_flagged():
     summary = {"imahac": same, "no_fusion": dict(same), "maac": {**same, "score": (2.0, 0.5, 3)}}
     assert identical_rows(summary, ["imahac", "no_fusion", "maac"]) == [["imahac", "no_fusion"]]
     assert identical_rows(summary, ["imahac", "maac"]) == []
+
+
+def test_a_sampling_study_plots_the_sampled_evaluations_during_training(study):
+    from uavlds.learn.report import curve_file, load_curves, load_study
+
+    plan = json.loads((study / "study.json").read_text())
+    (study / "study.json").write_text(json.dumps({**plan, "eval_sample": True}))
+    assert "sampled evaluations during training" in write_report(study).read_text()
+    plan, _ = load_study(study)
+    assert curve_file(study, plan) == "eval_sampled.csv"
+    steps, values = load_curves(study, plan, "score", "eval_sampled.csv")["imahac"]
+    assert steps.tolist() == [500, 1000] and values[:, 1].tolist() == [2.0, 4.0, 6.0]  # 2 x the greedy
+    (study / "runs" / "ddpg_s1" / "eval_sampled.csv").unlink()  # one run without them: greedy for all
+    assert curve_file(study, plan) == "eval.csv"

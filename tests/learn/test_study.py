@@ -163,6 +163,8 @@ def test_compare_runs_reports_and_resumes_without_retraining(tmp_path, capsys):
     assert "| ddpg | 1 |" in readme and "| mappo | 1 |" in readme and "ddpg against" not in readme
     plan_file = json.loads((out / "study.json").read_text())
     assert plan_file["budget"] == 160 and len(plan_file["runs"]) == 2
+    # the scripted heuristic flew the same 2 evaluation worlds: a row of its own, and the yardstick
+    assert len(plan_file["heuristic"]["score"]) == 2 and "| *scripted heuristic* | – |" in readme
     capsys.readouterr()
     assert main(argv) == 0  # the same command again: nothing is retrained
     assert "2 already finished; 0 to train" in capsys.readouterr().out

@@ -139,7 +139,6 @@ def train_job(
     done = read_result(job, run_dir)
     if done is not None:
         return done
-    from uavlds.evaluation import evaluate
     from uavlds.learn.checkpoint import load_policy
     from uavlds.learn.common.config import run_config_from_dict
     from uavlds.learn.common.nets import resolve_device, setup_cpu
@@ -173,24 +172,23 @@ def train_job(
     finally:
         trainer.close()
     timing = {k: getattr(trainer, k) for k in ("env_step", "episode", "collect_s", "update_s", "wall_s")}
-    ev = evaluate(
-        load_policy(run_dir, sample_seed=job.eval_seed if job.eval_sample else None),
-        run.world,
-        job.eval_episodes,
-        job.eval_seed,
-        n_envs=min(16, job.eval_episodes),
-        name=job.label,
-    )
-    result = _result(
-        job,
-        timing,
-        run.world.episode_steps,
-        {k: [x if math.isfinite(x) else None for x in v.tolist()] for k, v in ev.episodes.items()},
-    )
+    policy = load_policy(run_dir, sample_seed=job.eval_seed if job.eval_sample else None)
+    episodes = final_evaluation(policy, run.world, job.eval_episodes, job.eval_seed, job.label)
+    result = _result(job, timing, run.world.episode_steps, episodes)
     tmp = run_dir / (RESULT_NAME + ".tmp")
     tmp.write_text(json.dumps(result))
     os.replace(tmp, run_dir / RESULT_NAME)
     return result
+
+
+def final_evaluation(policy, world, episodes: int, seed: int, name: str) -> dict[str, list]:
+    """``policy`` (a policy or a factory of one per env, as :func:`uavlds.evaluation.evaluate`
+    takes) on a study's ``episodes`` evaluation worlds of ``seed``: per-episode values of each
+    metric, None where undefined (JSON-safe, as a result's ``eval``)."""
+    from uavlds.evaluation import evaluate
+
+    ev = evaluate(policy, world, episodes, seed, n_envs=min(16, episodes), name=name)
+    return {k: [x if math.isfinite(x) else None for x in v.tolist()] for k, v in ev.episodes.items()}
 
 
 def _result(

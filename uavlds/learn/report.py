@@ -1,15 +1,17 @@
 """The report of a study (``uavlds compare``): a Markdown page, CSV tables and figures.
 
-Input: the study directory's ``study.json`` (the plan) and each run's ``result.json``
-(final evaluation, training time) and ``eval.csv`` (evaluations during training). Output,
+Input: the study directory's ``study.json`` (the plan, with the scripted heuristic's final
+evaluation on the same worlds) and each run's ``result.json`` (final evaluation, training
+time) and ``eval.csv`` / ``eval_sampled.csv`` (evaluations during training). Output,
 in the study directory: ``README.md``, ``summary.csv``, ``per_run.csv``,
 ``significance.csv`` and ``figures/*.png``:
 
 * Table 3 of the paper, extended: per algorithm, the mean over seeds and the 95 % confidence
   half-width (Student t, n - 1 degrees of freedom) of each seed's mean over its evaluation
   episodes: return, small and big deliveries, Score, building and UAV-UAV collisions,
-  training wall-clock per episode;
-* learning curves (Figs. 5/6), delivery box plots (Fig. 7), runtime and collision bars (Fig. 8);
+  training wall-clock per episode; the scripted heuristic's row beside them, and each
+  algorithm's Score as a share of the heuristic's;
+* learning curves (Figs. 5/6; the sampled evaluations where the final evaluation samples), delivery box plots (Fig. 7), runtime and collision bars (Fig. 8);
 * Welch's t-test of the reference (IMAHAC) against every other row, on per-seed means.
 
 A ``notes.md`` in the study directory (the author's reading of the results) is included as is.
@@ -46,7 +48,7 @@ TIMES: tuple[tuple[str, str], ...] = (
 """Training wall-clock per episode: (key in the result, column name)."""
 PAPER_ORDER = ("imahac", "masac", "mappo", "maddpg", "ddpg")
 """The paper's Table 3 ranking by average reward (MAAC is compared apart, Fig. 6: IMAHAC > MAAC)."""
-CURVE_METRICS = (("return_sum", "return (greedy evaluation)"), ("score", "Score (greedy evaluation)"))
+CURVE_METRICS = (("return_sum", "return"), ("score", "Score"))
 
 
 # ----------------------------------------------------------------------------- statistics
@@ -153,17 +155,31 @@ def significance(rows: list[dict[str, Any]], reference: str, labels: list[str]) 
     return out
 
 
+def curve_file(study_dir: Path, plan: dict[str, Any]) -> str:
+    """Which evaluations during training the learning curves show: those with moves drawn from
+    the policy (``eval_sampled.csv``) in a study whose final evaluation samples, as long as
+    every finished run has them, else the greedy ones (``eval.csv``)."""
+    runs = [
+        study_dir / "runs" / name
+        for name in plan["runs"]
+        if (study_dir / "runs" / name / "eval.csv").exists()
+    ]
+    if plan.get("eval_sample") and runs and all((run / "eval_sampled.csv").exists() for run in runs):
+        return "eval_sampled.csv"
+    return "eval.csv"
+
+
 def load_curves(
-    study_dir: Path, plan: dict[str, Any], metric: str
+    study_dir: Path, plan: dict[str, Any], metric: str, file: str = "eval.csv"
 ) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """label -> (env steps (P,), values (S, P)) from the runs' eval.csv, on the steps all seeds share."""
+    """label -> (env steps (P,), values (S, P)) from the runs' ``file``, on the steps all seeds share."""
     curves = {}
     for lab in plan["labels"]:
         series = []
         for name in plan["runs"]:
             if not name.startswith(f"{lab}_s"):
                 continue
-            path = study_dir / "runs" / name / "eval.csv"
+            path = study_dir / "runs" / name / file
             if not path.exists():
                 continue
             with open(path) as f:
@@ -195,12 +211,16 @@ def _colours(labels: list[str]) -> dict[str, Any]:
 
 
 def plot_curves(study_dir: Path, plan: dict[str, Any], path: Path) -> None:
-    """Figs. 5/6: greedy-evaluation return and Score against env steps, mean and 95 % CI band."""
+    """Figs. 5/6: return and Score of the evaluations during training (:func:`curve_file`)
+    against env steps, mean and 95 % CI band."""
     plt = _plt()
     colours = _colours(plan["labels"])
+    file = curve_file(study_dir, plan)
+    kind = "sampled" if file == "eval_sampled.csv" else "greedy"
     fig, axes = plt.subplots(1, len(CURVE_METRICS), figsize=(6 * len(CURVE_METRICS), 4))
-    for ax, (metric, title) in zip(axes, CURVE_METRICS):
-        for lab, (steps, values) in load_curves(study_dir, plan, metric).items():
+    for ax, (metric, name) in zip(axes, CURVE_METRICS):
+        title = f"{name} ({kind} evaluation)"
+        for lab, (steps, values) in load_curves(study_dir, plan, metric, file).items():
             stats = [mean_ci(values[:, p]) for p in range(values.shape[1])]
             mean = np.array([s[0] for s in stats])
             half = np.nan_to_num(np.array([s[1] for s in stats]))
@@ -322,8 +342,18 @@ def write_report(study_dir: str | Path) -> Path:
     return readme
 
 
+def heuristic_summary(plan: dict[str, Any]) -> dict[str, tuple[float, float, int]] | None:
+    """metric -> (mean, ci95, n) of the scripted heuristic over the final evaluation's episodes
+    (``plan["heuristic"]``, written by ``uavlds compare``; None in a study from before it)."""
+    if not plan.get("heuristic"):
+        return None
+    return {k: mean_ci(_values({"eval": plan["heuristic"]}, k)) for k, _ in METRICS}
+
+
 def _page(study_dir, plan, results, labels, summary, tests) -> str:
     world = next(iter(plan["configs"].values()))["world"]
+    heuristic = heuristic_summary(plan)
+    curves = "sampled" if curve_file(study_dir, plan) == "eval_sampled.csv" else "greedy"
     train = next(iter(plan["configs"].values()))["train"]
     missing = len(plan["runs"]) - len(results)
     lines = [
@@ -374,6 +404,16 @@ def _page(study_dir, plan, results, labels, summary, tests) -> str:
         lines.append(
             f"| {lab} | {s['score'][2]} | " + " | ".join(_cell(s[k]) for k, _ in METRICS) + f" | {times} |"
         )
+    if heuristic:
+        lines.append(
+            "| *scripted heuristic* | – | " + " | ".join(_cell(heuristic[k]) for k, _ in METRICS) + " | – |"
+        )
+        lines += [
+            "",
+            f"The scripted heuristic (`uavlds.heuristic`, no learning) flew the same {heuristic['score'][2]} "
+            "worlds; its row is the mean over those episodes ± the 95 % half-width over episodes (it has "
+            "no seeds), the yardstick of what these worlds allow.",
+        ]
     if tests:
         lines += [
             "",
@@ -403,6 +443,14 @@ def _page(study_dir, plan, results, labels, summary, tests) -> str:
             f"- by mean Score: {_ranking(summary, 'score')}",
             f"- by mean return: {_ranking(summary, 'return_sum')}",
         ]
+        if heuristic and heuristic["score"][0] > 0:
+            share = ", ".join(
+                f"{lab} {summary[lab]['score'][0] / heuristic['score'][0]:.0%}"
+                for lab in sorted(summary, key=lambda lab: -summary[lab]["score"][0])
+            )
+            lines.append(
+                f"- Score as a share of the scripted heuristic's ({heuristic['score'][0]:.2f}): {share}"
+            )
         if not plan.get("ablation"):
             lines.append(
                 "- the paper (Table 3, average reward): imahac > masac > mappo > maddpg > ddpg, "
@@ -412,7 +460,8 @@ def _page(study_dir, plan, results, labels, summary, tests) -> str:
             "",
             "## Figures",
             "",
-            "Learning curves (greedy evaluations during training; mean and 95 % CI band over seeds; paper Figs. 5/6):",
+            f"Learning curves ({curves} evaluations during training; mean and 95 % CI band over seeds; "
+            "paper Figs. 5/6):",
             "",
             "![learning curves](figures/curves.png)",
             "",

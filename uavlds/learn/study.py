@@ -311,6 +311,19 @@ def restore_kept(out: Path, names: list[str]) -> list[str]:
     return restored
 
 
+def heuristic_reference(job) -> dict[str, list]:
+    """The scripted heuristic (:mod:`uavlds.heuristic`) on the final evaluation's worlds of
+    ``job`` (its world config, episodes and seed): the yardstick the report gives Scores against."""
+    from uavlds.heuristic import HeuristicPolicy
+    from uavlds.learn.backends import final_evaluation
+    from uavlds.learn.common.config import run_config_from_dict
+
+    world = run_config_from_dict(job.algo, job.config).world
+    return final_evaluation(
+        lambda env: HeuristicPolicy(env.world), world, job.eval_episodes, job.eval_seed, "heuristic"
+    )
+
+
 def _compare(args: argparse.Namespace) -> int:
     from uavlds.cli import UserError
     from uavlds.learn.backends import make_backend, read_result
@@ -351,6 +364,7 @@ def _compare(args: argparse.Namespace) -> int:
         "runs": [Path(j.run_dir).name for j in jobs],
         "command": shlex.join(["uavlds", *sys.argv[1:]]),
         "code": jobs[0].code,
+        "heuristic": heuristic_reference(jobs[0]),
     }
     (out / PLAN_NAME).write_text(json.dumps(study, indent=1))
     failures: list[str] = []
