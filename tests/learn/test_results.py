@@ -98,3 +98,24 @@ def test_the_six_algorithm_study_reuses_the_contributions_study_s_maac_and_imaha
         "ddpg": 1,
         "mappo": 0,
     }
+
+
+def test_the_800k_six_algorithm_study_trains_small_fast_s_maac_and_imahac_and_masac_at_fixed_alpha():
+    """Its MAAC and IMAHAC are configs/small-fast.yaml's (in fp32), its MASAC the fixed α = 0.1
+    of masac-small-world, every learner 64 wide; MAPPO alone has no demonstration world."""
+    study = RESULTS / "six-algorithms-800k" / "config.yaml"
+    for algo in ("maac", "imahac"):
+        new_run, fast = (
+            load_run_config(study, algo).to_dict(),
+            load_run_config(ROOT / "configs/small-fast.yaml", algo),
+        )
+        fast = fast.to_dict()
+        fast["algo"]["precision"] = "fp32"  # auto there: fp32 on a CPU without bf16 units
+        new_run["train"].pop("total_steps"), fast["train"].pop("total_steps")  # the budget sets it
+        assert new_run == fast, algo
+    masac = load_run_config(study, "masac").algo_cfg
+    alpha_study = load_run_config(RESULTS / "masac-small-world" / "alpha0.1.yaml", "masac").algo_cfg
+    assert masac == alpha_study and masac.init_alpha == 0.1 and masac.alpha_lr == 0.0
+    runs = {a: load_run_config(study, a) for a in ("masac", "maddpg", "ddpg", "mappo")}
+    assert {a: r.train.demo_envs for a, r in runs.items()} == {"masac": 1, "maddpg": 1, "ddpg": 1, "mappo": 0}
+    assert all(r.algo_cfg.critic_hidden == r.algo_cfg.pol_hidden == 64 for r in runs.values())
