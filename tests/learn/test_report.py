@@ -35,6 +35,9 @@ def test_welch_matches_the_formula():
     )
 
 
+TRAIN = {"n_envs": 2, "steps_per_update": 10, "eval_every": 500, "eval_episodes": 1, "eval_seed": 7}
+
+
 def _episodes(score: float) -> dict:
     """Two evaluation episodes whose mean Score is ``score`` (small boxes only)."""
     keys = ("return_per_agent", "return_sum", "building_collisions", "uav_collisions", "boundary_collisions")
@@ -83,10 +86,11 @@ def study(tmp_path):
         "eval_seed": 1,
         "reference": "imahac",
         "ablation": False,
-        "configs": {lab: {"world": world, "train": {"n_envs": 2, "steps_per_update": 10}} for lab in LABELS},
+        "configs": {lab: {"world": world, "train": TRAIN} for lab in LABELS},
         "runs": [*runs, "maac_s0"],
         "command": "uavlds compare --out x",
         "heuristic": _episodes(4.0),
+        "heuristic_training_eval": {"imahac": 4.0, "ddpg": 4.0},
     }
     (tmp_path / "study.json").write_text(json.dumps(plan))
     (tmp_path / "notes.md").write_text("## What it shows\n\nHand-made numbers.")
@@ -122,6 +126,9 @@ def test_report_tables_and_figures(study):
     assert f"| *scripted heuristic* | – | 40.00 ± {12.7062 * 1:.2f} | 4.00 ± {12.7062 * 0.5:.2f} |" in readme
     assert "Score as a share of the scripted heuristic's (4.00): imahac 50%, ddpg 12%" in readme
     assert "greedy evaluations during training" in readme  # the study's final evaluation is greedy
+    # half the heuristic's 4.0 on the training-evaluation worlds: greedy scores score x step / 1000
+    assert "| imahac | 4.00 | 2 of 3 | –, 1,000, 1,000 | 1,000 |" in readme
+    assert "| ddpg | 4.00 | 0 of 3 | –, –, – | – |" in readme
     for name in ("summary.csv", "significance.csv", "per_run.csv"):
         assert b"\r" not in (study / name).read_bytes()  # one line ending, as the training CSVs
 
@@ -141,10 +148,26 @@ def test_a_sampling_study_plots_the_sampled_evaluations_during_training(study):
 
     plan = json.loads((study / "study.json").read_text())
     (study / "study.json").write_text(json.dumps({**plan, "eval_sample": True}))
-    assert "sampled evaluations during training" in write_report(study).read_text()
+    readme = write_report(study).read_text()
+    assert "sampled evaluations during training" in readme
+    assert "| imahac | 4.00 | 3 of 3 | 1,000, 500, 500 | 500 |" in readme  # twice the greedy scores
     plan, _ = load_study(study)
     assert curve_file(study, plan) == "eval_sampled.csv"
     steps, values = load_curves(study, plan, "score", "eval_sampled.csv")["imahac"]
     assert steps.tolist() == [500, 1000] and values[:, 1].tolist() == [2.0, 4.0, 6.0]  # 2 x the greedy
     (study / "runs" / "ddpg_s1" / "eval_sampled.csv").unlink()  # one run without them: greedy for all
     assert curve_file(study, plan) == "eval.csv"
+
+
+def test_time_to_half_the_heuristic_leaves_out_rows_without_a_goal(study):
+    """A heuristic that scores nothing on the training-evaluation worlds sets no goal (half of
+    0 would be 'reached' by any run); a study from before the reference has no such section."""
+    from uavlds.learn.report import first_reached, load_study
+
+    plan, _ = load_study(study)
+    assert set(first_reached(study, {**plan, "heuristic_training_eval": {"imahac": 0.0, "ddpg": 4.0}})) == {
+        "ddpg"
+    }
+    plan.pop("heuristic_training_eval")
+    (study / "study.json").write_text(json.dumps(plan))
+    assert first_reached(study, plan) == {} and "Time to half" not in write_report(study).read_text()

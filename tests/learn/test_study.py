@@ -165,6 +165,15 @@ def test_compare_runs_reports_and_resumes_without_retraining(tmp_path, capsys):
     assert plan_file["budget"] == 160 and len(plan_file["runs"]) == 2
     # the scripted heuristic flew the same 2 evaluation worlds: a row of its own, and the yardstick
     assert len(plan_file["heuristic"]["score"]) == 2 and "| *scripted heuristic* | – |" in readme
+    assert set(plan_file["heuristic_training_eval"]) == {"ddpg", "mappo"}
+    # a study from before the heuristic's rows gets them from --report-only (its plan's configs)
+    old = {k: v for k, v in plan_file.items() if not k.startswith("heuristic")}
+    (out / "study.json").write_text(json.dumps(old))
+    assert main(["compare", "--out", str(out), "--report-only"]) == 0
+    new = json.loads((out / "study.json").read_text())
+    assert new["heuristic"]["score"] == plan_file["heuristic"]["score"]
+    assert new["heuristic_training_eval"] == plan_file["heuristic_training_eval"]
+    assert "| *scripted heuristic* | – |" in (out / "README.md").read_text()
     capsys.readouterr()
     assert main(argv) == 0  # the same command again: nothing is retrained
     assert "2 already finished; 0 to train" in capsys.readouterr().out

@@ -11,7 +11,9 @@ in the study directory: ``README.md``, ``summary.csv``, ``per_run.csv``,
   episodes: return, small and big deliveries, Score, building and UAV-UAV collisions,
   training wall-clock per episode; the scripted heuristic's row beside them, and each
   algorithm's Score as a share of the heuristic's;
-* learning curves (Figs. 5/6; the sampled evaluations where the final evaluation samples), delivery box plots (Fig. 7), runtime and collision bars (Fig. 8);
+* learning curves (Figs. 5/6; the sampled evaluations where the final evaluation samples),
+  delivery box plots (Fig. 7), runtime and collision bars (Fig. 8), and when each run's
+  evaluations during training first reached half the heuristic's Score;
 * Welch's t-test of the reference (IMAHAC) against every other row, on per-seed means.
 
 A ``notes.md`` in the study directory (the author's reading of the results) is included as is.
@@ -169,28 +171,50 @@ def curve_file(study_dir: Path, plan: dict[str, Any]) -> str:
     return "eval.csv"
 
 
+def run_series(study_dir: Path, plan: dict[str, Any], label: str, metric: str, file: str) -> dict[str, dict]:
+    """run name -> {env step: value of ``metric``} from the ``file`` of each of ``label``'s runs
+    that has one."""
+    series = {}
+    for name in plan["runs"]:
+        path = study_dir / "runs" / name / file
+        if name.startswith(f"{label}_s") and path.exists():
+            with open(path) as f:
+                series[name] = {int(row["env_step"]): float(row[metric]) for row in csv.DictReader(f)}
+    return series
+
+
 def load_curves(
     study_dir: Path, plan: dict[str, Any], metric: str, file: str = "eval.csv"
 ) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """label -> (env steps (P,), values (S, P)) from the runs' ``file``, on the steps all seeds share."""
     curves = {}
     for lab in plan["labels"]:
-        series = []
-        for name in plan["runs"]:
-            if not name.startswith(f"{lab}_s"):
-                continue
-            path = study_dir / "runs" / name / file
-            if not path.exists():
-                continue
-            with open(path) as f:
-                table = list(csv.DictReader(f))
-            if table:
-                series.append({int(row["env_step"]): float(row[metric]) for row in table})
+        series = [s for s in run_series(study_dir, plan, lab, metric, file).values() if s]
         if series:
             steps = sorted(set.intersection(*(set(s) for s in series)))
             if steps:
                 curves[lab] = (np.array(steps), np.array([[s[k] for k in steps] for s in series]))
     return curves
+
+
+def first_reached(
+    study_dir: Path, plan: dict[str, Any], fraction: float = 0.5
+) -> dict[str, dict[str, int | None]]:
+    """label -> run name -> the first env step at which an evaluation during training
+    (:func:`curve_file`) scored at least ``fraction`` x the scripted heuristic's Score on the
+    same worlds (``plan["heuristic_training_eval"]``), None if none did. Rows without that
+    reference (a study from before it) or where the heuristic scores nothing are left out."""
+    goals = plan.get("heuristic_training_eval") or {}
+    file = curve_file(study_dir, plan)
+    out = {}
+    for lab, heuristic in goals.items():
+        if heuristic <= 0:
+            continue
+        out[lab] = {
+            name: next((step for step in sorted(s) if s[step] >= fraction * heuristic), None)
+            for name, s in run_series(study_dir, plan, lab, "score", file).items()
+        }
+    return out
 
 
 # ----------------------------------------------------------------------------- figures
@@ -350,6 +374,38 @@ def heuristic_summary(plan: dict[str, Any]) -> dict[str, tuple[float, float, int
     return {k: mean_ci(_values({"eval": plan["heuristic"]}, k)) for k, _ in METRICS}
 
 
+def _time_to_half(study_dir, plan, results, train, curves) -> list[str]:
+    """The page's section on when each finished run's evaluations during training first
+    reached half the heuristic's Score (:func:`first_reached`); none without that reference."""
+    reached = first_reached(study_dir, plan)
+    finished = {f"{r['label']}_s{r['seed']}" for r in results}
+    rows = []
+    for lab, runs in reached.items():
+        steps = {name: step for name, step in runs.items() if name in finished}
+        if not steps:
+            continue
+        hit = sorted(step for step in steps.values() if step is not None)
+        per_seed = ", ".join("–" if steps[n] is None else f"{steps[n]:,}" for n in sorted(steps))
+        median = f"{int(np.median(hit)):,}" if hit else "–"
+        goal = plan["heuristic_training_eval"][lab]
+        rows.append(f"| {lab} | {goal:.2f} | {len(hit)} of {len(steps)} | {per_seed} | {median} |")
+    if not rows:
+        return []
+    return [
+        "",
+        "## Time to half the heuristic's Score",
+        "",
+        f"When each run's {curves} evaluations during training (every {train['eval_every']:,} env steps, "
+        f"{train['eval_episodes']} worlds of seed {train['eval_seed']}) first scored at least half "
+        "of what the scripted heuristic scores on those worlds (the goal of `uavlds bench "
+        "time-to-score`); – where a run never did within the budget.",
+        "",
+        "| algorithm | heuristic Score there | seeds that reached half | first env step, per seed | median of those that did |",
+        "|---|---|---|---|---|",
+        *rows,
+    ]
+
+
 def _page(study_dir, plan, results, labels, summary, tests) -> str:
     world = next(iter(plan["configs"].values()))["world"]
     heuristic = heuristic_summary(plan)
@@ -456,6 +512,7 @@ def _page(study_dir, plan, results, labels, summary, tests) -> str:
                 "- the paper (Table 3, average reward): imahac > masac > mappo > maddpg > ddpg, "
                 "and imahac > maac (Fig. 6)"
             )
+        lines += _time_to_half(study_dir, plan, results, train, curves)
         lines += [
             "",
             "## Figures",

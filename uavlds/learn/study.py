@@ -311,17 +311,32 @@ def restore_kept(out: Path, names: list[str]) -> list[str]:
     return restored
 
 
-def heuristic_reference(job) -> dict[str, list]:
-    """The scripted heuristic (:mod:`uavlds.heuristic`) on the final evaluation's worlds of
-    ``job`` (its world config, episodes and seed): the yardstick the report gives Scores against."""
+def add_heuristic(study: dict[str, Any]) -> dict[str, Any]:
+    """``study`` (a plan, as written to ``study.json``) with the scripted heuristic
+    (:mod:`uavlds.heuristic`) flown where its runs are evaluated, the yardstick the report
+    gives their Scores against: ``heuristic``, the per-episode metrics of the final
+    evaluation's worlds (the first row's world), and ``heuristic_training_eval``, label ->
+    mean Score on the worlds of that row's evaluations during training."""
     from uavlds.heuristic import HeuristicPolicy
     from uavlds.learn.backends import final_evaluation
     from uavlds.learn.common.config import run_config_from_dict
+    from uavlds.learn.time_to_score import heuristic_score
 
-    world = run_config_from_dict(job.algo, job.config).world
-    return final_evaluation(
-        lambda env: HeuristicPolicy(env.world), world, job.eval_episodes, job.eval_seed, "heuristic"
-    )
+    runs = {label: run_config_from_dict(c["algo_name"], c) for label, c in study["configs"].items()}
+    first = next(iter(runs.values()))
+
+    def policy(env) -> HeuristicPolicy:  # one per evaluation world
+        return HeuristicPolicy(env.world)
+
+    final = final_evaluation(policy, first.world, study["eval_episodes"], study["eval_seed"], "heuristic")
+    by_worlds: dict[str, float] = {}
+    training = {}
+    for label, run in runs.items():
+        key = json.dumps([study["configs"][label]["world"], run.train.eval_episodes, run.train.eval_seed])
+        if key not in by_worlds:
+            by_worlds[key] = heuristic_score(run.world, run.train.eval_episodes, run.train.eval_seed)
+        training[label] = by_worlds[key]
+    return {**study, "heuristic": final, "heuristic_training_eval": training}
 
 
 def _compare(args: argparse.Namespace) -> int:
@@ -334,7 +349,10 @@ def _compare(args: argparse.Namespace) -> int:
     if args.report_only:
         if not (out / PLAN_NAME).exists():
             raise UserError(f"{out}: no {PLAN_NAME} here; run the study first")
-        restore_kept(out, json.loads((out / PLAN_NAME).read_text())["runs"])
+        study = json.loads((out / PLAN_NAME).read_text())
+        if "heuristic_training_eval" not in study:  # a study from before the heuristic's rows
+            (out / PLAN_NAME).write_text(json.dumps(add_heuristic(study), indent=1))
+        restore_kept(out, study["runs"])
         print(f"wrote {write_report(out)}")
         return 0
     jobs = plan(args)
@@ -364,8 +382,8 @@ def _compare(args: argparse.Namespace) -> int:
         "runs": [Path(j.run_dir).name for j in jobs],
         "command": shlex.join(["uavlds", *sys.argv[1:]]),
         "code": jobs[0].code,
-        "heuristic": heuristic_reference(jobs[0]),
     }
+    study = add_heuristic(study)
     (out / PLAN_NAME).write_text(json.dumps(study, indent=1))
     failures: list[str] = []
     todo = [j for j in jobs if read_result(j) is None]
