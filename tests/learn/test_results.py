@@ -15,6 +15,7 @@ COMPARE_STUDIES = {
     "imahac-contributions-small-world": ("compare",),
     "imahac-tuned-small-world": ("compare",),
     "six-algorithms-small-world": ("compare",),
+    "six-algorithms-800k": ("compare",),
     "world-rules-effect-on-learning": ("reference", "uavlds-v1"),
 }
 """`uavlds compare` studies (results folder -> its --out folders): compare keeps their finished

@@ -418,7 +418,7 @@ def _page(study_dir, plan, results, labels, summary, tests) -> str:
         f"{len(results)} runs ({', '.join(plan['labels'])}; seeds 0..{plan['seeds'] - 1}), "
         f"{plan['budget']:,} env steps each ({train['n_envs']} parallel worlds, updates every "
         f"{train['steps_per_update']} steps). World: {world['n_uavs']} UAVs, {world['map_size']}×{world['map_size']} map, "
-        f"{world['n_buildings']} buildings, {world['max_small']} small + {world['max_big']} big boxes, "
+        f"{world['n_buildings']} building{'' if world['n_buildings'] == 1 else 's'}, {world['max_small']} small + {world['max_big']} big boxes, "
         f"{world['episode_steps']}-step episodes. Every final checkpoint is evaluated "
         + ("with moves drawn from its policy (seeded)" if plan.get("eval_sample") else "greedily")
         + f" on the same {plan['eval_episodes']} worlds (evaluation seed {plan['eval_seed']}).",
