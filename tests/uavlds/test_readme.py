@@ -58,7 +58,7 @@ SKIP: dict[str, str] = {
     "uavlds eval --checkpoint runs/quick_s0": NEEDS_RUN,
     "uavlds eval --checkpoint runs/quick_s0 --sample": NEEDS_RUN,
     "uavlds eval --checkpoint runs/quick_s0/best.pt --sample --seed 2000000": NEEDS_RUN,
-    "uavlds compare --algos imahac,maac,masac,mappo,maddpg,ddpg --seeds 5 --budget 200000 --out reports/study": TRAINS,
+    "uavlds compare --config results/six-algorithms-800k/config.yaml --seeds 3 --budget 800000 --sample --out reports/six": TRAINS,
     "uavlds compare --ablation --seeds 3 --budget 200000 --out reports/ablation --sample": TRAINS,
     "uavlds export --checkpoint runs/quick_s0 --out bundles/quick": NEEDS_RUN,
     "uavlds export --checkpoint runs/quick_s0 --out bundles/quick_s --sample": NEEDS_RUN,
