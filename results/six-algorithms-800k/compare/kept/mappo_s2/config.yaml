@@ -1,0 +1,80 @@
+algo_name: mappo
+train:
+  total_steps: 800000
+  n_envs: 4
+  steps_per_update: 50
+  buffer_size: 200000
+  eval_every: 20000
+  eval_episodes: 4
+  eval_seed: 1000000
+  eval_sampled: true
+  keep_best: true
+  checkpoint_every: 20000
+  buffer_obs_dtype: float32
+  demo_envs: 0
+  init_from: ''
+algo:
+  rollout_steps: 2048
+  batch_size: 1024
+  update_epochs: 10
+  pol_hidden: 64
+  critic_hidden: 64
+  lr: 0.001
+  gamma: 0.99
+  gae_lambda: 0.95
+  clip_coef: 0.2
+  ent_coef: 0.01
+  vf_coef: 0.5
+  max_grad_norm: 0.5
+  norm_adv: true
+  norm_rewards: true
+world:
+  rules: uavlds-v1
+  n_uavs: 5
+  map_size: 9
+  ceiling_u: 10.0
+  n_buildings: 1
+  building_height_min_u: 1.0
+  building_height_max_u: 2.0
+  max_small: 6
+  max_big: 0
+  box_spawn_height_u: 1.0
+  episode_steps: 300
+  dt_s: 0.5
+  speed_u_per_s: 1.0
+  lag_tau_s: 0.5
+  uav_radius_u: 0.2
+  attach_radius_u: 0.6
+  tether_u: 0.5
+  min_hold_alt_u: 1.0
+  deliver_radius_u: 0.6
+  deliver_height_u: 0.6
+  small_box_size_u: 0.5
+  big_box_size_u: 1.0
+  small_pad_size_u: 0.7
+  big_pad_size_u: 1.4
+  hang_drop_u: 1.2
+  hang_min_u: 0.3
+  pad_reach_u: 0.1
+  pair_max_sep_u: 5.0
+  single_release_dist_u: 5.0
+  ray_length_u: 2.5
+  box_visible_range_u: 15.0
+  spawn_xy_u: 2.0
+  spawn_z_min_u: 1.5
+  spawn_z_max_u: 3.0
+  unit_m: 2.0
+  rewards:
+    small_pickup: 20.0
+    small_deliver: 20.0
+    big_first_attach: 10.0
+    big_second_attach_first: 10.0
+    big_second_attach_second: 20.0
+    big_deliver: 30.0
+    pair_drop: -15.0
+    single_release: -8.0
+    travel_scale: 0.5
+    travel_target: hub
+    collision: -10.0
+seed: 2
+threads: 1
