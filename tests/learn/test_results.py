@@ -106,11 +106,8 @@ def test_the_800k_six_algorithm_study_trains_small_fast_s_maac_and_imahac_and_ma
     of masac-small-world, every learner 64 wide; MAPPO alone has no demonstration world."""
     study = RESULTS / "six-algorithms-800k" / "config.yaml"
     for algo in ("maac", "imahac"):
-        new_run, fast = (
-            load_run_config(study, algo).to_dict(),
-            load_run_config(ROOT / "configs/small-fast.yaml", algo),
-        )
-        fast = fast.to_dict()
+        new_run = load_run_config(study, algo).to_dict()
+        fast = load_run_config(ROOT / "configs/small-fast.yaml", algo).to_dict()
         fast["algo"]["precision"] = "fp32"  # auto there: fp32 on a CPU without bf16 units
         new_run["train"].pop("total_steps"), fast["train"].pop("total_steps")  # the budget sets it
         assert new_run == fast, algo

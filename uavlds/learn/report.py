@@ -51,6 +51,8 @@ TIMES: tuple[tuple[str, str], ...] = (
 PAPER_ORDER = ("imahac", "masac", "mappo", "maddpg", "ddpg")
 """The paper's Table 3 ranking by average reward (MAAC is compared apart, Fig. 6: IMAHAC > MAAC)."""
 CURVE_METRICS = (("return_sum", "return"), ("score", "Score"))
+CURVE_KINDS = {"eval_sampled.csv": "sampled", "eval.csv": "greedy"}
+"""The files of the evaluations during training (:func:`curve_file`) and how the page names them."""
 
 
 # ----------------------------------------------------------------------------- statistics
@@ -240,10 +242,9 @@ def plot_curves(study_dir: Path, plan: dict[str, Any], path: Path) -> None:
     plt = _plt()
     colours = _colours(plan["labels"])
     file = curve_file(study_dir, plan)
-    kind = "sampled" if file == "eval_sampled.csv" else "greedy"
     fig, axes = plt.subplots(1, len(CURVE_METRICS), figsize=(6 * len(CURVE_METRICS), 4))
     for ax, (metric, name) in zip(axes, CURVE_METRICS):
-        title = f"{name} ({kind} evaluation)"
+        title = f"{name} ({CURVE_KINDS[file]} evaluation)"
         for lab, (steps, values) in load_curves(study_dir, plan, metric, file).items():
             stats = [mean_ci(values[:, p]) for p in range(values.shape[1])]
             mean = np.array([s[0] for s in stats])
@@ -409,7 +410,7 @@ def _time_to_half(study_dir, plan, results, train, curves) -> list[str]:
 def _page(study_dir, plan, results, labels, summary, tests) -> str:
     world = next(iter(plan["configs"].values()))["world"]
     heuristic = heuristic_summary(plan)
-    curves = "sampled" if curve_file(study_dir, plan) == "eval_sampled.csv" else "greedy"
+    curves = CURVE_KINDS[curve_file(study_dir, plan)]
     train = next(iter(plan["configs"].values()))["train"]
     missing = len(plan["runs"]) - len(results)
     lines = [
