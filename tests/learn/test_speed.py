@@ -94,6 +94,47 @@ def test_time_to_score_stops_at_the_first_evaluation_that_reaches_the_goal(tiny_
     assert got["heuristic_score"] == pytest.approx(heuristic_score(run.world, 2, run.train.eval_seed))
 
 
+def test_time_to_score_resumes_a_stopped_run_as_if_it_had_not_stopped(tiny_config, tmp_path):
+    import json
+
+    from uavlds.cli import UserError
+    from uavlds.learn.checkpoint import CheckpointError
+    from uavlds.learn.common.config import load_run_config
+    from uavlds.learn.time_to_score import PROGRESS_NAME, time_to_score
+
+    run = load_run_config(tiny_config, "maac")  # 1200 steps: evaluations at 400, 800, 1200
+    cpu = torch.device("cpu")
+
+    def scores(result):
+        return [(r["env_steps"], r["score"]) for r in result["evaluations"]]
+
+    def tts(out, budget_s, resume, target=1e9):
+        return time_to_score(run, 0, out, target, budget_s, eval_every=400, device=cpu, resume=resume)
+
+    whole = tts(tmp_path / "whole", 3600, resume=False)
+    assert [s for s, _ in scores(whole)] == [400, 800, 1200]
+    out = tmp_path / "stopped"
+    assert [s for s, _ in scores(tts(out, 0, resume=False))] == [400]  # the budget stops it
+    with pytest.raises(CheckpointError, match="--resume"):
+        tts(out, 3600, resume=False)
+    with pytest.raises(UserError, match="another target 1000000000.0"):
+        tts(out, 3600, resume=True, target=0.5)
+    resumed = tts(out, 3600, resume=True)
+    assert scores(resumed) == scores(whole)  # the same training and evaluations
+    assert resumed["train_cpu_minutes"] is None and resumed["evaluations"][-1]["train_cpu_minutes"] > 0
+
+    # Stopped after the checkpoint at 1200 steps but before its evaluation was recorded:
+    # the resume evaluates that checkpoint first, and finds the same Score.
+    record = json.loads((out / PROGRESS_NAME).read_text())
+    record["evaluations"] = record["evaluations"][:2]
+    (out / PROGRESS_NAME).write_text(json.dumps(record))
+    again = tts(out, 3600, resume=True)
+    assert scores(again) == scores(whole)
+    (out / PROGRESS_NAME).write_text("{not json")
+    with pytest.raises(UserError, match="unreadable"):
+        tts(out, 3600, resume=True)
+
+
 def test_time_to_score_cli_prints_the_machine_in_its_json_and_refuses_a_missing_gpu(tiny_config):
     import json
     import subprocess
@@ -116,6 +157,8 @@ def test_time_to_score_cli_prints_the_machine_in_its_json_and_refuses_a_missing_
     assert peak["before"] > 0 and peak["after"] > 0 and "fp32 matmul peak" in res.stdout
     assert out["evaluations"][0]["env_steps"] == 200 and len(out["evaluations"]) == 1
     assert out["budget_clock"] == "cpu" and out["budget_minutes"] == 0
+    res = subprocess.run([*base, str(tiny_config), "--resume"], capture_output=True, text=True, timeout=300)
+    assert res.returncode == 2 and "--resume continues the run in --out DIR" in res.stderr
     if torch.cuda.is_available():
         return
     res = subprocess.run(

@@ -136,7 +136,16 @@ def register(commands) -> None:
     )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
-    p.add_argument("--out", default=None, help="keep the run here (default: a temporary directory)")
+    p.add_argument(
+        "--out",
+        default=None,
+        help="keep the run here (default: a temporary directory); it checkpoints before every evaluation",
+    )
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue the stopped run in --out (same --algo, --config, --seed, --target, --eval-every)",
+    )
     _device_argument(p)
 
 

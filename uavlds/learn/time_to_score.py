@@ -8,6 +8,9 @@ scripted heuristic's Score on the same worlds, or when the training time passes
 ``--budget-minutes`` (wall minutes, or with ``--budget-clock cpu`` the process's CPU minutes:
 on a shared machine a wall budget cuts a run off before it had that much of a core).
 
+With ``--out DIR`` the run checkpoints before every evaluation and records its evaluations in
+``DIR/time_to_score.json``; ``--resume`` continues a stopped run from there.
+
 The times are of training only (collection and updates, the trainer's ``collect_s`` and
 ``update_s``): the evaluations are the benchmark's, not the learner's, and are reported
 apart. Next to each wall time: the process's CPU time over the same training (all its
@@ -24,6 +27,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
 import tempfile
 import time
 from pathlib import Path
@@ -56,6 +60,55 @@ def sampled_score(trainer, episodes: int, seed: int) -> float:
     return float(result.summary()["score"]["mean"])
 
 
+PROGRESS_NAME = "time_to_score.json"
+"""The benchmark's own record in the run directory, rewritten after every evaluation: the
+evaluations so far and the CPU time of the training up to the last checkpoint, what
+``--resume`` continues from."""
+
+
+def _save_progress(out: Path, progress: dict) -> None:
+    tmp = out / (PROGRESS_NAME + ".tmp")
+    tmp.write_text(json.dumps(progress))
+    os.replace(tmp, out / PROGRESS_NAME)
+
+
+def _resumed_progress(out: Path, settings: dict, env_step: int, train_s: float) -> dict:
+    """The record of a run resumed at ``env_step``: its evaluations up to that step and the
+    CPU time of its training until then. Raises :class:`uavlds.cli.UserError` if the record
+    was made with other settings (seed, target, evaluation interval)."""
+    from uavlds.cli import UserError
+
+    path = out / PROGRESS_NAME
+    fresh = {**settings, "env_steps": 0, "train_s": 0.0, "cpu_s": 0.0, "eval_s": 0.0, "evaluations": []}
+    if env_step == 0 or not path.exists():
+        return fresh
+    try:
+        saved = json.loads(path.read_text())
+        rows = [r for r in saved["evaluations"] if r["env_steps"] <= env_step]
+        cpu_s, eval_s = float(saved["cpu_s"]), float(saved["eval_s"])
+        saved_at, saved_train_s = int(saved["env_steps"]), float(saved["train_s"])
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise UserError(f"{path}: unreadable ({e}); delete the run directory and start afresh") from None
+    differ = [f"{k} {saved.get(k)} (now {v})" for k, v in settings.items() if saved.get(k) != v]
+    if differ:
+        raise UserError(
+            f"{out}: a time-to-score run with another {', '.join(differ)}; resume it with its own or pick a new --out"
+        )
+    if saved_at != env_step:  # the checkpoint and the record are of different steps
+        at = [r for r in rows if r["env_steps"] == env_step]
+        # That step's evaluation knows its CPU time; else (stopped between the checkpoint and
+        # the record) the training's CPU per wall second so far times the checkpoint's.
+        cpu_s = at[0]["train_cpu_minutes"] * 60 if at else cpu_s * train_s / max(saved_train_s, 1e-9)
+    return {
+        **fresh,
+        "env_steps": env_step,
+        "train_s": train_s,
+        "cpu_s": cpu_s,
+        "eval_s": eval_s,
+        "evaluations": rows,
+    }
+
+
 def time_to_score(
     run,
     seed: int,
@@ -66,10 +119,15 @@ def time_to_score(
     device,
     report=lambda row: None,
     budget_clock: str = "wall",
+    resume: bool = False,
 ) -> dict:
     """Train ``run`` into ``out`` until the sampled Score reaches ``target`` x the heuristic's
     or the training time passes ``budget_s`` (seconds of ``budget_clock``: ``wall`` or ``cpu``,
-    the process's CPU time over the training); ``report`` gets each evaluation's row."""
+    the process's CPU time over the training); ``report`` gets each evaluation's row.
+
+    The trainer saves a checkpoint before every evaluation, and ``out/time_to_score.json``
+    records the evaluations; ``resume`` continues a run that was stopped (its evaluations so
+    far are reported again), as if it had not been."""
     from uavlds.learn.common.trainer import Trainer
 
     t = run.train
@@ -78,34 +136,48 @@ def time_to_score(
 
         raise UserError("train.eval_episodes: time-to-score needs at least one evaluation episode")
     goal = target * heuristic_score(run.world, t.eval_episodes, t.eval_seed)
-    # The trainer's own evaluations and checkpoints off: the benchmark evaluates.
+    # The trainer's own evaluations off (the benchmark evaluates); it checkpoints at the end
+    # of every train() call, i.e. before each of the benchmark's evaluations.
     quiet = dataclasses.replace(t, eval_every=0, checkpoint_every=0, eval_episodes=0, keep_best=False)
-    trainer = Trainer(dataclasses.replace(run, train=quiet), seed, out, progress=False, device=device)
-    rows, reached, eval_s, cpu_s = [], None, 0.0, 0.0
+    trainer = Trainer(
+        dataclasses.replace(run, train=quiet), seed, out, resume=resume, progress=False, device=device
+    )
+    settings = {"seed": seed, "target": target, "eval_every": eval_every}
     try:
-        while trainer.env_step < t.total_steps:
-            c0 = time.process_time()
-            trainer.train(min(trainer.env_step + eval_every, t.total_steps))
-            cpu_s += time.process_time() - c0
+        progress = _resumed_progress(out, settings, trainer.env_step, trainer.collect_s + trainer.update_s)
+        rows = progress["evaluations"]
+        for row in rows:
+            report(row)
+        while not (rows and rows[-1]["score"] >= goal):
+            # Train on to the next evaluation unless the step is one not yet evaluated (a run
+            # resumed from a checkpoint saved just before it was stopped).
+            if trainer.env_step == (rows[-1]["env_steps"] if rows else 0):
+                if rows and (
+                    trainer.env_step >= t.total_steps or _spent(progress, trainer, budget_clock) >= budget_s
+                ):
+                    break
+                c0 = time.process_time()
+                trainer.train(min(trainer.env_step + eval_every, t.total_steps))
+                progress["cpu_s"] += time.process_time() - c0
+                progress["env_steps"] = trainer.env_step
+                progress["train_s"] = trainer.collect_s + trainer.update_s
+                _save_progress(out, progress)
             e0 = time.perf_counter()
             score = sampled_score(trainer, t.eval_episodes, t.eval_seed)
-            eval_s += time.perf_counter() - e0
-            train_s = trainer.collect_s + trainer.update_s
-            row = {
-                "env_steps": trainer.env_step,
-                "train_minutes": train_s / 60,
-                "train_cpu_minutes": cpu_s / 60,
-                "score": score,
-            }
-            rows.append(row)
-            report(row)
-            if score >= goal:
-                reached = row
-                break
-            if (cpu_s if budget_clock == "cpu" else train_s) >= budget_s:
-                break
+            progress["eval_s"] += time.perf_counter() - e0
+            rows.append(
+                {
+                    "env_steps": trainer.env_step,
+                    "train_minutes": (trainer.collect_s + trainer.update_s) / 60,
+                    "train_cpu_minutes": progress["cpu_s"] / 60,
+                    "score": score,
+                }
+            )
+            _save_progress(out, progress)
+            report(rows[-1])
     finally:
         trainer.close()
+    reached = rows[-1] if rows and rows[-1]["score"] >= goal else None
     return {
         "goal_score": goal,
         "heuristic_score": goal / target if target else float("nan"),
@@ -114,10 +186,15 @@ def time_to_score(
         "train_minutes": reached["train_minutes"] if reached else None,
         "train_cpu_minutes": reached["train_cpu_minutes"] if reached else None,
         "evaluations": rows,
-        "eval_minutes": eval_s / 60,
+        "eval_minutes": progress["eval_s"] / 60,
         "collect_minutes": trainer.collect_s / 60,
         "update_minutes": trainer.update_s / 60,
     }
+
+
+def _spent(progress: dict, trainer, budget_clock: str) -> float:
+    """Seconds of training so far on the budget's clock."""
+    return progress["cpu_s"] if budget_clock == "cpu" else trainer.collect_s + trainer.update_s
 
 
 def cpu_matmul_peak_gflops() -> float:
@@ -141,12 +218,17 @@ def run_time_to_score(args: argparse.Namespace) -> int:
         f"evaluations every {eval_every} steps"
     )
 
+    if args.resume and not args.out:
+        from uavlds.cli import UserError
+
+        raise UserError("--resume continues the run in --out DIR: name it")
+
     def report(row: dict) -> None:
-        if not args.json:
-            print(
-                f"  {row['env_steps']:>9d} steps  {row['train_minutes']:7.2f} min "
-                f"({row['train_cpu_minutes']:7.2f} CPU-min)  score {row['score']:6.2f}"
-            )
+        print(
+            f"  {row['env_steps']:>9d} steps  {row['train_minutes']:7.2f} min "
+            f"({row['train_cpu_minutes']:7.2f} CPU-min)  score {row['score']:6.2f}",
+            flush=True,
+        )
 
     peak = {"before": cpu_matmul_peak_gflops()}
     with tempfile.TemporaryDirectory(prefix="uavlds-tts-") as tmp:
@@ -161,6 +243,7 @@ def run_time_to_score(args: argparse.Namespace) -> int:
             device,
             report,
             budget_clock=args.budget_clock,
+            resume=args.resume,
         )
     peak["after"] = cpu_matmul_peak_gflops()
     m = {**machine(), "device": str(device), "fp32_matmul_peak_gflops": peak}
