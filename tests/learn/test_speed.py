@@ -96,6 +96,8 @@ def test_time_to_score_stops_at_the_first_evaluation_that_reaches_the_goal(tiny_
 
 def test_time_to_score_resumes_a_stopped_run_as_if_it_had_not_stopped(tiny_config, tmp_path):
     import json
+    import os
+    import signal
 
     from uavlds.cli import UserError
     from uavlds.learn.checkpoint import CheckpointError
@@ -113,6 +115,21 @@ def test_time_to_score_resumes_a_stopped_run_as_if_it_had_not_stopped(tiny_confi
 
     whole = tts(tmp_path / "whole", 3600, resume=False)
     assert [s for s, _ in scores(whole)] == [400, 800, 1200]
+    # Ctrl-C after the first evaluation: the trainer stops after one more step, checkpointed.
+    interrupted = time_to_score(
+        run,
+        0,
+        tmp_path / "ctrl-c",
+        1e9,
+        3600,
+        400,
+        cpu,
+        report=lambda row: os.kill(os.getpid(), signal.SIGINT),
+        signals=True,
+    )
+    assert interrupted["stopped"] and interrupted["stopped_at"] == 400 + run.train.n_envs
+    assert scores(interrupted) == scores(whole)[:1]
+    assert scores(tts(tmp_path / "ctrl-c", 3600, resume=True)) == scores(whole)  # on to 800, as before
     out = tmp_path / "stopped"
     assert [s for s, _ in scores(tts(out, 0, resume=False))] == [400]  # the budget stops it
     with pytest.raises(CheckpointError, match="--resume"):

@@ -7,8 +7,6 @@ torch is imported inside the handlers only, so that ``uavlds eval --policy heuri
 from __future__ import annotations
 
 import argparse
-import signal
-import sys
 from pathlib import Path
 from typing import Any
 
@@ -169,7 +167,7 @@ def _train(args: argparse.Namespace) -> int:
 
     from uavlds.learn.common.config import load_run_config
     from uavlds.learn.common.nets import resolve_device, setup_cpu
-    from uavlds.learn.common.trainer import Trainer
+    from uavlds.learn.common.trainer import Trainer, stop_on_signals
 
     device = resolve_device(args.device)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
@@ -184,17 +182,9 @@ def _train(args: argparse.Namespace) -> int:
     else:
         run, seed = _resumed_run(args, recorded)
     trainer = Trainer(run, seed, args.out, resume=args.resume, progress=not args.no_progress, device=device)
-
-    def stop(signum, frame) -> None:  # Ctrl-C or SIGTERM: finish the step, checkpoint, exit
-        if trainer.stop_requested:
-            raise KeyboardInterrupt  # a second one: stop now (the last checkpoint stays)
-        trainer.stop_requested = True
-        print("\nstopping after this step with a checkpoint (again to abort at once)", file=sys.stderr)
-
-    signal.signal(signal.SIGINT, stop)
-    signal.signal(signal.SIGTERM, stop)
     try:
-        metrics = trainer.train(args.steps)
+        with stop_on_signals(trainer):
+            metrics = trainer.train(args.steps)
     finally:
         trainer.close()
     if metrics:

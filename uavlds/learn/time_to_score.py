@@ -25,6 +25,7 @@ peaks.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
 import os
@@ -120,6 +121,7 @@ def time_to_score(
     report=lambda row: None,
     budget_clock: str = "wall",
     resume: bool = False,
+    signals: bool = False,
 ) -> dict:
     """Train ``run`` into ``out`` until the sampled Score reaches ``target`` x the heuristic's
     or the training time passes ``budget_s`` (seconds of ``budget_clock``: ``wall`` or ``cpu``,
@@ -127,8 +129,9 @@ def time_to_score(
 
     The trainer saves a checkpoint before every evaluation, and ``out/time_to_score.json``
     records the evaluations; ``resume`` continues a run that was stopped (its evaluations so
-    far are reported again), as if it had not been."""
-    from uavlds.learn.common.trainer import Trainer
+    far are reported again), as if it had not been. With ``signals`` Ctrl-C or SIGTERM stops
+    the run after the current env step with a checkpoint (the result says ``stopped``)."""
+    from uavlds.learn.common.trainer import Trainer, stop_on_signals
 
     t = run.train
     if t.eval_episodes < 1:
@@ -143,38 +146,42 @@ def time_to_score(
         dataclasses.replace(run, train=quiet), seed, out, resume=resume, progress=False, device=device
     )
     settings = {"seed": seed, "target": target, "eval_every": eval_every}
+    stopped = False
     try:
         progress = _resumed_progress(out, settings, trainer.env_step, trainer.collect_s + trainer.update_s)
         rows = progress["evaluations"]
         for row in rows:
             report(row)
-        while not (rows and rows[-1]["score"] >= goal):
-            # Train on to the next evaluation unless the step is one not yet evaluated (a run
-            # resumed from a checkpoint saved just before it was stopped).
-            if trainer.env_step == (rows[-1]["env_steps"] if rows else 0):
-                if rows and (
-                    trainer.env_step >= t.total_steps or _spent(progress, trainer, budget_clock) >= budget_s
-                ):
+        with stop_on_signals(trainer) if signals else contextlib.nullcontext():
+            while not (rows and rows[-1]["score"] >= goal):
+                # Evaluations every eval_every steps; a resumed run trains on to the next one
+                # (or evaluates at once a checkpoint saved just before its evaluation).
+                last = rows[-1]["env_steps"] if rows else 0
+                if rows and (last >= t.total_steps or _spent(progress, trainer, budget_clock) >= budget_s):
                     break
-                c0 = time.process_time()
-                trainer.train(min(trainer.env_step + eval_every, t.total_steps))
-                progress["cpu_s"] += time.process_time() - c0
-                progress["env_steps"] = trainer.env_step
-                progress["train_s"] = trainer.collect_s + trainer.update_s
+                if trainer.env_step < min(last + eval_every, t.total_steps):
+                    c0 = time.process_time()
+                    trainer.train(min(last + eval_every, t.total_steps))
+                    progress["cpu_s"] += time.process_time() - c0
+                    progress["env_steps"] = trainer.env_step
+                    progress["train_s"] = trainer.collect_s + trainer.update_s
+                    _save_progress(out, progress)
+                    if trainer.stop_requested:  # Ctrl-C: checkpointed; --resume goes on from there
+                        stopped = True
+                        break
+                e0 = time.perf_counter()
+                score = sampled_score(trainer, t.eval_episodes, t.eval_seed)
+                progress["eval_s"] += time.perf_counter() - e0
+                rows.append(
+                    {
+                        "env_steps": trainer.env_step,
+                        "train_minutes": (trainer.collect_s + trainer.update_s) / 60,
+                        "train_cpu_minutes": progress["cpu_s"] / 60,
+                        "score": score,
+                    }
+                )
                 _save_progress(out, progress)
-            e0 = time.perf_counter()
-            score = sampled_score(trainer, t.eval_episodes, t.eval_seed)
-            progress["eval_s"] += time.perf_counter() - e0
-            rows.append(
-                {
-                    "env_steps": trainer.env_step,
-                    "train_minutes": (trainer.collect_s + trainer.update_s) / 60,
-                    "train_cpu_minutes": progress["cpu_s"] / 60,
-                    "score": score,
-                }
-            )
-            _save_progress(out, progress)
-            report(rows[-1])
+                report(rows[-1])
     finally:
         trainer.close()
     reached = rows[-1] if rows and rows[-1]["score"] >= goal else None
@@ -182,6 +189,8 @@ def time_to_score(
         "goal_score": goal,
         "heuristic_score": goal / target if target else float("nan"),
         "reached": reached is not None,
+        "stopped": stopped,
+        "stopped_at": trainer.env_step if stopped else None,
         "env_steps": reached["env_steps"] if reached else None,
         "train_minutes": reached["train_minutes"] if reached else None,
         "train_cpu_minutes": reached["train_cpu_minutes"] if reached else None,
@@ -244,6 +253,7 @@ def run_time_to_score(args: argparse.Namespace) -> int:
             report,
             budget_clock=args.budget_clock,
             resume=args.resume,
+            signals=True,
         )
     peak["after"] = cpu_matmul_peak_gflops()
     m = {**machine(), "device": str(device), "fp32_matmul_peak_gflops": peak}
@@ -268,6 +278,15 @@ def run_time_to_score(args: argparse.Namespace) -> int:
             f"  reached at {result['env_steps']} env steps after {result['train_minutes']:.2f} min of training "
             f"({result['train_cpu_minutes']:.2f} CPU-min)"
         )
+    elif result["stopped"]:
+        print(
+            f"  stopped at {result['stopped_at']} env steps with a checkpoint in {args.out or 'a temporary directory'}"
+            + (
+                ": continue with the same command and --resume"
+                if args.out
+                else " (gone; --out DIR keeps a run)"
+            )
+        )
     else:
         last = result["evaluations"][-1] if result["evaluations"] else {"env_steps": 0, "score": float("nan")}
         print(f"  not reached within the budget: {last['env_steps']} steps, last Score {last['score']:.2f}")
@@ -278,4 +297,4 @@ def run_time_to_score(args: argparse.Namespace) -> int:
     )
     if args.json:
         print(json.dumps(result))
-    return 0
+    return 130 if result["stopped"] else 0

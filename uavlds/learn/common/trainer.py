@@ -34,7 +34,11 @@ import logging
 import math
 import os
 import pickle
+import signal
+import sys
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -487,3 +491,23 @@ class Trainer:
             self.losses_csv.close()
         self.tb.close()
         self._lock.close()
+
+
+@contextmanager
+def stop_on_signals(trainer: Trainer) -> Iterator[None]:
+    """Ctrl-C or SIGTERM inside the block ends ``trainer.train`` after the current step with a
+    checkpoint of it (``Trainer.stop_requested``); a second one stops at once (the last
+    checkpoint stays). The process's handlers are restored after the block."""
+
+    def stop(signum, frame) -> None:
+        if trainer.stop_requested:
+            raise KeyboardInterrupt
+        trainer.stop_requested = True
+        print("\nstopping after this step with a checkpoint (again to abort at once)", file=sys.stderr)
+
+    before = {sig: signal.signal(sig, stop) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for sig, handler in before.items():
+            signal.signal(sig, handler)
