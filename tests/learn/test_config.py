@@ -27,10 +27,14 @@ def test_shipped_configs_load(tmp_path):
         4,
     )
     assert (paper.world.n_uavs, paper.world.episode_steps, paper.train.steps_per_update) == (5, 1000, 250)
-    # paper-tuned.yaml: the paper world but for the travel target; the schedule and entropy differ.
+    # paper-tuned.yaml: the paper world but for the travel target and the rules it learns on
+    # (uavlds-v1, paper.yaml the reference's); the schedule and entropy differ.
     box = load_run_config("configs/paper-tuned.yaml", "maac")
     assert box.world.rewards.travel_target == "box" and paper.world.rewards.travel_target == "hub"
-    assert box.world == paper.world.__class__(**{**vars(paper.world), "rewards": box.world.rewards})
+    assert (box.world.rules, paper.world.rules) == ("uavlds-v1", "reference")
+    assert box.world == paper.world.__class__(
+        **{**vars(paper.world), "rewards": box.world.rewards, "rules": "uavlds-v1"}
+    )
     # imahac-tuned.yaml: paper-tuned.yaml (its base) plus IMAHAC's tuned readings
     tuned = load_run_config("configs/imahac-tuned.yaml", "imahac")
     assert tuned.world == box.world and tuned.train == box.train
