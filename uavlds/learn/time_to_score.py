@@ -224,7 +224,8 @@ def run_time_to_score(args: argparse.Namespace) -> int:
     print(
         f"uavlds bench time-to-score: {run.algo}, {args.config}, target {args.target:g} x the heuristic's "
         f"sampled Score, budget {args.budget_minutes:g} {args.budget_clock} min of training, "
-        f"evaluations every {eval_every} steps"
+        f"evaluations every {eval_every} steps",
+        flush=True,
     )
 
     if args.resume and not args.out:
