@@ -19,9 +19,9 @@
 #   train.eval_every: 100000, eval_episodes: 4   paper.yaml evaluates 5 episodes every 50k steps.
 #   world.rules: uavlds-v1       the rules every paper-world run of results/ learned on. Under the
 #       default rules (the reference's, docs/environment.md) MAAC and IMAHAC of this config
-#       scored at most 0.16 and 0.27 per training episode in any 100k-step window through 490k
-#       and 390k env steps, where MAAC under these scored 4.1-4.6 at 200k-300k and 5.0-8.1 at
-#       300k-600k (results/time-to-score-paper-world/).
+#       scored at most 0.16 and 0.29 per training episode in any 100k-step window through 500k
+#       and 396k env steps, where MAAC under these scored 4.2-4.5 at 200k-300k and 5.1-6.5 at
+#       300k-500k (results/time-to-score-paper-world/).
 #
 # Everything else is paper.yaml's: 5 UAVs, 3 buildings, 10 + 10 boxes, 1000-step episodes,
 # the networks' sizes, learning rates, gamma, float16 replay, checkpoints every 50k steps.

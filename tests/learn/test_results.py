@@ -50,6 +50,7 @@ def test_every_experiment_has_its_readme_and_its_runs():
             assert (RESULTS / run / "train.csv").is_file() and (RESULTS / run / "config.yaml").is_file(), run
     assert sorted(p.parent.name for p in RESULTS.glob("*/README.md")) == sorted(
         [*collect.EXPERIMENTS, "learner-speed", "world-rules-reference-vs-v1", "time-to-score-small-world"]
+        + ["time-to-score-paper-world"]
         # ^ benchmarks, no training runs
         + list(COMPARE_STUDIES)
     )
