@@ -18,7 +18,8 @@ if __name__ == "__main__":
     print("|---" * (len(windows) + 1) + "|")
     for spec in args.runs:
         label, run = spec.split("=", 1)
-        rows = list(csv.DictReader(open(Path(run) / "train.csv")))
+        with open(Path(run) / "train.csv") as f:
+            rows = list(csv.DictReader(f))
         cells = []
         for w in windows:
             scores = [float(r["score"]) for r in rows if w < int(r["env_step"]) <= min(w + 100_000, args.upto)]
